@@ -35,6 +35,10 @@ class GyroPortError(GyroError, OSError):
     """The serial port could not be opened, read or configured."""
 
 
+class GyroConfigError(GyroError, ValueError):
+    """A gyro setting (axis mapping, timeout, identifiers) is not usable."""
+
+
 # --- current amplifiers (CiA 402) -------------------------------------------
 class AmplifierError(DriverError):
     """Root of the current-amplifier errors."""
@@ -54,6 +58,10 @@ class AmplifierEmergencyError(AmplifierError, RuntimeError):
 
 class AmplifierConfigError(AmplifierError, ValueError):
     """A drive's configuration (SDO read back, limits, scaling) is unusable."""
+
+
+class AmplifierCommandError(AmplifierError, ValueError):
+    """A current reference that cannot be sent (not a number)."""
 
 
 class BusError(DriverError, OSError):

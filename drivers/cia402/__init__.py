@@ -1,0 +1,67 @@
+"""CANopen CiA 402 master for the current amplifiers (python-can + canopen).
+
+Public API
+----------
+codec : pure wire formats (RPDO1, TPDO1, EMCY, statusword, current scaling)
+AmplifierConfig, DriveAxisConfig : frozen configuration
+Cia402Drive : one node; CurrentAmplifierPair : both axes (``drivers.roles.CurrentAmplifiers``)
+open_bus : python-can buses with ``ignore_config=True``
+eds_path : the EDS file of the emulated drive
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+from drivers.cia402.bus import open_bus
+from drivers.cia402.codec import (
+    Controlword,
+    DriveState,
+    Emergency,
+    TorqueScaling,
+    Tpdo1,
+    current_to_target_torque,
+    decode_emcy,
+    decode_rpdo1,
+    decode_state,
+    decode_tpdo1,
+    emcy_text,
+    encode_emcy,
+    encode_rpdo1,
+    encode_tpdo1,
+    target_torque_to_current,
+)
+from drivers.cia402.config import AmplifierConfig, DriveAxisConfig
+from drivers.cia402.drive import Cia402Drive
+from drivers.cia402.pair import CurrentAmplifierPair
+
+
+def eds_path() -> Path:
+    """Path of ``emulated_drive.eds`` (package data), for ``canopen.LocalNode``/``RemoteNode``."""
+    return Path(str(resources.files("drivers.cia402").joinpath("emulated_drive.eds")))
+
+
+__all__ = [
+    "AmplifierConfig",
+    "Cia402Drive",
+    "Controlword",
+    "CurrentAmplifierPair",
+    "DriveAxisConfig",
+    "DriveState",
+    "Emergency",
+    "TorqueScaling",
+    "Tpdo1",
+    "current_to_target_torque",
+    "decode_emcy",
+    "decode_rpdo1",
+    "decode_state",
+    "decode_tpdo1",
+    "eds_path",
+    "emcy_text",
+    "encode_emcy",
+    "encode_rpdo1",
+    "encode_tpdo1",
+    "open_bus",
+    "target_torque_to_current",
+]

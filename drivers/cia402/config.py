@@ -1,0 +1,105 @@
+"""Configuration of the CiA 402 current amplifiers (built by the rig's config layer)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from drivers.errors import AmplifierConfigError
+
+
+@dataclass(frozen=True, slots=True)
+class DriveAxisConfig:
+    """One axis' drive.
+
+    Attributes
+    ----------
+    node_id : CANopen node id, 1..127
+    K_a : nominal amplifier gain [A/A] (paper Table 1: 2)
+    K_t : nominal motor torque constant [Nm/A] (paper Table 1: 2.18)
+    """
+
+    node_id: int
+    K_a: float = 2.0
+    K_t: float = 2.18
+
+
+@dataclass(frozen=True, slots=True)
+class AmplifierConfig:
+    """Both axes' drives, the master and the timing of the CiA 402 link.
+
+    Attributes
+    ----------
+    az, el : the two drives
+    master_node_id : node id of the master's heartbeat (COB-ID 0x700 + id)
+    cycle_period_s : SYNC period, written to 0x1006 in µs
+    master_heartbeat_period_s : period of the master's heartbeat
+    heartbeat_consumer_timeout_s : the drives' consumer time on the master (0x1016)
+    drive_heartbeat_period_s : the drives' heartbeat producer time (0x1017)
+    tpdo_every_n_sync : TPDO1 transmission type (one TPDO per N SYNCs), 1..240
+    tpdo_loss_limit_sync : SYNCs sent without a TPDO before the cyclic call raises
+        (0 = never)
+    sdo_timeout_s : time to wait for each SDO answer
+    state_timeout_s : time to reach each state of the enable sequence
+    state_poll_period_s : pause between statusword reads while waiting
+    """
+
+    az: DriveAxisConfig = field(default_factory=lambda: DriveAxisConfig(1))
+    el: DriveAxisConfig = field(default_factory=lambda: DriveAxisConfig(2))
+    master_node_id: int = 0x7F
+    cycle_period_s: float = 0.0005
+    master_heartbeat_period_s: float = 0.05
+    heartbeat_consumer_timeout_s: float = 0.2
+    drive_heartbeat_period_s: float = 0.1
+    tpdo_every_n_sync: int = 10
+    tpdo_loss_limit_sync: int = 100
+    sdo_timeout_s: float = 0.3
+    state_timeout_s: float = 0.5
+    state_poll_period_s: float = 0.002
+
+    def __post_init__(self) -> None:
+        """Check the ranges.
+
+        Raises
+        ------
+        AmplifierConfigError
+            Naming the field and its allowed range.
+        """
+        for name, node_id in (
+            ("az.node_id", self.az.node_id),
+            ("el.node_id", self.el.node_id),
+            ("master_node_id", self.master_node_id),
+        ):
+            if not 1 <= node_id <= 127:
+                raise AmplifierConfigError(f"{name} must be in 1..127, got {node_id}")
+        ids = {self.az.node_id, self.el.node_id, self.master_node_id}
+        if len(ids) != 3:
+            raise AmplifierConfigError(
+                "az.node_id, el.node_id and master_node_id must differ, got "
+                f"{self.az.node_id}, {self.el.node_id}, {self.master_node_id}"
+            )
+        for name, value in (
+            ("az.K_a", self.az.K_a), ("az.K_t", self.az.K_t),
+            ("el.K_a", self.el.K_a), ("el.K_t", self.el.K_t),
+            ("cycle_period_s", self.cycle_period_s),
+            ("master_heartbeat_period_s", self.master_heartbeat_period_s),
+            ("sdo_timeout_s", self.sdo_timeout_s),
+            ("state_timeout_s", self.state_timeout_s),
+            ("state_poll_period_s", self.state_poll_period_s),
+        ):
+            if not value > 0:
+                raise AmplifierConfigError(f"{name} must be > 0, got {value}")
+        if self.heartbeat_consumer_timeout_s < 0 or self.drive_heartbeat_period_s < 0:
+            raise AmplifierConfigError("heartbeat times must be >= 0 (0 = off)")
+        if 0 < self.heartbeat_consumer_timeout_s <= self.master_heartbeat_period_s:
+            raise AmplifierConfigError(
+                "heartbeat_consumer_timeout_s must exceed master_heartbeat_period_s, got "
+                f"{self.heartbeat_consumer_timeout_s} <= {self.master_heartbeat_period_s}"
+            )
+        if not 1 <= self.tpdo_every_n_sync <= 240:
+            raise AmplifierConfigError(
+                f"tpdo_every_n_sync must be in 1..240, got {self.tpdo_every_n_sync}"
+            )
+        if self.tpdo_loss_limit_sync < 0:
+            raise AmplifierConfigError(
+                f"tpdo_loss_limit_sync must be >= 0, got {self.tpdo_loss_limit_sync}"
+            )
