@@ -1,0 +1,426 @@
+"""The STIM300 rate gyro as a thin device class on an injected serial port."""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+from drivers.errors import GyroConfigError, GyroPortError, GyroTimeoutError
+from drivers.roles import RateGyro, RateSample
+from drivers.stim300.codec import _RAD_S_PER_RAW, RATE_DATAGRAM_ID
+from drivers.stim300.parser import ParsedSample, Stim300Parser, Stim300Stats
+
+__all__ = [
+    "DEFAULT_BAUDRATE",
+    "AxisMapping",
+    "GyroChannel",
+    "SerialPortLike",
+    "Stim300Gyro",
+    "enable_low_latency",
+    "open_serial_port",
+    "open_stim300",
+]
+
+_log = logging.getLogger(__name__)
+
+DEFAULT_BAUDRATE = 921600
+
+
+class SerialPortLike(Protocol):
+    """What the driver uses of a pyserial port (``serial.SerialBase``)."""
+
+    @property
+    def in_waiting(self) -> int: ...
+
+    timeout: float | None
+
+    def read(self, size: int = 1) -> bytes: ...
+
+    def reset_input_buffer(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class GyroChannel(enum.IntEnum):
+    """A gyro measurement axis (the value indexes X, Y, Z)."""
+
+    X = 0
+    Y = 1
+    Z = 2
+
+
+@dataclass(frozen=True, slots=True)
+class AxisMapping:
+    """Which gyro channel, with which sign, measures each gimbal axis.
+
+    ``rate_az = az_sign * rate[az]``, ``rate_el = el_sign * rate[el]``.
+    Default: az = +Z, el = +Y (docs/wire-contract.md).
+
+    Raises
+    ------
+    GyroConfigError
+        both axes on one channel, or a sign other than +1 / -1
+    """
+
+    az: GyroChannel = GyroChannel.Z
+    az_sign: int = 1
+    el: GyroChannel = GyroChannel.Y
+    el_sign: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("az", "el"):
+            if not isinstance(getattr(self, name), GyroChannel):
+                raise GyroConfigError(
+                    f"gyro axis mapping: {name} = {getattr(self, name)!r}, "
+                    f"a GyroChannel (X, Y or Z) expected"
+                )
+        for name in ("az_sign", "el_sign"):
+            sign = getattr(self, name)
+            if sign not in (1, -1) or isinstance(sign, bool):
+                raise GyroConfigError(f"gyro axis mapping: {name} = {sign!r}, +1 or -1 expected")
+        if self.az == self.el:
+            raise GyroConfigError(
+                f"gyro axis mapping: azimuth and elevation both on channel {self.az.name}, "
+                f"two different channels expected"
+            )
+
+    @classmethod
+    def from_strings(cls, az: str, el: str) -> AxisMapping:
+        """Build from signed channel names as in a rig file, e.g. ``("+Z", "-Y")``.
+
+        Raises
+        ------
+        GyroConfigError
+            a name that is not [+|-]X, Y or Z, or both on one channel
+        """
+
+        def parse(axis: str, text: str) -> tuple[GyroChannel, int]:
+            t = text.strip().upper()
+            sign = -1 if t.startswith("-") else 1
+            name = t.lstrip("+-")
+            if len(t) - len(name) > 1 or name not in GyroChannel.__members__:
+                raise GyroConfigError(
+                    f"gyro axis mapping: {axis} = {text!r}, one of +X, -X, +Y, -Y, +Z, -Z expected"
+                )
+            return GyroChannel[name], sign
+
+        az_ch, az_sign = parse("az", az)
+        el_ch, el_sign = parse("el", el)
+        return cls(az=az_ch, az_sign=az_sign, el=el_ch, el_sign=el_sign)
+
+
+def enable_low_latency(port: object) -> bool:
+    """Set ``ASYNC_LOW_LATENCY`` (TIOCSSERIAL) on a serial port where supported.
+
+    Uses pyserial's ``set_low_latency_mode`` (Linux ``Serial`` only). USB-serial
+    adapters (FTDI and others) then drop their receive latency timer from up to
+    16 ms to about 1 ms.
+
+    Returns
+    -------
+    bool : True if set; False where the port or adapter does not support it
+        (pseudo-terminals, ``loop://``, other platforms)
+
+    Raises
+    ------
+    Nothing: an unsupported port is reported by the return value.
+    """
+    setter = getattr(port, "set_low_latency_mode", None)
+    if setter is None:
+        return False
+    try:
+        setter(True)
+    except (ValueError, OSError, NotImplementedError, AttributeError) as exc:
+        _log.info("low-latency mode not available on %s: %s", getattr(port, "port", port), exc)
+        return False
+    return True
+
+
+def open_serial_port(
+    device: str, baudrate: int = DEFAULT_BAUDRATE, *, low_latency: bool = True
+) -> tuple[Any, bool]:
+    """Open a serial port from a device path or a pyserial URL.
+
+    Parameters
+    ----------
+    device : ``/dev/ttyUSB0``, ``/dev/pts/5``, ``loop://``, ``socket://...`` ...
+    baudrate : bit rate (921600 is usual at 2 kHz; 460800 at least)
+    low_latency : try to enable the adapter's low-latency mode
+
+    Returns
+    -------
+    (port, low_latency_enabled) : the open pyserial port, and whether the
+        low-latency mode is on (False when not asked for or not supported)
+
+    Raises
+    ------
+    GyroPortError
+        the port cannot be opened or configured
+    """
+    import serial  # pyserial; imported here so the codecs do not need it
+
+    try:
+        port = serial.serial_for_url(device, baudrate=baudrate, timeout=0.1)
+    except (OSError, ValueError) as exc:
+        raise GyroPortError(
+            f"gyro port {device}: cannot open at {baudrate} baud ({exc}); "
+            f"a serial device path or pyserial URL expected"
+        ) from exc
+    enabled = enable_low_latency(port) if low_latency else False
+    return port, enabled
+
+
+class Stim300Gyro:
+    """A STIM300-family rate gyro on a serial port, as a :class:`~drivers.roles.RateGyro`.
+
+    Reads datagrams 0x90 (or the given identifiers), checks every CRC,
+    resynchronizes after corruption, and maps channels X/Y/Z to azimuth and
+    elevation rates in rad/s.
+
+    A nonzero gyro status byte is not an exception here: it is passed on in
+    ``RateSample.status`` (see :class:`~drivers.stim300.codec.GyroStatus`) and
+    the control loop decides. Likewise lost samples are reported in
+    ``RateSample.lost_before`` and counted, not raised.
+
+    Parameters
+    ----------
+    port : an open pyserial port (anything with ``in_waiting``, ``read``,
+        ``timeout``, ``reset_input_buffer`` and ``close``); the gyro owns it
+        and closes it in :meth:`close`
+    mapping : channel-to-axis mapping with signs
+    port_name : name used in error messages (default: ``port.port``)
+    sample_identifiers : datagram identifiers that carry samples
+    low_latency : whether the port's low-latency mode is on, for reporting
+        (None: unknown)
+    clock : monotonic clock for ``RateSample.time_s`` and timeouts
+    """
+
+    def __init__(
+        self,
+        port: SerialPortLike,
+        mapping: AxisMapping | None = None,
+        *,
+        port_name: str | None = None,
+        sample_identifiers: tuple[int, ...] = (RATE_DATAGRAM_ID,),
+        low_latency: bool | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self._port = port
+        self.mapping = mapping if mapping is not None else AxisMapping()
+        self.port_name = port_name or str(getattr(port, "port", None) or port)
+        self.low_latency = low_latency
+        self._clock = clock
+        self._parser = Stim300Parser(sample_identifiers)
+        self._queue: deque[RateSample] = deque()
+        self._port_timeout_s: float | None = port.timeout
+        m = self.mapping
+        # index into RateDatagram (field 0 is the identifier) and signed scale
+        self._az_index = 1 + int(m.az)
+        self._el_index = 1 + int(m.el)
+        self._az_scale = m.az_sign * _RAD_S_PER_RAW
+        self._el_scale = m.el_sign * _RAD_S_PER_RAW
+
+    # --- RateGyro ------------------------------------------------------------
+    def read(self, timeout_s: float) -> RateSample:
+        """Block until the next valid sample and return it mapped to the axes.
+
+        Reads what the port has waiting, or else blocks for exactly the bytes
+        that complete the datagram in progress, so a sample is returned as soon
+        as its last byte arrives and no CPU is spent spinning. Samples that
+        arrived together are returned one per call, oldest first (see
+        :attr:`queued`).
+
+        Parameters
+        ----------
+        timeout_s : longest wait, s (>= 0; 0 returns only what is already there)
+
+        Returns
+        -------
+        RateSample : rates in rad/s, ``time_s`` = monotonic time of decoding,
+            counter, status (nonzero is passed on, not raised), latency,
+            samples lost before this one
+
+        Raises
+        ------
+        GyroTimeoutError
+            no valid datagram within ``timeout_s``
+        GyroPortError
+            the port cannot be read (closed, unplugged)
+        GyroConfigError
+            ``timeout_s`` negative or not a number
+        """
+        queue = self._queue
+        if queue:
+            return queue.popleft()
+        clock = self._clock
+        deadline = clock() + timeout_s
+        if not timeout_s >= 0.0 or math.isinf(timeout_s):
+            raise GyroConfigError(
+                f"gyro {self.port_name}: timeout_s = {timeout_s!r}, a finite number >= 0 expected"
+            )
+        port = self._port
+        parser = self._parser
+        while True:
+            try:
+                waiting = port.in_waiting
+                if waiting:
+                    data = port.read(waiting)
+                else:
+                    remaining = deadline - clock()
+                    if remaining <= 0.0:
+                        raise self._timeout_error(timeout_s)
+                    self._set_port_timeout(remaining)
+                    data = port.read(parser.bytes_needed())
+            except OSError as exc:  # serial.SerialException is an OSError
+                raise GyroPortError(
+                    f"gyro {self.port_name}: read failed ({exc}); an open serial port expected"
+                ) from exc
+            if data:
+                parsed = parser.feed(data)
+                if parsed:
+                    now = clock()
+                    for item in parsed:
+                        queue.append(self._to_sample(item, now))
+                    return queue.popleft()
+
+    def close(self) -> None:
+        """Close the serial port.
+
+        Raises
+        ------
+        Nothing: errors while closing are ignored (the port is gone anyway).
+        """
+        try:
+            self._port.close()
+        except OSError as exc:
+            _log.debug("gyro %s: close failed: %s", self.port_name, exc)
+
+    # --- extras ----------------------------------------------------------------
+    @property
+    def queued(self) -> int:
+        """Samples already decoded and waiting to be returned by :meth:`read`."""
+        return len(self._queue)
+
+    @property
+    def crc_errors(self) -> int:
+        """Candidate datagrams rejected by their CRC so far."""
+        return self._parser.crc_errors
+
+    @property
+    def framing_bytes_dropped(self) -> int:
+        """Bytes discarded while resynchronizing so far."""
+        return self._parser.framing_bytes_dropped
+
+    @property
+    def lost_samples(self) -> int:
+        """Samples lost (counter gaps) so far."""
+        return self._parser.lost_samples
+
+    def stats(self) -> Stim300Stats:
+        """All parser counters (see :class:`~drivers.stim300.parser.Stim300Stats`)."""
+        return self._parser.stats()
+
+    def discard_input(self) -> None:
+        """Drop bytes and samples not yet read (e.g. stale data before the loop starts).
+
+        The next sample has ``lost_before`` = 0.
+
+        Raises
+        ------
+        GyroPortError
+            the port cannot be flushed
+        """
+        try:
+            self._port.reset_input_buffer()
+        except OSError as exc:
+            raise GyroPortError(
+                f"gyro {self.port_name}: input flush failed ({exc}); an open serial port expected"
+            ) from exc
+        self._queue.clear()
+        self._parser.clear()
+
+    # --- internals -------------------------------------------------------------
+    def _to_sample(self, item: ParsedSample, now: float) -> RateSample:
+        dg = item.datagram
+        return RateSample(
+            now,
+            dg[self._az_index] * self._az_scale,
+            dg[self._el_index] * self._el_scale,
+            dg.counter,
+            dg.status,
+            dg.latency_us * 1e-6,
+            item.lost_before,
+        )
+
+    def _set_port_timeout(self, remaining_s: float) -> None:
+        # Setting a pyserial timeout reconfigures the port (tcsetattr): do it
+        # only when the current one would overshoot the deadline by more than
+        # 10 % + 0.2 ms, or wake up far too early.
+        current = self._port_timeout_s
+        if current is None or current > remaining_s * 1.1 + 2e-4 or current < remaining_s * 0.5:
+            self._port.timeout = remaining_s
+            self._port_timeout_s = remaining_s
+
+    def _timeout_error(self, timeout_s: float) -> GyroTimeoutError:
+        p = self._parser
+        return GyroTimeoutError(
+            f"gyro {self.port_name}: no valid STIM300 datagram within {timeout_s:g} s, "
+            f"one every sample period expected (so far: {p.bytes_received} bytes, "
+            f"{p.samples} samples, {p.crc_errors} CRC errors, "
+            f"{p.framing_bytes_dropped} framing bytes dropped, {p.pending_bytes} pending)"
+        )
+
+
+def open_stim300(
+    device: str,
+    baudrate: int = DEFAULT_BAUDRATE,
+    mapping: AxisMapping | None = None,
+    *,
+    low_latency: bool = True,
+    sample_identifiers: tuple[int, ...] = (RATE_DATAGRAM_ID,),
+) -> Stim300Gyro:
+    """Open a serial port and return the gyro on it.
+
+    Parameters
+    ----------
+    device : device path or pyserial URL (``/dev/ttyUSB0``, ``/dev/pts/5``, ``loop://``)
+    baudrate : bit rate, default 921600
+    mapping : channel-to-axis mapping (default az = +Z, el = +Y)
+    low_latency : try to enable low-latency mode; whether it took is in
+        ``Stim300Gyro.low_latency``
+    sample_identifiers : datagram identifiers that carry samples
+
+    Returns
+    -------
+    Stim300Gyro
+
+    Raises
+    ------
+    GyroPortError
+        the port cannot be opened
+    GyroConfigError, FrameError
+        unusable mapping or identifiers
+    """
+    port, enabled = open_serial_port(device, baudrate, low_latency=low_latency)
+    try:
+        return Stim300Gyro(
+            port,
+            mapping,
+            port_name=device,
+            sample_identifiers=sample_identifiers,
+            low_latency=enabled,
+        )
+    except Exception:
+        port.close()
+        raise
+
+
+def _satisfies_role(gyro: Stim300Gyro) -> RateGyro:
+    """Static check (mypy) that the class satisfies the RateGyro protocol."""
+    return gyro
