@@ -1,1 +1,1 @@
-"""The plant emulator: the gimbal, its two amplifiers and its gyro, on the other side of the wire."""
+"""The plant emulator: the gimbal, its two amplifiers and its gyro, across the wire."""
