@@ -1,0 +1,27 @@
+"""The rig layer's exception tree.
+
+The layers below keep their own roots (``drivers.errors.DriverError``,
+``controller.errors.ControllerError``) because the layering forbids them to
+import from here; ``RIG_ERRORS`` is the tuple the CLI catches to turn any of
+them into one clear line and a non-zero exit.
+"""
+
+from __future__ import annotations
+
+from controller.errors import ControllerError
+from drivers.errors import DriverError
+
+
+class RigError(Exception):
+    """Root of the errors raised by :mod:`rig`."""
+
+
+class ConfigError(RigError, ValueError):
+    """A rig file that cannot be used; the message names key, value and what is allowed."""
+
+
+class SafetyStopError(RigError, RuntimeError):
+    """The loop stopped for a safety reason (the reason is in the message)."""
+
+
+RIG_ERRORS: tuple[type[Exception], ...] = (RigError, DriverError, ControllerError)

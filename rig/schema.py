@@ -1,0 +1,192 @@
+"""Declarative rig-file schema: frozen dataclasses whose fields carry their
+documentation and allowed range, a loader that validates a TOML table against
+them, and a writer that prints them as a commented TOML file.
+
+One declaration serves three purposes: the defaults, the validation message
+(key, value, what is allowed) and the comment ``gimbal-rig init`` writes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import types
+import typing
+from collections.abc import Mapping
+from typing import Any, TypeVar
+
+import tomli_w
+
+from rig.errors import ConfigError
+
+T = TypeVar("T")
+
+
+def setting(
+    default: Any,
+    doc: str,
+    *,
+    gt: float | None = None,
+    ge: float | None = None,
+    lt: float | None = None,
+    le: float | None = None,
+) -> Any:
+    """A dataclass field with documentation and an allowed range."""
+    meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le}
+    if isinstance(default, list | dict):
+        raise TypeError("use a tuple for sequence defaults")
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def section(cls: type[T], doc: str) -> Any:
+    """A nested section (a dataclass) with its documentation."""
+    return dataclasses.field(default_factory=cls, metadata={"doc": doc})
+
+
+def _allowed(meta: Mapping[str, Any]) -> str:
+    parts = []
+    if meta.get("gt") is not None:
+        parts.append(f"> {meta['gt']:g}")
+    if meta.get("ge") is not None:
+        parts.append(f">= {meta['ge']:g}")
+    if meta.get("lt") is not None:
+        parts.append(f"< {meta['lt']:g}")
+    if meta.get("le") is not None:
+        parts.append(f"<= {meta['le']:g}")
+    return " and ".join(parts)
+
+
+def _type_name(tp: Any) -> str:
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        return "one of " + ", ".join(repr(m.value) for m in tp)
+    if typing.get_origin(tp) is tuple:
+        return f"a list of {_type_name(typing.get_args(tp)[0])}s"
+    return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(tp, str(tp))
+
+
+def _check_number(key: str, value: Any, meta: Mapping[str, Any], where: str) -> None:
+    allowed = _allowed(meta)
+    ok = math.isfinite(value)
+    for bound, test in (
+        ("gt", lambda b: value > b),
+        ("ge", lambda b: value >= b),
+        ("lt", lambda b: value < b),
+        ("le", lambda b: value <= b),
+    ):
+        if meta.get(bound) is not None and not test(meta[bound]):
+            ok = False
+    if not ok:
+        raise ConfigError(f"{where}: {key} = {value!r} is out of range: must be {allowed or 'finite'}")
+
+
+def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any], where: str) -> Any:
+    def wrong() -> ConfigError:
+        return ConfigError(f"{where}: {key} = {value!r} has the wrong type: must be {_type_name(tp)}")
+
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        try:
+            return tp(value)
+        except ValueError:
+            raise wrong() from None
+    origin = typing.get_origin(tp)
+    if origin is tuple:
+        (item_tp, *_rest) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise wrong()
+        return tuple(_convert(f"{key}[{i}]", v, item_tp, meta, where) for i, v in enumerate(value))
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return _convert(key, value, args[0], meta, where)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise wrong()
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise wrong()
+        _check_number(key, value, meta, where)
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise wrong()
+        _check_number(key, float(value), meta, where)
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise wrong()
+        return value
+    raise TypeError(f"unsupported setting type {tp!r}")
+
+
+def build(cls: type[T], table: Any, where: str, prefix: str = "") -> T:
+    """Build the frozen dataclass ``cls`` from a TOML table, validating it.
+
+    Missing keys take their defaults; unknown keys, wrong types and values
+    out of range raise ``ConfigError`` naming the key (``[section] key``),
+    the value and what is allowed.
+    """
+    label = f"[{prefix}]" if prefix else "top level"
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: {label} must be a table, got {table!r}")
+    hints = typing.get_type_hints(cls)
+    fields = {
+        f.name: f
+        for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+        if not f.metadata.get("internal")
+    }
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise ConfigError(
+            f"{where}: unknown key {unknown[0]!r} in {label}; allowed: {', '.join(sorted(fields))}"
+        )
+    kwargs: dict[str, Any] = {}
+    for name, value in table.items():
+        tp = hints[name]
+        sub = f"{prefix}.{name}" if prefix else name
+        if dataclasses.is_dataclass(tp):
+            kwargs[name] = build(tp, value, where, sub)  # type: ignore[arg-type]
+        else:
+            key = f"{label} {name}" if prefix else name
+            kwargs[name] = _convert(key, value, tp, fields[name].metadata, where)
+    obj = cls(**kwargs)
+    validate = getattr(obj, "validate", None)
+    if validate is not None:
+        try:
+            validate()
+        except ValueError as exc:
+            raise ConfigError(f"{where}: [{prefix}] {exc}" if prefix else f"{where}: {exc}") from None
+    return obj
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, enum.Enum):
+        value = value.value
+    if isinstance(value, tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    line = tomli_w.dumps({"x": value}).strip()
+    return line[len("x = ") :]
+
+
+def to_toml(obj: Any, prefix: str = "") -> str:
+    """The dataclass ``obj`` as commented TOML (sections after plain keys)."""
+    lines: list[str] = []
+    nested = []
+    for f in dataclasses.fields(obj):
+        if f.metadata.get("internal"):
+            continue
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            nested.append((f, value))
+            continue
+        allowed = _allowed(f.metadata)
+        comment = f.metadata.get("doc", "")
+        if allowed:
+            comment += f" ({allowed})"
+        lines.append(f"# {comment}" if comment else "")
+        lines.append(f"{f.name} = {_toml_value(value)}")
+    out = "\n".join(line for line in lines if line) + ("\n" if lines else "")
+    for f, value in nested:
+        name = f"{prefix}.{f.name}" if prefix else f.name
+        out += f"\n# {f.metadata.get('doc', '')}\n[{name}]\n" + to_toml(value, name)
+    return out
