@@ -74,8 +74,10 @@ class PlantSection:
 class AxisSection:
     """Table 2 (one axis) and its drive."""
 
-    inertia_kgm2: float = setting(0.1736, "inertia J, kg m^2", gt=0.0)
-    viscous_friction_Nms_per_rad: float = setting(1.15, "viscous friction B_v, Nm/(rad/s)", gt=0.0)
+    inertia_kgm2: float = setting(0.1736, "inertia J, kg m^2", gt=0.0, required=True)
+    viscous_friction_Nms_per_rad: float = setting(
+        1.15, "viscous friction B_v, Nm/(rad/s)", gt=0.0, required=True
+    )
     node_id: int = setting(1, "CANopen node id of this axis' current amplifier", ge=1, le=127)
 
 
@@ -305,4 +307,4 @@ def default_config_text() -> str:
         "# gimbal-rig rig file. Every key is optional: a missing key takes the\n"
         "# built-in default shown here (the paper's gimbal, Tables 1-2, eq 17-22).\n"
     )
-    return header + to_toml(DEFAULT)
+    return header.replace("Every key is optional", "Every key but the [required] ones is optional") + to_toml(DEFAULT)

@@ -31,9 +31,15 @@ def setting(
     ge: float | None = None,
     lt: float | None = None,
     le: float | None = None,
+    required: bool = False,
 ) -> Any:
-    """A dataclass field with documentation and an allowed range."""
-    meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le}
+    """A dataclass field with documentation and an allowed range.
+
+    ``required`` settings have a default for the built-in rig but must be
+    written in a rig file (the identified plant parameters: a file that
+    forgets them must not silently describe the paper's gimbal).
+    """
+    meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "required": required}
     if isinstance(default, list | dict):
         raise TypeError("use a tuple for sequence defaults")
     return dataclasses.field(default=default, metadata=meta)
@@ -140,6 +146,12 @@ def build(cls: type[T], table: Any, where: str, prefix: str = "") -> T:
         raise ConfigError(
             f"{where}: unknown key {unknown[0]!r} in {label}; allowed: {', '.join(sorted(fields))}"
         )
+    missing = [n for n, f in fields.items() if f.metadata.get("required") and n not in table]
+    if missing:
+        raise ConfigError(
+            f"{where}: missing key {missing[0]!r} in {label} ({fields[missing[0]].metadata['doc']}); "
+            "a rig file must state it"
+        )
     kwargs: dict[str, Any] = {}
     for name, value in table.items():
         tp = hints[name]
@@ -183,6 +195,8 @@ def to_toml(obj: Any, prefix: str = "") -> str:
         comment = f.metadata.get("doc", "")
         if allowed:
             comment += f" ({allowed})"
+        if f.metadata.get("required"):
+            comment += " [required]"
         lines.append(f"# {comment}" if comment else "")
         lines.append(f"{f.name} = {_toml_value(value)}")
     out = "\n".join(line for line in lines if line) + ("\n" if lines else "")

@@ -213,10 +213,11 @@ class Stim300Parser:
                 continue
             end = pos + length
             if end > n:
-                nxt = self._next_valid(pos + 1, n)
+                nxt, failed = self._next_valid(pos + 1, n)
                 if nxt < 0:
                     break  # wait for the rest of this candidate
                 self.truncated_datagrams += 1
+                self.crc_errors += failed
                 self.framing_bytes_dropped += nxt - pos
                 pos = nxt
                 continue
@@ -244,10 +245,15 @@ class Stim300Parser:
         self._crlf_at = 0 if crlf_at == pos else -1
         return out
 
-    def _next_valid(self, start: int, n: int) -> int:
-        """First position >= start where a complete CRC-valid datagram starts, or -1."""
+    def _next_valid(self, start: int, n: int) -> tuple[int, int]:
+        """First position >= start where a complete CRC-valid datagram starts.
+
+        Returns the position (-1 if none) and the number of complete candidates
+        before it that failed their CRC (they are skipped, so they are counted).
+        """
         buf = self._buf
         lengths = _LENGTH_BY_ID
+        failed = 0
         for pos in range(start, n - RATE_DATAGRAM_LENGTH + 1):
             ident = buf[pos]
             length = lengths[ident]
@@ -255,5 +261,6 @@ class Stim300Parser:
                 continue
             mirrored = buf[pos : pos + length].translate(_BIT_REVERSE)
             if _crc_ok_reflected(mirrored[: length - 4] + _PAD_BY_ID[ident], mirrored[length - 4 :]):
-                return pos
-        return -1
+                return pos, failed
+            failed += 1
+        return -1, 0
