@@ -1,0 +1,122 @@
+"""Configuration of the emulator: frozen dataclasses with the paper's defaults.
+
+The rig file's ``[emulator]`` section is turned into these by ``rig.config``;
+the emulator never reads files or the environment itself.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+from drivers.stim300 import AxisMapping
+from rig.emulator.plant import GimbalTruth
+
+__all__ = [
+    "CanEndpoint",
+    "DriveEmulation",
+    "EmulatorConfig",
+    "GyroEmulation",
+    "TimeMode",
+    "Transport",
+]
+
+
+class TimeMode(enum.Enum):
+    """How the emulator's clock advances."""
+
+    LOCKSTEP = "lockstep"  # one gyro sample per SYNC, as fast as the master goes
+    REALTIME = "realtime"  # free-running gyro clock, next = start + k·T
+
+
+class Transport(enum.Enum):
+    """Where the emulated drives meet the master."""
+
+    VIRTUAL = "virtual"  # python-can virtual bus, in this process
+    SLCAN = "slcan"  # a LAWICEL serial CAN adapter on a pseudo-terminal
+    SOCKETCAN = "socketcan"  # any python-can interface (vcan0 on a Linux bench)
+
+
+@dataclass(frozen=True, slots=True)
+class CanEndpoint:
+    """A python-can bus: interface, channel and bit rate."""
+
+    interface: str = "virtual"
+    channel: str = "gimbal-rig"
+    bitrate: int = 1_000_000
+
+
+@dataclass(frozen=True, slots=True)
+class DriveEmulation:
+    """One emulated CiA 402 drive.
+
+    Attributes
+    ----------
+    node_id : CANopen node id
+    K_a_nominal, K_t_nominal : the nominal gains the master scales with (the
+        wire contract): i_ref = target_torque · T_rated / (1000 · K_a,nom · K_t,nom)
+    """
+
+    node_id: int
+    K_a_nominal: float = 2.0
+    K_t_nominal: float = 2.18
+
+
+@dataclass(frozen=True, slots=True)
+class GyroEmulation:
+    """The emulated STIM300 on its serial line.
+
+    Attributes
+    ----------
+    mapping : which channel (and sign) carries each axis (default az = +Z, el = +Y)
+    latency_us : value of the datagram's latency field
+    crlf : append CR LF to each datagram
+    """
+
+    mapping: AxisMapping = field(default_factory=AxisMapping)
+    latency_us: int = 0
+    crlf: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class EmulatorConfig:
+    """Everything the emulator needs.
+
+    Attributes
+    ----------
+    truth : the plant (defaults: the paper's Tables 1 and 2)
+    sample_rate_Hz : gyro sample rate (125..2000)
+    substeps : internal steps per gyro sample
+    time_mode : lockstep (default) or real time
+    transport : virtual (default), slcan or socketcan
+    can : the bus for the virtual and socketcan transports
+    az, el : the two drives; master_node_id : whose heartbeat the drives consume
+    gyro : the serial side
+    seed : seed of the gyro noise
+    """
+
+    truth: GimbalTruth = field(default_factory=GimbalTruth)
+    sample_rate_Hz: float = 2000.0
+    substeps: int = 4
+    time_mode: TimeMode = TimeMode.LOCKSTEP
+    transport: Transport = Transport.VIRTUAL
+    can: CanEndpoint = field(default_factory=CanEndpoint)
+    az: DriveEmulation = field(default_factory=lambda: DriveEmulation(1))
+    el: DriveEmulation = field(default_factory=lambda: DriveEmulation(2))
+    master_node_id: int = 0x7F
+    gyro: GyroEmulation = field(default_factory=GyroEmulation)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not 125.0 <= self.sample_rate_Hz <= 2000.0:
+            raise ValueError(f"sample_rate_Hz must be in 125..2000, got {self.sample_rate_Hz}")
+        if self.substeps < 1:
+            raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+        ids = (self.az.node_id, self.el.node_id, self.master_node_id)
+        if len(set(ids)) != 3 or not all(1 <= i <= 127 for i in ids):
+            raise ValueError(f"node ids (az, el, master) must differ and be in 1..127, got {ids}")
+
+    @property
+    def sample_period_s(self) -> float:
+        """The gyro sample period T."""
+        return 1.0 / self.sample_rate_Hz

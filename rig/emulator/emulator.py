@@ -1,0 +1,302 @@
+"""The clocked device around the truth model: two CiA 402 drives and a STIM300.
+
+One loop thread owns the bus, the drives and the model. Lockstep: each SYNC
+applies the latched RPDOs, advances the plant by exactly one gyro sample and
+writes the datagram. Real time: the gyro free-runs on a monotonic clock with
+drift-free deadlines ``start + k·T``, SYNC only latches the currents. The same
+model, drive and wire code run in both.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from types import TracebackType
+from typing import Any
+
+import can
+import canopen
+import numpy as np
+
+from drivers.cia402.codec import HEARTBEAT_COB_BASE, RPDO1_COB_BASE, SYNC_COB_ID
+from rig.emulator.config import EmulatorConfig, TimeMode, Transport
+from rig.emulator.drive import EmulatedDrive
+from rig.emulator.gyro import GyroLine
+from rig.emulator.plant import DiscreteTruth, PlantState
+from rig.emulator.slcan import SlcanAdapter
+
+__all__ = ["Axis", "Emulator"]
+
+logger = logging.getLogger(__name__)
+
+Axis = str  # "az" or "el"
+
+
+class _Network(canopen.Network):
+    """A canopen network whose transmissions can be silenced (fault injection)."""
+
+    silent = False
+
+    def send_message(self, can_id: int, data: bytes, remote: bool = False) -> None:
+        if not self.silent:
+            super().send_message(can_id, data, remote)
+
+
+class Emulator:
+    """The gimbal, its two amplifiers and its gyro, on the other side of the wire.
+
+    Parameters
+    ----------
+    config : see :class:`~rig.emulator.config.EmulatorConfig`
+    bus : an open python-can bus to serve on (overrides ``config.transport``;
+        the emulator does not shut it down)
+
+    Use as a context manager, or :meth:`start` / :meth:`stop`. The endpoints
+    the master opens are :attr:`can_endpoint` and :attr:`gyro_port`.
+    """
+
+    def __init__(self, config: EmulatorConfig | None = None, bus: can.BusABC | None = None) -> None:
+        self.config = cfg = config if config is not None else EmulatorConfig()
+        self._own_bus = bus is None
+        self._slcan: SlcanAdapter | None = None
+        if bus is not None:
+            self.bus = bus
+            self.can_endpoint = {"interface": "injected", "channel": str(bus.channel_info)}
+        elif cfg.transport is Transport.SLCAN:
+            channel = f"gimbal-rig-slcan-{id(self):x}"
+            self.bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+            self._slcan = SlcanAdapter(channel)
+            self.can_endpoint = {"interface": "slcan", "channel": self._slcan.path}
+        else:
+            c = cfg.can
+            kwargs: dict[str, Any] = {} if c.interface == "virtual" else {"bitrate": c.bitrate}
+            self.bus = can.Bus(
+                interface=c.interface, channel=c.channel, ignore_config=True, **kwargs
+            )
+            self.can_endpoint = {"interface": c.interface, "channel": c.channel}
+        self.network = _Network(self.bus)
+        self.az = EmulatedDrive(self.network, cfg.az, cfg.master_node_id, cfg.truth.az.K_a)
+        self.el = EmulatedDrive(self.network, cfg.el, cfg.master_node_id, cfg.truth.el.K_a)
+        self._drives = {cfg.az.node_id: self.az, cfg.el.node_id: self.el}
+        self._rpdo = {RPDO1_COB_BASE + d.node_id: d for d in (self.az, self.el)}
+        self.model = DiscreteTruth(cfg.truth, cfg.sample_period_s, cfg.substeps)
+        self.state: PlantState = self.model.initial_state()
+        self._rng = np.random.default_rng(cfg.seed)
+        self._noisy = bool(np.any(self.model.noise_std_rad_s > 0))
+        self.gyro = GyroLine(cfg.gyro)
+        self.last_rate_rad_s = np.zeros(2)
+        self.overruns = 0
+        self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: BaseException | None = None
+        self.gyro_times_s: list[float] | None = None  # set to [] to record emission times
+
+    # --- endpoints ------------------------------------------------------------
+    @property
+    def gyro_port(self) -> str:
+        """The tty the gyro driver opens."""
+        return self.gyro.path
+
+    # --- life cycle -------------------------------------------------------------
+    def start(self) -> Emulator:
+        """Boot the drives (NMT boot-up, pre-operational) and start the loop thread."""
+        if self._thread is not None:
+            return self
+        if self._slcan is not None:
+            self._slcan.start()
+        for d in (self.az, self.el):
+            d.boot()
+        run = (
+            self._run_realtime if self.config.time_mode is TimeMode.REALTIME else self._run_lockstep
+        )
+        self._thread = threading.Thread(target=self._guard(run), name="emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop the loop, the heartbeats and the adapter; close the pty and our bus."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        for d in (self.az, self.el):
+            d.stop_heartbeat()
+        if self._slcan is not None:
+            self._slcan.stop()
+        self.gyro.close()
+        if self._own_bus:
+            self.bus.shutdown()
+
+    def __enter__(self) -> Emulator:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    @property
+    def running(self) -> bool:
+        """True while the loop thread runs."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def _guard(self, run: Callable[[], None]) -> Callable[[], None]:
+        def target() -> None:
+            try:
+                run()
+            except BaseException as exc:  # recorded for the owner; the thread must not die silently
+                self.error = exc
+                logger.exception("emulator loop failed")
+
+        return target
+
+    # --- fault injection (any thread) -------------------------------------------
+    def drop_datagrams(self, n: int) -> None:
+        """Skip the next ``n`` gyro datagrams (the driver sees a counter gap)."""
+        self.gyro.drop(n)
+
+    def corrupt_datagrams(self, n: int) -> None:
+        """Corrupt one byte in each of the next ``n`` datagrams (CRC errors)."""
+        self.gyro.corrupt(n)
+
+    def stop_gyro(self) -> None:
+        """The gyro goes quiet (the driver times out)."""
+        self.gyro.stopped = True
+
+    def resume_gyro(self) -> None:
+        """The gyro sends again."""
+        self.gyro.stopped = False
+
+    def set_gyro_status(self, status: int) -> None:
+        """The status byte of the following datagrams (0 = OK)."""
+        self.gyro.status = status
+
+    def inject_drive_fault(self, axis: Axis, error_code: int = 0x5000, emcy: bool = True) -> None:
+        """Put a drive in FAULT (zero current), with an EMCY unless ``emcy`` is False."""
+        drive = self._axis(axis)
+        self._calls.put(lambda: drive.fault(error_code, emcy=emcy))
+
+    def inject_emcy(self, axis: Axis, error_code: int = 0x4210, vendor: bytes = b"") -> None:
+        """Send an EMCY from a drive without changing its state."""
+        drive = self._axis(axis)
+        self._calls.put(lambda: drive.send_emcy(error_code, vendor=vendor))
+
+    def set_bus_silent(self, silent: bool) -> None:
+        """The drives stop (or resume) transmitting anything: TPDO, SDO, EMCY, heartbeat."""
+
+        def apply() -> None:
+            self.network.silent = silent
+            for d in (self.az, self.el):
+                if silent:
+                    d.stop_heartbeat()
+                else:
+                    d.restart_heartbeat()
+
+        self._calls.put(apply)
+
+    def _axis(self, axis: Axis) -> EmulatedDrive:
+        if axis == "az":
+            return self.az
+        if axis == "el":
+            return self.el
+        raise ValueError(f"axis must be 'az' or 'el', got {axis!r}")
+
+    # --- the loop -----------------------------------------------------------------
+    def process_message(self, msg: can.Message) -> None:
+        """Handle one received frame (the loop calls this; public for benchmarks)."""
+        can_id = msg.arbitration_id
+        if can_id == SYNC_COB_ID:
+            self._on_sync()
+            if self.config.time_mode is TimeMode.LOCKSTEP:
+                self.advance()
+            return
+        drive = self._rpdo.get(can_id)
+        if drive is not None:
+            drive.on_rpdo(msg.data)
+            return
+        if can_id & 0x780 == HEARTBEAT_COB_BASE:
+            now = time.monotonic()
+            master = can_id - HEARTBEAT_COB_BASE
+            for d in (self.az, self.el):
+                if d.heartbeat_master == master:
+                    d.on_master_heartbeat(now)
+            return
+        self.network.notify(can_id, msg.data, msg.timestamp)
+
+    def _on_sync(self) -> None:
+        for d in (self.az, self.el):
+            tpdo = d.on_sync()
+            if tpdo is not None and not self.network.silent:
+                self.bus.send(
+                    can.Message(arbitration_id=d.tpdo_cob_id, data=tpdo, is_extended_id=False)
+                )
+
+    def advance(self) -> None:
+        """Advance the plant by one gyro sample and write its datagram."""
+        noise = None
+        if self._noisy:
+            noise = self._rng.standard_normal(2) * self.model.noise_std_rad_s
+        current = np.array([self.az.current_ref_A, self.el.current_ref_A])
+        self.state, out = self.model.step(self.state, current, noise)
+        rate = out.rate_rad_s
+        self.last_rate_rad_s = rate
+        self.gyro.emit(float(rate[0]), float(rate[1]))
+        if self.gyro_times_s is not None:
+            self.gyro_times_s.append(time.monotonic())
+
+    def _housekeeping(self) -> None:
+        while True:
+            try:
+                call = self._calls.get_nowait()
+            except queue.Empty:
+                break
+            call()
+        now = time.monotonic()
+        for d in (self.az, self.el):
+            d.check_heartbeat(now)
+
+    def _run_lockstep(self) -> None:
+        recv = self.bus.recv
+        while not self._stop.is_set():
+            msg = recv(0.01)
+            if msg is not None:
+                self.process_message(msg)
+            self._housekeeping()
+
+    def _run_realtime(self, spin_s: float = 3e-4) -> None:
+        """Free-running gyro clock: datagram k at start + k·T (no accumulated drift)."""
+        T = self.config.sample_period_s
+        recv = self.bus.recv
+        clock = time.monotonic
+        start = clock()
+        k = 1
+        while not self._stop.is_set():
+            deadline = start + k * T
+            while True:
+                remaining = deadline - clock()
+                if remaining <= spin_s:
+                    break
+                msg = recv(remaining - spin_s)
+                if msg is not None:
+                    self.process_message(msg)
+            while clock() < deadline:
+                pass
+            self.advance()
+            k += 1
+            late = clock() - (start + k * T)
+            if late > 0.0:  # more than a whole period behind: skip, do not burst
+                skipped = int(late // T) + 1
+                self.overruns += skipped
+                k += skipped
+            msg = recv(0.0)
+            while msg is not None:
+                self.process_message(msg)
+                msg = recv(0.0)
+            self._housekeeping()

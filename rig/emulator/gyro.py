@@ -1,0 +1,128 @@
+"""The gyro side: STIM300 datagrams 0x90 on a pseudo-terminal.
+
+The datagrams are built by the drivers' one encoder
+(:func:`drivers.stim300.codec.encode_rate_datagram`). The pty's master end is
+written non-blocking, like a serial line that keeps sending whether anyone
+listens or not: a datagram that does not fit is dropped and counted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import threading
+import tty
+
+from drivers.stim300.codec import RATE_RAW_MAX, RATE_RAW_MIN, RAW_PER_DEG_S, encode_rate_datagram
+from rig.emulator.config import GyroEmulation
+
+__all__ = ["GyroLine", "open_pty"]
+
+_RAW_PER_RAD_S = RAW_PER_DEG_S * 180.0 / math.pi
+
+
+def open_pty() -> tuple[int, int, str]:
+    """Open a pseudo-terminal in raw mode.
+
+    Returns
+    -------
+    (master_fd, slave_fd, slave_path) : the master is non-blocking
+    """
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    tty.setraw(master)
+    os.set_blocking(master, False)
+    return master, slave, os.ttyname(slave)
+
+
+class GyroLine:
+    """The emulated STIM300 serial output, with fault injection.
+
+    Parameters
+    ----------
+    config : channel mapping, latency field, CR LF
+
+    Attributes
+    ----------
+    path : the tty the driver opens (``/dev/pts/N``)
+    sent, dropped_overflow : datagrams written / dropped because nobody read
+    """
+
+    def __init__(self, config: GyroEmulation) -> None:
+        self.config = config
+        self._master, self._slave, self.path = open_pty()
+        m = config.mapping
+        self._az = (int(m.az), m.az_sign * _RAW_PER_RAD_S)
+        self._el = (int(m.el), m.el_sign * _RAW_PER_RAD_S)
+        self._counter = 0
+        self._lock = threading.Lock()
+        self._drop = 0
+        self._corrupt = 0
+        self.stopped = False
+        self.status = 0
+        self.sent = 0
+        self.dropped_overflow = 0
+
+    # --- fault injection (any thread) ---------------------------------------
+    def drop(self, n: int) -> None:
+        """Skip the next ``n`` datagrams (the counter still advances: a gap)."""
+        with self._lock:
+            self._drop += n
+
+    def corrupt(self, n: int) -> None:
+        """Flip one payload byte in each of the next ``n`` datagrams (CRC fails)."""
+        with self._lock:
+            self._corrupt += n
+
+    # --- output (loop thread) -----------------------------------------------
+    def emit(self, rate_az_rad_s: float, rate_el_rad_s: float) -> bool:
+        """Send one datagram (or not, per the injected faults); True if written."""
+        counter = self._counter
+        self._counter = (counter + 1) & 0xFF
+        if self.stopped:
+            return False
+        if self._drop:
+            with self._lock:
+                self._drop -= 1
+            return False
+        raw = [0, 0, 0]
+        ch, scale = self._az
+        raw[ch] = _clip(round(rate_az_rad_s * scale))
+        ch, scale = self._el
+        raw[ch] = _clip(round(rate_el_rad_s * scale))
+        data = encode_rate_datagram(
+            (raw[0], raw[1], raw[2]),
+            status=self.status,
+            counter=counter,
+            latency_us=self.config.latency_us,
+            crlf=self.config.crlf,
+        )
+        if self._corrupt:
+            with self._lock:
+                self._corrupt -= 1
+            buf = bytearray(data)
+            buf[5] ^= 0x5A
+            data = bytes(buf)
+        try:
+            n = os.write(self._master, data)
+        except BlockingIOError:
+            self.dropped_overflow += 1
+            return False
+        except OSError:
+            return False
+        if n != len(data):  # partial write: a real line would finish it
+            with contextlib.suppress(OSError):
+                os.write(self._master, data[n:])
+        self.sent += 1
+        return True
+
+    def close(self) -> None:
+        """Close both ends of the pty."""
+        for fd in (self._master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
+
+def _clip(raw: int) -> int:
+    return RATE_RAW_MIN if raw < RATE_RAW_MIN else RATE_RAW_MAX if raw > RATE_RAW_MAX else raw

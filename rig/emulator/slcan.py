@@ -1,0 +1,169 @@
+"""The adapter side of SLCAN (LAWICEL) on a pseudo-terminal.
+
+A USB-CAN adapter in serial-line mode, in software: the master opens the pty
+slave with python-can's ``slcan`` interface; this side parses the LAWICEL
+commands on the pty master and bridges frames to a python-can ``virtual``
+channel on which the emulator serves.
+
+Commands answered: ``O``/``L``/``C`` (open, listen-only, close), ``S0``-``S8``
+and ``s`` (bit rate, accepted), ``V``/``v``/``N`` (version, serial number),
+``F`` (status flags), ``Z``/``M``/``m``/``X``/``W`` (accepted), and the frames
+``t``/``T``/``r``/``R`` (answered ``z``/``Z`` as LAWICEL does). Anything else is
+answered with BEL (error).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import threading
+import tty
+
+import can
+
+__all__ = ["SlcanAdapter", "format_frame", "parse_frame"]
+
+_OK = b"\r"
+_ERR = b"\a"
+
+
+def parse_frame(line: str) -> can.Message:
+    """A LAWICEL frame command (``t``, ``T``, ``r``, ``R``) as a python-can message.
+
+    Raises
+    ------
+    ValueError
+        a malformed command
+    """
+    kind = line[0]
+    extended = kind in "TR"
+    n_id = 8 if extended else 3
+    can_id = int(line[1 : 1 + n_id], 16)
+    dlc = int(line[1 + n_id])
+    if dlc > 8:
+        raise ValueError(f"DLC {dlc} > 8")
+    remote = kind in "rR"
+    data = b"" if remote else bytes.fromhex(line[2 + n_id : 2 + n_id + 2 * dlc])
+    if not remote and len(data) != dlc:
+        raise ValueError(f"{len(data)} data bytes for DLC {dlc}")
+    return can.Message(
+        arbitration_id=can_id, is_extended_id=extended, is_remote_frame=remote, dlc=dlc, data=data
+    )
+
+
+def format_frame(msg: can.Message) -> bytes:
+    """A python-can message as a LAWICEL frame line (with its CR)."""
+    if msg.is_extended_id:
+        head = f"{'R' if msg.is_remote_frame else 'T'}{msg.arbitration_id:08X}{msg.dlc:d}"
+    else:
+        head = f"{'r' if msg.is_remote_frame else 't'}{msg.arbitration_id:03X}{msg.dlc:d}"
+    body = "" if msg.is_remote_frame else bytes(msg.data).hex().upper()
+    return (head + body).encode("ascii") + _OK
+
+
+class SlcanAdapter:
+    """An SLCAN adapter on a pty, bridged to the python-can ``virtual`` channel ``channel``.
+
+    Attributes
+    ----------
+    path : the tty a master opens (``can.Bus(interface="slcan", channel=path)``)
+    is_open : the channel was opened with ``O`` (frames flow only then)
+    """
+
+    def __init__(self, channel: str) -> None:
+        self._master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        tty.setraw(self._master)
+        self.path = os.ttyname(self._slave)
+        self._bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self._write_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self.is_open = False
+        self.listen_only = False
+
+    def start(self) -> None:
+        """Start the two bridge threads (pty -> bus, bus -> pty)."""
+        for target, name in ((self._from_pty, "slcan-rx"), (self._to_pty, "slcan-tx")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def stop(self) -> None:
+        """Stop the threads, close the pty and the bridge bus."""
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=1.0)
+        self._threads.clear()
+        for fd in (self._master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        self._bus.shutdown()
+
+    def _write(self, data: bytes) -> None:
+        with self._write_lock:
+            view = memoryview(data)
+            while view:
+                try:
+                    n = os.write(self._master, view)
+                except OSError:
+                    return
+                view = view[n:]
+
+    def _from_pty(self) -> None:
+        buf = bytearray()
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self._master], [], [], 0.05)
+            if not ready:
+                continue
+            try:
+                chunk = os.read(self._master, 4096)
+            except OSError:
+                return
+            buf += chunk
+            while True:
+                end = buf.find(b"\r")
+                if end < 0:
+                    break
+                line = buf[:end].decode("ascii", errors="replace").lstrip("\n")
+                del buf[: end + 1]
+                self._write(self.handle(line))
+
+    def handle(self, line: str) -> bytes:
+        """Answer one command line (without its CR); frames go to the bus."""
+        if not line:
+            return _OK
+        c = line[0]
+        if c in "tTrR":
+            if not self.is_open or self.listen_only:
+                return _ERR
+            try:
+                msg = parse_frame(line)
+            except ValueError:
+                return _ERR
+            self._bus.send(msg)
+            return (b"Z" if c in "TR" else b"z") + _OK
+        if c in "OL":
+            self.is_open, self.listen_only = True, c == "L"
+            return _OK
+        if c == "C":
+            self.is_open = False
+            return _OK
+        if c == "V":
+            return b"V1013" + _OK
+        if c == "v":
+            return b"v0101" + _OK
+        if c == "N":
+            return b"NGR01" + _OK
+        if c == "F":
+            return b"F00" + _OK
+        if c in "SsZMmXWQ":
+            return _OK
+        return _ERR
+
+    def _to_pty(self) -> None:
+        while not self._stop.is_set():
+            msg = self._bus.recv(0.05)
+            if msg is not None and self.is_open:
+                self._write(format_frame(msg))
