@@ -1,0 +1,111 @@
+"""The run-time controller on its own: exact linear step, limits, anti-windup."""
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from controller.design import DesignSpec, run_design
+from controller.errors import DesignError
+from controller.runtime import AntiWindup, RuntimeController, anti_windup_gain
+
+T_S = 1 / 2000
+
+
+@pytest.fixture(scope="module")
+def kd():
+    return run_design(DesignSpec()).discrete
+
+
+def make(kd, limit=1e6, slew=np.inf, aw=AntiWindup.OBSERVER):
+    return RuntimeController(kd.A, kd.B, kd.C, kd.D, T_S, limit, slew, aw)
+
+
+def test_unsaturated_step_is_exactly_the_discrete_state_space(kd):
+    rng = np.random.default_rng(1)
+    e = rng.normal(0.0, 1e-3, size=(400, 2))
+    c = make(kd)
+    got = np.array([c.step(ek).copy() for ek in e])
+    x = np.zeros(kd.nstates)
+    expected = []
+    for ek in e:
+        expected.append(kd.C @ x + kd.D @ ek)
+        x = kd.A @ x + kd.B @ ek
+    np.testing.assert_allclose(got, np.array(expected), rtol=1e-12, atol=1e-15)
+    assert not c.saturated.any()
+
+
+def test_step_allocates_nothing(kd):
+    c = make(kd)
+    e = np.array([1e-3, -2e-3])
+    for _ in range(10):
+        c.step(e)
+    tracemalloc.start()
+    before = tracemalloc.take_snapshot()
+    for _ in range(2000):
+        c.step(e)
+    after = tracemalloc.take_snapshot()
+    tracemalloc.stop()
+    grown = sum(s.size_diff for s in after.compare_to(before, "filename") if s.size_diff > 0)
+    assert grown < 2048  # bytes, over 2000 steps: no per-call allocation that is kept
+
+
+def test_output_is_clamped_and_flagged(kd):
+    c = make(kd, limit=0.5)
+    for _ in range(50):
+        u = c.step(np.array([10.0, -10.0]))
+    assert np.all(np.abs(u) <= 0.5)
+    assert c.saturated.all()
+
+
+def test_slew_limit_bounds_the_change_per_sample(kd):
+    slew = 100.0  # A/s -> 0.05 A per sample
+    c = make(kd, limit=4.0, slew=slew)
+    prev = np.zeros(2)
+    for k in range(200):
+        u = c.step(np.array([1.0, -1.0]) if k < 100 else np.zeros(2)).copy()
+        assert np.all(np.abs(u - prev) <= slew * T_S * (1 + 1e-12))
+        prev = u
+
+
+def test_anti_windup_gain_stabilizes_the_conditioned_controller(kd):
+    H = anti_windup_gain(kd.A, kd.B, kd.C)
+    assert np.max(np.abs(np.linalg.eigvals(kd.A - H @ kd.C))) < 1.0
+
+
+def test_anti_windup_shortens_recovery_after_saturation(kd):
+    """0.5 s of a rate error that saturates the current, then zero error:
+    with the observer scheme the controller leaves saturation and settles
+    sooner, and its state stays far smaller, than with none."""
+
+    def run(aw):
+        c = make(kd, limit=0.5, aw=aw)
+        n_sat, n_after = int(0.5 / T_S), int(2.0 / T_S)
+        peak_state = 0.0
+        for _ in range(n_sat):
+            c.step(np.array([0.5, 0.5]))
+            peak_state = max(peak_state, float(np.linalg.norm(c.x)))
+        saturated_after = 0
+        for _ in range(n_after):
+            c.step(np.zeros(2))
+            saturated_after += int(c.saturated.any())
+        return peak_state, saturated_after
+
+    state_aw, sat_aw = run(AntiWindup.OBSERVER)
+    state_none, sat_none = run(AntiWindup.NONE)
+    assert state_aw < 0.2 * state_none
+    assert sat_aw < 0.5 * sat_none
+
+
+def test_reset_clears_state_and_history(kd):
+    c = make(kd, limit=0.5)
+    c.step(np.array([1.0, 1.0]))
+    c.reset()
+    assert not c.x.any() and not c.u_applied.any() and not c.saturated.any()
+
+
+def test_bad_matrices_or_limits_are_refused(kd):
+    with pytest.raises(DesignError, match="do not fit"):
+        RuntimeController(kd.A, kd.B[:, :1], kd.C, kd.D, T_S, 1.0)
+    with pytest.raises(DesignError, match="limits must be > 0"):
+        RuntimeController(kd.A, kd.B, kd.C, kd.D, T_S, 0.0)
