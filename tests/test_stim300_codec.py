@@ -143,7 +143,9 @@ def test_crc_error_is_a_frame_error_and_a_value_error() -> None:
 
 
 # --- ranges and round trips ------------------------------------------------------
-@pytest.mark.parametrize("raw", [RATE_RAW_MIN, RATE_RAW_MIN + 1, -1, 0, 1, RATE_RAW_MAX - 1, RATE_RAW_MAX])
+@pytest.mark.parametrize(
+    "raw", [RATE_RAW_MIN, RATE_RAW_MIN + 1, -1, 0, 1, RATE_RAW_MAX - 1, RATE_RAW_MAX]
+)
 def test_round_trip_at_the_24_bit_limits(raw: int) -> None:
     for rates in [(raw, 0, 0), (0, raw, 0), (0, 0, raw), (raw, raw, raw)]:
         dg = decode_rate_datagram(

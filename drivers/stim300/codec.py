@@ -298,7 +298,8 @@ def decode_datagram(buf: bytes | bytearray) -> RateDatagram:
     if fmt is None:
         known = ", ".join(f"0x{i:02X}" for i in DATAGRAM_FORMATS)
         raise FrameError(
-            f"STIM300 datagram: identifier 0x{buf[0]:02X} is not recognized; expected one of {known}"
+            f"STIM300 datagram: identifier 0x{buf[0]:02X} is not recognized; "
+            f"expected one of {known}"
         )
     n, length = len(buf), fmt.length
     if n != length and not (n == length + 2 and buf[length:] == CRLF):

@@ -266,6 +266,7 @@ class Stim300Gyro:
             )
         port = self._port
         parser = self._parser
+        data: bytes | None
         while True:
             try:
                 waiting = port.in_waiting
@@ -273,14 +274,17 @@ class Stim300Gyro:
                     data = port.read(waiting)
                 else:
                     remaining = deadline - clock()
-                    if remaining <= 0.0:
-                        raise self._timeout_error(timeout_s)
-                    self._set_port_timeout(remaining)
-                    data = port.read(parser.bytes_needed())
+                    if remaining > 0.0:
+                        self._set_port_timeout(remaining)
+                        data = port.read(parser.bytes_needed())
+                    else:
+                        data = None
             except OSError as exc:  # serial.SerialException is an OSError
                 raise GyroPortError(
                     f"gyro {self.port_name}: read failed ({exc}); an open serial port expected"
                 ) from exc
+            if data is None:  # outside the try: GyroTimeoutError is an OSError too
+                raise self._timeout_error(timeout_s)
             if data:
                 parsed = parser.feed(data)
                 if parsed:

@@ -222,7 +222,8 @@ class Stim300Parser:
                 pos = nxt
                 continue
             mirrored = buf[pos:end].translate(rev)
-            if not _crc_ok_reflected(mirrored[: length - 4] + _PAD_BY_ID[ident], mirrored[length - 4 :]):
+            crc_at = length - 4
+            if not _crc_ok_reflected(mirrored[:crc_at] + _PAD_BY_ID[ident], mirrored[crc_at:]):
                 self.crc_errors += 1
                 self.framing_bytes_dropped += 1
                 pos += 1
@@ -260,7 +261,8 @@ class Stim300Parser:
             if length == 0 or pos + length > n:
                 continue
             mirrored = buf[pos : pos + length].translate(_BIT_REVERSE)
-            if _crc_ok_reflected(mirrored[: length - 4] + _PAD_BY_ID[ident], mirrored[length - 4 :]):
+            crc_at = length - 4
+            if _crc_ok_reflected(mirrored[:crc_at] + _PAD_BY_ID[ident], mirrored[crc_at:]):
                 return pos, failed
             failed += 1
         return -1, 0
