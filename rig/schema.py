@@ -125,6 +125,17 @@ def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any], where: str)
     raise TypeError(f"unsupported setting type {tp!r}")
 
 
+def _has_required(cls: Any) -> bool:
+    """Whether the section ``cls`` (or one nested in it) has a required setting."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.metadata.get("required"):
+            return True
+        if dataclasses.is_dataclass(hints[f.name]) and _has_required(hints[f.name]):
+            return True
+    return False
+
+
 def build(cls: type[T], table: Any, where: str, prefix: str = "") -> T:
     """Build the frozen dataclass ``cls`` from a TOML table, validating it.
 
@@ -153,6 +164,11 @@ def build(cls: type[T], table: Any, where: str, prefix: str = "") -> T:
             "a rig file must state it"
         )
     kwargs: dict[str, Any] = {}
+    for name in fields:
+        # an absent section that holds required keys is as missing as the keys
+        tp = hints[name]
+        if name not in table and dataclasses.is_dataclass(tp) and _has_required(tp):
+            build(tp, {}, where, f"{prefix}.{name}" if prefix else name)  # type: ignore[arg-type]  # raises
     for name, value in table.items():
         tp = hints[name]
         sub = f"{prefix}.{name}" if prefix else name
