@@ -34,7 +34,7 @@ def open_bus(interface: str, channel: str, bitrate: int, **kwargs: Any) -> can.B
         return can.Bus(
             interface=interface, channel=channel, bitrate=bitrate, ignore_config=True, **kwargs
         )
-    except (can.CanError, OSError, ValueError, ImportError, TypeError) as exc:
+    except (can.CanError, OSError, ValueError, ImportError, TypeError, NotImplementedError) as exc:
         raise BusError(
             f"cannot open CAN bus interface={interface!r} channel={channel!r} "
             f"bitrate={bitrate}: {exc}"

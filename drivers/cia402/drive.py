@@ -86,7 +86,7 @@ class Cia402Drive:
         self.node = canopen.RemoteNode(axis.node_id, canopen.ObjectDictionary())
         network.add_node(self.node)
         self.node.sdo.RESPONSE_TIMEOUT = config.sdo_timeout_s
-        self.node.sdo.MAX_RETRIES = 0
+        self.node.sdo.MAX_RETRIES = 1  # canopen counts attempts: 1 = no retry
         self.scaling: TorqueScaling | None = None
         self.statusword = 0
         self.torque_actual_permille = 0

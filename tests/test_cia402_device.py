@@ -1,0 +1,383 @@
+"""The CiA 402 master against a scripted CANopen peer on python-can's virtual bus.
+
+The peer is a ``canopen.LocalNode`` built from the shipped EDS, on its own
+Network on the same virtual channel, plus a small drive-state script that
+answers controlword writes (SDO or RPDO at SYNC) and sends TPDO1 every N SYNCs.
+"""
+
+from __future__ import annotations
+
+import itertools
+import struct
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import can
+import canopen
+import pytest
+
+from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair, DriveAxisConfig, eds_path
+from drivers.cia402.bus import open_bus
+from drivers.cia402.codec import (
+    STATUSWORD_OF_STATE,
+    DriveState,
+    decode_rpdo1,
+    encode_emcy,
+    encode_tpdo1,
+)
+from drivers.errors import (
+    AmplifierEmergencyError,
+    AmplifierFaultError,
+    AmplifierTimeoutError,
+    BusError,
+)
+from drivers.roles import CurrentAmplifiers
+
+S = DriveState
+_channels = itertools.count()
+
+
+def wait_until(predicate: Callable[[], bool], timeout_s: float = 1.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.001)
+    return predicate()
+
+
+class ScriptedDrive:
+    """Drive side of one node: EDS object dictionary + CiA 402 state script."""
+
+    def __init__(self, network: canopen.Network, node_id: int, *, refuse: int | None = None):
+        self.node_id = node_id
+        self.network = network
+        self.node = canopen.LocalNode(node_id, str(eds_path()))
+        network.add_node(self.node)
+        self.node.add_write_callback(self._on_write)
+        self.refuse = refuse  # a controlword the script ignores (a drive that never gets there)
+        self.state = S.SWITCH_ON_DISABLED
+        self.controlwords: list[int] = []
+        self.rpdos: list[bytes] = []
+        self.syncs = 0
+        self.mute_tpdo = False
+        self._last_cw = 0
+        self._rpdo_cw: int | None = None
+        self._publish()
+        network.subscribe(0x200 + node_id, self._on_rpdo)
+        network.subscribe(0x80, self._on_sync)
+
+    def od(self, index: int, sub: int | None = None) -> int:
+        var = self.node.sdo[index] if sub is None else self.node.sdo[index][sub]
+        value: int = var.raw
+        return value
+
+    def _publish(self) -> None:
+        self.node.set_data(0x6041, 0, struct.pack("<H", STATUSWORD_OF_STATE[self.state]))
+
+    def _apply(self, cw: int) -> None:
+        rising = cw & 0x80 and not self._last_cw & 0x80
+        self._last_cw = cw
+        if cw == self.refuse:
+            return
+        s = self.state
+        if s is S.FAULT:
+            if rising:
+                self.state = S.SWITCH_ON_DISABLED
+        elif cw & 0x02 == 0:
+            self.state = S.SWITCH_ON_DISABLED
+        elif cw & 0x04 == 0:
+            self.state = S.QUICK_STOP_ACTIVE if s is S.OPERATION_ENABLED else S.SWITCH_ON_DISABLED
+        elif cw & 0x0F == 0x06 and s is not S.QUICK_STOP_ACTIVE:
+            self.state = S.READY_TO_SWITCH_ON
+        elif cw & 0x0F == 0x07 and s in (S.READY_TO_SWITCH_ON, S.OPERATION_ENABLED):
+            self.state = S.SWITCHED_ON
+        elif cw & 0x0F == 0x0F and s in (S.SWITCHED_ON, S.QUICK_STOP_ACTIVE):
+            self.state = S.OPERATION_ENABLED
+        self._publish()
+
+    def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        if index == 0x6040:
+            cw = struct.unpack("<H", data)[0]
+            self.controlwords.append(cw)
+            self._apply(cw)
+        elif index == 0x6060:
+            self.node.set_data(0x6061, 0, data)
+
+    def _on_rpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self.rpdos.append(bytes(data))
+        self._rpdo_cw = decode_rpdo1(data)[0]
+
+    def _on_sync(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        self.syncs += 1
+        if self._rpdo_cw is not None:
+            self._apply(self._rpdo_cw)
+        if not self.mute_tpdo and self.syncs % self.od(0x1800, 2) == 0:
+            sw = STATUSWORD_OF_STATE[self.state]
+            self.network.send_message(0x180 + self.node_id, encode_tpdo1(sw, 0, 0))
+
+    def fault(self, code: int | None = None) -> None:
+        """Fall in fault (optionally sending an EMCY first)."""
+        if code is not None:
+            self.network.send_message(0x80 + self.node_id, encode_emcy(code, 0x01, b"\x11"))
+        self.state = S.FAULT
+        self._publish()
+
+
+class Rig:
+    def __init__(self, channel: str, config: AmplifierConfig, **peer: Any) -> None:
+        self.channel = channel
+        self.master_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.peer_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.peer_net = canopen.Network(self.peer_bus)
+        self.peer_notifier = can.Notifier(self.peer_bus, self.peer_net.listeners, timeout=0.05)
+        self.drives: dict[str, ScriptedDrive] = {}
+        self.config = config
+        self.pair: CurrentAmplifierPair | None = None
+        self._peer = peer
+
+    def start_peer(self, which: tuple[str, ...] = ("az", "el")) -> None:
+        for name in which:
+            axis = getattr(self.config, name)
+            self.drives[name] = ScriptedDrive(self.peer_net, axis.node_id, **self._peer)
+
+    def make_pair(self) -> CurrentAmplifierPair:
+        self.pair = CurrentAmplifierPair(self.master_bus, self.config)
+        return self.pair
+
+    def close(self) -> None:
+        if self.pair is not None:
+            self.pair.close()
+        self.peer_notifier.stop(timeout=1.0)
+        self.master_bus.shutdown()
+        self.peer_bus.shutdown()
+
+
+FAST = AmplifierConfig(
+    az=DriveAxisConfig(1), el=DriveAxisConfig(2),
+    tpdo_every_n_sync=2, tpdo_loss_limit_sync=20,
+    sdo_timeout_s=0.1, state_timeout_s=0.2,
+    master_heartbeat_period_s=0.01, heartbeat_consumer_timeout_s=0.05,
+)
+
+
+@pytest.fixture
+def rig() -> Iterator[Rig]:
+    r = Rig(f"cia402-{next(_channels)}", FAST)
+    yield r
+    r.close()
+
+
+def enabled(rig: Rig, **peer: Any) -> CurrentAmplifierPair:
+    rig._peer = peer
+    rig.start_peer()
+    pair = rig.make_pair()
+    pair.enable()
+    return pair
+
+
+def test_pair_satisfies_the_role(rig: Rig) -> None:
+    amps: CurrentAmplifiers = rig.make_pair()
+    assert isinstance(amps, CurrentAmplifierPair)
+
+
+def test_bring_up_and_enable_sequence(rig: Rig) -> None:
+    pair = enabled(rig)
+    for name, drive in rig.drives.items():
+        nid = drive.node_id
+        assert drive.state is S.OPERATION_ENABLED, name
+        assert drive.controlwords == [0x06, 0x07, 0x0F]
+        assert drive.od(0x6060) == 10 and drive.od(0x6061) == 10
+        assert drive.od(0x1005) == 0x80
+        assert drive.od(0x1006) == 500
+        assert drive.od(0x1016, 1) == (0x7F << 16) | 50
+        assert drive.od(0x1017) == 100
+        assert (drive.od(0x1400, 1), drive.od(0x1400, 2)) == (0x200 + nid, 1)
+        assert (drive.od(0x1800, 1), drive.od(0x1800, 2)) == (0x180 + nid, 2)
+        assert [drive.od(0x1600, i) for i in range(3)] == [2, 0x60400010, 0x60710010]
+        assert [drive.od(0x1A00, i) for i in range(4)] == [3, 0x60410010, 0x60770010, 0x60780010]
+        assert drive.node.nmt.state == "OPERATIONAL"
+    assert pair.az.scaling is not None and pair.az.scaling.limit_permille == 2000
+    assert pair.heartbeat_running
+
+
+def test_cyclic_frames_exact_bytes_and_clamp(rig: Rig) -> None:
+    pair = enabled(rig)
+    pair.send_currents(1.0, -0.5)
+    assert (pair.clamped_az, pair.clamped_el) == (False, False)
+    pair.send_currents(9.0, -9.0)
+    assert (pair.clamped_az, pair.clamped_el) == (True, True)
+    az, el = rig.drives["az"], rig.drives["el"]
+    assert wait_until(lambda: az.syncs == 2 and el.syncs == 2)
+    assert az.rpdos == [b"\x0f\x00\x90\x01", b"\x0f\x00\xd0\x07"]
+    assert el.rpdos == [b"\x0f\x00\x38\xff", b"\x0f\x00\x30\xf8"]
+    assert wait_until(lambda: pair.az.tpdo_count == 1 and pair.el.tpdo_count == 1)
+    assert pair.az.statusword == STATUSWORD_OF_STATE[S.OPERATION_ENABLED]
+
+
+def test_not_enabled_refuses_to_send(rig: Rig) -> None:
+    rig.start_peer()
+    pair = rig.make_pair()
+    with pytest.raises(AmplifierFaultError, match="node 1: not enabled"):
+        pair.send_currents(0.0, 0.0)
+    assert rig.drives["az"].rpdos == []
+
+
+def test_fault_raises_on_next_cycle_then_reset_and_reenable(rig: Rig) -> None:
+    pair = enabled(rig)
+    rig.drives["el"].fault()
+    pair.send_currents(0.1, 0.1)
+    pair.send_currents(0.1, 0.1)  # TPDO every 2 SYNCs carries the fault
+    assert wait_until(lambda: pair.el.tpdo_count >= 1)
+    with pytest.raises(AmplifierFaultError, match=r"node 2: left 'operation enabled', "
+                       r"statusword 0x0008 \(fault\)"):
+        pair.send_currents(0.1, 0.1)
+    with pytest.raises(AmplifierFaultError, match="node 2: in fault"):
+        pair.el.enable()
+    pair.fault_reset()
+    assert rig.drives["el"].state is S.SWITCH_ON_DISABLED
+    assert rig.drives["el"].controlwords[-2:] == [0x00, 0x80]  # rising edge of bit 7
+    pair.enable()
+    pair.send_currents(0.2, 0.2)
+    assert rig.drives["el"].state is S.OPERATION_ENABLED
+
+
+def test_emcy_raises_on_next_cycle(rig: Rig) -> None:
+    pair = enabled(rig)
+    pair.send_currents(0.0, 0.0)
+    rig.drives["az"].fault(0x2310)
+    assert wait_until(lambda: pair.az.emergency is not None)
+    with pytest.raises(AmplifierEmergencyError, match="node 1: EMCY 0x2310 continuous "
+                       "over-current, error register 0x01"):
+        pair.send_currents(0.0, 0.0)
+    with pytest.raises(AmplifierEmergencyError, match="fault_reset"):
+        pair.az.enable()
+    pair.fault_reset()
+    assert pair.az.emergency is None
+    pair.enable()
+    pair.send_currents(0.0, 0.0)
+
+
+def test_quick_stop_and_disable(rig: Rig) -> None:
+    pair = enabled(rig)
+    pair.quick_stop()
+    assert rig.drives["az"].state is S.QUICK_STOP_ACTIVE
+    with pytest.raises(AmplifierFaultError, match="quick stop"):
+        pair.send_currents(0.0, 0.0)
+    pair.enable()
+    assert rig.drives["az"].state is S.OPERATION_ENABLED
+    pair.disable()
+    for drive in rig.drives.values():
+        assert drive.state is S.SWITCH_ON_DISABLED
+        assert drive.rpdos[-1] == b"\x00\x00\x00\x00"  # disable voltage, zero torque
+        assert drive.od(0x6071) == 0
+
+
+def test_disable_never_raises_without_drives(rig: Rig) -> None:
+    pair = rig.make_pair()
+    started = time.monotonic()
+    pair.disable()  # nobody answers
+    assert time.monotonic() - started < 1.5
+
+
+def test_tpdo_loss_raises_timeout(rig: Rig) -> None:
+    pair = enabled(rig)
+    rig.drives["az"].mute_tpdo = True
+    with pytest.raises(AmplifierTimeoutError, match=r"node 1: no TPDO1 \(0x181\)"):
+        for _ in range(FAST.tpdo_loss_limit_sync + 2):
+            pair.send_currents(0.0, 0.0)
+
+
+def test_master_heartbeat_on_the_bus(rig: Rig) -> None:
+    observer = can.Bus(interface="virtual", channel=rig.channel, ignore_config=True)
+    try:
+        pair = rig.make_pair()
+        pair.start_heartbeat()
+        frames = []
+        deadline = time.monotonic() + 0.2
+        while time.monotonic() < deadline:
+            msg = observer.recv(0.05)
+            if msg is not None and msg.arbitration_id == 0x77F:
+                frames.append(msg)
+        assert len(frames) >= 5  # 10 ms period over 200 ms
+        assert all(bytes(m.data) == b"\x05" for m in frames)
+        pair.stop_heartbeat()
+        assert not pair.heartbeat_running
+        time.sleep(0.03)
+        while observer.recv(0) is not None:
+            pass
+        assert observer.recv(0.1) is None
+    finally:
+        observer.shutdown()
+
+
+def test_sdo_timeout_names_the_node(rig: Rig) -> None:
+    rig.start_peer(("az",))  # node 2 is absent
+    pair = rig.make_pair()
+    pair.az.configure()
+    with pytest.raises(AmplifierTimeoutError, match=r"node 2: no SDO answer writing 0x6060"):
+        pair.el.configure()
+
+
+def test_drive_that_never_reaches_switched_on(rig: Rig) -> None:
+    rig._peer = {"refuse": 0x07}
+    rig.start_peer()
+    pair = rig.make_pair()
+    started = time.monotonic()
+    with pytest.raises(AmplifierTimeoutError, match=r"node 1: expected state 'switched on' "
+                       r"within 0.2 s after controlword 0x07 \(SWITCH_ON\); last statusword "
+                       r"0x0021 \(ready to switch on\)"):
+        pair.enable()
+    assert 0.2 <= time.monotonic() - started < 1.0
+
+
+class _FlakyBus(can.BusABC):
+    """A virtual bus whose sends fail on demand, as an unplugged adapter does."""
+
+    def __init__(self, channel: str) -> None:
+        super().__init__(channel=channel)
+        self.inner = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.channel_info = f"flaky {channel}"
+        self.fail = False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.fail:
+            raise can.CanOperationError("adapter gone")
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.inner.recv(timeout), False
+
+    def shutdown(self) -> None:
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def test_send_errors_become_bus_errors(rig: Rig) -> None:
+    rig.master_bus.shutdown()
+    flaky = _FlakyBus(rig.channel)
+    rig.master_bus = flaky
+    pair = enabled(rig)
+    pair.send_currents(0.0, 0.0)
+    pair.stop_heartbeat()  # its thread would die on the failing bus too
+    flaky.fail = True
+    with pytest.raises(BusError, match=r"flaky cia402-[0-9]+: cyclic frames not sent"):
+        pair.send_currents(0.0, 0.0)
+    with pytest.raises(BusError, match="node 1: NMT PRE-OPERATIONAL not sent"):
+        pair.az.configure()
+    started = time.monotonic()
+    pair.disable()  # never raises
+    assert time.monotonic() - started < 1.5
+
+
+def test_open_bus() -> None:
+    bus = open_bus("virtual", "cia402-open", 1_000_000)
+    try:
+        assert isinstance(bus, can.BusABC)
+    finally:
+        bus.shutdown()
+    with pytest.raises(BusError, match="interface='no-such-interface' channel='can9'"):
+        open_bus("no-such-interface", "can9", 500_000)
+    with pytest.raises(BusError, match="interface='slcan' channel='/nonexistent/ttyACM9'"):
+        open_bus("slcan", "/nonexistent/ttyACM9", 1_000_000)
