@@ -50,6 +50,18 @@ def test_clean_stream_yields_every_sample_with_no_error() -> None:
     assert (s.samples, s.crc_errors, s.framing_bytes_dropped, s.pending_bytes) == (10, 0, 0, 0)
 
 
+def test_one_datagram_per_feed() -> None:
+    p = Stim300Parser()
+    bad = bytearray(rate(2))
+    bad[9] ^= 0x01
+    chunks = [rate(0), b"\r\n", rate(1), bytes(bad), rate(3), rate(4)[:9], rate(4)[9:], rate(5)]
+    got = feed_all(p, chunks)
+    assert [(d.counter, lost) for d, lost in got] == [(0, 0), (1, 0), (3, 1), (4, 0), (5, 0)]
+    s = p.stats()
+    assert (s.crlf_bytes, s.crc_errors, s.framing_bytes_dropped, s.samples) == (2, 1, 18, 5)
+    assert_conservation(p)
+
+
 def test_byte_by_byte_feeding_yields_the_sample_on_its_last_byte() -> None:
     p = Stim300Parser()
     wire = rate(5, x=77)
@@ -187,6 +199,7 @@ class Stream:
     corrupt_bytes: int  # bytes of every non-intact segment
     detectable: list[int]  # starts of corrupt segments whose CRC check must fail
     valid_starts: set[int]  # starts of the intact datagrams
+    boundaries: list[int]  # offsets where segments start
 
 
 OTHER_IDS = sorted(i for i in DATAGRAM_FORMATS if i != 0x90)
@@ -203,12 +216,13 @@ def streams(draw: st.DrawFn) -> Stream:
     )  # fmt: skip
     counter = draw(st.integers(0, 255))
     data = bytearray()
-    s = Stream(b"", [], [], 0, 0, 0, [], set())
+    s = Stream(b"", [], [], 0, 0, 0, [], set(), [])
     for kind in kinds:
         rates = draw(st.tuples(*[st.integers(-(1 << 23), (1 << 23) - 1)] * 3))
         status = draw(st.sampled_from([0, 0, 0, 0x01, 0x10, 0x80]))
         wire = encode_rate_datagram(rates, status=status, counter=counter, latency_us=500)
         start = len(data)
+        s.boundaries.append(start)
         if kind == "good":
             crlf = draw(st.booleans())
             s.valid_starts.add(start)
@@ -287,7 +301,10 @@ def test_stream_property(stream: Stream, data: st.DataObject) -> None:
     # (a truncated datagram followed by its own missing bytes): such streams
     # have no single right answer here and are left out
     assume(valid_positions(stream.data) == stream.valid_starts)
-    cuts = sorted(data.draw(st.lists(st.integers(0, len(stream.data)), max_size=8)))
+    if data.draw(st.booleans()):  # one feed per segment, as a reader of whole datagrams
+        cuts = stream.boundaries
+    else:
+        cuts = sorted(data.draw(st.lists(st.integers(0, len(stream.data)), max_size=8)))
     chunks = [stream.data[a:b] for a, b in zip([0, *cuts], [*cuts, len(stream.data)], strict=True)]
     p = Stim300Parser()
     got = feed_all(p, chunks)

@@ -23,6 +23,7 @@ from drivers.stim300.crc import _BIT_REVERSE, _crc_ok_reflected
 
 __all__ = ["ParsedSample", "Stim300Parser", "Stim300Stats"]
 
+_PAD2 = b"\x00\x00"
 _CR = 0x0D
 _LF = 0x0A
 
@@ -189,6 +190,23 @@ class Stim300Parser:
         Nothing: corrupt input is counted, never raised.
         """
         buf = self._buf
+        if not buf and len(data) == RATE_DATAGRAM_LENGTH and data[0] == RATE_DATAGRAM_ID:
+            # fast path: exactly one rate datagram, nothing buffered (the usual
+            # case with a low-latency adapter); same checks as below
+            mirrored = data.translate(_BIT_REVERSE)
+            if self._is_sample[RATE_DATAGRAM_ID] and _crc_ok_reflected(
+                mirrored[:14] + _PAD2, mirrored[14:]
+            ):
+                self.bytes_received += RATE_DATAGRAM_LENGTH
+                self.datagram_bytes += RATE_DATAGRAM_LENGTH
+                dg = _unpack_gyro(data, 0, RATE_DATAGRAM_LENGTH)
+                last = self._last_counter
+                lost = 0 if last < 0 else (dg.counter - last - 1) & 0xFF
+                self._last_counter = dg.counter
+                self.samples += 1
+                self.lost_samples += lost
+                self._crlf_at = 0
+                return [ParsedSample(dg, lost)]
         buf += data
         self.bytes_received += len(data)
         out: list[ParsedSample] = []
