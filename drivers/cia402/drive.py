@@ -35,22 +35,17 @@ from drivers.cia402.codec import (
     decode_state,
 )
 from drivers.cia402.config import AmplifierConfig, DriveAxisConfig
+from drivers.cia402.sdo import I8, I16, U8, U16, U32, nmt_command, sdo_read, sdo_write
 from drivers.errors import (
     AmplifierConfigError,
     AmplifierEmergencyError,
     AmplifierError,
     AmplifierFaultError,
     AmplifierTimeoutError,
-    BusError,
 )
 
 logger = logging.getLogger(__name__)
 
-_U8 = struct.Struct("<B")
-_I8 = struct.Struct("<b")
-_U16 = struct.Struct("<H")
-_I16 = struct.Struct("<h")
-_U32 = struct.Struct("<I")
 
 _PDO_INVALID = 0x8000_0000
 _RPDO1_MAPPING = (0x6040_0010, 0x6071_0010)
@@ -198,48 +193,13 @@ class Cia402Drive:
 
     # --- SDO helpers ---------------------------------------------------------
     def _sdo_write(self, index: int, subindex: int, fmt: struct.Struct, value: int) -> None:
-        try:
-            self.node.sdo.download(index, subindex, fmt.pack(value))
-        except canopen.SdoCommunicationError as exc:
-            raise AmplifierTimeoutError(
-                f"node {self.node_id}: no SDO answer writing 0x{index:04X} sub {subindex} "
-                f"within {self._config.sdo_timeout_s} s ({exc})"
-            ) from exc
-        except canopen.SdoAbortedError as exc:
-            raise AmplifierConfigError(
-                f"node {self.node_id}: SDO write 0x{index:04X} sub {subindex} = "
-                f"0x{value:X} refused: {exc}"
-            ) from exc
-        except can.CanError as exc:
-            raise BusError(f"node {self.node_id}: SDO write failed on the bus: {exc}") from exc
+        sdo_write(self.node, index, subindex, fmt, value, self._config.sdo_timeout_s)
 
     def _sdo_read(self, index: int, subindex: int, fmt: struct.Struct) -> int:
-        try:
-            data = self.node.sdo.upload(index, subindex)
-        except canopen.SdoCommunicationError as exc:
-            raise AmplifierTimeoutError(
-                f"node {self.node_id}: no SDO answer reading 0x{index:04X} sub {subindex} "
-                f"within {self._config.sdo_timeout_s} s ({exc})"
-            ) from exc
-        except canopen.SdoAbortedError as exc:
-            raise AmplifierConfigError(
-                f"node {self.node_id}: SDO read 0x{index:04X} sub {subindex} refused: {exc}"
-            ) from exc
-        except can.CanError as exc:
-            raise BusError(f"node {self.node_id}: SDO read failed on the bus: {exc}") from exc
-        if len(data) < fmt.size:
-            raise AmplifierConfigError(
-                f"node {self.node_id}: 0x{index:04X} sub {subindex} has {len(data)} bytes, "
-                f"expected {fmt.size}"
-            )
-        value: int = fmt.unpack_from(data)[0]
-        return value
+        return sdo_read(self.node, index, subindex, fmt, self._config.sdo_timeout_s)
 
     def _nmt(self, state: str) -> None:
-        try:
-            self.node.nmt.state = state
-        except can.CanError as exc:
-            raise BusError(f"node {self.node_id}: NMT {state} not sent: {exc}") from exc
+        nmt_command(self.node, state)
 
     # --- bring-up -----------------------------------------------------------
     def configure(self) -> TorqueScaling:
@@ -267,24 +227,24 @@ class Cia402Drive:
         nid = self.node_id
         self._nmt("PRE-OPERATIONAL")
         w = self._sdo_write
-        w(0x6060, 0, _I8, MODE_CST)
-        w(0x1005, 0, _U32, SYNC_COB_ID)
-        w(0x1006, 0, _U32, round(cfg.cycle_period_s * 1e6))
+        w(0x6060, 0, I8, MODE_CST)
+        w(0x1005, 0, U32, SYNC_COB_ID)
+        w(0x1006, 0, U32, round(cfg.cycle_period_s * 1e6))
         consumer_ms = round(cfg.heartbeat_consumer_timeout_s * 1000)
-        w(0x1016, 1, _U32, (cfg.master_node_id << 16) | consumer_ms)
-        w(0x1017, 0, _U16, round(cfg.drive_heartbeat_period_s * 1000))
+        w(0x1016, 1, U32, (cfg.master_node_id << 16) | consumer_ms)
+        w(0x1017, 0, U16, round(cfg.drive_heartbeat_period_s * 1000))
         for comm, mapping, cob_id, ttype, entries in (
             (0x1400, 0x1600, RPDO1_COB_BASE + nid, 1, _RPDO1_MAPPING),
             (0x1800, 0x1A00, TPDO1_COB_BASE + nid, cfg.tpdo_every_n_sync, _TPDO1_MAPPING),
         ):
-            w(comm, 1, _U32, _PDO_INVALID | cob_id)
-            w(comm, 2, _U8, ttype)
-            w(mapping, 0, _U8, 0)
+            w(comm, 1, U32, _PDO_INVALID | cob_id)
+            w(comm, 2, U8, ttype)
+            w(mapping, 0, U8, 0)
             for sub, entry in enumerate(entries, start=1):
-                w(mapping, sub, _U32, entry)
-            w(mapping, 0, _U8, len(entries))
-            w(comm, 1, _U32, cob_id)
-        mode = self._sdo_read(0x6061, 0, _I8)
+                w(mapping, sub, U32, entry)
+            w(mapping, 0, U8, len(entries))
+            w(comm, 1, U32, cob_id)
+        mode = self._sdo_read(0x6061, 0, I8)
         if mode != MODE_CST:
             raise AmplifierConfigError(
                 f"node {nid}: modes of operation display 0x6061 = {mode}, expected {MODE_CST}"
@@ -292,10 +252,10 @@ class Cia402Drive:
         self.scaling = TorqueScaling.from_drive(
             K_a=self._axis.K_a,
             K_t=self._axis.K_t,
-            rated_current_mA=self._sdo_read(0x6075, 0, _U32),
-            rated_torque_mNm=self._sdo_read(0x6076, 0, _U32),
-            max_current_permille=self._sdo_read(0x6073, 0, _U16),
-            max_torque_permille=self._sdo_read(0x6072, 0, _U16),
+            rated_current_mA=self._sdo_read(0x6075, 0, U32),
+            rated_torque_mNm=self._sdo_read(0x6076, 0, U32),
+            max_current_permille=self._sdo_read(0x6073, 0, U16),
+            max_torque_permille=self._sdo_read(0x6072, 0, U16),
         )
         if self.scaling.limit_permille == 0:
             raise AmplifierConfigError(f"node {nid}: max current or max torque is 0")
@@ -324,11 +284,11 @@ class Cia402Drive:
         AmplifierTimeoutError, AmplifierConfigError, BusError
             As for any SDO read.
         """
-        sw = self._sdo_read(0x6041, 0, _U16)
+        sw = self._sdo_read(0x6041, 0, U16)
         return sw, decode_state(sw)
 
     def _command(self, controlword: int) -> None:
-        self._sdo_write(0x6040, 0, _U16, controlword)
+        self._sdo_write(0x6040, 0, U16, controlword)
 
     def _wait_state(self, expected: tuple[DriveState, ...], after: str) -> int:
         cfg = self._config
@@ -378,7 +338,7 @@ class Cia402Drive:
         self._armed = False
         self._block = (AmplifierFaultError, f"node {self.node_id}: enable() in progress")
         RPDO1_STRUCT.pack_into(self.rpdo.data, 0, Controlword.SHUTDOWN, 0)
-        self._sdo_write(0x6071, 0, _I16, 0)
+        self._sdo_write(0x6071, 0, I16, 0)
         sw, state = self.read_state()
         if state is DriveState.FAULT:
             raise AmplifierFaultError(
@@ -461,7 +421,7 @@ class Cia402Drive:
             As for the enable sequence.
         """
         self.disarm("disabled")
-        self._sdo_write(0x6071, 0, _I16, 0)
+        self._sdo_write(0x6071, 0, I16, 0)
         self._command(Controlword.DISABLE_VOLTAGE)
         self._wait_state(
             (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT), "controlword 0x00 (DISABLE_VOLTAGE)"
