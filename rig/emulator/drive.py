@@ -10,6 +10,7 @@ calls it from its one loop thread (fault injection goes through the emulator).
 from __future__ import annotations
 
 import struct
+import time
 from typing import Any
 
 import canopen
@@ -168,7 +169,9 @@ class EmulatedDrive:
             value = _U32.unpack(data)[0]
             self._consumer_master = (value >> 16) & 0x7F
             self._consumer_timeout_s = (value & 0xFFFF) / 1000.0
-            self._last_master_hb = None  # monitoring starts with the first heartbeat
+            # monitoring starts now (stricter than CiA 301's "after the first heartbeat":
+            # a master that dies right after configuring still stops the motor)
+            self._last_master_hb = time.monotonic()
         elif index == 0x1800 and subindex == 2:
             self._tpdo_every = max(1, data[0]) if data[0] <= 240 else 1
         elif index in (0x6072, 0x6073, 0x6075, 0x6076):
