@@ -46,6 +46,40 @@ def _cmd_demo(args: argparse.Namespace, cfg: RigConfig) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:
+    from controller.runtime import AntiWindup
+    from rig.emulator.config import TimeMode
+    from rig.run_command import run_session
+
+    mode = TimeMode.REALTIME if args.realtime else TimeMode.LOCKSTEP if args.lockstep else None
+    outcome = run_session(
+        cfg,
+        args.controller,
+        args.duration,
+        Path(args.runs),
+        mode,
+        AntiWindup.NONE if args.no_anti_windup else AntiWindup.OBSERVER,
+        status=sys.stderr,
+    )
+    r = outcome.result
+    print(
+        f"stopped: {r.reason.value}{': ' + r.detail if r.detail else ''}\n"
+        f"{r.samples} samples, {r.lost_samples} lost, RMS rate error az {r.rms_error_rad_s[0] * 1e3:.4f} "
+        f"el {r.rms_error_rad_s[1] * 1e3:.4f} mrad/s, saturated {r.saturated_time_s:.3f} s\n"
+        f"latency p50 {r.latency_s.get('p50', float('nan')) * 1e6:.0f} us, "
+        f"p99 {r.latency_s.get('p99', float('nan')) * 1e6:.0f} us\n"
+        f"run directory: {outcome.run_dir}"
+    )
+    return 1 if r.fault else 0
+
+
+def _cmd_emulate(argv: list[str]) -> int:
+    from rig.emulator.process import main as emulate_main
+    from rig.emulator_config import emulator_config
+
+    return emulate_main(argv, lambda path: emulator_config(load_config(path)))
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="gimbal-rig",
@@ -67,6 +101,18 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", default="out", help="output directory (default: out)")
     sp.add_argument("--no-plots", action="store_true")
 
+    sp = sub.add_parser("run", help="run the stabilization loop (built-in emulator unless the rig file names hardware)")
+    with_config(sp)
+    sp.add_argument("--controller", type=Path, default=None, help="controller.json; default: design one now")
+    sp.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
+    sp.add_argument("--runs", default="runs", help="where run directories go (default: runs)")
+    mode = sp.add_mutually_exclusive_group()
+    mode.add_argument("--realtime", action="store_true", help="emulator free-runs on its clock")
+    mode.add_argument("--lockstep", action="store_true", help="emulator advances one sample per SYNC")
+    sp.add_argument("--no-anti-windup", action="store_true", help="for comparison only")
+
+    sub.add_parser("emulate", help="the plant emulator as its own process", add_help=False)
+
     sp = sub.add_parser("demo", help="the whole chain on the built-in rig, no hardware")
     with_config(sp)
     sp.add_argument("--out", default="out/demo", help="output directory (default: out/demo)")
@@ -74,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["emulate"]:
+        return _cmd_emulate(argv[1:])
     args = build_parser().parse_args(argv)
     try:
         if args.command == "init":
@@ -83,6 +132,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_design(args, cfg)
         if args.command == "demo":
             return _cmd_demo(args, cfg)
+        if args.command == "run":
+            return _cmd_run(args, cfg)
     except RIG_ERRORS as exc:
         print(f"gimbal-rig {args.command}: {exc}", file=sys.stderr)
         return 2

@@ -25,6 +25,7 @@ from controller.weights import (
     UncertaintyWeight,
     Weights,
 )
+from drivers.stim300 import AxisMapping
 from rig.errors import ConfigError
 from rig.schema import build, section, setting, to_toml
 
@@ -203,6 +204,60 @@ class GyroSection:
 
 
 @dataclass(frozen=True)
+class EmulatedAxisSection:
+    """The truth of one axis (defaults: the paper's values, exact delay)."""
+
+    amplifier_gain_A_per_A: float = setting(2.0, "truth K_a, A/A", gt=0.0)
+    torque_constant_Nm_per_A: float = setting(2.18, "truth K_t, Nm/A", gt=0.0)
+    inertia_kgm2: float = setting(0.1736, "truth inertia J, kg m^2", gt=0.0)
+    viscous_friction_Nms_per_rad: float = setting(1.15, "truth viscous friction B_v, Nm/(rad/s)", gt=0.0)
+    gyro_natural_frequency_rad_s: float = setting(1646.0, "truth gyro natural frequency, rad/s", gt=0.0)
+    gyro_damping: float = setting(0.8, "truth gyro damping", gt=0.0)
+    delay_s: float = setting(4.5e-3, "truth transport delay (exact, not a Pade), s", ge=0.0, lt=0.1)
+    resonance_hz: float = setting(0.0, "structural resonance frequency, Hz (0 = none)", ge=0.0)
+    resonance_damping: float = setting(0.05, "structural resonance damping", gt=0.0)
+    resonance_peak_gain: float = setting(3.0, "resonance gain at its frequency (>1 peak, <1 notch)", gt=0.0)
+    coulomb_friction_Nm: float = setting(0.0, "Coulomb friction torque, Nm (0 = none)", ge=0.0)
+    motor_current_limit_A: float = setting(0.0, "motor current saturation, A (0 = none)", ge=0.0)
+    amplifier_bandwidth_hz: float = setting(0.0, "amplifier first-order bandwidth, Hz (0 = ideal)", ge=0.0)
+    travel_limit_rad: float = setting(0.0, "symmetric travel limit of the angle, rad (0 = free)", ge=0.0)
+    gyro_bias_rad_s: float = setting(0.0, "gyro bias, rad/s")
+    gyro_arw_deg_sqrt_h: float = setting(0.0, "gyro angle random walk, deg/sqrt(h) (0 = no noise)", ge=0.0)
+    gyro_quantization: bool = setting(True, "quantize the gyro output to 1/2^14 deg/s")
+    base_motion_frequencies_hz: tuple[float, ...] = setting((), "base (platform) motion tones, Hz")
+    base_motion_amplitudes_rad_s: tuple[float, ...] = setting((), "amplitude of each tone, rad/s")
+
+    def validate(self) -> None:
+        if len(self.base_motion_frequencies_hz) != len(self.base_motion_amplitudes_rad_s):
+            raise ValueError(
+                f"base_motion_frequencies_hz ({len(self.base_motion_frequencies_hz)} values) and "
+                f"base_motion_amplitudes_rad_s ({len(self.base_motion_amplitudes_rad_s)}) must have the same length"
+            )
+        for f in self.base_motion_frequencies_hz:
+            if not f > 0.0:
+                raise ValueError(f"base_motion_frequencies_hz contains {f!r}; frequencies must be > 0")
+
+
+@dataclass(frozen=True)
+class EmulatorSection:
+    time_mode: str = setting("lockstep", "'lockstep' (one sample per SYNC) or 'realtime' (free-running)")
+    substeps: int = setting(4, "internal model steps per gyro sample", ge=1, le=64)
+    seed: int = setting(0, "seed of the gyro noise", ge=0)
+    gyro_latency_us: int = setting(0, "value of the datagrams' latency field, us", ge=0, le=65535)
+    coupling_az_from_el: float = setting(0.0, "fraction of the elevation torque acting on azimuth", ge=-0.5, le=0.5)
+    coupling_el_from_az: float = setting(0.0, "fraction of the azimuth torque acting on elevation", ge=-0.5, le=0.5)
+    az: EmulatedAxisSection = section(EmulatedAxisSection, "truth of the azimuth axis")
+    el: EmulatedAxisSection = section(
+        lambda: EmulatedAxisSection(inertia_kgm2=0.063, viscous_friction_Nms_per_rad=0.61),  # type: ignore[arg-type]
+        "truth of the elevation axis",
+    )
+
+    def validate(self) -> None:
+        if self.time_mode not in ("lockstep", "realtime"):
+            raise ValueError(f"time_mode = {self.time_mode!r} must be 'lockstep' or 'realtime'")
+
+
+@dataclass(frozen=True)
 class RigConfig:
     """The whole rig file."""
 
@@ -212,6 +267,9 @@ class RigConfig:
     design: DesignSection = section(DesignSection, "controller design, §4-§7")
     can: CanSection = section(CanSection, "CAN bus of the current amplifiers")
     gyro: GyroSection = section(GyroSection, "rate gyro (STIM300 family)")
+    emulator: EmulatorSection = section(
+        EmulatorSection, "the built-in plant emulator (used when [gyro] port is empty): the truth, not the nominal model"
+    )
     source: str = field(default="built-in default", compare=False, metadata={"internal": True})
 
     def axis_parameters(self, axis: str) -> AxisParameters:
@@ -226,6 +284,10 @@ class RigConfig:
             p.gyro_damping,
             p.gyro_delay_s,
         )
+
+    def gyro_mapping(self) -> AxisMapping:
+        """Which gyro channel (and sign) measures each axis."""
+        return AxisMapping.from_strings(self.gyro.azimuth_channel, self.gyro.elevation_channel)
 
     def design_spec(self, design: int | None = None, rho: float | None = None) -> DesignSpec:
         """The controller's design inputs, optionally with another design/rho."""

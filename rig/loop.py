@@ -1,0 +1,334 @@
+"""The gyro-paced stabilization loop (DESIGN.md "One control cycle", "Safety").
+
+Each cycle::
+
+    datagram -> rates [rad/s] -> y_fb = rate + d          (eq 8, eq 26)
+      -> e = r - y_fb -> controller step (clamp, slew, anti-windup)
+      -> both RPDOs + SYNC                                  (sent at once)
+      -> log row into a preallocated block
+
+The command leaves as soon as the datagram is decoded: no logging I/O, no
+allocation beyond the frames' bytes and Python floats, and the garbage
+collector frozen for the run. Every exit path (end of the run, a safety
+condition, Ctrl-C, any exception) ends in the safe stop: zero current,
+drives disabled, the master heartbeat stopped, the reason recorded.
+"""
+
+from __future__ import annotations
+
+import enum
+import gc
+import math
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from controller.runtime import RuntimeController
+from drivers.errors import (
+    AmplifierEmergencyError,
+    AmplifierError,
+    AmplifierFaultError,
+    BusError,
+    GyroError,
+    GyroTimeoutError,
+)
+from drivers.roles import RateGyro
+from rig.injection import AxisInjection
+from rig.runlog import SampleRecorder
+
+
+class CyclicAmplifiers(Protocol):
+    """What the loop needs of the amplifiers (``CurrentAmplifierPair``)."""
+
+    def enable(self) -> None: ...
+    def send_currents(self, current_az_A: float, current_el_A: float) -> None: ...
+    def disable(self) -> None: ...
+    def stop_heartbeat(self) -> None: ...
+
+
+class StopReason(enum.Enum):
+    COMPLETED = "completed"  # the requested duration ran out
+    REQUESTED = "requested"  # stop() from another thread (a scheduler)
+    INTERRUPTED = "interrupted"  # Ctrl-C / SIGINT / SIGTERM
+    GYRO_TIMEOUT = "gyro timeout"
+    LOST_SAMPLES = "lost gyro samples"
+    GYRO_ERROR = "gyro error"
+    DRIVE_FAULT = "drive fault"
+    EMERGENCY = "drive emergency (EMCY)"
+    BUS_ERROR = "CAN bus error"
+    SATURATION = "current saturated too long"
+    ENABLE_FAILED = "drives could not be enabled"
+    EXCEPTION = "exception in the loop"
+
+
+class _SafetyTripError(Exception):
+    def __init__(self, reason: StopReason, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """Limits the loop enforces (the controller clamps and slew-limits itself)."""
+
+    sample_time_s: float
+    gyro_timeout_s: float = 0.05
+    max_lost_samples: int = 4
+    max_saturation_s: float = 1.0
+    first_sample_timeout_s: float = 2.0
+
+
+@dataclass
+class LoopStats:
+    """Running figures, readable from another thread (the status line)."""
+
+    samples: int = 0
+    lost_samples: int = 0
+    saturated_samples: int = 0
+    sum_sq_error_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    last_rate_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    last_latency_s: float = 0.0
+    latencies_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def rms_error_rad_s(self) -> np.ndarray:
+        return np.sqrt(self.sum_sq_error_rad_s / max(self.samples, 1))
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    reason: StopReason
+    detail: str
+    samples: int
+    lost_samples: int
+    saturated_time_s: float
+    rms_error_rad_s: tuple[float, float]
+    latency_s: dict[str, float]
+    safe_stop_ok: bool
+    wall_time_s: float
+
+    @property
+    def fault(self) -> bool:
+        return self.reason not in (StopReason.COMPLETED, StopReason.REQUESTED)
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "stop_reason": self.reason.value,
+            "stop_detail": self.detail,
+            "samples": self.samples,
+            "lost_samples": self.lost_samples,
+            "saturated_time_s": self.saturated_time_s,
+            "rms_error_az_rad_s": self.rms_error_rad_s[0],
+            "rms_error_el_rad_s": self.rms_error_rad_s[1],
+            "latency_s": self.latency_s,
+            "safe_stop_ok": self.safe_stop_ok,
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def latency_statistics(latencies_s: np.ndarray) -> dict[str, float]:
+    if latencies_s.size == 0:
+        return {}
+    p50, p99, p999 = np.percentile(latencies_s, [50.0, 99.0, 99.9])
+    return {"p50": float(p50), "p99": float(p99), "p99.9": float(p999), "max": float(latencies_s.max())}
+
+
+class ControlLoop:
+    """The stabilization loop on a rate gyro and two current amplifiers.
+
+    Parameters
+    ----------
+    gyro : the rate source (``Stim300Gyro`` on a serial port or the emulator's pty)
+    amplifiers : the two drives (``CurrentAmplifierPair``)
+    controller : the run-time controller (limits and anti-windup inside)
+    settings : safety limits
+    recorder : where samples go (``None``: not recorded)
+    """
+
+    def __init__(
+        self,
+        gyro: RateGyro,
+        amplifiers: CyclicAmplifiers,
+        controller: RuntimeController,
+        settings: LoopSettings,
+        recorder: SampleRecorder | None = None,
+    ) -> None:
+        self.gyro = gyro
+        self.amplifiers = amplifiers
+        self.controller = controller
+        self.settings = settings
+        self.recorder = recorder
+        self.az = AxisInjection()
+        self.el = AxisInjection()
+        self.stats = LoopStats()
+        self._stop = threading.Event()
+        self.sample_index = 0
+
+    def stop(self) -> None:
+        """Ask the loop to stop at the next sample boundary (thread-safe)."""
+        self._stop.set()
+
+    def run(self, duration_s: float | None = None) -> LoopResult:
+        """Enable the drives, run until ``duration_s`` or a stop, safe-stop.
+
+        Never raises for what the loop handles (safety conditions, driver
+        errors, Ctrl-C, exceptions in the step): the result says why it
+        stopped. The safe stop runs in a ``finally``.
+        """
+        n_samples = math.inf if duration_s is None else round(duration_s / self.settings.sample_time_s)
+        latencies = np.zeros(int(min(n_samples, 10_000_000)) if math.isfinite(n_samples) else 1 << 20)
+        self.stats = LoopStats(latencies_s=latencies)
+        reason, detail = StopReason.COMPLETED, ""
+        t_start = time.monotonic()
+        gc_was_enabled = gc.isenabled()
+        try:
+            try:
+                self.amplifiers.enable()
+            except (AmplifierError, BusError) as exc:
+                raise _SafetyTripError(StopReason.ENABLE_FAILED, str(exc)) from exc
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            self._cycle_all(n_samples, latencies)
+            if self._stop.is_set():
+                reason = StopReason.REQUESTED
+        except _SafetyTripError as exc:
+            reason, detail = exc.reason, str(exc)
+        except GyroTimeoutError as exc:
+            reason, detail = StopReason.GYRO_TIMEOUT, str(exc)
+        except GyroError as exc:
+            reason, detail = StopReason.GYRO_ERROR, str(exc)
+        except AmplifierEmergencyError as exc:
+            reason, detail = StopReason.EMERGENCY, str(exc)
+        except AmplifierFaultError as exc:
+            reason, detail = StopReason.DRIVE_FAULT, str(exc)
+        except BusError as exc:
+            reason, detail = StopReason.BUS_ERROR, str(exc)
+        except AmplifierError as exc:
+            reason, detail = StopReason.DRIVE_FAULT, str(exc)
+        except KeyboardInterrupt:
+            reason, detail = StopReason.INTERRUPTED, "interrupted (Ctrl-C or signal)"
+        except Exception as exc:
+            reason = StopReason.EXCEPTION
+            detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+            gc.unfreeze()
+            safe_ok = self._safe_stop()
+        s = self.stats
+        n = s.samples
+        return LoopResult(
+            reason,
+            detail,
+            n,
+            s.lost_samples,
+            s.saturated_samples * self.settings.sample_time_s,
+            (float(s.rms_error_rad_s()[0]), float(s.rms_error_rad_s()[1])),
+            latency_statistics(latencies[: min(n, latencies.size)]),
+            safe_ok,
+            time.monotonic() - t_start,
+        )
+
+    def _safe_stop(self) -> bool:
+        """Zero current, drives disabled, heartbeat stopped; never raises."""
+        ok = True
+        try:
+            self.amplifiers.disable()
+        except Exception:
+            ok = False
+        try:
+            self.amplifiers.stop_heartbeat()
+        except Exception:
+            ok = False
+        return ok
+
+    def _cycle_all(self, n_samples: float, latencies: np.ndarray) -> None:
+        cfg = self.settings
+        gyro, amps, ctrl, rec = self.gyro, self.amplifiers, self.controller, self.recorder
+        az, el = self.az, self.el
+        stats = self.stats
+        error = np.zeros(2)
+        sum_sq = stats.sum_sq_error_rad_s
+        last_rate = stats.last_rate_rad_s
+        max_sat = max(1, round(cfg.max_saturation_s / cfg.sample_time_s))
+        max_lost = cfg.max_lost_samples
+        saturated_run = 0
+        stop = self._stop
+        monotonic = time.monotonic
+        n_lat = latencies.size
+        # Prime: the first SYNC (with zero current). A lockstep emulator
+        # answers it with the first datagram; a free-running gyro ignores it.
+        amps.send_currents(0.0, 0.0)
+        timeout = cfg.first_sample_timeout_s
+        k = 0
+        while k < n_samples and not stop.is_set():
+            sample = gyro.read(timeout)
+            timeout = cfg.gyro_timeout_s
+            lost = sample.lost_before
+            if lost:
+                stats.lost_samples += lost
+                if lost > max_lost:
+                    raise _SafetyTripError(
+                        StopReason.LOST_SAMPLES,
+                        f"{lost} consecutive gyro samples lost before counter {sample.counter} "
+                        f"(limit {max_lost})",
+                    )
+            d_az = az.disturbance.next_value()
+            d_el = el.disturbance.next_value()
+            r_az = az.reference.next_value()
+            r_el = el.reference.next_value()
+            error[0] = r_az - (sample.rate_az_rad_s + d_az)
+            error[1] = r_el - (sample.rate_el_rad_s + d_el)
+            u = ctrl.step(error)
+            amps.send_currents(u[0], u[1])
+            latency = monotonic() - sample.time_s
+            sat = ctrl.saturated
+            if sat[0] or sat[1]:
+                stats.saturated_samples += 1
+                saturated_run += 1
+                if saturated_run > max_sat:
+                    raise _SafetyTripError(
+                        StopReason.SATURATION,
+                        f"current saturated for {saturated_run * cfg.sample_time_s:.3f} s "
+                        f"(limit {cfg.max_saturation_s} s)",
+                    )
+            else:
+                saturated_run = 0
+            sum_sq += error * error
+            last_rate[0] = sample.rate_az_rad_s
+            last_rate[1] = sample.rate_el_rad_s
+            stats.last_latency_s = latency
+            if k < n_lat:
+                latencies[k] = latency
+            if rec is not None:
+                cmd = ctrl.u
+                rec.record(
+                    (
+                        sample.time_s,
+                        sample.counter,
+                        sample.rate_az_rad_s,
+                        sample.rate_el_rad_s,
+                        d_az,
+                        d_el,
+                        r_az,
+                        r_el,
+                        error[0],
+                        error[1],
+                        cmd[0],
+                        cmd[1],
+                        u[0],
+                        u[1],
+                        sat[0],
+                        sat[1],
+                        latency,
+                        lost,
+                        sample.status,
+                    )
+                )
+            k += 1
+            stats.samples = k
+            self.sample_index = k

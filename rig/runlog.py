@@ -1,0 +1,167 @@
+"""Run directories and the sample log.
+
+One directory per session, ``<root>/<YYYYmmdd-HHMMSS>-<label>``, holding
+
+- ``rig.toml``: the resolved rig file (every key, as it ran);
+- ``controller.json``: a copy of the artifact that ran;
+- ``samples/block-NNNNNN.npy``: the time series, one structured numpy array
+  per block of ``block_rows`` samples, each written atomically (temporary
+  file + rename) by a writer thread, so a kill -9 loses at most the block in
+  memory. Read them without this project::
+
+      import glob, numpy as np
+      data = np.concatenate([np.load(f) for f in sorted(glob.glob("samples/*.npy"))])
+      data["rate_az_rad_s"]            # or pandas.DataFrame(data)
+
+- ``summary.json``: RMS rate error per axis, latency statistics, saturation
+  time and the reason the loop stopped.
+
+The control loop writes a row into a preallocated float array; converting a
+full block to named fields and writing it happens on the writer thread.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import queue
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+COLUMNS: tuple[str, ...] = (
+    "time_s",
+    "counter",
+    "rate_az_rad_s",
+    "rate_el_rad_s",
+    "disturbance_az_rad_s",
+    "disturbance_el_rad_s",
+    "reference_az_rad_s",
+    "reference_el_rad_s",
+    "error_az_rad_s",
+    "error_el_rad_s",
+    "command_az_A",
+    "command_el_A",
+    "applied_az_A",
+    "applied_el_A",
+    "saturated_az",
+    "saturated_el",
+    "latency_s",
+    "lost_samples",
+    "gyro_status",
+)
+COLUMN = {name: i for i, name in enumerate(COLUMNS)}
+DTYPE = np.dtype([(name, "<f8") for name in COLUMNS])
+
+
+def new_run_directory(root: Path, label: str) -> Path:
+    """Create and return a fresh run directory under ``root``."""
+    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    root.mkdir(parents=True, exist_ok=True)
+    for n in range(1000):
+        path = root / (f"{stamp}-{label}" + (f"-{n}" if n else ""))
+        try:
+            path.mkdir()
+            return path
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"cannot create a new run directory under {root}")
+
+
+def write_json(path: Path, obj: Any) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False, default=str) + "\n")
+    os.replace(tmp, path)
+
+
+def read_samples(run_dir: Path) -> np.ndarray:
+    """All complete blocks of a run, in order, as one structured array."""
+    blocks = sorted((Path(run_dir) / "samples").glob("block-*.npy"))
+    if not blocks:
+        return np.zeros(0, dtype=DTYPE)
+    return np.concatenate([np.load(b) for b in blocks])
+
+
+class SampleRecorder:
+    """Preallocated double-buffered sample log with a writer thread.
+
+    The loop calls ``record(values)`` once per sample with a tuple in the
+    order of ``COLUMNS``; when a block fills it is handed to the writer and
+    the loop continues in the other buffer.
+    """
+
+    def __init__(self, run_dir: Path, block_rows: int = 1000) -> None:
+        self.dir = Path(run_dir) / "samples"
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.block_rows = int(block_rows)
+        self._free: queue.Queue[np.ndarray] = queue.Queue()
+        for _ in range(2):
+            self._free.put(np.zeros((self.block_rows, len(COLUMNS))))
+        self._current = np.zeros((self.block_rows, len(COLUMNS)))
+        self._row = 0
+        self._block_index = 0
+        self.rows_written = 0
+        self.extra_buffers = 0  # the writer fell behind this many times
+        self._full: queue.Queue[tuple[int, np.ndarray, int] | None] = queue.Queue()
+        self._writer = threading.Thread(target=self._write_loop, name="sample-writer", daemon=True)
+        self._writer.start()
+        self.error: BaseException | None = None
+
+    def record(self, values: tuple[float, ...]) -> None:
+        self._current[self._row] = values
+        self._row += 1
+        if self._row == self.block_rows:
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        self._full.put((self._block_index, self._current, self._row))
+        self._block_index += 1
+        try:
+            self._current = self._free.get_nowait()
+        except queue.Empty:
+            # The writer is behind: keep going in a fresh buffer rather than
+            # block the loop (counted in the summary, never silent).
+            self._current = np.zeros((self.block_rows, len(COLUMNS)))
+            self.extra_buffers += 1
+        self._row = 0
+
+    def _write_loop(self) -> None:
+        while True:
+            item = self._full.get()
+            if item is None:
+                return
+            index, buf, rows = item
+            try:
+                block = np.rec.fromarrays(buf[:rows].T.copy(), dtype=DTYPE)
+                path = self.dir / f"block-{index:06d}.npy"
+                tmp = self.dir / f".block-{index:06d}.npy.tmp"
+                with open(tmp, "wb") as fh:
+                    np.save(fh, np.asarray(block))
+                    fh.flush()
+                    os.fsync(fh.fileno())
+                os.replace(tmp, path)
+                self.rows_written += rows
+            except BaseException as exc:  # reported by close()
+                self.error = exc
+            finally:
+                self._free.put(buf)
+
+    def close(self) -> None:
+        """Write the partial block and wait for the writer.
+
+        Raises
+        ------
+        OSError
+            If a block could not be written.
+        """
+        if self._row:
+            self._full.put((self._block_index, self._current, self._row))
+            self._block_index += 1
+            self._row = 0
+        self._full.put(None)
+        self._writer.join()
+        if self.error is not None:
+            raise OSError(f"sample log in {self.dir}: {self.error}") from self.error
