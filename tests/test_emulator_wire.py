@@ -159,8 +159,10 @@ def test_silent_master_heartbeat_disables_the_motor_within_the_consumer_time(rig
     assert elapsed <= consumer_s + 0.03, elapsed
     assert rig.emu.az.state is DriveState.FAULT and rig.emu.el.state is DriveState.FAULT
     assert rig.emu.az.current_ref_A == 0.0 and rig.emu.el.current_ref_A == 0.0
-    with pytest.raises(AmplifierEmergencyError, match="0x8130"):
-        rig.pair.send_currents(1.0, 1.0)
+    with pytest.raises(AmplifierEmergencyError, match="0x8130"):  # EMCY arrives asynchronously
+        for _ in range(50):
+            rig.pair.send_currents(1.0, 1.0)
+            rig.gyro.read(1.0)
 
 
 def test_injected_gyro_faults_are_seen_by_the_driver(rig: Rig) -> None:
@@ -243,11 +245,15 @@ def test_real_time_mode_paces_the_datagrams_on_its_own_clock() -> None:
         r.gyro.discard_input()
         samples = [r.gyro.read(1.0) for _ in range(1000)]
         r.pair.send_currents(1.0, 0.0)  # applied at SYNC, plant keeps its own clock
+        r.gyro.discard_input()
         later = [r.gyro.read(1.0) for _ in range(600)]
         counters = [s.counter for s in samples]
         assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters))
-        span = samples[-1].time_s - samples[0].time_s
-        assert span == pytest.approx(999 * T_S, rel=0.02)
+        # drift-free: the plant's sample count follows the wall clock
+        k0, t0 = r.emu.state.k, time.monotonic()
+        time.sleep(0.5)
+        k1, t1 = r.emu.state.k, time.monotonic()
+        assert (k1 - k0) / (t1 - t0) == pytest.approx(2000.0, rel=0.01)
         assert later[-1].rate_az_rad_s > 0.5 * 2 * 2.18 / 1.15 * (1 - math.exp(-0.3 / 0.151))
     finally:
         close_rig(r)

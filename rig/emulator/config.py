@@ -93,6 +93,9 @@ class EmulatorConfig:
     az, el : the two drives; master_node_id : whose heartbeat the drives consume
     gyro : the serial side
     seed : seed of the gyro noise
+    realtime_spin_s : real time only: busy-wait this long before each deadline
+        (precise, but it holds the GIL and a core: use it when the emulator is
+        its own process; 0 = sleep only, the right choice in-process)
     """
 
     truth: GimbalTruth = field(default_factory=GimbalTruth)
@@ -106,6 +109,7 @@ class EmulatorConfig:
     master_node_id: int = 0x7F
     gyro: GyroEmulation = field(default_factory=GyroEmulation)
     seed: int = 0
+    realtime_spin_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not 125.0 <= self.sample_rate_Hz <= 2000.0:

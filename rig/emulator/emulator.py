@@ -3,7 +3,9 @@
 One loop thread owns the bus, the drives and the model. Lockstep: each SYNC
 applies the latched RPDOs, advances the plant by exactly one gyro sample and
 writes the datagram. Real time: the gyro free-runs on a monotonic clock with
-drift-free deadlines ``start + k·T``, SYNC only latches the currents. The same
+drift-free deadlines ``start + k·T`` (a late sample is sent at once, a
+stall of more than 20 periods is skipped and counted in ``overruns``); SYNC
+only latches the currents. The same
 model, drive and wire code run in both.
 """
 
@@ -270,9 +272,10 @@ class Emulator:
                 self.process_message(msg)
             self._housekeeping()
 
-    def _run_realtime(self, spin_s: float = 3e-4) -> None:
+    def _run_realtime(self) -> None:
         """Free-running gyro clock: datagram k at start + k·T (no accumulated drift)."""
         T = self.config.sample_period_s
+        spin_s = self.config.realtime_spin_s
         recv = self.bus.recv
         clock = time.monotonic
         start = clock()
@@ -280,10 +283,10 @@ class Emulator:
         while not self._stop.is_set():
             deadline = start + k * T
             while True:
-                remaining = deadline - clock()
-                if remaining <= spin_s:
+                remaining = deadline - clock() - spin_s
+                if remaining <= 0.0:
                     break
-                msg = recv(remaining - spin_s)
+                msg = recv(remaining)
                 if msg is not None:
                     self.process_message(msg)
             while clock() < deadline:
@@ -291,7 +294,7 @@ class Emulator:
             self.advance()
             k += 1
             late = clock() - (start + k * T)
-            if late > 0.0:  # more than a whole period behind: skip, do not burst
+            if late > 20 * T:  # a stall: skip (counted) rather than burst for long
                 skipped = int(late // T) + 1
                 self.overruns += skipped
                 k += skipped

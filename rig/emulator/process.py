@@ -37,6 +37,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", action="store_true", help="free-running gyro clock")
     mode.add_argument("--lockstep", action="store_true", help="one sample per SYNC (default)")
+    p.add_argument(
+        "--spin-us",
+        type=float,
+        default=450.0,
+        help="real time: busy-wait before each deadline, µs (default 450; 0 = sleep only)",
+    )
     return p.parse_args(argv)
 
 
@@ -57,7 +63,9 @@ def build_config(args: argparse.Namespace, load: ConfigLoader | None = None) -> 
     time_mode = TimeMode.REALTIME if args.realtime else cfg.time_mode
     if args.lockstep:
         time_mode = TimeMode.LOCKSTEP
-    return replace(cfg, transport=transport, can=can, time_mode=time_mode)
+    return replace(
+        cfg, transport=transport, can=can, time_mode=time_mode, realtime_spin_s=args.spin_us * 1e-6
+    )
 
 
 def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) -> int:
