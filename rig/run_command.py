@@ -173,6 +173,12 @@ def run_session(
                     result = loop.run(duration_s)
         finally:
             recorder.close()
+        emulated_drives = None
+        if hw.emulator is not None:
+            emulated_drives = {
+                axis: {"state": d.state.name, "current_ref_A": d.current_ref_A}
+                for axis, d in (("az", hw.emulator.az), ("el", hw.emulator.el))
+            }
         summary = {
             **result.summary(),
             "rig": hw.description,
@@ -183,6 +189,7 @@ def run_session(
             "bus_load_estimate": bus_load(cfg),
             "rows_written": recorder.rows_written,
             "emulator_error": repr(hw.emulator.error) if hw.emulator and hw.emulator.error else None,
+            "emulated_drives_after_stop": emulated_drives,
         }
     write_json(run_dir / "summary.json", summary)
     return RunOutcome(run_dir, result, summary)

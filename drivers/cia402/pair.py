@@ -53,6 +53,22 @@ class CurrentAmplifierPair:
         self.clamped_el = False
         self._closed = False
 
+    # --- reception ----------------------------------------------------------
+    def _drain(self) -> None:
+        """Dispatch the frames already received (TPDO1, EMCY) in this thread.
+
+        The notifier thread dispatches frames too, but a control loop that
+        holds the GIL can starve it for tens of milliseconds; draining here
+        makes every TPDO and EMCY count at the next cycle whatever the
+        scheduler does.
+        """
+        recv = self._bus.recv
+        notify = self.network.notify
+        msg = recv(0.0)
+        while msg is not None:
+            notify(msg.arbitration_id, msg.data, msg.timestamp)
+            msg = recv(0.0)
+
     # --- heartbeat ---------------------------------------------------------
     @property
     def heartbeat_running(self) -> bool:
@@ -133,6 +149,10 @@ class CurrentAmplifierPair:
         """
         az = self.az
         el = self.el
+        try:
+            self._drain()
+        except can.CanError as exc:
+            raise BusError(f"{self._channel}: cannot receive: {exc}") from exc
         az.check()
         el.check()
         self.clamped_az = az.pack_current(current_az_A)

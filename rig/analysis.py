@@ -1,0 +1,81 @@
+"""Analytic figures of the loop as it runs on the emulator.
+
+The emulator's truth is eq 11 with an exact transport delay. Sampled with the
+input held over each gyro period (the drives apply the current at SYNC and
+hold it), one axis is the modified z-transform of the rational part with the
+delay tau = m T + tau', 0 <= tau' < T (Åström & Wittenmark, §2.3)::
+
+    x_{k+1} = Phi x_k + Gamma_0 u_{k-m} + Gamma_1 u_{k-m-1}
+    Gamma_0 = int_0^{T - tau'} e^{A s} ds B,  Gamma_1 = e^{A (T - tau')} int_0^{tau'} e^{A s} ds B
+
+and the loop closes as the rig does: the command computed from sample k is
+held from sample k to k+1, so S_o = (I + G_d K_d)^{-1} on the sample grid.
+A base-motion rate enters at the plant output, so the measured rate is
+attenuated by exactly S_o(e^{jwT}) against the open loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import control as ct
+import numpy as np
+import scipy.linalg as la
+
+from rig.emulator.plant import AxisTruth
+
+
+def rational_part(a: AxisTruth) -> ct.StateSpace:
+    """K_a K_t / (J s + B_v) · gyro, without the delay (and no extras)."""
+    s = ct.tf("s")
+    g = a.K_a * a.K_t / (a.J_kgm2 * s + a.B_v_Nms) * a.w_g_rad_s**2 / (
+        s**2 + 2 * a.xi_g * a.w_g_rad_s * s + a.w_g_rad_s**2
+    )
+    return ct.ss(g)
+
+
+def sampled_truth_response(a: AxisTruth, sample_time_s: float, f_hz: np.ndarray) -> np.ndarray:
+    """G_d(e^{jwT}) of one axis with its exact delay, input held over T."""
+    sys = rational_part(a)
+    A, B, C = np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C)
+    n = A.shape[0]
+    T = sample_time_s
+    m = math.floor(a.delay_s / T + 1e-9)
+    tau1 = min(max(a.delay_s - m * T, 0.0), T)
+
+    def phi_gamma(h: float) -> tuple[np.ndarray, np.ndarray]:
+        M = la.expm(np.block([[A, B], [np.zeros((1, n + 1))]]) * h)
+        return M[:n, :n], M[:n, n:]
+
+    Phi, _ = phi_gamma(T)
+    Phi_a, Gamma0 = phi_gamma(T - tau1)
+    _, int_tau = phi_gamma(tau1)
+    Gamma1 = Phi_a @ int_tau
+    z = np.exp(2j * np.pi * np.asarray(f_hz, dtype=float) * T)
+    out = np.empty(z.shape, complex)
+    for i, zi in enumerate(z.ravel()):
+        x = np.linalg.solve(zi * np.eye(n) - Phi, Gamma0 * zi ** (-m) + Gamma1 * zi ** (-m - 1))
+        out.ravel()[i] = (C @ x).item()
+    return out
+
+
+def emulated_sensitivity(
+    az: AxisTruth, el: AxisTruth, controller: ct.StateSpace, f_hz: np.ndarray
+) -> np.ndarray:
+    """S_o(e^{jwT}) of the loop on the emulator (no cross-coupling), shape (nf, 2, 2)."""
+    T = float(controller.dt)
+    f = np.asarray(f_hz, dtype=float)
+    g = np.zeros((f.size, 2, 2), complex)
+    g[:, 0, 0] = sampled_truth_response(az, T, f)
+    g[:, 1, 1] = sampled_truth_response(el, T, f)
+    k = np.moveaxis(np.asarray(controller.frequency_response(2 * np.pi * f).complex).reshape(2, 2, -1), -1, 0)
+    return np.asarray(np.linalg.inv(np.eye(2) + g @ k))
+
+
+def tone_amplitude(signal: np.ndarray, f_hz: float, sample_time_s: float) -> complex:
+    """Complex amplitude of the tone at f_hz (least squares on sin, cos, offset)."""
+    t = np.arange(signal.size) * sample_time_s
+    w = 2 * np.pi * f_hz
+    basis = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)])
+    (c, s, _), *_ = np.linalg.lstsq(basis, signal, rcond=None)
+    return complex(c, -s)
