@@ -49,6 +49,7 @@ def _cmd_demo(args: argparse.Namespace, cfg: RigConfig) -> int:
 def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:
     from controller.runtime import AntiWindup
     from rig.emulator.config import TimeMode
+    from rig.loop import StopReason
     from rig.run_command import run_session
 
     mode = TimeMode.REALTIME if args.realtime else TimeMode.LOCKSTEP if args.lockstep else None
@@ -70,6 +71,8 @@ def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:
         f"p99 {r.latency_s.get('p99', float('nan')) * 1e6:.0f} us\n"
         f"run directory: {outcome.run_dir}"
     )
+    if r.reason is StopReason.INTERRUPTED:
+        return 130
     return 1 if r.fault else 0
 
 
