@@ -17,6 +17,7 @@ attenuated by exactly S_o(e^{jwT}) against the open loop.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import control as ct
 import numpy as np
@@ -72,10 +73,12 @@ def emulated_sensitivity(
     return np.asarray(np.linalg.inv(np.eye(2) + g @ k))
 
 
-def tone_amplitude(signal: np.ndarray, f_hz: float, sample_time_s: float) -> complex:
-    """Complex amplitude of the tone at f_hz (least squares on sin, cos, offset)."""
+def tone_amplitudes(signal: np.ndarray, freqs_hz: Sequence[float], sample_time_s: float) -> list[complex]:
+    """Complex amplitudes of several tones at once (least squares on a
+    constant plus a cosine and a sine per tone)."""
     t = np.arange(signal.size) * sample_time_s
-    w = 2 * np.pi * f_hz
-    basis = np.column_stack([np.cos(w * t), np.sin(w * t), np.ones_like(t)])
-    (c, s, _), *_ = np.linalg.lstsq(basis, signal, rcond=None)
-    return complex(c, -s)
+    cols = [np.ones_like(t)]
+    for f in freqs_hz:
+        cols += [np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)]
+    c, *_ = np.linalg.lstsq(np.column_stack(cols), signal, rcond=None)
+    return [complex(c[1 + 2 * i], -c[2 + 2 * i]) for i in range(len(freqs_hz))]

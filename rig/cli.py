@@ -36,13 +36,18 @@ def _cmd_design(args: argparse.Namespace, cfg: RigConfig) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace, cfg: RigConfig) -> int:
+    from rig.demo_command import attenuation_lines, demo_attenuation
     from rig.design_command import design_to_directory, summary_lines
 
     print(f"gimbal-rig demo on the {cfg.source} rig")
     out = design_to_directory(cfg, Path(args.out), plots=True, progress=_progress)
     for line in summary_lines(out.result):
         print(line)
-    print(f"artifacts in {Path(args.out).resolve()}")
+    print("\nstabilization loop on the built-in emulator (lockstep, base motion as the disturbance):")
+    rows = demo_attenuation(cfg, out.controller_path, Path(args.out), _progress)
+    for line in attenuation_lines(rows):
+        print(line)
+    print(f"\nartifacts, run directories and plots in {Path(args.out).resolve()}")
     return 0
 
 

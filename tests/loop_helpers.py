@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from controller.runtime import AntiWindup, RuntimeController
+from rig.analysis import tone_amplitudes
 from rig.config import DEFAULT, RigConfig
 from rig.loop import ControlLoop, LoopResult
 from rig.run_command import loop_settings
@@ -80,10 +81,4 @@ def run_loop(
 
 
 def tone_fit(y: np.ndarray, freqs_hz: tuple[float, ...], sample_time_s: float) -> list[complex]:
-    """Complex amplitudes of several tones at once (least squares)."""
-    t = np.arange(y.size) * sample_time_s
-    cols = [np.ones_like(t)]
-    for f in freqs_hz:
-        cols += [np.cos(2 * np.pi * f * t), np.sin(2 * np.pi * f * t)]
-    c, *_ = np.linalg.lstsq(np.column_stack(cols), y, rcond=None)
-    return [complex(c[1 + 2 * i], -c[2 + 2 * i]) for i in range(len(freqs_hz))]
+    return tone_amplitudes(y, freqs_hz, sample_time_s)
