@@ -46,11 +46,11 @@ def test_base_motion_is_attenuated_by_the_analytic_sensitivity_of_the_sampled_lo
     cfg = with_base_motion(DEFAULT, FREQS_HZ, AMPS_RAD_S)
     settle = int(2.0 / T_S)
     closed, y_cl, _ = run_loop(cfg, controller_from(discrete), 6.0, tmp_path / "closed")
-    assert closed.reason is StopReason.COMPLETED
+    assert closed.reason is StopReason.COMPLETED, closed.detail
     from tests.loop_helpers import zero_controller
 
     opened, y_ol, _ = run_loop(cfg, zero_controller(), 6.0, tmp_path / "open")
-    assert opened.reason is StopReason.COMPLETED
+    assert opened.reason is StopReason.COMPLETED, opened.detail
     truth = emulator_config(cfg).truth
     S = emulated_sensitivity(truth.az, truth.el, discrete, np.array(FREQS_HZ))
     for i, axis in enumerate(("az", "el")):
@@ -76,7 +76,7 @@ def test_saturation_for_half_a_second_recovers_without_windup(discrete, tmp_path
     results = {}
     for aw in (AntiWindup.OBSERVER, AntiWindup.NONE):
         result, y, _ = run_loop(cfg, controller_from(discrete, cfg, aw), 2.0, tmp_path / aw.value, saturating_pulse)
-        assert result.reason is StopReason.COMPLETED
+        assert result.reason is StopReason.COMPLETED, (result.reason, result.detail)
         sat = y["saturated_az"]
         assert sat[int(0.15 / T_S) : end].mean() > 0.9  # saturated during the pulse
         error = np.abs(y["error_az_rad_s"][end:])
@@ -154,7 +154,7 @@ def test_master_heartbeat_runs_only_while_the_loop_is_alive(discrete, tmp_path):
         assert not hw.amplifiers.heartbeat_running
         loop.az.set_disturbance(Trigger(100, lambda: seen.setdefault("during", hw.amplifiers.heartbeat_running)))
         result = loop.run(0.2)
-        assert result.reason is StopReason.COMPLETED
+        assert result.reason is StopReason.COMPLETED, (result.reason, result.detail)
         assert seen["during"] is True
         assert not hw.amplifiers.heartbeat_running
 
