@@ -28,9 +28,13 @@ filter loop.) The target loop is the Kalman filter loop C_a Phi_a L.
 
 Regulator. R = rho I and either Q = C_a^T C_a (``StateWeight.OUTPUT``, the
 default: the cost is on the regulated output z of eq 6, which is what the LTR
-limit of eq 10 assumes) or Q = I (``StateWeight.IDENTITY``, as the paper's
-step 2 writes; it also weights the filter states directly and recovers the
-same loop only as rho -> 0). K = R^{-1} B_a^T X.
+limit of eq 10 assumes; it reproduces the paper's Figures 5, 6 and 8) or
+Q = I (``StateWeight.IDENTITY``, as the paper's step 2 writes). Q = I weighs
+the coordinates of whatever realization the plant has: with this one (the
+factors of eq 11 in series) the states are large next to the output, so at
+the paper's rho = 1e-3..1e-6 it gives almost no feedback (S_o ~ I, the NP
+peak ~ 1/epsilon = 115) and recovers the loop only for far smaller rho.
+K = R^{-1} B_a^T X.
 
 Controller. The observer-based compensator from the rate error e = r - y to
 the current reference u (sign convention u = K(s) e):
