@@ -1,15 +1,24 @@
-"""Emulator benchmark: lockstep cost per sample, real-time datagram interval error.
+"""Emulator benchmark: lockstep cost per sample, whole-loop lockstep speed,
+real-time datagram interval error.
 
-1. Lockstep: the emulator's handling of one cycle (two RPDO1 frames, SYNC with
-   TPDO when due, one plant step, one datagram written to the pty), called on the
-   emulator object directly so that only the emulator's own work is timed; a
-   reader thread drains the pty. Target: <= 30 µs per sample.
-2. Real time at 2 kHz: the emulator free-runs as its own process
+1. Lockstep, the emulator alone: its handling of one cycle on the in-process
+   link (two RPDO1 frames, SYNC with TPDO when due, housekeeping, one plant
+   step, one datagram into the in-process serial line), the frames handed to
+   its handler as the master's ``send`` does, so that only the emulator's own
+   work is timed. Target: <= 30 µs per sample.
+2. Lockstep, the whole loop: ``rig.loop.ControlLoop`` with the designed
+   controller, the real drivers and the emulator on its in-process link, as
+   ``gimbal-rig run`` opens it (``rig.session.open_rig``): simulated seconds
+   per wall second at 2 kHz (:func:`measure_lockstep_speed`; the wall time
+   includes the drives' bring-up). Target: >= 10x real time.
+3. Real time at 2 kHz: the emulator free-runs as its own process
    (``python -m rig.emulator --realtime``); a reader on the gyro pty
    timestamps every datagram on arrival; the error of each interval from 500 µs
    is reported as p50 / p99 / max. Target: p99 <= 100 µs.
 
-    python benchmarks/bench_emulator.py [--samples N] [--seconds S]
+Each lockstep figure is the median of ``--runs`` runs.
+
+    python benchmarks/bench_emulator.py [--samples N] [--loop-seconds S] [--runs R] [--seconds S]
 """
 
 from __future__ import annotations
@@ -19,18 +28,27 @@ import json
 import os
 import select
 import signal
+import statistics
 import subprocess
 import sys
 import threading
 import time
+from functools import cache
 from pathlib import Path
 
 import can
+import control as ct
 import numpy as np
 
+from controller.design import run_design
+from controller.runtime import RuntimeController
 from drivers.cia402.codec import MODE_CST, RPDO1_COB_BASE, SYNC_COB_ID, DriveState, encode_rpdo1
-from rig.emulator.config import CanEndpoint, EmulatorConfig
+from rig.config import DEFAULT
+from rig.emulator.config import EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
+from rig.loop import ControlLoop, StopReason
+from rig.run_command import loop_settings
+from rig.session import open_rig
 
 
 def _drain(path: str, stop: threading.Event, stamps: list[float] | None) -> None:
@@ -52,12 +70,11 @@ def _drain(path: str, stop: threading.Event, stamps: list[float] | None) -> None
 
 
 def lockstep(samples: int) -> float:
-    cfg = EmulatorConfig(can=CanEndpoint(channel="bench-lockstep"))
+    """Seconds of emulator work per lockstep sample, on the in-process link."""
+    cfg = EmulatorConfig(transport=Transport.IN_PROCESS)
     emu = Emulator(cfg)
-    stop = threading.Event()
-    reader = threading.Thread(target=_drain, args=(emu.gyro_port, stop, None), daemon=True)
-    reader.start()
-    time.sleep(0.05)
+    assert emu.link is not None
+    port = emu.link.serial
     for d in (emu.az, emu.el):  # enabled in CST, operational, as after the master's bring-up
         d.boot()
         d.node.nmt.state = "OPERATIONAL"
@@ -72,17 +89,49 @@ def lockstep(samples: int) -> float:
         ),
         can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False),
     ]
-    process = emu.process_message
+    handle = emu._serve  # what the link's master end calls inside send()
     t0 = time.perf_counter()
     for _ in range(samples):
         for m in msgs:
-            process(m)
+            handle(m)
+        if port.in_waiting > 2048:  # the reader's work is not the emulator's: drop in bulk
+            port.reset_input_buffer()
     per_sample = (time.perf_counter() - t0) / samples
     assert emu.gyro.sent == samples, (emu.gyro.sent, emu.gyro.dropped_overflow)
-    stop.set()
-    reader.join()
+    assert emu.error is None, emu.error
     emu.stop()
     return per_sample
+
+
+@cache
+def _designed() -> ct.StateSpace:
+    """The default rig's discrete controller (designed once per process)."""
+    return run_design(DEFAULT.design_spec()).discrete
+
+
+def measure_lockstep_speed(seconds: float) -> float:
+    """Whole-loop lockstep speed: simulated seconds per wall second.
+
+    The default rig (2 kHz) with its designed controller on the built-in
+    emulator in lockstep, opened as ``gimbal-rig run`` opens it; the wall time
+    is the loop's (bring-up of the drives included).
+
+    Parameters
+    ----------
+    seconds : simulated duration of the run
+    """
+    cfg = DEFAULT
+    k, lim = _designed(), cfg.rig.limits
+    controller = RuntimeController(
+        k.A, k.B, k.C, k.D, cfg.rig.sample_time_s, lim.current_limit_A, lim.slew_limit_A_per_s
+    )
+    with open_rig(cfg, TimeMode.LOCKSTEP) as hw:
+        loop = ControlLoop(hw.gyro, hw.amplifiers, controller, loop_settings(cfg))
+        hw.gyro.discard_input()
+        result = loop.run(seconds)
+    if result.reason is not StopReason.COMPLETED:
+        raise RuntimeError(f"lockstep loop stopped early: {result.reason.value}: {result.detail}")
+    return result.samples * cfg.rig.sample_time_s / result.wall_time_s
 
 
 def realtime(seconds: float) -> tuple[np.ndarray, int]:
@@ -113,11 +162,26 @@ def realtime(seconds: float) -> tuple[np.ndarray, int]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--samples", type=int, default=20000, help="lockstep samples")
+    p.add_argument("--samples", type=int, default=20000, help="lockstep samples (emulator alone)")
+    p.add_argument("--loop-seconds", type=float, default=20.0, help="simulated seconds (whole loop)")
+    p.add_argument("--runs", type=int, default=3, help="runs per lockstep figure (median)")
     p.add_argument("--seconds", type=float, default=30.0, help="real-time duration")
     a = p.parse_args()
-    cost = lockstep(a.samples)
-    print(f"lockstep: {cost * 1e6:.1f} µs per sample (model + datagram + CAN), target <= 30 µs")
+    costs = [lockstep(a.samples) for _ in range(a.runs)]
+    print(
+        f"lockstep, emulator alone: median {statistics.median(costs) * 1e6:.1f} µs per sample "
+        f"(model + datagram + CAN; runs: {', '.join(f'{c * 1e6:.1f}' for c in costs)}), "
+        "target <= 30 µs"
+    )
+    speeds = [measure_lockstep_speed(a.loop_seconds) for _ in range(a.runs)]
+    per_sample_us = DEFAULT.rig.sample_time_s / statistics.median(speeds) * 1e6
+    print(
+        f"lockstep, whole loop at 2 kHz over {a.loop_seconds:g} s: median "
+        f"{statistics.median(speeds):.1f}x real time ({per_sample_us:.1f} µs per sample; runs: "
+        f"{', '.join(f'{s:.1f}x' for s in speeds)}), target >= 10x"
+    )
+    if a.seconds <= 0:
+        return
     err, n = realtime(a.seconds)
     p50, p99 = np.percentile(err, [50, 99]) * 1e6
     print(

@@ -21,7 +21,10 @@ the controller is exactly the designed one. ``AntiWindup.NONE`` drops the
 term (for comparison).
 
 The step allocates nothing: every product is written into preallocated
-arrays.
+arrays. The linear part is one matrix-vector product of the stacked system
+``[u; x+] = [[C, D], [A, B]] [x; e]``: each small BLAS call costs more than
+its arithmetic, so one call instead of four, and the anti-windup product only
+when an output was limited (otherwise its term is exactly zero).
 """
 
 from __future__ import annotations
@@ -96,8 +99,12 @@ class RuntimeController:
             self.H = anti_windup_gain(self.A, self.B, self.C)
         else:
             self.H = np.zeros((n, p))
+        self._M = np.ascontiguousarray(np.block([[self.C, self.D], [self.A, self.B]]))
+        self._xe = np.zeros(n + m_in)  # [x; e], the stacked product's input
+        self._ux = np.zeros(p + n)  # [u; x+], its output
+        self._n, self._p = n, p
+        self._neg_limit_A = -self.limit_A
         self.x = np.zeros(n)
-        self._x_next = np.zeros(n)
         self._tmp_n = np.zeros(n)
         self.u = np.zeros(p)  # computed (unsaturated) output
         self.u_applied = np.zeros(p)  # what leaves: clamped and slew-limited
@@ -125,23 +132,28 @@ class RuntimeController:
         Returns the internal array ``u_applied`` (valid until the next call).
         ``saturated`` tells which axes were clamped or slew-limited.
         """
-        np.dot(self.C, self.x, out=self.u)
-        np.dot(self.D, error_rad_s, out=self._du)
-        self.u += self._du
+        n, p = self._n, self._p
+        xe, ux = self._xe, self._ux
+        xe[:n] = self.x
+        xe[n:] = error_rad_s
+        np.dot(self._M, xe, out=ux)  # [u; A x + B e]
+        u = self.u
+        u[:] = ux[:p]
         # Clamp to the tighter of the magnitude and the slew window.
-        np.subtract(self._u_prev, self.max_step_A, out=self._lo)
-        np.maximum(self._lo, -self.limit_A, out=self._lo)
-        np.add(self._u_prev, self.max_step_A, out=self._hi)
-        np.minimum(self._hi, self.limit_A, out=self._hi)
-        np.clip(self.u, self._lo, self._hi, out=self.u_applied)
-        np.not_equal(self.u_applied, self.u, out=self.saturated)
-        # x+ = A x + B e + H (u_applied - u)
-        np.dot(self.A, self.x, out=self._x_next)
-        np.dot(self.B, error_rad_s, out=self._tmp_n)
-        self._x_next += self._tmp_n
-        np.subtract(self.u_applied, self.u, out=self._du)
-        np.dot(self.H, self._du, out=self._tmp_n)
-        self._x_next += self._tmp_n
-        self.x, self._x_next = self._x_next, self.x
-        self._u_prev[:] = self.u_applied
-        return self.u_applied
+        lo, hi, ua = self._lo, self._hi, self.u_applied
+        np.subtract(self._u_prev, self.max_step_A, out=lo)
+        np.maximum(lo, self._neg_limit_A, out=lo)
+        np.add(self._u_prev, self.max_step_A, out=hi)
+        np.minimum(hi, self.limit_A, out=hi)
+        np.maximum(u, lo, out=ua)  # = np.clip(u, lo, hi), without its Python wrapper
+        np.minimum(ua, hi, out=ua)
+        np.not_equal(ua, u, out=self.saturated)
+        x = self.x
+        x[:] = ux[p:]
+        # x+ = A x + B e + H (u_applied - u); the term is zero unless limited
+        if self.saturated.any():
+            np.subtract(ua, u, out=self._du)
+            np.dot(self.H, self._du, out=self._tmp_n)
+            x += self._tmp_n
+        self._u_prev[:] = ua
+        return ua

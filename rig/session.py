@@ -16,7 +16,7 @@ import can
 from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair, DriveAxisConfig, open_bus
 from drivers.stim300 import Stim300Gyro, open_stim300
 from rig.config import RigConfig
-from rig.emulator.config import CanEndpoint, TimeMode
+from rig.emulator.config import CanEndpoint, TimeMode, Transport
 from rig.emulator.emulator import Emulator
 from rig.emulator_config import emulator_config
 
@@ -81,9 +81,12 @@ def uses_builtin_emulator(cfg: RigConfig) -> bool:
 def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
     """Open the rig the file describes.
 
-    With no gyro port the in-process emulator is started on a private
-    virtual CAN channel and a pseudo-terminal, and the real drivers are
-    opened on them; otherwise the CAN bus and serial port of the file.
+    With no gyro port the in-process emulator is started and the real drivers
+    are opened on it: in lockstep on its in-process link (a CAN bus pair and a
+    serial line; the emulator runs in the loop's thread, inside ``send``), in
+    real time on a private virtual CAN channel and a pseudo-terminal, served by
+    the emulator's own thread. Otherwise the CAN bus and serial port of the
+    file.
 
     Raises
     ------
@@ -95,14 +98,24 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
         emu_cfg = replace(emulator_config(cfg), can=CanEndpoint("virtual", channel))
         if time_mode is not None:
             emu_cfg = replace(emu_cfg, time_mode=time_mode)
+        if emu_cfg.time_mode is TimeMode.LOCKSTEP:
+            emu_cfg = replace(emu_cfg, transport=Transport.IN_PROCESS)
         emulator = Emulator(emu_cfg).start()
+        bus: can.BusABC
         try:
-            bus = open_bus("virtual", channel, cfg.can.bitrate)
-            gyro = open_stim300(emulator.gyro_port, cfg.gyro.baudrate, cfg.gyro_mapping(), low_latency=False)
+            if emulator.link is not None:
+                link = emulator.link
+                bus = link.master
+                gyro = Stim300Gyro(link.serial, cfg.gyro_mapping(), port_name=link.serial.port, low_latency=False)
+                where = f"in-process link {link.name}"
+            else:
+                bus = open_bus("virtual", channel, cfg.can.bitrate)
+                gyro = open_stim300(emulator.gyro_port, cfg.gyro.baudrate, cfg.gyro_mapping(), low_latency=False)
+                where = f"virtual CAN {channel}, gyro {emulator.gyro_port}"
         except BaseException:
             emulator.stop()
             raise
-        desc = f"built-in emulator ({emu_cfg.time_mode.value}, virtual CAN {channel}, gyro {emulator.gyro_port})"
+        desc = f"built-in emulator ({emu_cfg.time_mode.value}, {where})"
     else:
         emulator = None
         bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)

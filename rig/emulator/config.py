@@ -35,6 +35,7 @@ class Transport(enum.Enum):
     VIRTUAL = "virtual"  # python-can virtual bus, in this process
     SLCAN = "slcan"  # a LAWICEL serial CAN adapter on a pseudo-terminal
     SOCKETCAN = "socketcan"  # any python-can interface (vcan0 on a Linux bench)
+    IN_PROCESS = "in-process"  # rig.emulator.inproc: bus pair and serial line, no kernel
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,7 +89,8 @@ class EmulatorConfig:
     sample_rate_Hz : gyro sample rate (125..2000)
     substeps : internal steps per gyro sample
     time_mode : lockstep (default) or real time
-    transport : virtual (default), slcan or socketcan
+    transport : virtual (default), slcan, socketcan or in-process (in lockstep
+        the frames are then handled synchronously in the master's thread)
     can : the bus for the virtual and socketcan transports
     az, el : the two drives; master_node_id : whose heartbeat the drives consume
     gyro : the serial side

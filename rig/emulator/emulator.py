@@ -2,7 +2,10 @@
 
 One loop thread owns the bus, the drives and the model. Lockstep: each SYNC
 applies the latched RPDOs, advances the plant by exactly one gyro sample and
-writes the datagram. Real time: the gyro free-runs on a monotonic clock with
+writes the datagram. On the in-process transport in lockstep there is no loop
+thread: the master's ``send`` runs the frame handler in the caller's thread
+(under one lock), and a small timer thread keeps the heartbeat consumer and
+injected faults going while the master sends nothing. Real time: the gyro free-runs on a monotonic clock with
 drift-free deadlines ``start + k·T`` (a late sample is sent at once, a
 stall of more than 20 periods is skipped and counted in ``overruns``); SYNC
 only latches the currents. The same
@@ -27,6 +30,7 @@ from drivers.cia402.codec import HEARTBEAT_COB_BASE, RPDO1_COB_BASE, SYNC_COB_ID
 from rig.emulator.config import EmulatorConfig, TimeMode, Transport
 from rig.emulator.drive import EmulatedDrive
 from rig.emulator.gyro import GyroLine
+from rig.emulator.inproc import InProcessLink
 from rig.emulator.plant import DiscreteTruth, PlantState
 from rig.emulator.slcan import SlcanAdapter
 
@@ -35,6 +39,10 @@ __all__ = ["Axis", "Emulator"]
 logger = logging.getLogger(__name__)
 
 Axis = str  # "az" or "el"
+
+# Housekeeping period of the synchronous in-process mode when the master is
+# quiet: well inside any heartbeat consumer time (0.2 s by default).
+_HOUSEKEEPING_PERIOD_S = 0.005
 
 
 class _Network(canopen.Network):
@@ -57,13 +65,16 @@ class Emulator:
         the emulator does not shut it down)
 
     Use as a context manager, or :meth:`start` / :meth:`stop`. The endpoints
-    the master opens are :attr:`can_endpoint` and :attr:`gyro_port`.
+    the master opens are :attr:`can_endpoint` and :attr:`gyro_port`; on the
+    in-process transport they are the objects of :attr:`link`
+    (``link.master``, ``link.serial``).
     """
 
     def __init__(self, config: EmulatorConfig | None = None, bus: can.BusABC | None = None) -> None:
         self.config = cfg = config if config is not None else EmulatorConfig()
         self._own_bus = bus is None
         self._slcan: SlcanAdapter | None = None
+        self.link: InProcessLink | None = None
         if bus is not None:
             self.bus = bus
             self.can_endpoint = {"interface": "injected", "channel": str(bus.channel_info)}
@@ -72,6 +83,11 @@ class Emulator:
             self.bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
             self._slcan = SlcanAdapter(channel)
             self.can_endpoint = {"interface": "slcan", "channel": self._slcan.path}
+        elif cfg.transport is Transport.IN_PROCESS:
+            self.link = InProcessLink(f"gimbal-rig-{id(self):x}")
+            self._own_bus = False  # the link shuts its device end down
+            self.bus = self.link.device
+            self.can_endpoint = {"interface": "in-process", "channel": self.link.name}
         else:
             c = cfg.can
             kwargs: dict[str, Any] = {} if c.interface == "virtual" else {"bitrate": c.bitrate}
@@ -88,7 +104,11 @@ class Emulator:
         self.state: PlantState = self.model.initial_state()
         self._rng = np.random.default_rng(cfg.seed)
         self._noisy = bool(np.any(self.model.noise_std_rad_s > 0))
-        self.gyro = GyroLine(cfg.gyro)
+        self.gyro = GyroLine(cfg.gyro, None if self.link is None else self.link.serial)
+        self._synchronous = self.link is not None and cfg.time_mode is TimeMode.LOCKSTEP
+        self._lockstep = cfg.time_mode is TimeMode.LOCKSTEP
+        self._lock = threading.Lock()  # the synchronous mode's callers are several threads
+        self._current_A = np.zeros(2)
         self.last_rate_rad_s = np.zeros(2)
         self.overruns = 0
         self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
@@ -112,9 +132,14 @@ class Emulator:
             self._slcan.start()
         for d in (self.az, self.el):
             d.boot()
-        run = (
-            self._run_realtime if self.config.time_mode is TimeMode.REALTIME else self._run_lockstep
-        )
+        if self._synchronous:
+            assert self.link is not None
+            self.link.device.set_handler(self._serve)
+            run = self._run_housekeeping
+        elif self.config.time_mode is TimeMode.REALTIME:
+            run = self._run_realtime
+        else:
+            run = self._run_lockstep
         self._thread = threading.Thread(target=self._guard(run), name="emulator", daemon=True)
         self._thread.start()
         return self
@@ -130,6 +155,9 @@ class Emulator:
         if self._slcan is not None:
             self._slcan.stop()
         self.gyro.close()
+        if self.link is not None:
+            with self._lock:  # a frame being handled in another thread finishes first
+                self.link.close()
         if self._own_bus:
             self.bus.shutdown()
 
@@ -146,7 +174,7 @@ class Emulator:
 
     @property
     def running(self) -> bool:
-        """True while the loop thread runs."""
+        """True while the loop thread (synchronous mode: the housekeeping timer) runs."""
         return self._thread is not None and self._thread.is_alive()
 
     def _guard(self, run: Callable[[], None]) -> Callable[[], None]:
@@ -216,7 +244,7 @@ class Emulator:
         can_id = msg.arbitration_id
         if can_id == SYNC_COB_ID:
             self._on_sync()
-            if self.config.time_mode is TimeMode.LOCKSTEP:
+            if self._lockstep:
                 self.advance()
             return
         drive = self._rpdo.get(can_id)
@@ -245,7 +273,10 @@ class Emulator:
         noise = None
         if self._noisy:
             noise = self._rng.standard_normal(2) * self.model.noise_std_rad_s
-        current = np.array([self.az.current_ref_A, self.el.current_ref_A])
+        # the model copies what it keeps: one preallocated array serves every sample
+        current = self._current_A
+        current[0] = self.az.current_ref_A
+        current[1] = self.el.current_ref_A
         self.state, out = self.model.step(self.state, current, noise)
         rate = out.rate_rad_s
         self.last_rate_rad_s = rate
@@ -254,15 +285,62 @@ class Emulator:
             self.gyro_times_s.append(time.monotonic())
 
     def _housekeeping(self) -> None:
-        while True:
-            try:
-                call = self._calls.get_nowait()
-            except queue.Empty:
-                break
-            call()
+        self._run_calls()
+        self._check_heartbeats()
+
+    def _run_calls(self) -> None:
+        calls = self._calls
+        while not calls.empty():  # one consumer at a time: no race between empty and get
+            calls.get_nowait()()
+
+    def _check_heartbeats(self) -> None:
         now = time.monotonic()
         for d in (self.az, self.el):
             d.check_heartbeat(now)
+
+    def _serve(self, msg: can.Message) -> None:
+        """Synchronous lockstep: handle a frame in the sender's thread.
+
+        Injected calls are run at every SYNC, so an injection takes effect at
+        the next cycle whatever the scheduler does; the heartbeat consumer is
+        the timer thread's (see :meth:`_run_housekeeping`).
+        An exception is recorded as the loop thread's would be, and the
+        emulator stops answering (a dead device, not a bus error of the master).
+        """
+        with self._lock:
+            if self.error is not None or self._stop.is_set():
+                return
+            try:
+                if msg.arbitration_id == SYNC_COB_ID:
+                    self._run_calls()
+                self.process_message(msg)
+            except Exception as exc:
+                self.error = exc
+                logger.exception("emulator frame handler failed")
+
+    def _run_housekeeping(self) -> None:
+        """Synchronous lockstep: the heartbeat consumer, and injected calls while the master is quiet.
+
+        The emulated drives share the process, and its GIL, with the master: a
+        stall of the whole process (a long garbage collection, the machine
+        busy) also holds back the master's heartbeat thread, which a real
+        drive would not see as silence of a master still sending SYNCs. So
+        the consumer is checked here, not at SYNC, and not in the round
+        right after this thread was itself held back, so that a heartbeat
+        that was due during the stall can be sent first.
+        """
+        period = _HOUSEKEEPING_PERIOD_S
+        clock = time.monotonic
+        last = clock()
+        while not self._stop.wait(period):
+            now = clock()
+            stalled = now - last > 4 * period
+            last = now
+            with self._lock:
+                if self.error is None:
+                    self._run_calls()
+                    if not stalled:
+                        self._check_heartbeats()
 
     def _run_lockstep(self) -> None:
         recv = self.bus.recv

@@ -1,7 +1,8 @@
-"""The gyro side: STIM300 datagrams 0x90 on a pseudo-terminal.
+"""The gyro side: STIM300 datagrams 0x90 on a pseudo-terminal or an in-process line.
 
 The datagrams are built by the drivers' one encoder
-(:func:`drivers.stim300.codec.encode_rate_datagram`). The pty's master end is
+(:func:`drivers.stim300.codec.encode_rate_datagram`). The pty's master end (or
+the in-process port, :class:`~rig.emulator.inproc.InProcessSerialPort`) is
 written non-blocking, like a serial line that keeps sending whether anyone
 listens or not: a datagram that does not fit is dropped and counted.
 """
@@ -16,6 +17,7 @@ import tty
 
 from drivers.stim300.codec import RATE_RAW_MAX, RATE_RAW_MIN, RAW_PER_DEG_S, encode_rate_datagram
 from rig.emulator.config import GyroEmulation
+from rig.emulator.inproc import InProcessSerialPort
 
 __all__ = ["GyroLine", "open_pty"]
 
@@ -42,16 +44,22 @@ class GyroLine:
     Parameters
     ----------
     config : channel mapping, latency field, CR LF
+    port : write into this in-process port instead of opening a pty
 
     Attributes
     ----------
-    path : the tty the driver opens (``/dev/pts/N``)
+    path : the tty the driver opens (``/dev/pts/N``), or the in-process port's name
     sent, dropped_overflow : datagrams written / dropped because nobody read
     """
 
-    def __init__(self, config: GyroEmulation) -> None:
+    def __init__(self, config: GyroEmulation, port: InProcessSerialPort | None = None) -> None:
         self.config = config
-        self._master, self._slave, self.path = open_pty()
+        self._port = port
+        if port is None:
+            self._master, self._slave, self.path = open_pty()
+        else:
+            self._master = self._slave = -1
+            self.path = port.port
         m = config.mapping
         self._az = (int(m.az), m.az_sign * _RAW_PER_RAD_S)
         self._el = (int(m.el), m.el_sign * _RAW_PER_RAD_S)
@@ -104,8 +112,9 @@ class GyroLine:
             buf = bytearray(data)
             buf[5] ^= 0x5A
             data = bytes(buf)
+        port = self._port
         try:
-            n = os.write(self._master, data)
+            n = os.write(self._master, data) if port is None else port.push(data)
         except BlockingIOError:
             self.dropped_overflow += 1
             return False
@@ -118,7 +127,9 @@ class GyroLine:
         return True
 
     def close(self) -> None:
-        """Close both ends of the pty."""
+        """Close both ends of the pty (the in-process port is the link's to close)."""
+        if self._port is not None:
+            return
         for fd in (self._master, self._slave):
             with contextlib.suppress(OSError):
                 os.close(fd)

@@ -357,8 +357,12 @@ class DiscreteTruth:
         )
         self._saturates = bool(np.isfinite(self._sat).any())
         self._L_cur = np.ascontiguousarray(self._L[:, : 4 * N])
+        # the common case (lifted, no base motion) as one product [Phi^N | L_cur] @ [x; u]:
+        # each small matrix product costs more than its arithmetic
+        self._PhiN_L_cur = np.ascontiguousarray(np.hstack([self._PhiN, self._L_cur]))
+        self._xu = np.zeros(self.n_states + 4 * N)  # scratch input of that product
         self._K_a = np.array([truth.az.K_a, truth.el.K_a])
-        self._g1 = [lay.g1 for lay in self._layouts]
+        self._g1 = np.array([lay.g1 for lay in self._layouts], dtype=np.intp)
         self._bias = np.array([truth.az.gyro_bias_rad_s, truth.el.gyro_bias_rad_s])
         q = [p.gyro_quantization_deg_s for p in (truth.az, truth.el)]
         self._quantized = any(q)
@@ -399,6 +403,13 @@ class DiscreteTruth:
         hist = np.empty_like(state.history_A)
         hist[:, :-N] = state.history_A[:, N:]
         hist[:, -N:] = i_m[:, None]
+        if not self._explicit and not self._has_base:
+            xu = self._xu
+            n = self.n_states
+            xu[:n] = state.x
+            np.take(hist.ravel(), self._flat_gather, out=xu[n:])
+            x = self._PhiN_L_cur @ xu
+            return self._output(state, x, hist, i_m, noise_rad_s)
         gathered = hist.ravel()[self._flat_gather]
         u_old = gathered[: 2 * N].reshape(2, N)
         u_new = gathered[2 * N :].reshape(2, N)
@@ -419,6 +430,17 @@ class DiscreteTruth:
                 u = np.concatenate([u_old[:, s], u_new[:, s], fric, base[:, s]])
                 x = self._Phi @ x + self._G_sub @ u
                 self._stops(x)
+        return self._output(state, x, hist, i_m, noise_rad_s)
+
+    def _output(
+        self,
+        state: PlantState,
+        x: np.ndarray,
+        hist: np.ndarray,
+        i_m: np.ndarray,
+        noise_rad_s: np.ndarray | None,
+    ) -> tuple[PlantState, StepOutput]:
+        """The gyro rates of the new state (bias, noise, quantization) and the step's result."""
         rate = x[self._g1] + self._bias
         if noise_rad_s is not None:
             rate = rate + noise_rad_s
