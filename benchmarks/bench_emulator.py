@@ -12,9 +12,12 @@ real-time datagram interval error.
    per wall second at 2 kHz (:func:`measure_lockstep_speed`; the wall time
    includes the drives' bring-up). Target: >= 10x real time.
 3. Real time at 2 kHz: the emulator free-runs as its own process
-   (``python -m rig.emulator --realtime``); a reader on the gyro pty
-   timestamps every datagram on arrival; the error of each interval from 500 µs
-   is reported as p50 / p99 / max. Target: p99 <= 100 µs.
+   (``python -m rig.emulator --realtime``: SCHED_FIFO when allowed, pinned to
+   the last CPU); the error of each interval from 500 µs is reported as
+   p50 / p99 / max at both ends: the emulator's own write times (its clock)
+   and a reader on the gyro pty that stamps every read (SCHED_FIFO, first
+   CPU; it adds the pty's kernel worker and its own wake-up, and datagrams
+   that arrive together share one stamp). Target: p99 <= 100 µs.
 
 Each lockstep figure is the median of ``--runs`` runs.
 
@@ -31,6 +34,7 @@ import signal
 import statistics
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from functools import cache
@@ -47,6 +51,7 @@ from rig.config import DEFAULT
 from rig.emulator.config import EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
 from rig.loop import ControlLoop, StopReason
+from rig.realtime import apply_realtime, default_cpus
 from rig.run_command import loop_settings
 from rig.session import open_rig
 
@@ -134,30 +139,51 @@ def measure_lockstep_speed(seconds: float) -> float:
     return result.samples * cfg.rig.sample_time_s / result.wall_time_s
 
 
-def realtime(seconds: float) -> tuple[np.ndarray, int]:
-    """Arrival-time interval errors of the emulator running as its own process."""
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "rig.emulator", "--realtime", "--channel", "bench-realtime"],
-        cwd=Path(__file__).resolve().parents[1],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert proc.stdout is not None
-        info = json.loads(proc.stdout.readline())
-        stamps: list[float] = []
-        stop = threading.Event()
-        reader = threading.Thread(target=_drain, args=(info["gyro"], stop, stamps), daemon=True)
-        reader.start()
-        time.sleep(seconds)
-        stop.set()
-        reader.join()
-    finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(5)
+def realtime(seconds: float) -> tuple[np.ndarray, np.ndarray, int, str, str]:
+    """Interval errors of the emulator running as its own process, at both ends.
+
+    The emulator (SCHED_FIFO, pinned to the last CPU) saves the time of each
+    datagram write (``--timing-out``); the reader here, at SCHED_FIFO on the
+    first CPU as the loop would be, stamps each read. Returns the absolute
+    interval errors at the writer and at the reader, the datagrams read, and
+    both sides' real-time lines.
+    """
+    loop_cpu, emu_cpu = default_cpus()
+    with tempfile.TemporaryDirectory() as d:
+        timing = Path(d) / "writes.npy"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "rig.emulator", "--realtime", "--channel", "bench-realtime",
+             "--cpu", str(emu_cpu), "--timing-out", str(timing)],
+            cwd=Path(__file__).resolve().parents[1],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )  # fmt: skip
+        try:
+            assert proc.stdout is not None and proc.stderr is not None
+            info = json.loads(proc.stdout.readline())
+            emu_rt = proc.stderr.readline().strip().removeprefix("gimbal-rig emulate: ")
+            stamps: list[float] = []
+            reader_rt: list[str] = []
+            stop = threading.Event()
+
+            def read() -> None:
+                reader_rt.append(apply_realtime(50, loop_cpu).description)
+                _drain(info["gyro"], stop, stamps)
+
+            reader = threading.Thread(target=read, daemon=True)
+            reader.start()
+            time.sleep(seconds)
+            stop.set()
+            reader.join()
+        finally:
+            proc.send_signal(signal.SIGINT)
+            proc.wait(5)
+        writes = np.load(timing)
     T = 1.0 / info["sample_rate_Hz"]
-    intervals = np.diff(np.asarray(stamps[10:]))
-    return np.abs(intervals - T), len(stamps)
+    at_reader = np.abs(np.diff(np.asarray(stamps[10:])) - T)
+    at_writer = np.abs(np.diff(writes[10:]) - T)
+    return at_writer, at_reader, len(stamps), emu_rt, reader_rt[0]
 
 
 def main() -> None:
@@ -182,14 +208,15 @@ def main() -> None:
     )
     if a.seconds <= 0:
         return
-    err, n = realtime(a.seconds)
-    p50, p99 = np.percentile(err, [50, 99]) * 1e6
-    print(
-        f"real time 2 kHz, {a.seconds:g} s, {n} datagrams ({n / a.seconds:.1f}/s), interval "
-        f"error at the reader: p50 {p50:.1f} µs, p99 {p99:.1f} µs, max {err.max() * 1e6:.1f} µs"
-        " (target p99 <= 100 µs)"
-    )
-
+    at_writer, at_reader, n, emu_rt, reader_rt = realtime(a.seconds)
+    for where, err in (("written by the emulator", at_writer), ("read by the reader", at_reader)):
+        p50, p99 = np.percentile(err, [50, 99]) * 1e6
+        print(
+            f"real time 2 kHz, {a.seconds:g} s, {n} datagrams read ({n / a.seconds:.1f}/s), interval "
+            f"error {where}: p50 {p50:.1f} µs, p99 {p99:.1f} µs, max {err.max() * 1e6:.1f} µs"
+            " (target p99 <= 100 µs)"
+        )
+    print(f"    emulator: {emu_rt}; reader: {reader_rt}")
 
 if __name__ == "__main__":
     main()

@@ -65,7 +65,10 @@ def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:
         Path(args.runs),
         mode,
         AntiWindup.NONE if args.no_anti_windup else AntiWindup.OBSERVER,
-        status=sys.stderr,
+        status=sys.stderr,  # the real-time line goes there too
+        realtime=args.rt_priority is not None or args.cpu is not None,
+        rt_priority=args.rt_priority or 0,
+        cpu=args.cpu,
     )
     r = outcome.result
     print(
@@ -118,6 +121,14 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--realtime", action="store_true", help="emulator free-runs on its clock")
     mode.add_argument("--lockstep", action="store_true", help="emulator advances one sample per SYNC")
     sp.add_argument("--no-anti-windup", action="store_true", help="for comparison only")
+    sp.add_argument(
+        "--rt-priority", type=int, default=None, metavar="N",
+        help="run the loop at SCHED_FIFO priority N when the system allows it (pins to --cpu, default the first CPU)",
+    )
+    sp.add_argument(
+        "--cpu", type=int, default=None, metavar="N",
+        help="pin the loop to CPU N (a separate emulator takes the last CPU by default)",
+    )
 
     sub.add_parser("emulate", help="the plant emulator as its own process", add_help=False)
 

@@ -22,6 +22,7 @@ import math
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -80,6 +81,10 @@ class LoopSettings:
     max_lost_samples: int = 4
     max_saturation_s: float = 1.0
     first_sample_timeout_s: float = 2.0
+    #: Real time: busy-poll the gyro from this long before the next sample is
+    #: due until as long after (0: just block in the read). See
+    #: ``Stim300Gyro.wait_for_input``; the loop needs ``wait_for_input`` then.
+    spin_before_sample_s: float = 0.0
 
 
 @dataclass
@@ -146,6 +151,12 @@ class ControlLoop:
     controller : the run-time controller (limits and anti-windup inside)
     settings : safety limits
     recorder : where samples go (``None``: not recorded)
+    discard_stale : called once after the drives are enabled, before the first
+        cycle, to drop gyro samples that queued up meanwhile (e.g.
+        ``Stim300Gyro.discard_input``): a free-running gyro keeps sending during
+        the bring-up, and those samples are stale, not latency to act on
+    wait_for_input : ``Stim300Gyro.wait_for_input``, used when
+        ``settings.spin_before_sample_s`` > 0
     """
 
     def __init__(
@@ -155,12 +166,16 @@ class ControlLoop:
         controller: RuntimeController,
         settings: LoopSettings,
         recorder: SampleRecorder | None = None,
+        discard_stale: Callable[[], None] | None = None,
+        wait_for_input: Callable[[float, float], bool] | None = None,
     ) -> None:
         self.gyro = gyro
         self.amplifiers = amplifiers
         self.controller = controller
         self.settings = settings
         self.recorder = recorder
+        self._discard_stale = discard_stale
+        self._wait_for_input = wait_for_input if settings.spin_before_sample_s > 0.0 else None
         self.az = AxisInjection()
         self.el = AxisInjection()
         self.stats = LoopStats()
@@ -192,6 +207,8 @@ class ControlLoop:
             gc.collect()
             gc.freeze()
             gc.disable()
+            if self._discard_stale is not None:  # after the collection: it takes a while too
+                self._discard_stale()
             self._cycle_all(n_samples, latencies)
             if self._stop.is_set():
                 reason = StopReason.REQUESTED
@@ -264,9 +281,16 @@ class ControlLoop:
         # answers it with the first datagram; a free-running gyro ignores it.
         amps.send_currents(0.0, 0.0)
         timeout = cfg.first_sample_timeout_s
+        wait = self._wait_for_input
+        spin_s = cfg.spin_before_sample_s
+        T = cfg.sample_time_s
+        due = 0.0  # when the next sample is expected (set after the first)
         k = 0
         while k < n_samples and not stop.is_set():
+            if wait is not None and k:
+                wait(due - spin_s, due + spin_s)
             sample = gyro.read(timeout)
+            due = sample.time_s + T
             timeout = cfg.gyro_timeout_s
             lost = sample.lost_before
             if lost:

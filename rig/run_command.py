@@ -8,12 +8,13 @@ the summary. Ctrl-C and SIGTERM stop it through the loop's safe stop.
 from __future__ import annotations
 
 import contextlib
+import os
 import shutil
 import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from types import FrameType
 from typing import TextIO
@@ -24,6 +25,7 @@ from drivers.cia402.codec import decode_state
 from rig.config import RigConfig
 from rig.emulator.config import TimeMode
 from rig.loop import ControlLoop, LoopResult, LoopSettings
+from rig.realtime import apply_realtime, default_cpus
 from rig.runlog import SampleRecorder, new_run_directory, write_json
 from rig.schema import to_toml
 from rig.session import RigHardware, open_rig
@@ -31,6 +33,12 @@ from rig.session import RigHardware, open_rig
 # CAN frame lengths for the bus-load estimate: 47 bits of overhead + 8 per
 # data byte, plus about 10 % stuffing (DESIGN.md: an 8-byte frame is 111-135 bits).
 _STUFFING = 1.1
+
+
+#: Real time: the loop polls the gyro this long before and after a sample is
+#: due, so that the CPU is not idle when it arrives (an idle virtual CPU ran
+#: the cycle 3-6 times slower here) and 60 % of a 2 kHz period stays free.
+REALTIME_SPIN_S = 100e-6
 
 
 def bus_load(cfg: RigConfig) -> float:
@@ -136,11 +144,23 @@ def run_session(
     status: TextIO | None = None,
     prepare: Callable[[ControlLoop, RigHardware], None] | None = None,
     label: str = "run",
+    realtime: bool = False,
+    rt_priority: int = 50,
+    cpu: int | None = None,
 ) -> RunOutcome:
     """One loop session; returns its run directory and result.
 
     ``prepare`` may set injections or fault triggers before the loop starts
     (procedures and tests use it).
+
+    ``realtime``: the calling thread (the loop) asks for SCHED_FIFO at
+    ``rt_priority`` and is pinned to ``cpu`` (default: the first CPU it may
+    use; a separate emulator process takes the last) before the rig is
+    opened, so the notifier and heartbeat threads inherit both; the thread's
+    policy and affinity are restored afterwards. What was obtained (or why
+    not) is one line in the summary's ``"realtime"`` and on ``status``. The
+    loop then also busy-polls the gyro for ``REALTIME_SPIN_S`` either side of
+    each sample's due time (see ``LoopSettings.spin_before_sample_s``).
 
     Raises
     ------
@@ -157,10 +177,60 @@ def run_session(
     if path.resolve() != (run_dir / "controller.json").resolve():
         shutil.copyfile(path, run_dir / "controller.json")
     controller = runtime_controller(cfg, artifact, anti_windup)
+    with _realtime_thread(realtime, rt_priority, cpu) as rt_line:
+        if status is not None and rt_line is not None:
+            status.write(f"{rt_line}\n")
+            status.flush()
+        settings = loop_settings(cfg)
+        if realtime:
+            settings = replace(settings, spin_before_sample_s=REALTIME_SPIN_S)
+        outcome = _run_on_rig(
+            cfg, path, run_dir, controller, settings, duration_s, time_mode, anti_windup, status,
+            prepare,
+        )
+    if rt_line is not None:
+        outcome.summary["realtime"] = rt_line
+        write_json(run_dir / "summary.json", outcome.summary)
+    return outcome
+
+
+@contextlib.contextmanager
+def _realtime_thread(wanted: bool, priority: int, cpu: int | None) -> Iterator[str | None]:
+    """Real-time policy and CPU for the calling thread while the block runs."""
+    if not wanted:
+        yield None
+        return
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    affinity = os.sched_getaffinity(0)
+    outcome = apply_realtime(priority or None, cpu if cpu is not None else default_cpus()[0])
+    try:
+        yield outcome.description
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, affinity)
+
+
+def _run_on_rig(
+    cfg: RigConfig,
+    path: Path,
+    run_dir: Path,
+    controller: RuntimeController,
+    settings: LoopSettings,
+    duration_s: float | None,
+    time_mode: TimeMode | None,
+    anti_windup: AntiWindup,
+    status: TextIO | None,
+    prepare: Callable[[ControlLoop, RigHardware], None] | None,
+) -> RunOutcome:
     started = time.time()
     with open_rig(cfg, time_mode) as hw:
         recorder = SampleRecorder(run_dir)
-        loop = ControlLoop(hw.gyro, hw.amplifiers, controller, loop_settings(cfg), recorder)
+        loop = ControlLoop(
+            hw.gyro, hw.amplifiers, controller, settings, recorder, hw.gyro.discard_input,
+            hw.gyro.wait_for_input,
+        )
         if prepare is not None:
             prepare(loop, hw)
         hw.gyro.discard_input()

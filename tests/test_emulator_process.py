@@ -9,9 +9,10 @@ import sys
 from pathlib import Path
 
 import can
+import can.interfaces.slcan
 import pytest
 
-from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair
+from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair, open_bus
 from drivers.stim300 import open_stim300
 from rig.emulator.slcan import format_frame, parse_frame
 
@@ -41,13 +42,11 @@ def test_emulate_process_over_slcan() -> None:
         assert proc.stdout is not None
         info = json.loads(proc.stdout.readline())
         assert info["can"]["interface"] == "slcan" and info["gyro"].startswith("/dev/")
-        bus = can.Bus(
-            interface="slcan",
-            channel=info["can"]["channel"],
-            bitrate=1_000_000,
-            sleep_after_open=0,
-            ignore_config=True,
-        )
+        # open_bus gives python-can's slcan interface with a thread-safe receive
+        # (drivers.cia402.slcan): the pair's notifier and its cyclic drain both
+        # read, and the stock byte-wise reader interleaves their bytes ("tz\r").
+        bus = open_bus("slcan", info["can"]["channel"], 1_000_000)
+        assert isinstance(bus, can.interfaces.slcan.slcanBus)
         pair = CurrentAmplifierPair(bus, AmplifierConfig())
         gyro = open_stim300(info["gyro"])
         try:

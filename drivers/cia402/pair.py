@@ -10,6 +10,7 @@ import canopen
 from drivers.cia402.codec import HEARTBEAT_COB_BASE, NMT_OPERATIONAL, SYNC_COB_ID
 from drivers.cia402.config import AmplifierConfig
 from drivers.cia402.drive import Cia402Drive
+from drivers.cia402.slcan import SlcanBus
 from drivers.errors import AmplifierError, BusError
 
 logger = logging.getLogger(__name__)
@@ -48,6 +49,9 @@ class CurrentAmplifierPair:
             data=bytes([NMT_OPERATIONAL]),
             is_extended_id=False,
         )
+        # A serial-line adapter takes the three cyclic frames in one write:
+        # one system call instead of three on the hot path, order kept.
+        self._send_frames = bus.send_frames if isinstance(bus, SlcanBus) else None
         self._heartbeat: can.broadcastmanager.CyclicSendTaskABC | None = None
         self.clamped_az = False
         self.clamped_el = False
@@ -157,11 +161,14 @@ class CurrentAmplifierPair:
         el.check()
         self.clamped_az = az.pack_current(current_az_A)
         self.clamped_el = el.pack_current(current_el_A)
-        send = self._bus.send
         try:
-            send(az.rpdo)
-            send(el.rpdo)
-            send(self._sync)
+            if self._send_frames is not None:
+                self._send_frames((az.rpdo, el.rpdo, self._sync))
+            else:
+                send = self._bus.send
+                send(az.rpdo)
+                send(el.rpdo)
+                send(self._sync)
         except can.CanError as exc:
             raise BusError(f"{self._channel}: cyclic frames not sent: {exc}") from exc
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import select
 import time
 from collections import deque
 from collections.abc import Callable
@@ -292,6 +293,51 @@ class Stim300Gyro:
                     for item in parsed:
                         queue.append(self._to_sample(item, now))
                     return queue.popleft()
+
+    def wait_for_input(self, block_until_s: float, spin_until_s: float) -> bool:
+        """Wait for input without consuming it: blocked until one time, then busy-polling.
+
+        A real-time loop calls this before :meth:`read` when it knows when the
+        next datagram is due: it sleeps in ``select`` until ``block_until_s``
+        (waking at once if bytes arrive), then polls until ``spin_until_s``.
+        The busy part keeps the CPU from going idle just before the sample: on
+        a virtual machine a halted CPU runs the next cycle several times slower.
+        Bytes are noticed as they arrive either way, so the sample's
+        ``time_s`` stays its arrival time.
+
+        Parameters
+        ----------
+        block_until_s, spin_until_s : times on this gyro's clock (monotonic)
+
+        Returns
+        -------
+        bool : True if a sample is queued or bytes are waiting
+
+        Raises
+        ------
+        GyroPortError
+            the port cannot be polled
+        """
+        if self._queue:
+            return True
+        port = self._port
+        clock = self._clock
+        try:
+            if port.in_waiting:
+                return True
+            remaining = block_until_s - clock()
+            fileno = getattr(port, "fileno", None)
+            if remaining > 0.0 and fileno is not None:
+                select.select([fileno()], [], [], remaining)
+            while True:
+                if port.in_waiting:
+                    return True
+                if clock() >= spin_until_s:
+                    return False
+        except (OSError, ValueError) as exc:
+            raise GyroPortError(
+                f"gyro {self.port_name}: poll failed ({exc}); an open serial port expected"
+            ) from exc
 
     def close(self) -> None:
         """Close the serial port.

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import logging
 import queue
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -129,7 +130,8 @@ class Emulator:
         if self._thread is not None:
             return self
         if self._slcan is not None:
-            self._slcan.start()
+            # Real time serves the pty from the clock's own thread (see _run_realtime).
+            self._slcan.start(threads=self.config.time_mode is not TimeMode.REALTIME)
         for d in (self.az, self.el):
             d.boot()
         if self._synchronous:
@@ -351,11 +353,31 @@ class Emulator:
             self._housekeeping()
 
     def _run_realtime(self) -> None:
-        """Free-running gyro clock: datagram k at start + k·T (no accumulated drift)."""
+        """Free-running gyro clock: datagram k at start + k·T (no accumulated drift).
+
+        Frames are waited for until ``realtime_spin_s`` before each deadline;
+        the rest is a busy wait (a sleep wakes tens to hundreds of µs late on
+        a general-purpose kernel) that keeps polling, so a SYNC arriving just
+        before the deadline still applies to this sample. With SLCAN this
+        thread serves the pty itself: no bridge thread competes with the
+        clock for the GIL or the core.
+        """
         T = self.config.sample_period_s
         spin_s = self.config.realtime_spin_s
         recv = self.bus.recv
+        process = self.process_message
         clock = time.monotonic
+        slcan = self._slcan
+        fds = [slcan.fileno()] if slcan is not None else []
+
+        def poll() -> None:
+            if slcan is not None:
+                slcan.service()
+            msg = recv(0.0)
+            while msg is not None:
+                process(msg)
+                msg = recv(0.0)
+
         start = clock()
         k = 1
         while not self._stop.is_set():
@@ -364,11 +386,15 @@ class Emulator:
                 remaining = deadline - clock() - spin_s
                 if remaining <= 0.0:
                     break
-                msg = recv(remaining)
-                if msg is not None:
-                    self.process_message(msg)
+                if slcan is not None:
+                    select.select(fds, [], [], remaining)
+                    poll()
+                else:
+                    msg = recv(remaining)
+                    if msg is not None:
+                        process(msg)
             while clock() < deadline:
-                pass
+                poll()
             self.advance()
             k += 1
             late = clock() - (start + k * T)
@@ -376,8 +402,5 @@ class Emulator:
                 skipped = int(late // T) + 1
                 self.overruns += skipped
                 k += skipped
-            msg = recv(0.0)
-            while msg is not None:
-                self.process_message(msg)
-                msg = recv(0.0)
+            poll()
             self._housekeeping()

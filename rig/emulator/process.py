@@ -17,8 +17,11 @@ from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
+import numpy as np
+
 from rig.emulator.config import CanEndpoint, EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
+from rig.realtime import apply_realtime, default_cpus
 
 __all__ = ["main", "parse_args"]
 
@@ -40,10 +43,38 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--spin-us",
         type=float,
-        default=450.0,
-        help="real time: busy-wait before each deadline, µs (default 450; 0 = sleep only)",
+        default=None,
+        help="real time: busy-wait before each deadline, µs "
+        f"(default {_SPIN_US_RT:g} with real-time priority, {_SPIN_US:g} without; 0 = sleep only)",
+    )
+    p.add_argument(
+        "--rt-priority",
+        type=int,
+        default=50,
+        help="real time: SCHED_FIFO priority when the system allows it (default 50; 0 = none)",
+    )
+    p.add_argument(
+        "--cpu",
+        type=int,
+        default=None,
+        help="real time: the CPU to pin the process to (default: the last one it may use)",
+    )
+    p.add_argument(
+        "--timing-out",
+        type=Path,
+        default=None,
+        help="real time: on exit, save the monotonic time of every datagram written (.npy)",
     )
     return p.parse_args(argv)
+
+
+#: Busy wait before a deadline. Under SCHED_FIFO a sleep wakes ~50 µs late
+#: typically, ~200 µs at p99 on a virtual machine; 300 µs of spin covers that
+#: and leaves the core free 40 % of the period (the pty's kernel worker and
+#: the heartbeat threads need it: at 450 µs the kernel's real-time throttling
+#: and starved pty delivery made it worse).
+_SPIN_US_RT = 300.0
+_SPIN_US = 450.0
 
 
 def build_config(args: argparse.Namespace, load: ConfigLoader | None = None) -> EmulatorConfig:
@@ -63,22 +94,38 @@ def build_config(args: argparse.Namespace, load: ConfigLoader | None = None) -> 
     time_mode = TimeMode.REALTIME if args.realtime else cfg.time_mode
     if args.lockstep:
         time_mode = TimeMode.LOCKSTEP
+    spin_us = args.spin_us if args.spin_us is not None else _SPIN_US
     return replace(
-        cfg, transport=transport, can=can, time_mode=time_mode, realtime_spin_s=args.spin_us * 1e-6
+        cfg, transport=transport, can=can, time_mode=time_mode, realtime_spin_s=spin_us * 1e-6
     )
 
 
 def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) -> int:
     """Run the emulator until SIGINT/SIGTERM; print the endpoints as one JSON line."""
-    cfg = build_config(parse_args(argv), load)
+    args = parse_args(argv)
+    cfg = build_config(args, load)
+    if cfg.time_mode is TimeMode.REALTIME:
+        # Before the emulator starts its threads: they inherit policy and CPU.
+        outcome = apply_realtime(
+            args.rt_priority or None, args.cpu if args.cpu is not None else default_cpus()[1]
+        )
+        sys.stderr.write(f"gimbal-rig emulate: {outcome.description}\n")
+        if outcome.fifo_priority is not None and args.spin_us is None:
+            cfg = replace(cfg, realtime_spin_s=_SPIN_US_RT * 1e-6)
+        # A bridge thread holding the GIL delays the gyro clock by up to the
+        # switch interval (5 ms by default) when it does not block first.
+        sys.setswitchinterval(1e-4)
     done = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         done.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    emu = Emulator(cfg)
+    if args.timing_out is not None:
+        emu.gyro_times_s = []
     try:
-        with Emulator(cfg) as emu:
+        with emu:
             line = {
                 "can": emu.can_endpoint,
                 "gyro": emu.gyro_port,
@@ -94,4 +141,6 @@ def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) ->
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+        if args.timing_out is not None and emu.gyro_times_s is not None:
+            np.save(args.timing_out, np.asarray(emu.gyro_times_s))
     return 0

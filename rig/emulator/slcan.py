@@ -82,13 +82,58 @@ class SlcanAdapter:
         self._threads: list[threading.Thread] = []
         self.is_open = False
         self.listen_only = False
+        self._buf = bytearray()  # service mode's partial command line
 
-    def start(self) -> None:
-        """Start the two bridge threads (pty -> bus, bus -> pty)."""
+    def start(self, threads: bool = True) -> None:
+        """Start the two bridge threads (pty -> bus, bus -> pty).
+
+        ``threads=False``: no threads; the owner calls :meth:`service` from its
+        own loop instead (the real-time emulator does, so that no other thread
+        competes with its clock for the GIL and the core).
+        """
+        if not threads:
+            os.set_blocking(self._master, False)
+            return
         for target, name in ((self._from_pty, "slcan-rx"), (self._to_pty, "slcan-tx")):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
+
+    def fileno(self) -> int:
+        """The pty master, readable when the master has sent something."""
+        return self._master
+
+    def service(self) -> None:
+        """Without threads: answer the commands waiting on the pty, forward the bus's frames.
+
+        Never blocks. Frames from the master reach the ``virtual`` channel
+        before this returns; the replies of one read go out in one write.
+        """
+        try:
+            chunk = os.read(self._master, 4096)
+        except BlockingIOError:
+            chunk = b""
+        except OSError:
+            return
+        if chunk:
+            self._buf += chunk
+            self._write(self._handle_lines(self._buf))
+        recv = self._bus.recv
+        msg = recv(0.0)
+        while msg is not None:
+            if self.is_open:
+                self._write(format_frame(msg))
+            msg = recv(0.0)
+
+    def _handle_lines(self, buf: bytearray) -> bytes:
+        replies: list[bytes] = []
+        while True:
+            end = buf.find(b"\r")
+            if end < 0:
+                return b"".join(replies)
+            line = buf[:end].decode("ascii", errors="replace").lstrip("\n")
+            del buf[: end + 1]
+            replies.append(self.handle(line))
 
     def stop(self) -> None:
         """Stop the threads, close the pty and the bridge bus."""
@@ -107,6 +152,10 @@ class SlcanAdapter:
             while view:
                 try:
                     n = os.write(self._master, view)
+                except BlockingIOError:  # service mode: wait a little, then drop (nobody reads)
+                    if not select.select([], [self._master], [], 0.01)[1]:
+                        return
+                    continue
                 except OSError:
                     return
                 view = view[n:]
@@ -122,13 +171,7 @@ class SlcanAdapter:
             except OSError:
                 return
             buf += chunk
-            while True:
-                end = buf.find(b"\r")
-                if end < 0:
-                    break
-                line = buf[:end].decode("ascii", errors="replace").lstrip("\n")
-                del buf[: end + 1]
-                self._write(self.handle(line))
+            self._write(self._handle_lines(buf))
 
     def handle(self, line: str) -> bytes:
         """Answer one command line (without its CR); frames go to the bus."""

@@ -1,0 +1,157 @@
+"""Loop benchmark: real time against a separate emulator process over SLCAN, and lockstep speed.
+
+1. Real time at 1 kHz and at 2 kHz, ``--seconds`` each (default 60): the
+   emulator runs as its own process (``gimbal-rig emulate --transport slcan
+   --realtime --config FILE --cpu LAST``: SCHED_FIFO, pinned to the last CPU,
+   its gyro on a pty), the loop runs here through ``run_session`` on a rig
+   file naming the SLCAN pty and the gyro pty, at SCHED_FIFO pinned to the
+   first CPU (``realtime=True``). Printed: the latency from datagram
+   arrival (decoded) to SYNC sent, p50 / p99 / p99.9 / max, from the loop's
+   per-sample record, and the missed samples (counter gaps the loop saw).
+   Targets at 2 kHz: p99 <= 200 µs, no missed sample.
+2. Lockstep speed at 2 kHz: simulated seconds per wall second of the whole
+   loop on the in-process emulator (target >= 10). Uses
+   ``benchmarks/bench_emulator.measure_lockstep_speed``.
+
+    python benchmarks/bench_loop.py [--seconds S] [--lockstep-seconds S] [--rates 1000 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))  # the sibling benchmark module, run as a script
+
+from rig.config import default_config_text, load_config  # noqa: E402
+from rig.design_command import design_to_directory  # noqa: E402
+from rig.realtime import default_cpus  # noqa: E402
+from rig.run_command import run_session  # noqa: E402
+
+
+def _replace_once(text: str, old: str, new: str) -> str:
+    if text.count(old) != 1:
+        raise RuntimeError(f"default rig file: {old!r} expected exactly once")
+    return text.replace(old, new)
+
+
+def rig_text(rate_hz: float, slcan: str = "", gyro: str = "") -> str:
+    """The default rig file at ``rate_hz``; with endpoints: the separate emulator's."""
+    text = _replace_once(default_config_text(), "sample_rate_hz = 2000.0", f"sample_rate_hz = {rate_hz:.1f}")
+    if slcan:
+        text = _replace_once(text, 'interface = "virtual"', 'interface = "slcan"')
+        text = _replace_once(text, 'channel = "gimbal-rig"', f'channel = "{slcan}"')
+        text = _replace_once(text, 'port = ""', f'port = "{gyro}"')
+    return text
+
+
+def realtime_run(
+    rate_hz: float, seconds: float, work: Path, rt_priority: int, timing_out: Path | None = None
+) -> dict[str, object]:
+    loop_cpu, emu_cpu = default_cpus()
+    emu_file = work / f"emulator-{rate_hz:.0f}.toml"
+    emu_file.write_text(rig_text(rate_hz))
+    controller = design_to_directory(load_config(emu_file), work / f"design-{rate_hz:.0f}", plots=False)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "emulate", "--transport", "slcan", "--realtime",
+         "--config", str(emu_file), "--cpu", str(emu_cpu), "--rt-priority", str(rt_priority)]
+        + (["--timing-out", str(timing_out)] if timing_out is not None else []),
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None and proc.stderr is not None
+        line = proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"emulator did not start: {proc.stderr.read()}")
+        info = json.loads(line)
+        emu_rt = proc.stderr.readline().strip()
+        loop_file = work / f"loop-{rate_hz:.0f}.toml"
+        loop_file.write_text(rig_text(rate_hz, info["can"]["channel"], info["gyro"]))
+        outcome = run_session(
+            load_config(loop_file), controller.controller_path, seconds, work / "runs",
+            realtime=True, rt_priority=rt_priority, cpu=loop_cpu, label=f"bench-{rate_hz:.0f}",
+        )  # fmt: skip
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+    r = outcome.result
+    lat = _latencies(outcome.run_dir)
+    T = 1.0 / rate_hz
+    return {
+        "rate_hz": rate_hz,
+        "samples": r.samples,
+        "expected": round(seconds * rate_hz),
+        "lost": r.lost_samples,
+        "stop": r.reason.value + (f": {r.detail}" if r.detail else ""),
+        "latency_s": outcome.summary["latency_s"],
+        "over_one_period": int(np.count_nonzero(lat > T)),
+        "loop_rt": outcome.summary.get("realtime", ""),
+        "emulator_rt": emu_rt.removeprefix("gimbal-rig emulate: "),
+        "run_dir": str(outcome.run_dir),
+    }
+
+
+def _latencies(run_dir: Path) -> np.ndarray:
+    """The per-sample latency column of the run's record (numpy .npy blocks or similar)."""
+    from rig.runlog import read_samples
+
+    return np.asarray(read_samples(run_dir)["latency_s"])
+
+
+def lockstep_speed(seconds: float) -> float:
+    try:
+        from bench_emulator import measure_lockstep_speed
+    except ImportError:  # older tree: time run_session's loop ourselves
+        from rig.emulator.config import TimeMode
+
+        with tempfile.TemporaryDirectory() as d:
+            out = run_session(load_config(None), None, seconds, Path(d), TimeMode.LOCKSTEP)
+        return out.result.samples / 2000.0 / out.result.wall_time_s
+    return measure_lockstep_speed(seconds)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--seconds", type=float, default=60.0, help="real-time duration per rate (default 60)")
+    p.add_argument("--lockstep-seconds", type=float, default=10.0, help="simulated lockstep duration")
+    p.add_argument("--rates", type=float, nargs="+", default=[1000.0, 2000.0])
+    p.add_argument("--rt-priority", type=int, default=50, help="SCHED_FIFO priority of both sides")
+    a = p.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench-loop-") as d:
+        for rate in a.rates:
+            t0 = time.monotonic()
+            res = realtime_run(rate, a.seconds, Path(d), a.rt_priority)
+            lat = res["latency_s"]
+            assert isinstance(lat, dict)
+            if not lat:
+                print(f"real time {rate:.0f} Hz: no sample; stop: {res['stop']}", flush=True)
+                continue
+            print(
+                f"real time {rate:.0f} Hz, {a.seconds:g} s over SLCAN + gyro pty: latency datagram -> SYNC "
+                f"p50 {lat['p50'] * 1e6:.1f} µs, p99 {lat['p99'] * 1e6:.1f} µs, "
+                f"p99.9 {lat['p99.9'] * 1e6:.1f} µs, max {lat['max'] * 1e6:.0f} µs; "
+                f"missed samples {res['lost']}; {res['samples']}/{res['expected']} samples, "
+                f"{res['over_one_period']} cycles later than one period; stop: {res['stop']}"
+                + (" (target at 2 kHz: p99 <= 200 µs, 0 missed)" if rate == 2000.0 else ""),
+                flush=True,
+            )
+            print(f"    loop: {res['loop_rt']}; emulator: {res['emulator_rt']}; "
+                  f"{time.monotonic() - t0:.0f} s wall", flush=True)  # fmt: skip
+    speed = lockstep_speed(a.lockstep_seconds)
+    print(f"lockstep 2 kHz: {speed:.1f} simulated s per wall s (target >= 10)")
+
+
+if __name__ == "__main__":
+    main()

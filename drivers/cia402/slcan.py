@@ -1,0 +1,190 @@
+"""python-can's ``slcan`` interface with a receive and send path fit for a 2 kHz cycle.
+
+python-can 4.6's :class:`can.interfaces.slcan.slcanBus` reads the serial line
+one byte per ``read(1)`` (a ``select`` and a ``read`` system call per byte),
+returns an adapter's ``z`` acknowledgement as an empty receive, which ends a
+``recv(0)`` before the frame behind it, and follows every frame written with
+``tcdrain``. At 2 kHz with three frames sent and three acknowledgements plus
+TPDOs received per cycle that costs hundreds of microseconds per cycle.
+
+:class:`SlcanBus` keeps the same LAWICEL protocol, options and opening
+sequence (it *is* a ``slcanBus``) and changes only the I/O:
+
+- receive: everything waiting is read in one system call, split into lines;
+  frames are queued, acknowledgements and errors of transmissions dropped;
+  safe for the notifier thread and the control loop reading concurrently;
+- send: one ``write`` per frame without ``tcdrain`` (the kernel sends it);
+  :meth:`SlcanBus.send_frames` writes several frames in one ``write``, in order.
+
+Ports that are not plain file descriptors (pyserial URLs such as ``loop://``)
+fall back to python-can's own I/O.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import threading
+import time
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+import can
+from can.interfaces.slcan import slcanBus
+
+__all__ = ["SlcanBus", "format_lawicel"]
+
+# Replies of the adapter that are not received frames: OK (CR alone), the
+# acknowledgements of a transmitted frame (z, Z) and BEL (error).
+_FRAME_KINDS = frozenset(b"tTrR")
+#: A pseudo-terminal needs no wait for an adapter's boot loader after opening.
+PTY_SLEEP_AFTER_OPEN_S = 0.0
+
+
+def format_lawicel(msg: can.Message) -> bytes:
+    """A classic CAN frame as a LAWICEL command line, CR included."""
+    if msg.is_extended_id:
+        head = f"{'R' if msg.is_remote_frame else 'T'}{msg.arbitration_id:08X}{msg.dlc:d}"
+    else:
+        head = f"{'r' if msg.is_remote_frame else 't'}{msg.arbitration_id:03X}{msg.dlc:d}"
+    if msg.is_remote_frame:
+        return (head + "\r").encode("ascii")
+    return (head + msg.data.hex().upper() + "\r").encode("ascii")
+
+
+def _parse(line: bytes) -> can.Message | None:
+    kind = line[0]
+    extended = kind in b"TR"
+    n_id = 8 if extended else 3
+    try:
+        can_id = int(line[1 : 1 + n_id], 16)
+        dlc = int(line[1 + n_id : 2 + n_id])
+        remote = kind in b"rR"
+        data = b"" if remote else bytes.fromhex(line[2 + n_id : 2 + n_id + 2 * dlc].decode("ascii"))
+    except (ValueError, UnicodeDecodeError):
+        return None  # a garbled line: dropped
+    if dlc > 8 or (not remote and len(data) != dlc):
+        return None
+    return can.Message(
+        timestamp=time.time(),
+        arbitration_id=can_id,
+        is_extended_id=extended,
+        is_remote_frame=remote,
+        dlc=dlc,
+        data=data,
+    )
+
+
+class SlcanBus(slcanBus):
+    """An SLCAN (LAWICEL) adapter on a serial port; see the module docstring.
+
+    Parameters are those of :class:`can.interfaces.slcan.slcanBus`.
+    """
+
+    def __init__(self, channel: Any, *args: Any, **kwargs: Any) -> None:
+        self._rx_lock = threading.Lock()
+        self._rx_buffer = bytearray()
+        self._frames: deque[can.Message] = deque()
+        self._fd: int | None = None
+        super().__init__(channel, *args, **kwargs)
+        fd = getattr(self.serialPortOrig, "fd", None)
+        if isinstance(fd, int):
+            os.set_blocking(fd, False)  # pyserial opens it so; reads below rely on it
+            self._fd = fd
+
+    # --- receive ---------------------------------------------------------------
+    def _pump(self) -> None:
+        """Read what is waiting and queue the frames in it (never blocks)."""
+        fd = self._fd
+        assert fd is not None
+        with self._rx_lock:
+            try:
+                chunk = os.read(fd, 65536)
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                raise can.CanOperationError(f"Could not read from serial device: {exc}") from exc
+            buf = self._rx_buffer
+            buf += chunk
+            end = max(buf.rfind(b"\r"), buf.rfind(b"\a"))
+            if end < 0:
+                return
+            lines = bytes(buf[:end]).replace(b"\a", b"\r").split(b"\r")
+            del buf[: end + 1]
+            frames = self._frames  # under the lock: two readers keep the order
+            for line in lines:
+                if line and line[0] in _FRAME_KINDS:
+                    msg = _parse(line)
+                    if msg is not None:
+                        frames.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self._fd is None:
+            return super()._recv_internal(timeout)
+        frames = self._frames
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            try:
+                return frames.popleft(), False
+            except IndexError:
+                pass
+            self._pump()
+            if frames:
+                continue
+            if deadline is None:
+                wait: float | None = None
+            else:
+                wait = deadline - time.monotonic()
+                if wait <= 0.0:
+                    return None, False
+            try:
+                select.select([self._fd], [], [], wait)
+            except (OSError, ValueError) as exc:  # closed under us
+                raise can.CanOperationError(f"Could not read from serial device: {exc}") from exc
+
+    # --- send ----------------------------------------------------------------------
+    def _write_bytes(self, data: bytes) -> None:
+        fd = self._fd
+        if fd is not None:
+            try:  # the common case: the line takes it all at once, one system call
+                n = os.write(fd, data)
+            except BlockingIOError:
+                n = 0
+            except OSError as exc:
+                raise can.CanOperationError(f"Could not write to serial device: {exc}") from exc
+            if n == len(data):
+                return
+            data = data[n:]
+        try:
+            self.serialPortOrig.write(data)  # the rest, waiting for room (write_timeout)
+        except Exception as exc:  # serial.SerialException, SerialTimeoutException
+            raise can.CanOperationError(f"Could not write to serial device: {exc}") from exc
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self._fd is None or msg.is_fd:
+            super().send(msg, timeout)
+            return
+        if timeout != self.serialPortOrig.write_timeout:
+            self.serialPortOrig.write_timeout = timeout
+        self._write_bytes(format_lawicel(msg))
+
+    def send_frames(self, msgs: Sequence[can.Message]) -> None:
+        """Send classic CAN frames in one ``write`` (the adapter keeps their order).
+
+        Raises
+        ------
+        can.CanOperationError
+            The serial line cannot be written.
+        """
+        if self._fd is None:
+            for m in msgs:
+                super().send(m)
+            return
+        self._write_bytes(b"".join([format_lawicel(m) for m in msgs]))
+
+    def flush(self) -> None:
+        with self._rx_lock:
+            self._rx_buffer.clear()
+            self._frames.clear()
+        super().flush()

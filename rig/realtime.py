@@ -1,0 +1,121 @@
+"""Real-time priority, CPU affinity and locked memory for the calling thread.
+
+The loop and the emulator ask for these when the system allows them and
+carry on at normal priority when it does not (a container without
+CAP_SYS_NICE, a laptop): :func:`apply_realtime` never raises for a refusal,
+it says what it did in one human line for the caller to print.
+
+On Linux ``sched_setscheduler(0, ...)`` and ``sched_setaffinity(0, ...)``
+act on the calling *thread*; threads started afterwards inherit both, so
+call it before starting the notifier, heartbeat and bridge threads if they
+are to share the policy and the core.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import errno
+import os
+from dataclasses import dataclass
+
+__all__ = ["RealtimeOutcome", "apply_realtime", "default_cpus"]
+
+# <sys/mman.h>
+_MCL_CURRENT = 1
+_MCL_FUTURE = 2
+
+
+@dataclass(frozen=True)
+class RealtimeOutcome:
+    """What :func:`apply_realtime` obtained.
+
+    Attributes
+    ----------
+    fifo_priority : the SCHED_FIFO priority in force, None if none was set
+    cpus : the CPUs the thread may run on afterwards, None if unchanged
+    memory_locked : mlockall succeeded
+    description : one line for a human ("SCHED_FIFO priority 50, pinned to CPU 1, ...")
+    """
+
+    fifo_priority: int | None
+    cpus: frozenset[int] | None
+    memory_locked: bool
+    description: str
+
+
+def default_cpus() -> tuple[int, int]:
+    """Two different CPUs of this process's affinity set: (loop, emulator).
+
+    With a single CPU both are that CPU (the caller then shares it).
+    """
+    allowed = sorted(os.sched_getaffinity(0))
+    return allowed[0], allowed[-1]
+
+
+def _why(exc: OSError) -> tuple[str, str]:
+    code = exc.errno if exc.errno is not None else 0
+    name = errno.errorcode.get(code, str(code))
+    return "not permitted" if code in (errno.EPERM, errno.EACCES) else f"failed: {exc.strerror}", name
+
+
+def apply_realtime(
+    priority: int | None = 50, cpu: int | None = None, lock_memory: bool = False
+) -> RealtimeOutcome:
+    """Ask for SCHED_FIFO at ``priority``, pin to ``cpu``, optionally mlockall.
+
+    Parameters
+    ----------
+    priority : SCHED_FIFO priority (1..99); None leaves the policy alone
+    cpu : the one CPU to run on; None leaves the affinity alone
+    lock_memory : mlockall(MCL_CURRENT | MCL_FUTURE), so that no page fault
+        on the hot path goes to disk
+
+    Returns
+    -------
+    RealtimeOutcome : what was obtained, with a one-line description
+
+    Raises
+    ------
+    ValueError
+        ``priority`` outside the system's SCHED_FIFO range, or ``cpu``
+        not a CPU this process may use (a configuration error, not a refusal)
+    """
+    parts: list[str] = []
+    fifo: int | None = None
+    if priority is not None:
+        lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
+        if not lo <= priority <= hi:
+            raise ValueError(f"real-time priority {priority} outside SCHED_FIFO's {lo}..{hi}")
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            fifo = priority
+            parts.append(f"SCHED_FIFO priority {priority}")
+        except OSError as exc:
+            what, name = _why(exc)
+            parts.append(f"real-time priority {what} ({name}): running at normal priority")
+    cpus: frozenset[int] | None = None
+    if cpu is not None:
+        allowed = os.sched_getaffinity(0)
+        if cpu not in allowed:
+            raise ValueError(f"CPU {cpu} is not available to this process (allowed: {sorted(allowed)})")
+        try:
+            os.sched_setaffinity(0, {cpu})
+            cpus = frozenset(os.sched_getaffinity(0))
+            parts.append(f"pinned to CPU {cpu}")
+        except OSError as exc:
+            what, name = _why(exc)
+            parts.append(f"CPU affinity {what} ({name}): not pinned")
+    locked = False
+    if lock_memory:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+            locked = True
+            parts.append("memory locked")
+        else:
+            code = ctypes.get_errno()
+            what, name = _why(OSError(code, os.strerror(code)))
+            parts.append(f"memory locking {what} ({name}): pages may be swapped")
+    if not parts:
+        parts.append("no real-time settings requested: normal priority, any CPU")
+    return RealtimeOutcome(fifo, cpus, locked, ", ".join(parts))

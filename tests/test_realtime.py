@@ -1,0 +1,84 @@
+"""rig.realtime: SCHED_FIFO, CPU affinity and mlockall, with one line saying what happened.
+
+Each test runs the function in a fresh thread, because policy and affinity
+are per thread on Linux and must not leak into the rest of the test run.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable
+from typing import TypeVar
+
+import pytest
+
+from rig.realtime import RealtimeOutcome, apply_realtime, default_cpus
+
+T = TypeVar("T")
+
+
+def in_thread(fn: Callable[[], T]) -> T:
+    box: list[T] = []
+    errors: list[BaseException] = []
+
+    def target() -> None:
+        try:
+            box.append(fn())
+        except BaseException as exc:
+            errors.append(exc)
+
+    t = threading.Thread(target=target)
+    t.start()
+    t.join()
+    if errors:
+        raise errors[0]
+    return box[0]
+
+
+def test_affinity_is_applied_and_described() -> None:
+    cpu = default_cpus()[1]
+
+    def pin() -> tuple[RealtimeOutcome, set[int]]:
+        return apply_realtime(priority=None, cpu=cpu), os.sched_getaffinity(0)
+
+    outcome, seen = in_thread(pin)
+    assert seen == {cpu}
+    assert outcome.cpus == frozenset({cpu})
+    assert outcome.fifo_priority is None
+    assert outcome.description == f"pinned to CPU {cpu}"
+    assert os.sched_getaffinity(0) != {cpu} or len(os.sched_getaffinity(0)) == 1  # the caller untouched
+
+
+def test_fifo_priority_is_set_or_the_refusal_is_one_clear_line() -> None:
+    def fifo() -> tuple[RealtimeOutcome, int, int]:
+        out = apply_realtime(priority=10)
+        return out, os.sched_getscheduler(0), os.sched_getparam(0).sched_priority
+
+    outcome, policy, prio = in_thread(fifo)
+    if outcome.fifo_priority is not None:
+        assert (policy, prio) == (os.SCHED_FIFO, 10)
+        assert outcome.description == "SCHED_FIFO priority 10"
+    else:
+        assert policy == os.SCHED_OTHER
+        assert outcome.description == "real-time priority not permitted (EPERM): running at normal priority"
+    assert "\n" not in outcome.description
+
+
+def test_nothing_requested_says_so() -> None:
+    outcome = apply_realtime(priority=None, cpu=None)
+    assert outcome == RealtimeOutcome(None, None, False, "no real-time settings requested: normal priority, any CPU")
+
+
+def test_configuration_errors_raise() -> None:
+    with pytest.raises(ValueError, match="outside SCHED_FIFO"):
+        apply_realtime(priority=1000)
+    with pytest.raises(ValueError, match="not available"):
+        apply_realtime(priority=None, cpu=10_000)
+
+
+def test_default_cpus_are_allowed_and_different_when_possible() -> None:
+    loop_cpu, emu_cpu = default_cpus()
+    allowed = os.sched_getaffinity(0)
+    assert {loop_cpu, emu_cpu} <= allowed
+    assert (loop_cpu != emu_cpu) == (len(allowed) > 1)
