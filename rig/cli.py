@@ -28,6 +28,11 @@ def _cmd_init(args: argparse.Namespace) -> int:
 def _cmd_design(args: argparse.Namespace, cfg: RigConfig) -> int:
     from rig.design_command import design_to_directory, summary_lines
 
+    if args.plant is not None:
+        from rig.plant_file import with_plant_parameters
+
+        cfg = with_plant_parameters(cfg, args.plant)
+        _progress(f"design inputs: {cfg.source}")
     out = design_to_directory(cfg, Path(args.out), args.design, args.rho, not args.no_plots, _progress)
     for line in summary_lines(out.result):
         print(line)
@@ -84,6 +89,22 @@ def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:
     return 1 if r.fault else 0
 
 
+def _cmd_identify(args: argparse.Namespace, cfg: RigConfig) -> int:
+    from rig.identify_command import identify_session, summary_lines
+    from rig.loop import StopReason
+
+    print(f"gimbal-rig identify {args.axis} on the {cfg.source} rig")
+    outcome = identify_session(
+        cfg, args.axis, args.duration, args.amplitude_A, args.frequency_hz, Path(args.out), progress=_progress
+    )
+    for line in summary_lines(outcome):
+        print(line)
+    print(f"wrote {outcome.plant_path}, {outcome.plot_path}; run directory {outcome.run_dir}")
+    if outcome.loop.reason is StopReason.INTERRUPTED:
+        return 130
+    return 1 if outcome.loop.fault else 0
+
+
 def _cmd_emulate(argv: list[str]) -> int:
     from rig.emulator.process import main as emulate_main
     from rig.emulator_config import emulator_config
@@ -111,6 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--rho", type=float, default=None, help="default: the rig file's (1e-4)")
     sp.add_argument("--out", default="out", help="output directory (default: out)")
     sp.add_argument("--no-plots", action="store_true")
+    sp.add_argument(
+        "--plant", type=Path, default=None, help="plant-parameters.json from identify: its axes' J and B_v override the rig file's"
+    )
 
     sp = sub.add_parser("run", help="run the stabilization loop (built-in emulator unless the rig file names hardware)")
     with_config(sp)
@@ -129,6 +153,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--cpu", type=int, default=None, metavar="N",
         help="pin the loop to CPU N (a separate emulator takes the last CPU by default)",
     )
+
+    sp = sub.add_parser("identify", help="excite one axis with a current sine (open loop), estimate J and B_v with the EKF")
+    with_config(sp)
+    sp.add_argument("--axis", choices=("az", "el"), default="az", help="axis to excite (default az)")
+    sp.add_argument("--duration", type=float, default=10.0, help="seconds of excitation (default 10)")
+    sp.add_argument("--amplitude-A", dest="amplitude_A", type=float, default=0.5, help="current amplitude, A (default 0.5)")
+    sp.add_argument("--frequency-hz", dest="frequency_hz", type=float, default=4.0, help="excitation frequency, Hz (default 4)")
+    sp.add_argument("--out", default="out", help="output directory for plant-parameters.json and the plot (default: out)")
 
     sub.add_parser("emulate", help="the plant emulator as its own process", add_help=False)
 
@@ -153,6 +185,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_demo(args, cfg)
         if args.command == "run":
             return _cmd_run(args, cfg)
+        if args.command == "identify":
+            return _cmd_identify(args, cfg)
     except RIG_ERRORS as exc:
         print(f"gimbal-rig {args.command}: {exc}", file=sys.stderr)
         return 2

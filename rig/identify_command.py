@@ -116,7 +116,14 @@ def identify_session(
         recorder = SampleRecorder(run_dir)
         # SineExcitation has the interface the loop uses of a RuntimeController
         # (step, saturated, u); the loop's annotation names the concrete class.
-        loop = ControlLoop(hw.gyro, hw.amplifiers, cast(RuntimeController, excitation), loop_settings(cfg), recorder)
+        loop = ControlLoop(
+            hw.gyro,
+            hw.amplifiers,
+            cast(RuntimeController, excitation),
+            loop_settings(cfg),
+            recorder,
+            discard_stale=hw.gyro.discard_input,  # a free-running gyro's bring-up backlog
+        )
         hw.gyro.discard_input()
         try:
             with terminate_as_interrupt():
