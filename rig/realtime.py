@@ -96,9 +96,10 @@ def apply_realtime(
             parts.append(f"real-time priority {what} ({name}): running at normal priority")
     cpus: frozenset[int] | None = None
     if cpu is not None:
-        allowed = os.sched_getaffinity(0)
-        if cpu not in allowed:
-            raise ValueError(f"CPU {cpu} is not available to this process (allowed: {sorted(allowed)})")
+        # Not this thread's current set: a thread pinned once may be moved again.
+        n_cpus = os.cpu_count() or 1
+        if not 0 <= cpu < n_cpus:
+            raise ValueError(f"CPU {cpu} does not exist (CPUs 0..{n_cpus - 1})")
         try:
             os.sched_setaffinity(0, {cpu})
             cpus = frozenset(os.sched_getaffinity(0))

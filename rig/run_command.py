@@ -155,9 +155,10 @@ def run_session(
 
     ``realtime``: the calling thread (the loop) asks for SCHED_FIFO at
     ``rt_priority`` and is pinned to ``cpu`` (default: the first CPU it may
-    use; a separate emulator process takes the last) before the rig is
-    opened, so the notifier and heartbeat threads inherit both; the thread's
-    policy and affinity are restored afterwards. What was obtained (or why
+    use; a separate emulator process takes the last): pinned before the rig
+    is opened, so that the notifier and sample-writer threads share the CPU,
+    and real-time only for the loop itself (at its priority they delayed it);
+    the thread's policy and affinity are restored afterwards. What was obtained (or why
     not) is one line in the summary's ``"realtime"`` and on ``status``. The
     loop then also busy-polls the gyro for ``REALTIME_SPIN_S`` either side of
     each sample's due time (see ``LoopSettings.spin_before_sample_s``).
@@ -177,39 +178,43 @@ def run_session(
     if path.resolve() != (run_dir / "controller.json").resolve():
         shutil.copyfile(path, run_dir / "controller.json")
     controller = runtime_controller(cfg, artifact, anti_windup)
-    with _realtime_thread(realtime, rt_priority, cpu) as rt_line:
-        if status is not None and rt_line is not None:
-            status.write(f"{rt_line}\n")
-            status.flush()
-        settings = loop_settings(cfg)
-        if realtime:
-            settings = replace(settings, spin_before_sample_s=REALTIME_SPIN_S)
-        outcome = _run_on_rig(
-            cfg, path, run_dir, controller, settings, duration_s, time_mode, anti_windup, status,
-            prepare,
-        )
-    if rt_line is not None:
-        outcome.summary["realtime"] = rt_line
-        write_json(run_dir / "summary.json", outcome.summary)
-    return outcome
+    settings = loop_settings(cfg)
+    if realtime:
+        settings = replace(settings, spin_before_sample_s=REALTIME_SPIN_S)
+    rt = (rt_priority, cpu) if realtime else None
+    return _run_on_rig(
+        cfg, path, run_dir, controller, settings, duration_s, time_mode, anti_windup, status,
+        prepare, rt,
+    )
 
 
 @contextlib.contextmanager
-def _realtime_thread(wanted: bool, priority: int, cpu: int | None) -> Iterator[str | None]:
-    """Real-time policy and CPU for the calling thread while the block runs."""
-    if not wanted:
+def _pinned(rt: tuple[int, int | None] | None) -> Iterator[str | None]:
+    """The calling thread on ``rt``'s CPU while the block runs (threads started meanwhile inherit it)."""
+    if rt is None:
+        yield None
+        return
+    cpu = rt[1] if rt[1] is not None else default_cpus()[0]
+    affinity = os.sched_getaffinity(0)
+    try:
+        yield apply_realtime(None, cpu).description
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, affinity)
+
+
+@contextlib.contextmanager
+def _fifo(rt: tuple[int, int | None] | None) -> Iterator[str | None]:
+    """The calling thread at SCHED_FIFO ``rt[0]`` (0: unchanged) while the block runs."""
+    if rt is None or not rt[0]:
         yield None
         return
     policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-    affinity = os.sched_getaffinity(0)
-    outcome = apply_realtime(priority or None, cpu if cpu is not None else default_cpus()[0])
     try:
-        yield outcome.description
+        yield apply_realtime(rt[0], None).description
     finally:
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, policy, param)
-        with contextlib.suppress(OSError):
-            os.sched_setaffinity(0, affinity)
 
 
 def _run_on_rig(
@@ -223,9 +228,13 @@ def _run_on_rig(
     anti_windup: AntiWindup,
     status: TextIO | None,
     prepare: Callable[[ControlLoop, RigHardware], None] | None,
+    rt: tuple[int, int | None] | None,
 ) -> RunOutcome:
     started = time.time()
-    with open_rig(cfg, time_mode) as hw:
+    # Every thread of the session shares the loop's CPU, only the loop is
+    # real-time: a notifier holding the GIL on another core, preempted there
+    # by the emulator, held the loop up for hundreds of µs.
+    with _pinned(rt) as pin_line, open_rig(cfg, time_mode) as hw:
         recorder = SampleRecorder(run_dir)
         loop = ControlLoop(
             hw.gyro, hw.amplifiers, controller, settings, recorder, hw.gyro.discard_input,
@@ -235,12 +244,15 @@ def _run_on_rig(
             prepare(loop, hw)
         hw.gyro.discard_input()
         try:
-            with terminate_as_interrupt():
+            with terminate_as_interrupt(), contextlib.ExitStack() as stack:
                 if status is not None:
-                    with StatusLine(loop, hw, cfg, status):
-                        result = loop.run(duration_s)
-                else:
-                    result = loop.run(duration_s)
+                    stack.enter_context(StatusLine(loop, hw, cfg, status))
+                fifo_line = stack.enter_context(_fifo(rt))
+                rt_line = ", ".join(x for x in (fifo_line, pin_line) if x) or None
+                if status is not None and rt_line is not None:
+                    status.write(f"{rt_line}\n")
+                    status.flush()
+                result = loop.run(duration_s)
         finally:
             recorder.close()
         emulated_drives = None
@@ -261,6 +273,8 @@ def _run_on_rig(
             "emulator_error": repr(hw.emulator.error) if hw.emulator and hw.emulator.error else None,
             "emulated_drives_after_stop": emulated_drives,
         }
+        if rt_line is not None:
+            summary["realtime"] = rt_line
     write_json(run_dir / "summary.json", summary)
     return RunOutcome(run_dir, result, summary)
 

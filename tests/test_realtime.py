@@ -73,7 +73,7 @@ def test_nothing_requested_says_so() -> None:
 def test_configuration_errors_raise() -> None:
     with pytest.raises(ValueError, match="outside SCHED_FIFO"):
         apply_realtime(priority=1000)
-    with pytest.raises(ValueError, match="not available"):
+    with pytest.raises(ValueError, match="does not exist"):
         apply_realtime(priority=None, cpu=10_000)
 
 

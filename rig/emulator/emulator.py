@@ -41,6 +41,12 @@ logger = logging.getLogger(__name__)
 
 Axis = str  # "az" or "el"
 
+#: Real time: the plant step and the datagram's encoding start this long
+#: before its deadline, so that only the write happens on it (the step took
+#: 70 µs, 180 µs at p99, on a 2-core VM); frames arriving later apply to the
+#: next sample, as they would on a bus whose SYNC came too late.
+_PREPARE_LEAD_S = 200e-6
+
 # Housekeeping period of the synchronous in-process mode when the master is
 # quiet: well inside any heartbeat consumer time (0.2 s by default).
 _HOUSEKEEPING_PERIOD_S = 0.005
@@ -272,6 +278,13 @@ class Emulator:
 
     def advance(self) -> None:
         """Advance the plant by one gyro sample and write its datagram."""
+        rate = self._step_plant()
+        self.gyro.emit(float(rate[0]), float(rate[1]))
+        if self.gyro_times_s is not None:
+            self.gyro_times_s.append(time.monotonic())
+
+    def _step_plant(self) -> np.ndarray:
+        """One gyro sample of the plant at the latched currents; the rates [rad/s]."""
         noise = None
         if self._noisy:
             noise = self._rng.standard_normal(2) * self.model.noise_std_rad_s
@@ -282,9 +295,7 @@ class Emulator:
         self.state, out = self.model.step(self.state, current, noise)
         rate = out.rate_rad_s
         self.last_rate_rad_s = rate
-        self.gyro.emit(float(rate[0]), float(rate[1]))
-        if self.gyro_times_s is not None:
-            self.gyro_times_s.append(time.monotonic())
+        return rate
 
     def _housekeeping(self) -> None:
         self._run_calls()
@@ -357,8 +368,9 @@ class Emulator:
 
         Frames are waited for until ``realtime_spin_s`` before each deadline;
         the rest is a busy wait (a sleep wakes tens to hundreds of µs late on
-        a general-purpose kernel) that keeps polling, so a SYNC arriving just
-        before the deadline still applies to this sample. With SLCAN this
+        a general-purpose kernel) that keeps polling until
+        ``_PREPARE_LEAD_S`` before it; then the plant steps and the datagram
+        is encoded, and only its write waits for the deadline. With SLCAN this
         thread serves the pty itself: no bridge thread competes with the
         clock for the GIL or the core.
         """
@@ -369,6 +381,8 @@ class Emulator:
         clock = time.monotonic
         slcan = self._slcan
         fds = [slcan.fileno()] if slcan is not None else []
+        gyro = self.gyro
+        times = self.gyro_times_s
 
         def poll() -> None:
             if slcan is not None:
@@ -393,9 +407,17 @@ class Emulator:
                     msg = recv(remaining)
                     if msg is not None:
                         process(msg)
-            while clock() < deadline:
+            prepare_at = deadline - _PREPARE_LEAD_S
+            while clock() < prepare_at:
                 poll()
-            self.advance()
+            rate = self._step_plant()
+            data = gyro.encode(float(rate[0]), float(rate[1]))
+            while clock() < deadline:
+                pass
+            if data is not None:
+                gyro.write(data)
+            if times is not None:
+                times.append(clock())
             k += 1
             late = clock() - (start + k * T)
             if late > 20 * T:  # a stall: skip (counted) rather than burst for long

@@ -86,14 +86,23 @@ class GyroLine:
     # --- output (loop thread) -----------------------------------------------
     def emit(self, rate_az_rad_s: float, rate_el_rad_s: float) -> bool:
         """Send one datagram (or not, per the injected faults); True if written."""
+        data = self.encode(rate_az_rad_s, rate_el_rad_s)
+        return data is not None and self.write(data)
+
+    def encode(self, rate_az_rad_s: float, rate_el_rad_s: float) -> bytes | None:
+        """The next datagram's bytes, counter advanced; None if a fault suppresses it.
+
+        With :meth:`write`, what :meth:`emit` does in two steps: the real-time
+        clock encodes ahead of the deadline and writes on it.
+        """
         counter = self._counter
         self._counter = (counter + 1) & 0xFF
         if self.stopped:
-            return False
+            return None
         if self._drop:
             with self._lock:
                 self._drop -= 1
-            return False
+            return None
         raw = [0, 0, 0]
         ch, scale = self._az
         raw[ch] = _clip(round(rate_az_rad_s * scale))
@@ -112,6 +121,10 @@ class GyroLine:
             buf = bytearray(data)
             buf[5] ^= 0x5A
             data = bytes(buf)
+        return data
+
+    def write(self, data: bytes) -> bool:
+        """Write one encoded datagram; True if written (False: dropped, nobody reads)."""
         port = self._port
         try:
             n = os.write(self._master, data) if port is None else port.push(data)
