@@ -7,8 +7,11 @@ are per thread on Linux and must not leak into the rest of the test run.
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 import pytest
@@ -82,3 +85,24 @@ def test_default_cpus_are_allowed_and_different_when_possible() -> None:
     allowed = os.sched_getaffinity(0)
     assert {loop_cpu, emu_cpu} <= allowed
     assert (loop_cpu != emu_cpu) == (len(allowed) > 1)
+
+
+def test_memory_locking_in_a_separate_process() -> None:
+    # mlockall(MCL_FUTURE) would stay in force for the rest of the test run: a child does it.
+    code = (
+        "from rig.realtime import apply_realtime\n"
+        "o = apply_realtime(priority=None, lock_memory=True)\n"
+        "locked = [l for l in open('/proc/self/status') if l.startswith('VmLck:')][0].split()[1]\n"
+        "print(o.memory_locked, int(locked) > 0, o.description)\n"
+    )
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=root
+    ).stdout
+    ok, vm_locked, description = out.strip().split(" ", 2)
+    if ok == "True":
+        assert vm_locked == "True" and description == "memory locked"
+    else:
+        assert description.startswith("memory locking not permitted (") or description.startswith(
+            "memory locking failed"
+        )
