@@ -96,3 +96,31 @@ def test_design_with_plots_writes_figures_5_6_8(tmp_path: Path) -> None:
         assert data.startswith(PNG_SIGNATURE), name
         assert len(data) > 10_000, name
     assert (out / "controller.json").is_file()
+
+
+def test_run_on_the_built_in_emulator_writes_a_run_directory(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from rig.runlog import read_samples
+
+    assert main(["run", "--duration", "0.5", "--runs", str(tmp_path)]) == 0
+    (run_dir,) = tmp_path.iterdir()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "completed" and summary["samples"] == 1000
+    assert len(read_samples(run_dir)) == 1000
+    assert {p.name for p in run_dir.iterdir()} >= {"rig.toml", "controller.json", "samples", "summary.json"}
+    assert "stopped: completed" in capsys.readouterr().out
+
+
+def test_demo_prints_the_attenuation_next_to_the_analytic_sensitivity(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line.startswith(("az ", "el "))]
+    assert len(rows) == 6  # 3 tones x 2 axes
+    for _axis, _f, _open, _closed, measured_db, analytic_db in rows:
+        assert abs(float(measured_db) - float(analytic_db)) < 0.5
+    assert (tmp_path / "demo-base-motion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
