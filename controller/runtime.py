@@ -104,15 +104,19 @@ class RuntimeController:
         self._ux = np.zeros(p + n)  # [u; x+], its output
         self._n, self._p = n, p
         self._neg_limit_A = -self.limit_A
-        self.x = np.zeros(n)
+        # The state lives in the product's input and the computed output in
+        # its output (views): no copy in or out of the stacked product.
+        self.x = self._xe[:n]
         self._tmp_n = np.zeros(n)
-        self.u = np.zeros(p)  # computed (unsaturated) output
+        self.u = self._ux[:p]  # computed (unsaturated) output
         self.u_applied = np.zeros(p)  # what leaves: clamped and slew-limited
-        self._u_prev = np.zeros(p)
         self._du = np.zeros(p)
+        # the clamp window of the next step, from the last applied output
         self._lo = np.zeros(p)
         self._hi = np.zeros(p)
+        self._any = np.logical_or.reduce  # ndarray.any() goes through a Python wrapper
         self.saturated = np.zeros(p, dtype=bool)
+        self._set_window()
 
     @property
     def n_states(self) -> int:
@@ -121,10 +125,19 @@ class RuntimeController:
     def reset(self) -> None:
         """Zero the state and the output history."""
         self.x[:] = 0.0
-        self._u_prev[:] = 0.0
         self.u[:] = 0.0
         self.u_applied[:] = 0.0
         self.saturated[:] = False
+        self._set_window()
+
+    def _set_window(self) -> None:
+        """The clamp window around the last applied output: the tighter of the
+        magnitude limit and the slew window."""
+        lo, hi, ua = self._lo, self._hi, self.u_applied
+        np.subtract(ua, self.max_step_A, out=lo)
+        np.maximum(lo, self._neg_limit_A, out=lo)
+        np.add(ua, self.max_step_A, out=hi)
+        np.minimum(hi, self.limit_A, out=hi)
 
     def step(self, error_rad_s: np.ndarray) -> np.ndarray:
         """One sample: rate error of both axes -> applied current reference [A].
@@ -132,28 +145,23 @@ class RuntimeController:
         Returns the internal array ``u_applied`` (valid until the next call).
         ``saturated`` tells which axes were clamped or slew-limited.
         """
-        n, p = self._n, self._p
+        p = self._p
         xe, ux = self._xe, self._ux
-        xe[:n] = self.x
-        xe[n:] = error_rad_s
-        np.dot(self._M, xe, out=ux)  # [u; A x + B e]
+        xe[self._n :] = error_rad_s  # xe[:n] is self.x
+        np.dot(self._M, xe, out=ux)  # [u; A x + B e]; self.u is ux[:p]
         u = self.u
-        u[:] = ux[:p]
-        # Clamp to the tighter of the magnitude and the slew window.
-        lo, hi, ua = self._lo, self._hi, self.u_applied
-        np.subtract(self._u_prev, self.max_step_A, out=lo)
-        np.maximum(lo, self._neg_limit_A, out=lo)
-        np.add(self._u_prev, self.max_step_A, out=hi)
-        np.minimum(hi, self.limit_A, out=hi)
-        np.maximum(u, lo, out=ua)  # = np.clip(u, lo, hi), without its Python wrapper
-        np.minimum(ua, hi, out=ua)
-        np.not_equal(ua, u, out=self.saturated)
+        # Clamp to the window set by the previous step.
+        ua = self.u_applied
+        np.maximum(u, self._lo, out=ua)  # = np.clip(u, lo, hi), without its Python wrapper
+        np.minimum(ua, self._hi, out=ua)
+        sat = self.saturated
+        np.not_equal(ua, u, out=sat)
         x = self.x
         x[:] = ux[p:]
         # x+ = A x + B e + H (u_applied - u); the term is zero unless limited
-        if self.saturated.any():
+        if self._any(sat):
             np.subtract(ua, u, out=self._du)
             np.dot(self.H, self._du, out=self._tmp_n)
             x += self._tmp_n
-        self._u_prev[:] = ua
+        self._set_window()
         return ua
