@@ -22,6 +22,7 @@ temperatures, aux) are carried but not interpreted here.
 
 from __future__ import annotations
 
+import binascii
 import math
 import struct
 from dataclasses import dataclass
@@ -184,6 +185,7 @@ _TAIL_STRUCT = struct.Struct(">BHI")  # counter, latency, CRC: 7 bytes
 _RATE = struct.Struct(">BhBhBhBBBHI")  # the whole 0x90 datagram
 _RATE_BODY = struct.Struct(">BhBhBhBBBH")  # 0x90 without its CRC
 _CRC = struct.Struct(">I")
+_PAD2 = b"\x00\x00"  # the CRC's dummy bytes after the 14 bytes of a 0x90 body
 _PAD2 = b"\x00\x00"
 assert _RATE.size == RATE_DATAGRAM_LENGTH
 
@@ -366,6 +368,40 @@ def encode_rate_datagram(
     FrameError
         a value out of its field's range (the message names it)
     """
+    # Fast path (the emulator's, once per sample): three plain ints and every
+    # field in range, checked inline; anything else takes the checking path
+    # below, which raises the same errors as before.
+    if type(rates_raw) is tuple and len(rates_raw) == 3:
+        x, y, z = rates_raw
+        if (
+            type(x) is int
+            and type(y) is int
+            and type(z) is int
+            and RATE_RAW_MIN <= x <= RATE_RAW_MAX
+            and RATE_RAW_MIN <= y <= RATE_RAW_MAX
+            and RATE_RAW_MIN <= z <= RATE_RAW_MAX
+            and 0 <= status <= 0xFF
+            and 0 <= counter <= 0xFF
+            and 0 <= latency_us <= 0xFFFF
+        ):
+            body = _RATE_BODY.pack(
+                RATE_DATAGRAM_ID,
+                x >> 8,
+                x & 0xFF,
+                y >> 8,
+                y & 0xFF,
+                z >> 8,
+                z & 0xFF,
+                status,
+                counter,
+                latency_us,
+            )
+            # crc32(body) inlined: 14 bytes + 2 zero pad bytes, bit-mirrored
+            # through binascii.crc32 (see drivers.stim300.crc); the mirrored
+            # reflected register read little-endian is the CRC big-endian.
+            reflected = binascii.crc32((body + _PAD2).translate(_BIT_REVERSE)) ^ 0xFFFFFFFF
+            out = body + reflected.to_bytes(4, "little").translate(_BIT_REVERSE)
+            return out + CRLF if crlf else out
     xh, xl, yh, yl, zh, zl = _split_rates(rates_raw)
     _check_field("status", status, 0, 0xFF)
     _check_field("counter", counter, 0, 0xFF)
