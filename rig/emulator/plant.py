@@ -367,6 +367,7 @@ class DiscreteTruth:
         q = [p.gyro_quantization_deg_s for p in (truth.az, truth.el)]
         self._quantized = any(q)
         self._q_mask = np.array([bool(v) for v in q])
+        self._all_quantized = bool(self._q_mask.all())
         self._lsb_div = np.array([np.deg2rad(v) if v else 1.0 for v in q])
         self._no_base = np.zeros((2, N))
         # ARW [deg/√h] -> rate noise density [rad/s·√s] -> per-sample std
@@ -397,7 +398,11 @@ class DiscreteTruth:
         noise_rad_s : the gyro's white noise for this sample (drawn by the caller)
         """
         N = self.substeps
-        i_m = self._K_a * np.asarray(current_ref_A, dtype=float)
+        i_m = self._K_a * (
+            current_ref_A
+            if type(current_ref_A) is np.ndarray and current_ref_A.dtype == np.float64
+            else np.asarray(current_ref_A, dtype=float)
+        )
         if self._saturates:
             i_m = np.minimum(np.maximum(i_m, -self._sat), self._sat)
         hist = np.empty_like(state.history_A)
@@ -407,7 +412,8 @@ class DiscreteTruth:
             xu = self._xu
             n = self.n_states
             xu[:n] = state.x
-            np.take(hist.ravel(), self._flat_gather, out=xu[n:])
+            # the method, not np.take: the function form costs a Python wrapper
+            hist.ravel().take(self._flat_gather, out=xu[n:])
             x = self._PhiN_L_cur @ xu
             return self._output(state, x, hist, i_m, noise_rad_s)
         gathered = hist.ravel()[self._flat_gather]
@@ -446,7 +452,7 @@ class DiscreteTruth:
             rate = rate + noise_rad_s
         if self._quantized:
             quantized = np.rint(rate / self._lsb_div) * self._lsb_div
-            rate = quantized if self._q_mask.all() else np.where(self._q_mask, quantized, rate)
+            rate = quantized if self._all_quantized else np.where(self._q_mask, quantized, rate)
         return PlantState(state.k + 1, x, hist), StepOutput(rate, i_m)
 
     def _explicit_torque(self, x: np.ndarray, u_new: np.ndarray) -> np.ndarray:
