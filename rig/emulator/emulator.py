@@ -320,11 +320,18 @@ class Emulator:
         An exception is recorded as the loop thread's would be, and the
         emulator stops answering (a dead device, not a bus error of the master).
         """
+        can_id = msg.arbitration_id
+        if can_id != SYNC_COB_ID and can_id not in self._rpdo:
+            # the sender's frame is ours for the call only: keep a copy of the
+            # rare ones (SDO, NMT, heartbeat); SYNC and RPDO1 are used at once
+            msg = self.link.master.copy_frame(msg) if self.link is not None else msg
+        # The lock: the housekeeping timer and the master's heartbeat thread
+        # call in here too, besides the loop.
         with self._lock:
             if self.error is not None or self._stop.is_set():
                 return
             try:
-                if msg.arbitration_id == SYNC_COB_ID:
+                if can_id == SYNC_COB_ID:
                     self._run_calls()
                 self.process_message(msg)
             except Exception as exc:

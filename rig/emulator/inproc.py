@@ -4,10 +4,10 @@ The drivers talk to the emulator through the same objects as to hardware (a
 ``can.BusABC`` and a pyserial-like port) and the frames and datagram bytes
 are the real ones, but nothing crosses a kernel object or a thread:
 
-- :class:`InProcessBus` ends. A frame sent on one end is copied (its bytes,
-  not a deep copy) and either handed to the other end's *handler* at once, in
-  the sender's thread (the emulator in synchronous lockstep), or queued for the
-  other end's ``recv``. The emulator's answers (TPDO, SDO, EMCY, heartbeat)
+- :class:`InProcessBus` ends. A frame sent on one end is either handed to the
+  other end's *handler* at once, in the sender's thread (the emulator in
+  synchronous lockstep; the handler copies what it keeps), or copied (its
+  bytes, not a deep copy) and queued for the other end's ``recv``. The emulator's answers (TPDO, SDO, EMCY, heartbeat)
   are queued for the master end, whose canopen notifier and cyclic drain read
   them with ``recv`` as from any bus. An SDO answer produced inside the
   request's ``send`` is therefore already queued when the client starts to
@@ -68,6 +68,9 @@ class InProcessBus(can.BusABC):
         The handler runs in the thread that calls the peer's ``send`` and must
         not send on the peer end (it would re-enter itself); sending on this
         end is what it is for. An exception it raises reaches that ``send``.
+        It gets the sender's own ``Message``, valid during the call only: what
+        it keeps beyond the call it copies (:meth:`copy_frame`), since the
+        sender may repack the frame right after ``send`` returns.
         """
         self._handler = handler
 
@@ -82,24 +85,29 @@ class InProcessBus(can.BusABC):
         peer = self._peer
         if self._is_shutdown or peer is None:
             raise can.CanOperationError(f"{self.channel_info}: bus is shut down or not connected")
-        # Only the bytes are copied: the sender may reuse (and repack) its
-        # Message, and the fields below are all a receiver reads.
-        frame = can.Message(
+        handler = peer._handler
+        if handler is not None:
+            # Synchronous: the sender's own frame, valid for the call only (see
+            # set_handler); no copy on the cyclic path (three frames a sample).
+            handler(msg)
+        elif not peer._is_shutdown:
+            # Only the bytes are copied: the sender may reuse (and repack) its
+            # Message, and the fields below are all a receiver reads.
+            peer._rx.put(self.copy_frame(msg))
+
+    def copy_frame(self, msg: can.Message) -> can.Message:
+        """A copy of ``msg`` as sent from this end (its bytes, stamped now, this end's channel)."""
+        return can.Message(
             timestamp=time.time(),
             arbitration_id=msg.arbitration_id,
             is_extended_id=msg.is_extended_id,
             is_remote_frame=msg.is_remote_frame,
             is_error_frame=msg.is_error_frame,
             dlc=msg.dlc,
-            data=bytes(msg.data),
+            data=bytearray(msg.data),
             channel=self.channel,
             check=False,
         )
-        handler = peer._handler
-        if handler is not None:
-            handler(frame)
-        elif not peer._is_shutdown:
-            peer._rx.put(frame)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         """Next received frame (see ``can.BusABC.recv``); None at once when
@@ -141,7 +149,13 @@ class InProcessSerialPort:
         self.timeout = timeout
         self._capacity = capacity
         self._buf = bytearray()
-        self._cond = threading.Condition(threading.Lock())
+        # The device (emulator) and the reader may be different threads (the
+        # housekeeping or a test's writer thread), so the buffer is guarded.
+        # Holding ``_lock`` is holding ``_cond`` (it is the Condition's lock):
+        # the paths that never wait take the lock directly, without the
+        # Condition's Python-level __enter__/__exit__.
+        self._lock = threading.Lock()
+        self._cond = threading.Condition(self._lock)
         self._waiting = 0
         self._closed = False
 
@@ -156,7 +170,7 @@ class InProcessSerialPort:
         OSError
             The port is closed.
         """
-        with self._cond:
+        with self._lock:
             if self._closed:
                 raise OSError(errno.EBADF, f"{self.port}: port closed")
             if len(self._buf) + len(data) > self._capacity:
@@ -180,10 +194,10 @@ class InProcessSerialPort:
         OSError
             The port is closed (also while waiting).
         """
-        cond = self._cond
         buf = self._buf
-        with cond:
+        with self._lock:
             if len(buf) < size and not self._closed and self.timeout != 0:
+                cond = self._cond
                 timeout = self.timeout
                 deadline = None if timeout is None else time.monotonic() + timeout
                 self._waiting += 1
@@ -203,7 +217,7 @@ class InProcessSerialPort:
 
     def reset_input_buffer(self) -> None:
         """Drop everything received and not read."""
-        with self._cond:
+        with self._lock:
             self._buf.clear()
 
     def close(self) -> None:
