@@ -270,6 +270,7 @@ class ControlLoop:
         stats = self.stats
         error = np.zeros(2)
         sum_sq = stats.sum_sq_error_rad_s
+        sq_az, sq_el = sum_sq.tolist()
         last_rate = stats.last_rate_rad_s
         max_sat = max(1, round(cfg.max_saturation_s / cfg.sample_time_s))
         max_lost = cfg.max_lost_samples
@@ -290,7 +291,8 @@ class ControlLoop:
             if wait is not None and k:
                 wait(due - spin_s, due + spin_s)
             sample = gyro.read(timeout)
-            due = sample.time_s + T
+            t_sample = sample.time_s
+            due = t_sample + T
             timeout = cfg.gyro_timeout_s
             lost = sample.lost_before
             if lost:
@@ -305,13 +307,19 @@ class ControlLoop:
             d_el = el.disturbance.next_value()
             r_az = az.reference.next_value()
             r_el = el.reference.next_value()
-            error[0] = r_az - (sample.rate_az_rad_s + d_az)
-            error[1] = r_el - (sample.rate_el_rad_s + d_el)
-            u = ctrl.step(error)
-            amps.send_currents(u[0], u[1])
-            latency = monotonic() - sample.time_s
-            sat = ctrl.saturated
-            if sat[0] or sat[1]:
+            rate_az = sample.rate_az_rad_s
+            rate_el = sample.rate_el_rad_s
+            e_az = r_az - (rate_az + d_az)
+            e_el = r_el - (rate_el + d_el)
+            error[0] = e_az
+            error[1] = e_el
+            # Python floats from here on: numpy scalars cost more in the
+            # drivers' scaling and in the log row than the one tolist().
+            u_az, u_el = ctrl.step(error).tolist()
+            amps.send_currents(u_az, u_el)
+            latency = monotonic() - t_sample
+            sat_az, sat_el = ctrl.saturated.tolist()
+            if sat_az or sat_el:
                 stats.saturated_samples += 1
                 saturated_run += 1
                 if saturated_run > max_sat:
@@ -322,32 +330,37 @@ class ControlLoop:
                     )
             else:
                 saturated_run = 0
-            sum_sq += error * error
-            last_rate[0] = sample.rate_az_rad_s
-            last_rate[1] = sample.rate_el_rad_s
+            # running sums as floats, published into the stats' arrays (the
+            # status line reads them from another thread)
+            sq_az += e_az * e_az
+            sq_el += e_el * e_el
+            sum_sq[0] = sq_az
+            sum_sq[1] = sq_el
+            last_rate[0] = rate_az
+            last_rate[1] = rate_el
             stats.last_latency_s = latency
             if k < n_lat:
                 latencies[k] = latency
             if rec is not None:
-                cmd = ctrl.u
+                cmd_az, cmd_el = ctrl.u.tolist()
                 rec.record(
                     (
-                        sample.time_s,
+                        t_sample,
                         sample.counter,
-                        sample.rate_az_rad_s,
-                        sample.rate_el_rad_s,
+                        rate_az,
+                        rate_el,
                         d_az,
                         d_el,
                         r_az,
                         r_el,
-                        error[0],
-                        error[1],
-                        cmd[0],
-                        cmd[1],
-                        u[0],
-                        u[1],
-                        sat[0],
-                        sat[1],
+                        e_az,
+                        e_el,
+                        cmd_az,
+                        cmd_el,
+                        u_az,
+                        u_el,
+                        sat_az,
+                        sat_el,
                         latency,
                         lost,
                         sample.status,
