@@ -16,8 +16,9 @@ One directory per session, ``<root>/<YYYYmmdd-HHMMSS>-<label>``, holding
 - ``summary.json``: RMS rate error per axis, latency statistics, saturation
   time and the reason the loop stopped.
 
-The control loop writes a row into a preallocated float array; converting a
-full block to named fields and writing it happens on the writer thread.
+The control loop stores its row tuple into a preallocated block (a list of
+``block_rows`` slots: a reference store, no conversion); converting a full
+block to floats and named fields and writing it happens on the writer thread.
 """
 
 from __future__ import annotations
@@ -97,23 +98,31 @@ class SampleRecorder:
         self.dir = Path(run_dir) / "samples"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.block_rows = int(block_rows)
-        self._free: queue.Queue[np.ndarray] = queue.Queue()
+        # Blocks are lists of row tuples: storing a reference costs the loop
+        # a sixth of converting 19 values into a float array row.
+        self._free: queue.Queue[list[tuple[float, ...] | None]] = queue.Queue()
         for _ in range(2):
-            self._free.put(np.zeros((self.block_rows, len(COLUMNS))))
-        self._current = np.zeros((self.block_rows, len(COLUMNS)))
+            self._free.put(self._new_block())
+        self._current = self._new_block()
         self._row = 0
         self._block_index = 0
         self.rows_written = 0
         self.extra_buffers = 0  # the writer fell behind this many times
-        self._full: queue.Queue[tuple[int, np.ndarray, int] | None] = queue.Queue()
+        self._full: queue.Queue[tuple[int, list[tuple[float, ...] | None], int] | None] = (
+            queue.Queue()
+        )
         self._writer = threading.Thread(target=self._write_loop, name="sample-writer", daemon=True)
         self._writer.start()
         self.error: BaseException | None = None
 
+    def _new_block(self) -> list[tuple[float, ...] | None]:
+        return [None] * self.block_rows
+
     def record(self, values: tuple[float, ...]) -> None:
-        self._current[self._row] = values
-        self._row += 1
-        if self._row == self.block_rows:
+        row = self._row
+        self._current[row] = values
+        self._row = row = row + 1
+        if row == self.block_rows:
             self._hand_over()
 
     def _hand_over(self) -> None:
@@ -124,7 +133,7 @@ class SampleRecorder:
         except queue.Empty:
             # The writer is behind: keep going in a fresh buffer rather than
             # block the loop (counted in the summary, never silent).
-            self._current = np.zeros((self.block_rows, len(COLUMNS)))
+            self._current = self._new_block()
             self.extra_buffers += 1
         self._row = 0
 
@@ -135,7 +144,8 @@ class SampleRecorder:
                 return
             index, buf, rows = item
             try:
-                block = np.rec.fromarrays(buf[:rows].T.copy(), dtype=DTYPE)
+                values = np.array(buf[:rows], dtype=float).reshape(rows, len(COLUMNS))
+                block = np.rec.fromarrays(values.T.copy(), dtype=DTYPE)
                 path = self.dir / f"block-{index:06d}.npy"
                 tmp = self.dir / f".block-{index:06d}.npy.tmp"
                 with open(tmp, "wb") as fh:
