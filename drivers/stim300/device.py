@@ -290,6 +290,8 @@ class Stim300Gyro:
                 parsed = parser.feed(data)
                 if parsed:
                     now = clock()
+                    if len(parsed) == 1:  # the usual case: no detour through the queue
+                        return self._to_sample(parsed[0], now)
                     for item in parsed:
                         queue.append(self._to_sample(item, now))
                     return queue.popleft()
