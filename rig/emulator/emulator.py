@@ -278,8 +278,8 @@ class Emulator:
 
     def advance(self) -> None:
         """Advance the plant by one gyro sample and write its datagram."""
-        rate = self._step_plant()
-        self.gyro.emit(float(rate[0]), float(rate[1]))
+        rate_az, rate_el = self._step_plant().tolist()
+        self.gyro.emit(rate_az, rate_el)
         if self.gyro_times_s is not None:
             self.gyro_times_s.append(time.monotonic())
 

@@ -364,6 +364,7 @@ class DiscreteTruth:
         self._K_a = np.array([truth.az.K_a, truth.el.K_a])
         self._g1 = np.array([lay.g1 for lay in self._layouts], dtype=np.intp)
         self._bias = np.array([truth.az.gyro_bias_rad_s, truth.el.gyro_bias_rad_s])
+        self._biased = bool(self._bias.any())  # a zero bias is not added (x + 0.0 is x, but -0.0)
         q = [p.gyro_quantization_deg_s for p in (truth.az, truth.el)]
         self._quantized = any(q)
         self._q_mask = np.array([bool(v) for v in q])
@@ -447,7 +448,7 @@ class DiscreteTruth:
         noise_rad_s: np.ndarray | None,
     ) -> tuple[PlantState, StepOutput]:
         """The gyro rates of the new state (bias, noise, quantization) and the step's result."""
-        rate = x[self._g1] + self._bias
+        rate = x[self._g1] + self._bias if self._biased else x[self._g1]
         if noise_rad_s is not None:
             rate = rate + noise_rad_s
         if self._quantized:
