@@ -111,10 +111,12 @@ class RuntimeController:
         self.u = self._ux[:p]  # computed (unsaturated) output
         self.u_applied = np.zeros(p)  # what leaves: clamped and slew-limited
         self._du = np.zeros(p)
-        # the clamp window of the next step, from the last applied output
-        self._lo = np.zeros(p)
-        self._hi = np.zeros(p)
-        self._any = np.logical_or.reduce  # ndarray.any() goes through a Python wrapper
+        # the clamp window of the next step, from the last applied output,
+        # and the limits, as lists of floats
+        self._lo: list[float] = [0.0] * p
+        self._hi: list[float] = [0.0] * p
+        self._step_l: list[float] = self.max_step_A.tolist()
+        self._lim_l: list[float] = self.limit_A.tolist()
         self.saturated = np.zeros(p, dtype=bool)
         self._set_window()
 
@@ -132,12 +134,16 @@ class RuntimeController:
 
     def _set_window(self) -> None:
         """The clamp window around the last applied output: the tighter of the
-        magnitude limit and the slew window."""
-        lo, hi, ua = self._lo, self._hi, self.u_applied
-        np.subtract(ua, self.max_step_A, out=lo)
-        np.maximum(lo, self._neg_limit_A, out=lo)
-        np.add(ua, self.max_step_A, out=hi)
-        np.minimum(hi, self.limit_A, out=hi)
+        magnitude limit and the slew window (plain floats: a handful of
+        two-element ufunc calls cost more than their arithmetic)."""
+        lo_out, hi_out = self._lo, self._hi
+        applied = self.u_applied.tolist()
+        for i, (ua, step, lim) in enumerate(zip(applied, self._step_l, self._lim_l, strict=True)):
+            lo = ua - step
+            hi = ua + step
+            # max(lo, -lim) and min(hi, lim), a NaN kept as np.maximum/minimum keep it
+            lo_out[i] = -lim if lo < -lim or lim != lim else lo
+            hi_out[i] = lim if hi > lim or lim != lim else hi
 
     def step(self, error_rad_s: np.ndarray) -> np.ndarray:
         """One sample: rate error of both axes -> applied current reference [A].
@@ -149,18 +155,26 @@ class RuntimeController:
         xe, ux = self._xe, self._ux
         xe[self._n :] = error_rad_s  # xe[:n] is self.x
         np.dot(self._M, xe, out=ux)  # [u; A x + B e]; self.u is ux[:p]
-        u = self.u
-        # Clamp to the window set by the previous step.
-        ua = self.u_applied
-        np.maximum(u, self._lo, out=ua)  # = np.clip(u, lo, hi), without its Python wrapper
-        np.minimum(ua, self._hi, out=ua)
-        sat = self.saturated
-        np.not_equal(ua, u, out=sat)
         x = self.x
         x[:] = ux[p:]
+        # Clamp to the window set by the previous step, in floats (see
+        # _set_window): np.minimum(np.maximum(u, lo), hi), NaN propagated.
+        ua, sat = self.u_applied, self.saturated
+        lo_l, hi_l = self._lo, self._hi
+        limited = False
+        for i, v in enumerate(self.u.tolist()):
+            lo = lo_l[i]
+            hi = hi_l[i]
+            a = v if v >= lo or v != v else lo  # np.maximum(v, lo): a NaN of either wins
+            if a > hi or hi != hi:
+                a = hi  # np.minimum(a, hi): a NaN of either wins
+            ua[i] = a
+            clamped = a != v
+            sat[i] = clamped
+            limited = limited or clamped
         # x+ = A x + B e + H (u_applied - u); the term is zero unless limited
-        if self._any(sat):
-            np.subtract(ua, u, out=self._du)
+        if limited:
+            np.subtract(ua, self.u, out=self._du)
             np.dot(self.H, self._du, out=self._tmp_n)
             x += self._tmp_n
         self._set_window()
