@@ -211,8 +211,12 @@ class InProcessSerialPort:
                     self._waiting -= 1
             if self._closed:
                 raise OSError(errno.EBADF, f"{self.port}: port closed")
-            data = bytes(buf[:size])
-            del buf[:size]
+            if size >= len(buf):  # all of it (the gyro reads what is waiting)
+                data = bytes(buf)
+                buf.clear()
+            else:
+                data = bytes(buf[:size])
+                del buf[:size]
         return data
 
     def reset_input_buffer(self) -> None:
