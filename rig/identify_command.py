@@ -24,13 +24,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import cast
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from controller.artifact import package_versions
-from controller.runtime import RuntimeController
 from identification.ekf import AxisModel, EkfTuning, IdentificationResult, identify_axis
 from identification.errors import IdentificationError
 from rig.config import RigConfig
@@ -114,12 +112,11 @@ def identify_session(
     with open_rig(cfg, time_mode) as hw:
         rig_description = hw.description
         recorder = SampleRecorder(run_dir)
-        # SineExcitation has the interface the loop uses of a RuntimeController
-        # (step, saturated, u); the loop's annotation names the concrete class.
+        # SineExcitation is a rig.loop.StepController: it stands in the controller's place.
         loop = ControlLoop(
             hw.gyro,
             hw.amplifiers,
-            cast(RuntimeController, excitation),
+            excitation,
             loop_settings(cfg),
             recorder,
             discard_stale=hw.gyro.discard_input,  # a free-running gyro's bring-up backlog

@@ -28,7 +28,6 @@ from typing import Protocol
 
 import numpy as np
 
-from controller.runtime import RuntimeController
 from drivers.errors import (
     AmplifierEmergencyError,
     AmplifierError,
@@ -49,6 +48,16 @@ class CyclicAmplifiers(Protocol):
     def send_currents(self, current_az_A: float, current_el_A: float) -> None: ...
     def disable(self) -> None: ...
     def stop_heartbeat(self) -> None: ...
+
+
+class StepController(Protocol):
+    """What the loop needs of a controller: ``controller.runtime.RuntimeController``,
+    or an excitation source in its place (identification)."""
+
+    u: np.ndarray  # the computed (unlimited) output of the last step
+    saturated: np.ndarray  # which axes the last step limited
+
+    def step(self, error_rad_s: np.ndarray) -> np.ndarray: ...
 
 
 class StopReason(enum.Enum):
@@ -163,7 +172,7 @@ class ControlLoop:
         self,
         gyro: RateGyro,
         amplifiers: CyclicAmplifiers,
-        controller: RuntimeController,
+        controller: StepController,
         settings: LoopSettings,
         recorder: SampleRecorder | None = None,
         discard_stale: Callable[[], None] | None = None,
