@@ -167,9 +167,11 @@ def test_corrupt_gyro_stream_in_real_time_is_a_safe_stop_on_lost_samples(discret
 
     result, _, drives = run_loop(cfg, controller_from(discrete), 3.0, tmp_path, prepare)
     assert result.reason is StopReason.LOST_SAMPLES, result.detail
-    assert "lost" in result.detail
-    # the first valid datagram after the corrupt ones stops the loop
-    assert 400 <= result.samples <= 402
+    # the first valid datagram after the 20 corrupt ones stops the loop
+    assert result.detail.startswith("20 consecutive gyro samples lost"), result.detail
+    # the datagrams already on their way when the fault was injected (the
+    # emulator free-runs: a few at 2 kHz, more on a loaded machine) still count
+    assert 400 <= result.samples <= 410
     assert disabled_at_zero(drives)
 
 
