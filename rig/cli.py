@@ -10,6 +10,8 @@ from pathlib import Path
 from rig.config import RigConfig, default_config_text, load_config
 from rig.errors import RIG_ERRORS
 
+DEFAULT_RT_PRIORITY = 50
+
 
 def _progress(message: str) -> None:
     print(f"  .. {message}", file=sys.stderr, flush=True)
@@ -61,8 +63,14 @@ def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:
     from rig.emulator.config import TimeMode
     from rig.loop import StopReason
     from rig.run_command import run_session
+    from rig.session import uses_builtin_emulator
 
     mode = TimeMode.REALTIME if args.realtime else TimeMode.LOCKSTEP if args.lockstep else None
+    # On a rig (real hardware or a separate emulator process) the loop asks
+    # for real-time priority by default; the built-in emulator shares this
+    # process, where a FIFO loop thread would starve it.
+    on_rig = not uses_builtin_emulator(cfg)
+    realtime = not args.no_rt and (args.rt_priority is not None or args.cpu is not None or on_rig)
     outcome = run_session(
         cfg,
         args.controller,
@@ -71,8 +79,8 @@ def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:
         mode,
         AntiWindup.NONE if args.no_anti_windup else AntiWindup.OBSERVER,
         status=sys.stderr,  # the real-time line goes there too
-        realtime=args.rt_priority is not None or args.cpu is not None,
-        rt_priority=args.rt_priority or 0,
+        realtime=realtime,
+        rt_priority=DEFAULT_RT_PRIORITY if args.rt_priority is None else args.rt_priority,
         cpu=args.cpu,
     )
     r = outcome.result
@@ -147,8 +155,10 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--no-anti-windup", action="store_true", help="for comparison only")
     sp.add_argument(
         "--rt-priority", type=int, default=None, metavar="N",
-        help="run the loop at SCHED_FIFO priority N when the system allows it (pins to --cpu, default the first CPU)",
+        help=f"run the loop at SCHED_FIFO priority N when the system allows it (default {DEFAULT_RT_PRIORITY} on a rig "
+        "with hardware or a separate emulator; pins to --cpu, default the first CPU)",
     )
+    sp.add_argument("--no-rt", action="store_true", help="no real-time priority or CPU pinning")
     sp.add_argument(
         "--cpu", type=int, default=None, metavar="N",
         help="pin the loop to CPU N (a separate emulator takes the last CPU by default)",
