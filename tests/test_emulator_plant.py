@@ -167,3 +167,28 @@ def test_saturation_travel_limits_resonance_coupling_and_base_motion() -> None:
     assert np.max(np.abs(y[2000:])) == pytest.approx(0.01, rel=1e-3)
     spec = BaseMotion.from_spectrum([1.0, 2.0, 3.0], [1e-4, 1e-4, 1e-4], [0.0, 0.0, 0.0])
     assert sum(a * a / 2 for _, a, _ in spec.tones_az) == pytest.approx(3e-4)
+
+
+def test_the_in_place_stepper_follows_the_pure_step() -> None:
+    """The emulator's stepper (delay line and base tones in one product) is the same model."""
+    base = BaseMotion(tones_az=((1.0, 0.01, 0.3), (37.0, 0.002, 1.0)), tones_el=((5.0, 0.02, 0.0),))
+    odd = GimbalTruth(
+        az=AxisTruth(current_limit_A=0.5, gyro_bias_rad_s=0.01, delay_s=4.33e-3),
+        el=AxisTruth(delay_s=1e-4, amplifier_bandwidth_Hz=500.0, gyro_quantization_deg_s=None),
+        coupling_el_from_az=0.1,
+        base=base,
+    )
+    rng = np.random.default_rng(3)
+    for truth in (GimbalTruth(), GimbalTruth(base=base), odd):
+        model = DiscreteTruth(truth, T_S)
+        state, stepper = model.initial_state(), model.stepper()
+        u = 0.3 * rng.standard_normal((3000, 2))  # 1.5 s: past one phasor resync
+        for k in range(u.shape[0]):
+            noise = 1e-4 * rng.standard_normal(2) if k % 2 else None
+            state, out = model.step(state, u[k], noise)
+            rate = stepper.step(float(u[k, 0]), float(u[k, 1]), noise)
+            assert np.allclose(rate, out.rate_rad_s, rtol=0.0, atol=1e-12)
+        snap = stepper.state()
+        assert snap.k == state.k
+        assert np.allclose(snap.x, state.x, rtol=0.0, atol=1e-12)
+        assert np.array_equal(snap.history_A, state.history_A)

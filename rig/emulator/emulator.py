@@ -108,21 +108,30 @@ class Emulator:
         self._drives = {cfg.az.node_id: self.az, cfg.el.node_id: self.el}
         self._rpdo = {RPDO1_COB_BASE + d.node_id: d for d in (self.az, self.el)}
         self.model = DiscreteTruth(cfg.truth, cfg.sample_period_s, cfg.substeps)
-        self.state: PlantState = self.model.initial_state()
+        self._plant = self.model.stepper()  # stepped in place, one product per sample
         self._rng = np.random.default_rng(cfg.seed)
         self._noisy = bool(np.any(self.model.noise_std_rad_s > 0))
         self.gyro = GyroLine(cfg.gyro, None if self.link is None else self.link.serial)
         self._synchronous = self.link is not None and cfg.time_mode is TimeMode.LOCKSTEP
         self._lockstep = cfg.time_mode is TimeMode.LOCKSTEP
         self._lock = threading.Lock()  # the synchronous mode's callers are several threads
-        self._current_A = np.zeros(2)
-        self.last_rate_rad_s = np.zeros(2)
+        self._last_rate = (0.0, 0.0)
         self.overruns = 0
         self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.gyro_times_s: list[float] | None = None  # set to [] to record emission times
+
+    @property
+    def state(self) -> PlantState:
+        """The plant's state after the samples stepped so far (a snapshot)."""
+        return self._plant.state()
+
+    @property
+    def last_rate_rad_s(self) -> np.ndarray:
+        """The gyro rates (az, el) of the last sample [rad/s]."""
+        return np.array(self._last_rate)
 
     # --- endpoints ------------------------------------------------------------
     @property
@@ -278,23 +287,18 @@ class Emulator:
 
     def advance(self) -> None:
         """Advance the plant by one gyro sample and write its datagram."""
-        rate_az, rate_el = self._step_plant().tolist()
+        rate_az, rate_el = self._step_plant()
         self.gyro.emit(rate_az, rate_el)
         if self.gyro_times_s is not None:
             self.gyro_times_s.append(time.monotonic())
 
-    def _step_plant(self) -> np.ndarray:
-        """One gyro sample of the plant at the latched currents; the rates [rad/s]."""
+    def _step_plant(self) -> tuple[float, float]:
+        """One gyro sample of the plant at the latched currents; the rates (az, el) [rad/s]."""
         noise = None
         if self._noisy:
             noise = self._rng.standard_normal(2) * self.model.noise_std_rad_s
-        # the model copies what it keeps: one preallocated array serves every sample
-        current = self._current_A
-        current[0] = self.az.current_ref_A
-        current[1] = self.el.current_ref_A
-        self.state, out = self.model.step(self.state, current, noise)
-        rate = out.rate_rad_s
-        self.last_rate_rad_s = rate
+        rate = self._plant.step(self.az.current_ref_A, self.el.current_ref_A, noise)
+        self._last_rate = rate
         return rate
 
     def _housekeeping(self) -> None:
@@ -418,7 +422,7 @@ class Emulator:
             while clock() < prepare_at:
                 poll()
             rate = self._step_plant()
-            data = gyro.encode(float(rate[0]), float(rate[1]))
+            data = gyro.encode(rate[0], rate[1])
             while clock() < deadline:
                 pass
             if data is not None:

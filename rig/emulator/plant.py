@@ -25,6 +25,7 @@ Choices, stated once:
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -36,7 +37,9 @@ __all__ = [
     "BaseMotion",
     "DiscreteTruth",
     "GimbalTruth",
+    "LiftedStepper",
     "PlantState",
+    "PureStepper",
     "Resonance",
     "StepOutput",
 ]
@@ -498,6 +501,169 @@ class DiscreteTruth:
                 x[lay.theta] = lo
                 x[lay.w] = max(x[lay.w], 0.0)
 
+    def stepper(self) -> LiftedStepper | PureStepper:
+        """An in-place stepper from the initial state (what the emulator steps per sample).
+
+        Lifted: :class:`LiftedStepper` (one matrix product per sample); with
+        friction or stops, :class:`PureStepper` around :meth:`step`.
+        """
+        return PureStepper(self) if self._explicit else LiftedStepper(self)
+
     def angle_rad(self, state: PlantState) -> np.ndarray:
         """Angles relative to the base (az, el)."""
         return state.x[[lay.theta for lay in self._layouts]]
+
+
+#: The lifted stepper recomputes its base-motion phasors from the sample
+#: index this often, so that the rotation recurrence's rounding never builds up.
+_PHASOR_RESYNC_SAMPLES = 1024
+
+
+class LiftedStepper:
+    """The lifted model stepped in place: one small matrix product per sample.
+
+    The state is ``z = [x; i_m(k), i_m(k-1), ..., i_m(k-D+1); s; c]``: because the
+    current is held over a sample, the substep history of :meth:`DiscreteTruth.step`
+    holds one value per sample, and each gathered history column is one
+    sample's current with a known lag; the columns of ``L`` that read the same
+    lag are summed. ``s, c`` are sin/cos of ``ω kT`` per base tone: the base
+    rate at substep midpoint ``kT + τ_s`` is ``a sin(ω kT) cos(ω τ_s + φ) +
+    a cos(ω kT) sin(ω τ_s + φ)``, so the base term is linear in ``(s, c)``
+    and ``(s, c)`` advances by a rotation by ``ω T``. The transition matrix
+    ``F`` does all of it at once (delay line shift, rotation); the new sample's
+    current is written into ``z`` before the product. Same model as
+    :meth:`DiscreteTruth.step`, different rounding (tests compare the two).
+    Not thread-safe (the emulator's one caller at a time).
+    """
+
+    def __init__(self, model: DiscreteTruth) -> None:
+        assert not model._explicit
+        self._model = model
+        n, N, H = model.n_states, model.substeps, model._H
+        # lag in samples of each gathered history column (newest entry = lag 0)
+        lag = -((model._flat_gather % H - (H - N)) // N)
+        # slots: the lags read, and enough more that a snapshot holds the whole
+        # substep history (after a step, slot j + 1 holds the current of lag j)
+        self._D = D = max(int(lag.max()) + 1, -(-H // N) + 1)
+        tones = [
+            (ax, f, a, ph)
+            for ax, ts in enumerate((model.truth.base.tones_az, model.truth.base.tones_el))
+            for f, a, ph in ts
+        ]
+        nt = len(tones)
+        self._n, self._i0, self._p0 = n, n, n + 2 * D
+        size = n + 2 * D + 2 * nt
+        F = np.zeros((size, size))
+        F[:n, :n] = model._PhiN
+        L_cur = model._L_cur
+        for col in range(4 * N):
+            ax = (col // N) % 2  # [old az, old el, new az, new el], N substeps each
+            F[:n, n + 2 * int(lag[col]) + ax] += L_cur[:, col]
+        for j in range(1, D):  # the delay line shifts by one sample
+            F[n + 2 * j, n + 2 * (j - 1)] = 1.0
+            F[n + 2 * j + 1, n + 2 * (j - 1) + 1] = 1.0
+        T, h = model.sample_period_s, model.h_s
+        L_base = model._L[:, 4 * N :]  # columns ax * N + s
+        p0 = self._p0
+        self._omega = np.array([2 * np.pi * f for _, f, _, _ in tones])
+        for t, (ax, f, a, ph) in enumerate(tones):
+            w = 2 * np.pi * f
+            tau = (np.arange(N) + 0.5) * h
+            cols = L_base[:, ax * N : (ax + 1) * N]
+            F[:n, p0 + t] += cols @ (a * np.cos(w * tau + ph))
+            F[:n, p0 + nt + t] += cols @ (a * np.sin(w * tau + ph))
+            c, s = math.cos(w * T), math.sin(w * T)
+            F[p0 + t, p0 + t], F[p0 + t, p0 + nt + t] = c, s
+            F[p0 + nt + t, p0 + t], F[p0 + nt + t, p0 + nt + t] = -s, c
+        self._nt = nt
+        self._F = np.ascontiguousarray(F)
+        self._z = np.zeros(size)
+        self._z_next = np.zeros(size)
+        self._z[p0 + nt :] = 1.0  # cos(0)
+        self.k = 0
+        az, el = model._layouts
+        self._g_az, self._g_el = az.g1, el.g1
+        self._K_az, self._K_el = float(model._K_a[0]), float(model._K_a[1])
+        self._sat_az, self._sat_el = float(model._sat[0]), float(model._sat[1])
+        self._saturates = model._saturates
+        self._bias_az, self._bias_el = float(model._bias[0]), float(model._bias[1])
+        self._biased = model._biased
+        # per axis: the LSB in rad/s, or 0.0 when that axis is not quantized
+        self._lsb_az, self._lsb_el = (
+            float(model._lsb_div[i]) if model._q_mask[i] else 0.0 for i in range(2)
+        )
+
+    def step(
+        self, i_ref_az: float, i_ref_el: float, noise_rad_s: np.ndarray | None = None
+    ) -> tuple[float, float]:
+        """Advance one sample with the references held; the gyro rates (az, el) [rad/s]."""
+        i_az = self._K_az * i_ref_az
+        i_el = self._K_el * i_ref_el
+        if self._saturates:
+            i_az = min(max(i_az, -self._sat_az), self._sat_az)
+            i_el = min(max(i_el, -self._sat_el), self._sat_el)
+        z, out = self._z, self._z_next
+        z[self._i0] = i_az
+        z[self._i0 + 1] = i_el
+        np.matmul(self._F, z, out=out)
+        self._z, self._z_next = out, z
+        self.k = k = self.k + 1
+        if self._nt and k % _PHASOR_RESYNC_SAMPLES == 0:
+            wt = self._omega * (k * self._model.sample_period_s)
+            p0, nt = self._p0, self._nt
+            out[p0 : p0 + nt] = np.sin(wt)
+            out[p0 + nt :] = np.cos(wt)
+        r_az = out.item(self._g_az)
+        r_el = out.item(self._g_el)
+        if self._biased:  # a zero bias is not added (x + 0.0 is x, but -0.0)
+            r_az += self._bias_az
+            r_el += self._bias_el
+        if noise_rad_s is not None:
+            n_az, n_el = noise_rad_s.tolist()
+            r_az += n_az
+            r_el += n_el
+        # round() is round half to even, as np.rint in DiscreteTruth._output
+        if self._lsb_az:
+            r_az = round(r_az / self._lsb_az) * self._lsb_az
+        if self._lsb_el:
+            r_el = round(r_el / self._lsb_el) * self._lsb_el
+        return r_az, r_el
+
+    def state(self) -> PlantState:
+        """A snapshot as :meth:`DiscreteTruth.step` would hold it."""
+        m = self._model
+        n, N, H = self._n, m.substeps, m._H
+        hist = np.zeros((2, H))
+        for j in range(H):
+            slot = 1 - ((j - (H - N)) // N)
+            hist[:, j] = self._z[n + 2 * slot : n + 2 * slot + 2]
+        return PlantState(self.k, self._z[:n].copy(), hist)
+
+
+class PureStepper:
+    """The stepper interface around :meth:`DiscreteTruth.step` (friction, stops)."""
+
+    def __init__(self, model: DiscreteTruth) -> None:
+        self._model = model
+        self._state = model.initial_state()
+        self._u = np.zeros(2)
+
+    @property
+    def k(self) -> int:
+        """Samples stepped."""
+        return self._state.k
+
+    def step(
+        self, i_ref_az: float, i_ref_el: float, noise_rad_s: np.ndarray | None = None
+    ) -> tuple[float, float]:
+        """Advance one sample with the references held; the gyro rates (az, el) [rad/s]."""
+        u = self._u
+        u[0] = i_ref_az
+        u[1] = i_ref_el
+        self._state, out = self._model.step(self._state, u, noise_rad_s)
+        r_az, r_el = out.rate_rad_s.tolist()
+        return r_az, r_el
+
+    def state(self) -> PlantState:
+        """The current state."""
+        return self._state
