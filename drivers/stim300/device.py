@@ -287,6 +287,17 @@ class Stim300Gyro:
             if data is None:  # outside the try: GyroTimeoutError is an OSError too
                 raise self._timeout_error(timeout_s)
             if data:
+                one = parser.feed_rate(data)
+                if one is not None:  # the usual case: one datagram, no intermediate objects
+                    return RateSample(
+                        clock(),
+                        one[self._az_index] * self._az_scale,
+                        one[self._el_index] * self._el_scale,
+                        one[5],
+                        one[4],
+                        one[6] * 1e-6,
+                        one[7],
+                    )
                 parsed = parser.feed(data)
                 if parsed:
                     now = clock()

@@ -13,6 +13,7 @@ from drivers.errors import FrameError
 from drivers.stim300.codec import (
     _LENGTH_BY_ID,
     _PAD_BY_ID,
+    _RATE,
     DATAGRAM_FORMATS,
     RATE_DATAGRAM_ID,
     RATE_DATAGRAM_LENGTH,
@@ -24,6 +25,9 @@ from drivers.stim300.crc import _BIT_REVERSE, _crc_ok_reflected
 __all__ = ["ParsedSample", "Stim300Parser", "Stim300Stats"]
 
 _PAD2 = b"\x00\x00"
+
+#: :meth:`Stim300Parser.feed_rate`'s result
+_RateFields = tuple[int, int, int, int, int, int, int, int]
 _CR = 0x0D
 _LF = 0x0A
 
@@ -189,24 +193,10 @@ class Stim300Parser:
         ------
         Nothing: corrupt input is counted, never raised.
         """
+        one = self.feed_rate(data)
+        if one is not None:
+            return [ParsedSample(RateDatagram(*one[:7]), one[7])]
         buf = self._buf
-        if not buf and len(data) == RATE_DATAGRAM_LENGTH and data[0] == RATE_DATAGRAM_ID:
-            # fast path: exactly one rate datagram, nothing buffered (the usual
-            # case with a low-latency adapter); same checks as below
-            mirrored = data.translate(_BIT_REVERSE)
-            if self._is_sample[RATE_DATAGRAM_ID] and _crc_ok_reflected(
-                mirrored[:14] + _PAD2, mirrored[14:]
-            ):
-                self.bytes_received += RATE_DATAGRAM_LENGTH
-                self.datagram_bytes += RATE_DATAGRAM_LENGTH
-                dg = _unpack_gyro(data, 0, RATE_DATAGRAM_LENGTH)
-                last = self._last_counter
-                lost = 0 if last < 0 else (dg.counter - last - 1) & 0xFF
-                self._last_counter = dg.counter
-                self.samples += 1
-                self.lost_samples += lost
-                self._crlf_at = 0
-                return [ParsedSample(dg, lost)]
         buf += data
         self.bytes_received += len(data)
         out: list[ParsedSample] = []
@@ -263,6 +253,48 @@ class Stim300Parser:
             del buf[:pos]
         self._crlf_at = 0 if crlf_at == pos else -1
         return out
+
+    def feed_rate(self, data: bytes | bytearray) -> _RateFields | None:
+        """:meth:`feed`'s usual case without its objects: ``data`` is exactly one
+        CRC-valid rate datagram 0x90 (a sample identifier) and nothing is buffered.
+
+        Returns
+        -------
+        (identifier, rate_x_raw, rate_y_raw, rate_z_raw, status, counter,
+        latency_us, lost_before) : the fields of :class:`ParsedSample` flattened
+        in :class:`RateDatagram`'s order, the counters updated as :meth:`feed`
+        does; None when ``data`` is anything else: then nothing was consumed
+        or counted, and :meth:`feed` takes it
+        """
+        if (
+            self._buf
+            or len(data) != RATE_DATAGRAM_LENGTH
+            or data[0] != RATE_DATAGRAM_ID
+            or not self._is_sample[RATE_DATAGRAM_ID]
+        ):
+            return None
+        mirrored = data.translate(_BIT_REVERSE)
+        if not _crc_ok_reflected(mirrored[:14] + _PAD2, mirrored[14:]):
+            return None
+        ident, xh, xl, yh, yl, zh, zl, status, counter, latency, _ = _RATE.unpack(data)
+        self.bytes_received += RATE_DATAGRAM_LENGTH
+        self.datagram_bytes += RATE_DATAGRAM_LENGTH
+        last = self._last_counter
+        lost = 0 if last < 0 else (counter - last - 1) & 0xFF
+        self._last_counter = counter
+        self.samples += 1
+        self.lost_samples += lost
+        self._crlf_at = 0
+        return (
+            ident,
+            (xh << 8) | xl,
+            (yh << 8) | yl,
+            (zh << 8) | zl,
+            status,
+            counter,
+            latency,
+            lost,
+        )
 
     def _next_valid(self, start: int, n: int) -> tuple[int, int]:
         """First position >= start where a complete CRC-valid datagram starts.
