@@ -109,7 +109,8 @@ class EmulatedDrive:
         self.node_id = config.node_id
         self.state = S.SWITCH_ON_DISABLED
         self._controlword = 0
-        self._rpdo_controlword: int | None = None
+        # the latched RPDO1 (controlword, target torque), one attribute: see on_rpdo
+        self._rpdo_latch: tuple[int, int] | None = None
         self._target_permille = 0
         self._mode = 0
         self._truth_K_a = truth_K_a
@@ -164,7 +165,10 @@ class EmulatedDrive:
         elif index == 0x6060:
             self._mode = struct.unpack("<b", data)[0]
         elif index == 0x6071:
-            self._target_permille = _I16.unpack(data)[0]
+            self._target_permille = value = _I16.unpack(data)[0]
+            latch = self._rpdo_latch
+            if latch is not None:  # the later write wins, as when RPDO1 set it at once
+                self._rpdo_latch = (latch[0], value)
         elif index == 0x1016 and subindex == 1:
             value = _U32.unpack(data)[0]
             self._consumer_master = (value >> 16) & 0x7F
@@ -216,16 +220,23 @@ class EmulatedDrive:
 
     # --- cyclic path (loop thread) ------------------------------------------
     def on_rpdo(self, data: bytes | bytearray) -> None:
-        """Latch RPDO1 (acted on at the next SYNC, transmission type 1)."""
+        """Latch RPDO1 (acted on at the next SYNC, transmission type 1).
+
+        The latch is one attribute write of a tuple, atomic under the GIL, so
+        the emulator's synchronous mode calls this without its lock: the SYNC
+        that reads it sees either the previous frame or this one, never half.
+        """
         if len(data) == RPDO1_STRUCT.size and self.operational:
-            self._rpdo_controlword, self._target_permille = RPDO1_STRUCT.unpack(data)
+            self._rpdo_latch = RPDO1_STRUCT.unpack(data)
 
     def on_sync(self) -> bytes | None:
         """Apply the latched RPDO; return the TPDO1 payload when it is due."""
         if not self.operational:
             return None
-        if self._rpdo_controlword is not None:
-            cw, self._rpdo_controlword = self._rpdo_controlword, None
+        latch = self._rpdo_latch
+        if latch is not None:
+            self._rpdo_latch = None
+            cw, self._target_permille = latch
             if cw != self._controlword or self.state is not S.OPERATION_ENABLED:
                 self.apply_controlword(cw)
         if self.state is S.OPERATION_ENABLED and self._mode == MODE_CST:

@@ -119,6 +119,7 @@ class Emulator:
         self.overruns = 0
         self._calls: queue.SimpleQueue[Callable[[], None]] = queue.SimpleQueue()
         self._stop = threading.Event()
+        self._stopping = False  # _stop as a plain bool for the per-frame check
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.gyro_times_s: list[float] | None = None  # set to [] to record emission times
@@ -163,6 +164,7 @@ class Emulator:
 
     def stop(self) -> None:
         """Stop the loop, the heartbeats and the adapter; close the pty and our bus."""
+        self._stopping = True
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -325,19 +327,33 @@ class Emulator:
         emulator stops answering (a dead device, not a bus error of the master).
         """
         can_id = msg.arbitration_id
-        if can_id != SYNC_COB_ID and can_id not in self._rpdo:
+        drive = self._rpdo.get(can_id)
+        if drive is not None:
+            # No lock: the latch is one attribute write that only SYNC reads
+            # (EmulatedDrive.on_rpdo), and the lock is taken once per cycle, at SYNC.
+            if self.error is None and not self._stopping:
+                try:
+                    drive.on_rpdo(msg.data)
+                except Exception as exc:
+                    self.error = exc
+                    logger.exception("emulator frame handler failed")
+            return
+        if can_id != SYNC_COB_ID:
             # the sender's frame is ours for the call only: keep a copy of the
             # rare ones (SDO, NMT, heartbeat); SYNC and RPDO1 are used at once
             msg = self.link.master.copy_frame(msg) if self.link is not None else msg
         # The lock: the housekeeping timer and the master's heartbeat thread
         # call in here too, besides the loop.
         with self._lock:
-            if self.error is not None or self._stop.is_set():
+            if self.error is not None or self._stopping:
                 return
             try:
                 if can_id == SYNC_COB_ID:
                     self._run_calls()
-                self.process_message(msg)
+                    self._on_sync()
+                    self.advance()  # synchronous mode is lockstep
+                else:
+                    self.process_message(msg)
             except Exception as exc:
                 self.error = exc
                 logger.exception("emulator frame handler failed")
