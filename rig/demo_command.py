@@ -22,7 +22,7 @@ from rig.analysis import emulated_sensitivity, tone_amplitudes
 from rig.config import RigConfig
 from rig.emulator_config import emulator_config
 from rig.loop import ControlLoop, LoopResult, StopReason
-from rig.run_command import loop_settings, runtime_controller
+from rig.run_command import loop_settings, open_loop_controller, runtime_controller
 from rig.runlog import SampleRecorder, read_samples, write_json
 from rig.session import open_rig
 
@@ -59,13 +59,6 @@ def with_demo_base_motion(cfg: RigConfig) -> RigConfig:
     return dataclasses.replace(cfg, emulator=dataclasses.replace(e, time_mode="lockstep", **axes))
 
 
-def _open_loop_controller(cfg: RigConfig) -> RuntimeController:
-    z = np.zeros((1, 1))
-    return RuntimeController(
-        z, np.zeros((1, 2)), np.zeros((2, 1)), np.zeros((2, 2)), cfg.rig.sample_time_s, 1.0, anti_windup=AntiWindup.NONE
-    )
-
-
 def _run(cfg: RigConfig, controller: RuntimeController, run_dir: Path) -> tuple[LoopResult, np.ndarray]:
     with open_rig(cfg) as hw:
         recorder = SampleRecorder(run_dir)
@@ -97,7 +90,7 @@ def demo_attenuation(
     progress(f"closed loop on the emulator, {DEMO_SECONDS:g} s of base motion")
     closed, y_cl = _run(cfg, runtime_controller(cfg, artifact, AntiWindup.OBSERVER), out_dir / "closed-loop")
     progress("open loop (drives enabled, zero current), same base motion")
-    opened, y_ol = _run(cfg, _open_loop_controller(cfg), out_dir / "open-loop")
+    opened, y_ol = _run(cfg, open_loop_controller(cfg.rig.sample_time_s), out_dir / "open-loop")
     for name, r in (("closed loop", closed), ("open loop", opened)):
         if r.reason is not StopReason.COMPLETED:
             raise SafetyStopError(f"demo {name} stopped: {r.reason.value} {r.detail}")

@@ -19,6 +19,8 @@ from pathlib import Path
 from types import FrameType
 from typing import TextIO
 
+import numpy as np
+
 from controller.artifact import ControllerArtifact, check_fits, load_artifact
 from controller.runtime import AntiWindup, RuntimeController
 from drivers.cia402.codec import decode_state
@@ -62,6 +64,15 @@ def runtime_controller(cfg: RigConfig, artifact: ControllerArtifact, anti_windup
     lim = cfg.rig.limits
     return RuntimeController(
         k.A, k.B, k.C, k.D, artifact.sample_time_s, lim.current_limit_A, lim.slew_limit_A_per_s, anti_windup
+    )
+
+
+def open_loop_controller(sample_time_s: float) -> RuntimeController:
+    """A controller that always commands zero current: the open loop with the
+    drives enabled (the reference run of an attenuation measurement)."""
+    z = np.zeros((1, 1))
+    return RuntimeController(
+        z, np.zeros((1, 2)), np.zeros((2, 1)), np.zeros((2, 2)), sample_time_s, 1.0, anti_windup=AntiWindup.NONE
     )
 
 

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 
 from controller.runtime import AntiWindup, RuntimeController
-from rig.analysis import tone_amplitudes
 from rig.config import DEFAULT, RigConfig
 from rig.loop import ControlLoop, LoopResult
 from rig.run_command import loop_settings
@@ -45,11 +44,6 @@ class Trigger:
         return 0.0
 
 
-def zero_controller() -> RuntimeController:
-    z = np.zeros((1, 1))
-    return RuntimeController(z, np.zeros((1, 2)), np.zeros((2, 1)), np.zeros((2, 2)), T_S, 4.0, anti_windup=AntiWindup.NONE)
-
-
 def controller_from(discrete, cfg: RigConfig = DEFAULT, anti_windup: AntiWindup = AntiWindup.OBSERVER) -> RuntimeController:
     lim = cfg.rig.limits
     return RuntimeController(
@@ -79,6 +73,3 @@ def run_loop(
         drives = {a: (d.state.name, d.current_ref_A) for a, d in (("az", hw.emulator.az), ("el", hw.emulator.el))}
     return result, read_samples(run_dir), drives
 
-
-def tone_fit(y: np.ndarray, freqs_hz: tuple[float, ...], sample_time_s: float) -> list[complex]:
-    return tone_amplitudes(y, freqs_hz, sample_time_s)

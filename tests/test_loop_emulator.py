@@ -12,19 +12,18 @@ import pytest
 from controller.design import run_design
 from controller.errors import ArtifactError
 from controller.runtime import AntiWindup, RuntimeController
-from rig.analysis import emulated_sensitivity
+from rig.analysis import emulated_sensitivity, tone_amplitudes
 from rig.config import DEFAULT
 from rig.emulator_config import emulator_config
 from rig.injection import Samples
 from rig.loop import ControlLoop, StopReason
-from rig.run_command import loop_settings
+from rig.run_command import loop_settings, open_loop_controller
 from rig.session import open_rig
 from tests.loop_helpers import (
     T_S,
     Trigger,
     controller_from,
     run_loop,
-    tone_fit,
     with_base_motion,
     with_limits,
 )
@@ -47,15 +46,13 @@ def test_base_motion_is_attenuated_by_the_analytic_sensitivity_of_the_sampled_lo
     settle = int(2.0 / T_S)
     closed, y_cl, _ = run_loop(cfg, controller_from(discrete), 6.0, tmp_path / "closed")
     assert closed.reason is StopReason.COMPLETED, closed.detail
-    from tests.loop_helpers import zero_controller
-
-    opened, y_ol, _ = run_loop(cfg, zero_controller(), 6.0, tmp_path / "open")
+    opened, y_ol, _ = run_loop(cfg, open_loop_controller(T_S), 6.0, tmp_path / "open")
     assert opened.reason is StopReason.COMPLETED, opened.detail
     truth = emulator_config(cfg).truth
     S = emulated_sensitivity(truth.az, truth.el, discrete, np.array(FREQS_HZ))
     for i, axis in enumerate(("az", "el")):
-        cl = tone_fit(y_cl[f"rate_{axis}_rad_s"][settle:], FREQS_HZ, T_S)
-        ol = tone_fit(y_ol[f"rate_{axis}_rad_s"][settle:], FREQS_HZ, T_S)
+        cl = tone_amplitudes(y_cl[f"rate_{axis}_rad_s"][settle:], FREQS_HZ, T_S)
+        ol = tone_amplitudes(y_ol[f"rate_{axis}_rad_s"][settle:], FREQS_HZ, T_S)
         for j, f in enumerate(FREQS_HZ):
             measured_db = 20 * np.log10(abs(cl[j]) / abs(ol[j]))
             analytic_db = 20 * np.log10(abs(S[j, i, i]))
