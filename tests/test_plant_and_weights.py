@@ -9,6 +9,7 @@ from controller.plant import (
     AxisParameters,
     axis_plant,
     axis_plant_simplified,
+    first_order_delay_tf,
     pade2_tf,
     two_axis_plant,
 )
@@ -121,3 +122,14 @@ def test_uncertainty_weights_eq20_21(weight, low, crossing_hz):
     mag = np.abs(np.squeeze(t(2j * np.pi * f)))
     first_above_one = f[np.argmax(mag > 1.0)]
     assert 0.6 * crossing_hz < first_above_one < 1.4 * crossing_hz
+
+
+def test_first_order_lag_of_eq12_is_close_to_the_pade_at_4_hz_only():
+    # Figure 3: at the 4 Hz excitation 1/(d s + 1) has a small magnitude error
+    # and keeps the phase; at 50 Hz the two differ clearly.
+    lag, pade = first_order_delay_tf(4.5e-3), pade2_tf(4.5e-3)
+    r4 = response(lag, 4.0) / response(pade, 4.0)
+    assert abs(20 * math.log10(abs(r4))) < 0.1
+    assert abs(math.degrees(np.angle(r4))) < 0.2
+    r50 = response(lag, 50.0) / response(pade, 50.0)
+    assert abs(20 * math.log10(abs(r50))) > 1.0
