@@ -189,7 +189,6 @@ class ControlLoop:
         self.el = AxisInjection()
         self.stats = LoopStats()
         self._stop = threading.Event()
-        self.sample_index = 0
 
     def stop(self) -> None:
         """Ask the loop to stop at the next sample boundary (thread-safe)."""
@@ -377,4 +376,3 @@ class ControlLoop:
                 )
             k += 1
             stats.samples = k
-            self.sample_index = k
