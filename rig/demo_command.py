@@ -62,8 +62,9 @@ def with_demo_base_motion(cfg: RigConfig) -> RigConfig:
 def _run(cfg: RigConfig, controller: RuntimeController, run_dir: Path) -> tuple[LoopResult, np.ndarray]:
     with open_rig(cfg) as hw:
         recorder = SampleRecorder(run_dir)
-        loop = ControlLoop(hw.gyro, hw.amplifiers, controller, loop_settings(cfg), recorder)
-        hw.gyro.discard_input()
+        loop = ControlLoop(
+            hw.gyro, hw.amplifiers, controller, loop_settings(cfg), recorder, discard_stale=hw.gyro.discard_input
+        )
         try:
             result = loop.run(DEMO_SECONDS)
         finally:

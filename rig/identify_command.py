@@ -121,7 +121,6 @@ def identify_session(
             recorder,
             discard_stale=hw.gyro.discard_input,  # a free-running gyro's bring-up backlog
         )
-        hw.gyro.discard_input()
         try:
             with terminate_as_interrupt():
                 loop_result = loop.run(duration_s)

@@ -253,7 +253,6 @@ def _run_on_rig(
         )
         if prepare is not None:
             prepare(loop, hw)
-        hw.gyro.discard_input()
         try:
             with terminate_as_interrupt(), contextlib.ExitStack() as stack:
                 if status is not None:
