@@ -19,7 +19,7 @@ import errno
 import os
 from dataclasses import dataclass
 
-__all__ = ["RealtimeOutcome", "apply_realtime", "default_cpus"]
+__all__ = ["RealtimeOutcome", "apply_realtime", "current_cpu", "default_cpus"]
 
 # <sys/mman.h>
 _MCL_CURRENT = 1
@@ -51,6 +51,19 @@ def default_cpus() -> tuple[int, int]:
     """
     allowed = sorted(os.sched_getaffinity(0))
     return allowed[0], allowed[-1]
+
+
+def current_cpu() -> int | None:
+    """The CPU the calling thread is running on now; None where Linux's
+    ``/proc/thread-self/stat`` is not there to say."""
+    try:
+        with open("/proc/thread-self/stat") as f:
+            stat = f.read()
+        # "pid (comm) state ppid ...": comm may hold spaces and parentheses,
+        # so count from the last ")"; "processor" is field 39 of proc(5).
+        return int(stat[stat.rindex(")") + 2 :].split()[39 - 3])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def _why(exc: OSError) -> tuple[str, str]:

@@ -7,6 +7,8 @@ The loop never knows which: it gets a ``RateGyro`` and the amplifier pair.
 from __future__ import annotations
 
 import contextlib
+import os
+import threading
 import uuid
 from dataclasses import dataclass, field, replace
 from types import TracebackType
@@ -19,6 +21,7 @@ from rig.config import RigConfig
 from rig.emulator.config import CanEndpoint, TimeMode, Transport
 from rig.emulator.emulator import Emulator
 from rig.emulator_config import emulator_config
+from rig.realtime import current_cpu
 
 
 def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
@@ -45,6 +48,8 @@ class RigHardware:
     bus: can.BusABC
     emulator: Emulator | None = None
     description: str = ""
+    #: (thread id, CPU set) to give back to the thread that opened the rig
+    _affinity: tuple[int, set[int]] | None = field(default=None, repr=False)
     _closed: bool = field(default=False, repr=False)
 
     def close(self) -> None:
@@ -63,6 +68,9 @@ class RigHardware:
         if self.emulator is not None:
             with contextlib.suppress(Exception):
                 self.emulator.stop()
+        if self._affinity is not None and self._affinity[0] == threading.get_native_id():
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, self._affinity[1])
 
     def __enter__(self) -> RigHardware:
         return self
@@ -78,6 +86,21 @@ def uses_builtin_emulator(cfg: RigConfig) -> bool:
     return cfg.gyro.port == ""
 
 
+def _pin_to_current_cpu() -> tuple[tuple[int, set[int]] | None, str]:
+    """Pin the calling thread to the CPU it runs on; (what to restore, a note)."""
+    cpu = current_cpu()
+    if cpu is None or not hasattr(os, "sched_setaffinity"):
+        return None, ""
+    before = os.sched_getaffinity(0)
+    if before == {cpu}:
+        return None, ""
+    try:
+        os.sched_setaffinity(0, {cpu})
+    except OSError:
+        return None, ""
+    return (threading.get_native_id(), before), f", pinned to CPU {cpu}"
+
+
 def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
     """Open the rig the file describes.
 
@@ -88,21 +111,36 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
     the emulator's own thread. Otherwise the CAN bus and serial port of the
     file.
 
+    In lockstep the calling thread is pinned to the CPU it is on until
+    :meth:`RigHardware.close`, and the session's threads (notifier,
+    heartbeats, housekeeping), started here, inherit that. Lockstep is one
+    sequential computation, so a second core adds nothing but hand-overs of
+    the GIL between cores: a notifier woken on the other core by each TPDO
+    took the GIL at the controller's first BLAS call and cost 15-20 µs a
+    sample (8x real time spread over two cores, 14-17x on one; see
+    ``benchmarks/bench_emulator.py``).
+
     Raises
     ------
     BusError, GyroPortError
         If the bus or the port cannot be opened.
     """
-    if uses_builtin_emulator(cfg):
-        channel = f"gimbal-rig-{uuid.uuid4().hex[:8]}"
-        emu_cfg = replace(emulator_config(cfg), can=CanEndpoint("virtual", channel))
-        if time_mode is not None:
-            emu_cfg = replace(emu_cfg, time_mode=time_mode)
-        if emu_cfg.time_mode is TimeMode.LOCKSTEP:
-            emu_cfg = replace(emu_cfg, transport=Transport.IN_PROCESS)
-        emulator = Emulator(emu_cfg).start()
-        bus: can.BusABC
-        try:
+    # On a failure, what was opened so far is released (in reverse order).
+    with contextlib.ExitStack() as undo:
+        emulator, affinity = None, None
+        if uses_builtin_emulator(cfg):
+            channel = f"gimbal-rig-{uuid.uuid4().hex[:8]}"
+            emu_cfg = replace(emulator_config(cfg), can=CanEndpoint("virtual", channel))
+            if time_mode is not None:
+                emu_cfg = replace(emu_cfg, time_mode=time_mode)
+            pinned = ""
+            if emu_cfg.time_mode is TimeMode.LOCKSTEP:
+                emu_cfg = replace(emu_cfg, transport=Transport.IN_PROCESS)
+                affinity, pinned = _pin_to_current_cpu()
+                undo.callback(_restore, affinity)
+            emulator = Emulator(emu_cfg).start()
+            undo.callback(emulator.stop)
+            bus: can.BusABC
             if emulator.link is not None:
                 link = emulator.link
                 bus = link.master
@@ -110,23 +148,25 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
                 where = f"in-process link {link.name}"
             else:
                 bus = open_bus("virtual", channel, cfg.can.bitrate)
+                undo.callback(bus.shutdown)
                 gyro = open_stim300(emulator.gyro_port, cfg.gyro.baudrate, cfg.gyro_mapping(), low_latency=False)
                 where = f"virtual CAN {channel}, gyro {emulator.gyro_port}"
-        except BaseException:
-            emulator.stop()
-            raise
-        desc = f"built-in emulator ({emu_cfg.time_mode.value}, {where})"
-    else:
-        emulator = None
-        bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
-        try:
+            desc = f"built-in emulator ({emu_cfg.time_mode.value}, {where}{pinned})"
+        else:
+            bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
+            undo.callback(bus.shutdown)
             gyro = open_stim300(cfg.gyro.port, cfg.gyro.baudrate, cfg.gyro_mapping(), low_latency=cfg.gyro.low_latency)
-        except BaseException:
-            bus.shutdown()
-            raise
-        desc = f"CAN {cfg.can.interface}:{cfg.can.channel}, gyro {cfg.gyro.port}"
-    amplifiers = CurrentAmplifierPair(bus, amplifier_config(cfg))
-    return RigHardware(gyro, amplifiers, bus, emulator, desc)
+            desc = f"CAN {cfg.can.interface}:{cfg.can.channel}, gyro {cfg.gyro.port}"
+        undo.callback(gyro.close)
+        amplifiers = CurrentAmplifierPair(bus, amplifier_config(cfg))
+        undo.pop_all()
+    return RigHardware(gyro, amplifiers, bus, emulator, desc, affinity)
+
+
+def _restore(affinity: tuple[int, set[int]] | None) -> None:
+    if affinity is not None:
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, affinity[1])
 
 
 __all__ = ["RigHardware", "amplifier_config", "open_rig", "uses_builtin_emulator"]

@@ -16,7 +16,7 @@ from typing import TypeVar
 
 import pytest
 
-from rig.realtime import RealtimeOutcome, apply_realtime, default_cpus
+from rig.realtime import RealtimeOutcome, apply_realtime, current_cpu, default_cpus
 
 T = TypeVar("T")
 
@@ -106,3 +106,39 @@ def test_memory_locking_in_a_separate_process() -> None:
         assert description.startswith("memory locking not permitted (") or description.startswith(
             "memory locking failed"
         )
+
+
+def test_current_cpu_is_one_the_thread_may_run_on() -> None:
+    def where() -> tuple[int | None, set[int]]:
+        os.sched_setaffinity(0, {default_cpus()[1]})
+        return current_cpu(), os.sched_getaffinity(0)
+
+    cpu, allowed = in_thread(where)
+    assert cpu is not None and allowed == {cpu}
+
+
+def test_a_lockstep_session_runs_its_threads_on_one_cpu_and_gives_the_affinity_back() -> None:
+    # Lockstep is sequential: spread over two cores it loses 15-20 µs a sample
+    # to GIL hand-overs (rig.session.open_rig).
+    from rig.config import DEFAULT
+    from rig.emulator.config import TimeMode
+    from rig.session import open_rig
+
+    def session() -> tuple[set[int], dict[str, set[int]], str, set[int], set[int]]:
+        before = os.sched_getaffinity(0)
+        with open_rig(DEFAULT, TimeMode.LOCKSTEP) as hw:
+            hw.amplifiers.start_heartbeat()
+            inside = os.sched_getaffinity(0)
+            threads = {t.name: os.sched_getaffinity(t.native_id or 0) for t in threading.enumerate()
+                       if t.native_id is not None and t is not threading.main_thread()}
+            description = hw.description
+        return before, threads, description, inside, os.sched_getaffinity(0)
+
+    before, threads, description, inside, after = in_thread(session)
+    assert len(inside) == 1
+    (cpu,) = inside
+    assert description.endswith(f", pinned to CPU {cpu})") or len(before) == 1
+    session_threads = {n: a for n, a in threads.items() if n.startswith(("Notifier", "Cyclic", "emulator"))}
+    assert len(session_threads) >= 3  # the notifier, the heartbeat, the emulator's housekeeping
+    assert all(a == {cpu} for a in session_threads.values()), session_threads
+    assert after == before
