@@ -51,7 +51,11 @@ class CurrentAmplifiers(Protocol):
         ...
 
     def send_currents(self, current_az_A: float, current_el_A: float) -> None:
-        """Send both current references and one SYNC; raise on a drive fault."""
+        """Send both current references and one SYNC; raise on a drive fault seen so far."""
+        ...
+
+    def receive(self) -> None:
+        """Take in what the drives sent (status, emergencies); raise on a drive fault."""
         ...
 
     def disable(self) -> None:

@@ -5,6 +5,7 @@ Each cycle::
     datagram -> rates [rad/s] -> y_fb = rate + d          (eq 8, eq 26)
       -> e = r - y_fb -> controller step (clamp, slew, anti-windup)
       -> both RPDOs + SYNC                                  (sent at once)
+      -> receive what the drives sent (TPDO, EMCY)          (after the command)
       -> log row into a preallocated block
 
 The command leaves as soon as the datagram is decoded: no logging I/O, no
@@ -46,6 +47,7 @@ class CyclicAmplifiers(Protocol):
 
     def enable(self) -> None: ...
     def send_currents(self, current_az_A: float, current_el_A: float) -> None: ...
+    def receive(self) -> None: ...
     def disable(self) -> None: ...
     def stop_heartbeat(self) -> None: ...
 
@@ -289,6 +291,7 @@ class ControlLoop:
         # Prime: the first SYNC (with zero current). A lockstep emulator
         # answers it with the first datagram; a free-running gyro ignores it.
         amps.send_currents(0.0, 0.0)
+        amps.receive()
         timeout = cfg.first_sample_timeout_s
         wait = self._wait_for_input
         spin_s = cfg.spin_before_sample_s
@@ -326,6 +329,7 @@ class ControlLoop:
             u_az, u_el = ctrl.step(error).tolist()
             amps.send_currents(u_az, u_el)
             latency = monotonic() - t_sample
+            amps.receive()
             sat_az, sat_el = ctrl.saturated.tolist()
             if sat_az or sat_el:
                 stats.saturated_samples += 1

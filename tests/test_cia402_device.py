@@ -47,6 +47,17 @@ def wait_until(predicate: Callable[[], bool], timeout_s: float = 1.0) -> bool:
     return predicate()
 
 
+def receive_until(pair: CurrentAmplifierPair, predicate: Callable[[], bool], timeout_s: float = 1.0) -> bool:
+    """The cyclic path's reception, as the loop calls it, until ``predicate()``
+    (in the cyclic phase no notifier dispatches anything)."""
+
+    def received() -> bool:
+        pair.receive()
+        return predicate()
+
+    return wait_until(received, timeout_s)
+
+
 class ScriptedDrive:
     """Drive side of one node: EDS object dictionary + CiA 402 state script."""
 
@@ -212,8 +223,28 @@ def test_cyclic_frames_exact_bytes_and_clamp(rig: Rig) -> None:
     assert wait_until(lambda: az.syncs == 2 and el.syncs == 2)
     assert az.rpdos == [b"\x0f\x00\x90\x01", b"\x0f\x00\xd0\x07"]
     assert el.rpdos == [b"\x0f\x00\x38\xff", b"\x0f\x00\x30\xf8"]
-    assert wait_until(lambda: pair.az.tpdo_count == 1 and pair.el.tpdo_count == 1)
+    assert receive_until(pair, lambda: pair.az.tpdo_count == 1 and pair.el.tpdo_count == 1)
     assert pair.az.statusword == STATUSWORD_OF_STATE[S.OPERATION_ENABLED]
+
+
+def test_the_cyclic_phase_has_one_reader_and_any_sdo_ends_it(rig: Rig) -> None:
+    rig.start_peer()
+    pair = rig.make_pair()
+    assert not pair.cyclic  # set-up: the notifier dispatches (SDO answers)
+    pair.enable()
+    assert pair.cyclic
+    pair.send_currents(0.0, 0.0)
+    pair.send_currents(0.0, 0.0)  # TPDO1 every 2 SYNCs
+    assert wait_until(lambda: rig.drives["az"].syncs == 2)
+    time.sleep(0.05)
+    assert pair.az.tpdo_count == 0  # nothing dispatched behind the cyclic path's back
+    assert receive_until(pair, lambda: pair.az.tpdo_count == 1)
+    assert pair.az.read_state()[1] is S.OPERATION_ENABLED  # an SDO of a drive's own ...
+    assert not pair.cyclic  # ... brings the notifier back
+    pair.enable()
+    assert pair.cyclic
+    pair.disable()
+    assert not pair.cyclic
 
 
 def test_not_enabled_refuses_to_send(rig: Rig) -> None:
@@ -229,10 +260,13 @@ def test_fault_raises_on_next_cycle_then_reset_and_reenable(rig: Rig) -> None:
     rig.drives["el"].fault()
     pair.send_currents(0.1, 0.1)
     pair.send_currents(0.1, 0.1)  # TPDO every 2 SYNCs carries the fault
-    assert wait_until(lambda: pair.el.tpdo_count >= 1)
-    with pytest.raises(AmplifierFaultError, match=r"node 2: left 'operation enabled', "
-                       r"statusword 0x0008 \(fault\)"):
+    left = r"node 2: left 'operation enabled', statusword 0x0008 \(fault\)"
+    with pytest.raises(AmplifierFaultError, match=left):
+        receive_until(pair, lambda: False)
+    sent = len(rig.drives["el"].rpdos)
+    with pytest.raises(AmplifierFaultError, match=left):
         pair.send_currents(0.1, 0.1)
+    assert len(rig.drives["el"].rpdos) == sent  # nothing more is sent to it
     with pytest.raises(AmplifierFaultError, match="node 2: in fault"):
         pair.el.enable()
     pair.fault_reset()
@@ -247,9 +281,11 @@ def test_emcy_raises_on_next_cycle(rig: Rig) -> None:
     pair = enabled(rig)
     pair.send_currents(0.0, 0.0)
     rig.drives["az"].fault(0x2310)
-    assert wait_until(lambda: pair.az.emergency is not None)
-    with pytest.raises(AmplifierEmergencyError, match="node 1: EMCY 0x2310 continuous "
-                       "over-current, error register 0x01"):
+    emcy = "node 1: EMCY 0x2310 continuous over-current, error register 0x01"
+    with pytest.raises(AmplifierEmergencyError, match=emcy):
+        receive_until(pair, lambda: False)
+    assert pair.az.emergency is not None
+    with pytest.raises(AmplifierEmergencyError, match=emcy):
         pair.send_currents(0.0, 0.0)
     with pytest.raises(AmplifierEmergencyError, match="fault_reset"):
         pair.az.enable()
@@ -287,6 +323,8 @@ def test_tpdo_loss_raises_timeout(rig: Rig) -> None:
     with pytest.raises(AmplifierTimeoutError, match=r"node 1: no TPDO1 \(0x181\)"):
         for _ in range(FAST.tpdo_loss_limit_sync + 2):
             pair.send_currents(0.0, 0.0)
+            time.sleep(0.001)  # el's TPDO1 arrives and is counted; only az's is missing
+            pair.receive()
 
 
 def test_master_heartbeat_on_the_bus(rig: Rig) -> None:

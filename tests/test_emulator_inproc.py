@@ -36,6 +36,7 @@ def rig() -> Iterator[Rig]:
 
 def test_the_datagram_is_there_when_send_returns(rig: Rig) -> None:
     rig.pair.send_currents(0.0, 0.0)
+    rig.pair.receive()
     assert rig.emu.link is not None and rig.emu.link.serial.in_waiting == 18
     assert rig.gyro.read(0.0).lost_before == 0  # no waiting: already decoded at once
 
@@ -50,20 +51,24 @@ def test_step_is_the_same_as_on_the_virtual_bus(rig: Rig) -> None:
 
 def test_stopped_gyro_times_out_and_injected_faults_arrive(rig: Rig) -> None:
     rig.pair.send_currents(0.0, 0.0)
+    rig.pair.receive()
     rig.gyro.read(1.0)
     rig.emu.stop_gyro()
     rig.pair.send_currents(0.0, 0.0)
+    rig.pair.receive()
     t0 = time.monotonic()
     with pytest.raises(GyroTimeoutError):
         rig.gyro.read(0.05)
     assert 0.045 <= time.monotonic() - t0 < 0.5
     rig.emu.resume_gyro()
     rig.pair.send_currents(0.0, 0.0)
+    rig.pair.receive()
     assert rig.gyro.read(1.0).lost_before == 1
     rig.emu.inject_drive_fault("el")
     with pytest.raises(AmplifierEmergencyError, match="node 2"):
         for _ in range(3):
             rig.pair.send_currents(0.0, 0.0)
+            rig.pair.receive()
             rig.gyro.read(1.0)
     assert rig.emu.el.state is DriveState.FAULT
 
@@ -72,6 +77,7 @@ def test_silent_master_is_detected_without_any_frame(rig: Rig) -> None:
     consumer_s = AmplifierConfig().heartbeat_consumer_timeout_s
     for _ in range(20):
         rig.pair.send_currents(1.0, 1.0)
+        rig.pair.receive()
         rig.gyro.read(1.0)
     rig.pair.stop_heartbeat()
     t0 = time.monotonic()

@@ -54,6 +54,7 @@ def test_emulate_process_over_slcan() -> None:
             rates = []
             for _ in range(1000):
                 pair.send_currents(1.0, -1.0)
+                pair.receive()
                 rates.append(gyro.read(1.0))
             assert all(s.lost_before == 0 for s in rates[1:])
             # 0.5 s of 1 A: az at 1 - e^{-0.5/0.151} of its DC gain 3.79 rad/s

@@ -74,6 +74,7 @@ def run(rig: Rig, u_az: np.ndarray, u_el: np.ndarray) -> np.ndarray:
     y = np.zeros((u_az.size + 1, 2))
     for k in range(u_az.size):
         rig.pair.send_currents(float(u_az[k]), float(u_el[k]))
+        rig.pair.receive()
         s = rig.gyro.read(1.0)
         assert s.lost_before == 0
         y[k + 1] = (s.rate_az_rad_s, s.rate_el_rad_s)
@@ -126,12 +127,14 @@ def test_cia402_transitions_the_master_uses(rig: Rig) -> None:
     with pytest.raises(AmplifierEmergencyError):
         for _ in range(50):
             rig.pair.send_currents(0.1, 0.1)
+            rig.pair.receive()
             rig.gyro.read(1.0)
     assert emu.az.state is DriveState.FAULT
     drive.fault_reset()
     assert emu.az.state is DriveState.SWITCH_ON_DISABLED
     drive.enable()
     rig.pair.send_currents(0.5, 0.0)
+    rig.pair.receive()
     rig.gyro.read(1.0)
     assert emu.az.current_ref_A == pytest.approx(0.5, abs=3e-3)
     # the RPDO's "disable voltage" at SYNC (the pair's disable) ends in switch on disabled
@@ -146,6 +149,7 @@ def test_silent_master_heartbeat_disables_the_motor_within_the_consumer_time(rig
     consumer_s = AmplifierConfig().heartbeat_consumer_timeout_s
     for _ in range(20):
         rig.pair.send_currents(1.0, 1.0)
+        rig.pair.receive()
         rig.gyro.read(1.0)
     assert rig.emu.az.current_ref_A > 0.9
     rig.pair.stop_heartbeat()
@@ -162,36 +166,44 @@ def test_silent_master_heartbeat_disables_the_motor_within_the_consumer_time(rig
     with pytest.raises(AmplifierEmergencyError, match="0x8130"):  # EMCY arrives asynchronously
         for _ in range(50):
             rig.pair.send_currents(1.0, 1.0)
+            rig.pair.receive()
             rig.gyro.read(1.0)
 
 
 def test_injected_gyro_faults_are_seen_by_the_driver(rig: Rig) -> None:
     def cycle() -> int:
         rig.pair.send_currents(0.0, 0.0)
+        rig.pair.receive()
         return rig.gyro.read(1.0).lost_before
 
     cycle()
     rig.emu.drop_datagrams(3)
     for _ in range(3):
         rig.pair.send_currents(0.0, 0.0)
+        rig.pair.receive()
     assert cycle() == 3
     crc_before = rig.gyro.crc_errors
     rig.pair.send_currents(0.0, 0.0)
+    rig.pair.receive()
     before = rig.gyro.read(1.0).counter
     rig.emu.corrupt_datagrams(1)
     rig.pair.send_currents(0.0, 0.0)
+    rig.pair.receive()
     rig.pair.send_currents(0.0, 0.0)
+    rig.pair.receive()
     after = rig.gyro.read(1.0)
     assert rig.gyro.crc_errors == crc_before + 1
     assert (after.counter - before) % 256 == 2  # the corrupted one was not accepted
     rig.emu.stop_gyro()
     rig.pair.send_currents(0.0, 0.0)
+    rig.pair.receive()
     with pytest.raises(GyroTimeoutError):
         rig.gyro.read(0.05)
     rig.emu.resume_gyro()
     assert cycle() == 1  # the one sample the stopped gyro did not send
     rig.emu.set_gyro_status(0x10)
     rig.pair.send_currents(0.0, 0.0)
+    rig.pair.receive()
     assert rig.gyro.read(1.0).status == 0x10
 
 
@@ -203,6 +215,7 @@ def test_injected_drive_faults_are_seen_as_typed_errors() -> None:
         with pytest.raises(AmplifierFaultError, match="node 2"):
             for _ in range(50):
                 r.pair.send_currents(0.0, 0.0)
+                r.pair.receive()
                 r.gyro.read(1.0)
         r.pair.el.fault_reset()
         r.pair.el.enable()
@@ -210,6 +223,7 @@ def test_injected_drive_faults_are_seen_as_typed_errors() -> None:
         with pytest.raises(AmplifierEmergencyError, match="0x4210"):
             for _ in range(50):
                 r.pair.send_currents(0.0, 0.0)
+                r.pair.receive()
                 r.gyro.read(1.0)
         r.pair.az.fault_reset()
         r.pair.az.enable()
@@ -217,6 +231,7 @@ def test_injected_drive_faults_are_seen_as_typed_errors() -> None:
         with pytest.raises(AmplifierTimeoutError, match="no TPDO1"):
             for _ in range(400):
                 r.pair.send_currents(0.0, 0.0)
+                r.pair.receive()
                 r.gyro.read(1.0)
         r.emu.set_bus_silent(False)
     finally:
@@ -232,6 +247,7 @@ def test_over_current_faults_the_drive_with_an_emcy() -> None:
         with pytest.raises(AmplifierEmergencyError, match="0x2310"):
             for _ in range(50):
                 r.pair.send_currents(1.0, 0.0)
+                r.pair.receive()
                 r.gyro.read(1.0)
         assert r.emu.az.state is DriveState.FAULT
     finally:
@@ -245,6 +261,7 @@ def test_real_time_mode_paces_the_datagrams_on_its_own_clock() -> None:
         r.gyro.discard_input()
         samples = [r.gyro.read(1.0) for _ in range(1000)]
         r.pair.send_currents(1.0, 0.0)  # applied at SYNC, plant keeps its own clock
+        r.pair.receive()
         r.gyro.discard_input()
         later = [r.gyro.read(1.0) for _ in range(600)]
         counters = [s.counter for s in samples]

@@ -14,6 +14,7 @@ import contextlib
 import logging
 import struct
 import time
+from collections.abc import Callable
 
 import can
 import canopen
@@ -57,9 +58,12 @@ class Cia402Drive:
 
     Parameters
     ----------
-    network : the ``canopen.Network`` on the injected bus (its notifier must run)
+    network : the ``canopen.Network`` on the injected bus (its notifier must
+        run for SDO answers to arrive)
     axis : node id and nominal K_a, K_t of this drive
     config : timing and heartbeat settings shared by both drives
+    before_sdo : called before each SDO request; an owner that stops the
+        notifier in the cyclic phase (``CurrentAmplifierPair``) starts it again here
 
     Attributes
     ----------
@@ -72,9 +76,14 @@ class Cia402Drive:
     """
 
     def __init__(
-        self, network: canopen.Network, axis: DriveAxisConfig, config: AmplifierConfig
+        self,
+        network: canopen.Network,
+        axis: DriveAxisConfig,
+        config: AmplifierConfig,
+        before_sdo: Callable[[], None] | None = None,
     ) -> None:
         self.node_id = axis.node_id
+        self._before_sdo = before_sdo
         self._axis = axis
         self._config = config
         self._network = network
@@ -193,9 +202,13 @@ class Cia402Drive:
 
     # --- SDO helpers ---------------------------------------------------------
     def _sdo_write(self, index: int, subindex: int, fmt: struct.Struct, value: int) -> None:
+        if self._before_sdo is not None:
+            self._before_sdo()
         sdo_write(self.node, index, subindex, fmt, value, self._config.sdo_timeout_s)
 
     def _sdo_read(self, index: int, subindex: int, fmt: struct.Struct) -> int:
+        if self._before_sdo is not None:
+            self._before_sdo()
         return sdo_read(self.node, index, subindex, fmt, self._config.sdo_timeout_s)
 
     def _nmt(self, state: str) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import threading
 
 import can
 import canopen
@@ -15,12 +16,25 @@ from drivers.errors import AmplifierError, BusError
 
 logger = logging.getLogger(__name__)
 
+#: How long the notifier thread blocks in one receive, and so how long
+#: stopping it at the start of the cyclic phase may take.
+_NOTIFIER_POLL_S = 0.01
+
 
 class CurrentAmplifierPair:
     """Azimuth and elevation CiA 402 drives driven cyclically on one bus.
 
     The bus is injected and stays the caller's: :meth:`close` stops the
     notifier and the heartbeat but does not shut the bus down.
+
+    Reception has two phases. For set-up and shut-down (NMT, SDO) a notifier
+    thread dispatches what arrives. Once :meth:`enable` has brought the
+    drives up, the cyclic phase begins: the notifier is stopped and the
+    cyclic path's :meth:`receive` is the bus's only reader, until
+    :meth:`disable` (or another non-cyclic call) starts it again. A notifier
+    woken by every TPDO took the GIL, and the bus's receive lock, from the
+    real-time loop at random points of its cycle (2 kHz over SLCAN: latency
+    p99 230 µs with it, 160 µs without; ``benchmarks/bench_loop.py``).
 
     Parameters
     ----------
@@ -39,10 +53,13 @@ class CurrentAmplifierPair:
         self._config = config
         self._channel = str(getattr(bus, "channel_info", bus))
         self.network = canopen.Network(bus)
-        self.az = Cia402Drive(self.network, config.az, config)
-        self.el = Cia402Drive(self.network, config.el, config)
-        self._notifier = can.Notifier(bus, self.network.listeners, timeout=0.1)
-        self.network.notifier = self._notifier
+        self._closed = False
+        self._notifier: can.Notifier | None = None
+        self._reception_lock = threading.Lock()  # disable() may come from another thread
+        # Any SDO of a drive (the pair's or a caller's own) restarts the notifier.
+        self.az = Cia402Drive(self.network, config.az, config, self._receive_in_background)
+        self.el = Cia402Drive(self.network, config.el, config, self._receive_in_background)
+        self._receive_in_background()
         self._sync = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         self._heartbeat_msg = can.Message(
             arbitration_id=HEARTBEAT_COB_BASE + config.master_node_id,
@@ -55,17 +72,34 @@ class CurrentAmplifierPair:
         self._heartbeat: can.broadcastmanager.CyclicSendTaskABC | None = None
         self.clamped_az = False
         self.clamped_el = False
-        self._closed = False
 
     # --- reception ----------------------------------------------------------
-    def _drain(self) -> None:
-        """Dispatch the frames already received (TPDO1, EMCY) in this thread.
+    def _receive_in_background(self) -> None:
+        """Set-up and shut-down phase: a notifier thread dispatches what arrives."""
+        if self._notifier is not None or self._closed:
+            return
+        with self._reception_lock:
+            if self._notifier is None:
+                self._notifier = can.Notifier(
+                    self._bus, self.network.listeners, timeout=_NOTIFIER_POLL_S
+                )
+                self.network.notifier = self._notifier
 
-        The notifier thread dispatches frames too, but a control loop that
-        holds the GIL can starve it for tens of milliseconds; draining here
-        makes every TPDO and EMCY count at the next cycle whatever the
-        scheduler does.
-        """
+    def _receive_in_cycle(self) -> None:
+        """Cyclic phase: stop the notifier; :meth:`receive` reads the bus from now on."""
+        with self._reception_lock:
+            notifier, self._notifier = self._notifier, None
+            if notifier is not None:
+                notifier.stop(timeout=1.0)
+                self.network.notifier = None
+
+    @property
+    def cyclic(self) -> bool:
+        """True in the cyclic phase (after :meth:`enable`, before :meth:`disable`)."""
+        return self._notifier is None and not self._closed
+
+    def _drain(self) -> None:
+        """Dispatch the frames already received (TPDO1, EMCY, heartbeats) in this thread."""
         recv = self._bus.recv
         notify = self.network.notify
         msg = recv(0.0)
@@ -115,7 +149,8 @@ class CurrentAmplifierPair:
         self.el.configure()
 
     def enable(self) -> None:
-        """Configure if needed, start the heartbeat, NMT start, enable both drives.
+        """Configure if needed, start the heartbeat, NMT start, enable both drives;
+        then the cyclic phase begins (see the class).
 
         Raises
         ------
@@ -129,9 +164,14 @@ class CurrentAmplifierPair:
                 drive.configure()
             drive.start()
             drive.enable()
+        self._receive_in_cycle()
 
     def send_currents(self, current_az_A: float, current_el_A: float) -> None:
-        """Send both RPDO1 frames and one SYNC.
+        """Send both RPDO1 frames and one SYNC, if what was received so far allows.
+
+        Nothing is read from the bus here, so that the command leaves at once:
+        :meth:`receive`, called after it in each cycle, dispatches what arrived
+        and raises for it.
 
         Parameters
         ----------
@@ -153,10 +193,6 @@ class CurrentAmplifierPair:
         """
         az = self.az
         el = self.el
-        try:
-            self._drain()
-        except can.CanError as exc:
-            raise BusError(f"{self._channel}: cannot receive: {exc}") from exc
         az.check()
         el.check()
         self.clamped_az = az.pack_current(current_az_A)
@@ -171,6 +207,25 @@ class CurrentAmplifierPair:
                 send(self._sync)
         except can.CanError as exc:
             raise BusError(f"{self._channel}: cyclic frames not sent: {exc}") from exc
+
+    def receive(self) -> None:
+        """Dispatch the frames received so far (TPDO1, EMCY) and check both drives.
+
+        The cyclic path's reception, after :meth:`send_currents` in each cycle.
+
+        Raises
+        ------
+        AmplifierFaultError, AmplifierEmergencyError, AmplifierTimeoutError
+            As :meth:`send_currents`, for what just arrived.
+        BusError
+            The bus cannot be read.
+        """
+        try:
+            self._drain()
+        except can.CanError as exc:
+            raise BusError(f"{self._channel}: cannot receive: {exc}") from exc
+        self.az.check()
+        self.el.check()
 
     def quick_stop(self) -> None:
         """Quick stop both drives (each is attempted even if the other fails).
@@ -218,16 +273,16 @@ class CurrentAmplifierPair:
         for drive in (self.az, self.el):
             try:
                 drive.disable()
-            except (AmplifierError, BusError) as exc:
+            except Exception as exc:  # a safe-stop path: each drive is attempted, nothing raised
                 logger.warning("disable: %s", exc)
 
     def close(self) -> None:
         """Stop the heartbeat and the notifier; the injected bus stays open."""
         if self._closed:
             return
-        self._closed = True
         self.stop_heartbeat()
-        self._notifier.stop(timeout=1.0)
+        self._receive_in_cycle()  # i.e. stop the notifier
+        self._closed = True
         self.az.close()
         self.el.close()
 
