@@ -16,9 +16,11 @@ One directory per session, ``<root>/<YYYYmmdd-HHMMSS>-<label>``, holding
 - ``summary.json``: RMS rate error per axis, latency statistics, saturation
   time and the reason the loop stopped.
 
-The control loop stores its row tuple into a preallocated block (a list of
-``block_rows`` slots: a reference store, no conversion); converting a full
-block to floats and named fields and writing it happens on the writer thread.
+The control loop stores its row tuple into a preallocated float block (one
+C-level conversion of 19 values, about 0.7 µs, after the command has left);
+the writer thread only views a full block as named fields and writes it.
+Converting a block of tuples there instead held the GIL for 0.5-3 ms per
+block, and a real-time loop waking meanwhile waited for it.
 """
 
 from __future__ import annotations
@@ -98,9 +100,7 @@ class SampleRecorder:
         self.dir = Path(run_dir) / "samples"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.block_rows = int(block_rows)
-        # Blocks are lists of row tuples: storing a reference costs the loop
-        # a sixth of converting 19 values into a float array row.
-        self._free: queue.Queue[list[tuple[float, ...] | None]] = queue.Queue()
+        self._free: queue.Queue[np.ndarray] = queue.Queue()
         for _ in range(2):
             self._free.put(self._new_block())
         self._current = self._new_block()
@@ -108,15 +108,13 @@ class SampleRecorder:
         self._block_index = 0
         self.rows_written = 0
         self.extra_buffers = 0  # the writer fell behind this many times
-        self._full: queue.Queue[tuple[int, list[tuple[float, ...] | None], int] | None] = (
-            queue.Queue()
-        )
+        self._full: queue.Queue[tuple[int, np.ndarray, int] | None] = queue.Queue()
         self._writer = threading.Thread(target=self._write_loop, name="sample-writer", daemon=True)
         self._writer.start()
         self.error: BaseException | None = None
 
-    def _new_block(self) -> list[tuple[float, ...] | None]:
-        return [None] * self.block_rows
+    def _new_block(self) -> np.ndarray:
+        return np.zeros((self.block_rows, len(COLUMNS)))
 
     def record(self, values: tuple[float, ...]) -> None:
         row = self._row
@@ -144,12 +142,12 @@ class SampleRecorder:
                 return
             index, buf, rows = item
             try:
-                values = np.array(buf[:rows], dtype=float).reshape(rows, len(COLUMNS))
-                block = np.rec.fromarrays(values.T.copy(), dtype=DTYPE)
+                # the float columns of a C-ordered row are DTYPE's fields
+                block = buf[:rows].view(DTYPE).reshape(rows)
                 path = self.dir / f"block-{index:06d}.npy"
                 tmp = self.dir / f".block-{index:06d}.npy.tmp"
                 with open(tmp, "wb") as fh:
-                    np.save(fh, np.asarray(block))
+                    np.save(fh, block)
                     fh.flush()
                     os.fsync(fh.fileno())
                 os.replace(tmp, path)
