@@ -10,10 +10,10 @@
    per-sample record, and the missed samples (counter gaps the loop saw).
    Targets at 2 kHz: p99 <= 200 µs, no missed sample.
 2. Lockstep speed at 2 kHz: simulated seconds per wall second of the whole
-   loop on the in-process emulator (target >= 10). Uses
-   ``benchmarks/bench_emulator.measure_lockstep_speed``.
+   loop on the in-process emulator (target >= 10), the median of
+   ``--lockstep-runs`` runs. Uses ``benchmarks/bench_emulator.measure_lockstep_speed``.
 
-    python benchmarks/bench_loop.py [--seconds S] [--lockstep-seconds S] [--rates 1000 2000]
+    python benchmarks/bench_loop.py [--seconds S] [--lockstep-seconds S] [--lockstep-runs N] [--rates 1000 2000]
 """
 
 from __future__ import annotations
@@ -110,23 +110,19 @@ def _latencies(run_dir: Path) -> np.ndarray:
     return np.asarray(read_samples(run_dir)["latency_s"])
 
 
-def lockstep_speed(seconds: float) -> float:
-    try:
-        from bench_emulator import measure_lockstep_speed
-    except ImportError:  # older tree: time run_session's loop ourselves
-        from rig.emulator.config import TimeMode
+def lockstep_speeds(seconds: float, runs: int) -> list[float]:
+    """Whole-loop lockstep speed of ``runs`` runs, simulated s per wall s."""
+    from bench_emulator import measure_lockstep_speed
 
-        with tempfile.TemporaryDirectory() as d:
-            out = run_session(load_config(None), None, seconds, Path(d), TimeMode.LOCKSTEP)
-        return out.result.samples / 2000.0 / out.result.wall_time_s
-    return measure_lockstep_speed(seconds)
+    return [measure_lockstep_speed(seconds) for _ in range(runs)]
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--seconds", type=float, default=60.0, help="real-time duration per rate (default 60)")
     p.add_argument("--lockstep-seconds", type=float, default=10.0, help="simulated lockstep duration")
-    p.add_argument("--rates", type=float, nargs="+", default=[1000.0, 2000.0])
+    p.add_argument("--lockstep-runs", type=int, default=5, help="lockstep runs (the median is the figure)")
+    p.add_argument("--rates", type=float, nargs="*", default=[1000.0, 2000.0], help="real-time rates, Hz (none: lockstep only)")
     p.add_argument("--rt-priority", type=int, default=50, help="SCHED_FIFO priority of both sides")
     a = p.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as d:
@@ -149,8 +145,11 @@ def main() -> None:
             )
             print(f"    loop: {res['loop_rt']}; emulator: {res['emulator_rt']}; "
                   f"{time.monotonic() - t0:.0f} s wall", flush=True)  # fmt: skip
-    speed = lockstep_speed(a.lockstep_seconds)
-    print(f"lockstep 2 kHz: {speed:.1f} simulated s per wall s (target >= 10)")
+    speeds = lockstep_speeds(a.lockstep_seconds, a.lockstep_runs)
+    print(
+        f"lockstep 2 kHz: median {np.median(speeds):.1f} simulated s per wall s over {len(speeds)} runs "
+        f"of {a.lockstep_seconds:g} s ({', '.join(f'{v:.1f}' for v in speeds)}; target >= 10)"
+    )
 
 
 if __name__ == "__main__":
