@@ -34,11 +34,19 @@ def wait_for_blocks(runs: Path, n: int, timeout_s: float = 60.0) -> Path:
     raise AssertionError(f"no {n} sample blocks under {runs} within {timeout_s} s")
 
 
+def _sigint_as_at_a_terminal() -> None:
+    # A shell starts background jobs with SIGINT ignored, and a child keeps
+    # that (Python then installs no KeyboardInterrupt): a test run started in
+    # the background would send its SIGINT into the void.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_sigint_to_gimbal_rig_run_ends_in_the_safe_stop(tmp_path):
     runs = tmp_path / "runs"
     proc = subprocess.Popen(
         [*CLI, "run", "--duration", "120", "--runs", str(runs)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_sigint_as_at_a_terminal,
     )
     try:
         run_dir = wait_for_blocks(runs, 2)
