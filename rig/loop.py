@@ -77,6 +77,40 @@ class StopReason(enum.Enum):
     EXCEPTION = "exception in the loop"
 
 
+class ScheduledAction:
+    """A call the loop makes at a sample boundary (see :meth:`ControlLoop.at_sample`).
+
+    Attributes
+    ----------
+    sample : the index of the first sample that saw the call's effect (set
+        when it ran; None until then, and for good if the loop ended first)
+    """
+
+    def __init__(self, at_sample: int, call: Callable[[], None], loop: ControlLoop) -> None:
+        self.at_sample = at_sample
+        self.call = call
+        self.sample: int | None = None
+        self._done = threading.Event()
+        self._loop = loop
+
+    @property
+    def done(self) -> bool:
+        """The loop ran the call, or it never will (cancelled, or the loop ended)."""
+        return self._done.is_set()
+
+    def wait(self, timeout_s: float | None = None) -> int | None:
+        """Block until the loop ran the call (its sample index) or never will (None).
+
+        With a timeout, None also when it has not run yet (see :attr:`done`).
+        """
+        self._done.wait(timeout_s)
+        return self.sample
+
+    def cancel(self) -> None:
+        """Withdraw the call if the loop has not made it yet."""
+        self._loop._withdraw(self)
+
+
 class _SafetyTripError(Exception):
     def __init__(self, reason: StopReason, detail: str) -> None:
         super().__init__(detail)
@@ -191,10 +225,58 @@ class ControlLoop:
         self.el = AxisInjection()
         self.stats = LoopStats()
         self._stop = threading.Event()
+        self._actions: list[ScheduledAction] = []  # sorted by at_sample
+        self._actions_lock = threading.Lock()
+        self._next_action_sample: float = math.inf  # read by the cycle, once a sample
+        self.finished = threading.Event()  # set when run() has returned or will at once
 
     def stop(self) -> None:
         """Ask the loop to stop at the next sample boundary (thread-safe)."""
         self._stop.set()
+
+    def at_sample(self, sample: int, call: Callable[[], None]) -> ScheduledAction:
+        """Have the loop make ``call`` between samples ``sample - 1`` and ``sample``
+        (thread-safe): sample ``sample`` is the first to see its effect, e.g. a
+        new injection signal. A sample index already passed means the next
+        boundary; the handle tells which sample it was. Samples count from 0
+        at the first sample of :meth:`run`.
+        """
+        action = ScheduledAction(int(sample), call, self)
+        with self._actions_lock:
+            if self.finished.is_set():
+                action._done.set()  # the loop is over: never run
+                return action
+            self._actions.append(action)
+            self._actions.sort(key=lambda a: a.at_sample)
+            self._next_action_sample = self._actions[0].at_sample
+        return action
+
+    def _withdraw(self, action: ScheduledAction) -> None:
+        with self._actions_lock:
+            if action in self._actions:
+                self._actions.remove(action)
+                self._next_action_sample = self._actions[0].at_sample if self._actions else math.inf
+                action._done.set()
+
+    def _run_actions(self, k: int) -> None:
+        with self._actions_lock:
+            due = [a for a in self._actions if a.at_sample <= k]
+            self._actions = [a for a in self._actions if a.at_sample > k]
+            self._next_action_sample = self._actions[0].at_sample if self._actions else math.inf
+        for a in due:
+            try:
+                a.call()
+                a.sample = k
+            finally:
+                a._done.set()
+
+    def _cancel_actions(self) -> None:
+        with self._actions_lock:
+            self.finished.set()
+            pending, self._actions = self._actions, []
+            self._next_action_sample = math.inf
+        for a in pending:
+            a._done.set()
 
     def run(self, duration_s: float | None = None) -> LoopResult:
         """Enable the drives, run until ``duration_s`` or a stop, safe-stop.
@@ -206,6 +288,7 @@ class ControlLoop:
         n_samples = math.inf if duration_s is None else round(duration_s / self.settings.sample_time_s)
         latencies = np.zeros(int(min(n_samples, 10_000_000)) if math.isfinite(n_samples) else 1 << 20)
         self.stats = LoopStats(latencies_s=latencies)
+        self.finished.clear()
         reason, detail = StopReason.COMPLETED, ""
         t_start = time.monotonic()
         gc_was_enabled = gc.isenabled()
@@ -246,6 +329,7 @@ class ControlLoop:
                 gc.enable()
             gc.unfreeze()
             safe_ok = self._safe_stop()
+            self._cancel_actions()
         s = self.stats
         n = s.samples
         return LoopResult(
@@ -314,6 +398,8 @@ class ControlLoop:
                         f"{lost} consecutive gyro samples lost before counter {sample.counter} "
                         f"(limit {max_lost})",
                     )
+            if k >= self._next_action_sample:  # a scheduler's change, at this boundary
+                self._run_actions(k)
             d_az = az.disturbance.next_value()
             d_el = el.disturbance.next_value()
             r_az = az.reference.next_value()
