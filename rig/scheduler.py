@@ -170,8 +170,8 @@ class Scheduler:
         try:
             result = self.loop.run(duration_s)
         finally:
-            self._abort.set()
-            self._running.set()
+            # The loop's end releases every wait of the procedure's thread
+            # (pending actions end undone, a pause sees it).
             worker.join(timeout=5.0)
         p = progress
         return ProcedureOutcome(result, p.windows, p.completed, p.error, p.late_steps)
