@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from rig.config import RigConfig, default_config_text, load_config
+from rig.emulator.config import TimeMode
 from rig.errors import RIG_ERRORS
 
 DEFAULT_RT_PRIORITY = 50
@@ -60,17 +61,10 @@ def _cmd_demo(args: argparse.Namespace, cfg: RigConfig) -> int:
 
 def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:
     from controller.runtime import AntiWindup
-    from rig.emulator.config import TimeMode
     from rig.loop import StopReason
     from rig.run_command import run_session
-    from rig.session import uses_builtin_emulator
 
-    mode = TimeMode.REALTIME if args.realtime else TimeMode.LOCKSTEP if args.lockstep else None
-    # On a rig (real hardware or a separate emulator process) the loop asks
-    # for real-time priority by default; the built-in emulator shares this
-    # process, where a FIFO loop thread would starve it.
-    on_rig = not uses_builtin_emulator(cfg)
-    realtime = not args.no_rt and (args.rt_priority is not None or args.cpu is not None or on_rig)
+    mode, realtime = _time_mode(args), _realtime(args, cfg)
     outcome = run_session(
         cfg,
         args.controller,
@@ -95,6 +89,50 @@ def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:
     if r.reason is StopReason.INTERRUPTED:
         return 130
     return 1 if r.fault else 0
+
+
+def _time_mode(args: argparse.Namespace) -> TimeMode | None:
+    return TimeMode.REALTIME if args.realtime else TimeMode.LOCKSTEP if args.lockstep else None
+
+
+def _realtime(args: argparse.Namespace, cfg: RigConfig) -> bool:
+    """On a rig (real hardware or a separate emulator process) the loop asks
+    for real-time priority by default; the built-in emulator shares this
+    process, where a FIFO loop thread would starve it."""
+    from rig.session import uses_builtin_emulator
+
+    on_rig = not uses_builtin_emulator(cfg)
+    return not args.no_rt and (args.rt_priority is not None or args.cpu is not None or on_rig)
+
+
+def _cmd_accept(args: argparse.Namespace, cfg: RigConfig) -> int:
+    from rig.accept_command import AcceptanceCriteria, default_plan, result_lines, run_acceptance
+    from rig.swept_sine import SweptSinePlan, log_frequencies
+
+    plan = default_plan(cfg)
+    if args.frequencies is not None or args.amplitude is not None:
+        freqs = plan.frequencies_hz
+        if args.frequencies is not None:
+            f_min, f_max, n = args.frequencies
+            freqs = log_frequencies(f_min, f_max, int(n))
+        try:
+            plan = SweptSinePlan(
+                freqs, plan.amplitude_rad_s if args.amplitude is None else args.amplitude, plan.sample_time_s
+            )
+        except ValueError as exc:
+            print(f"gimbal-rig accept: {exc}", file=sys.stderr)
+            return 2
+    _progress(f"swept sine: {len(plan.frequencies_hz)} frequencies {plan.frequencies_hz[0]:g}.."
+              f"{plan.frequencies_hz[-1]:g} Hz per axis, {plan.amplitude_rad_s:g} rad/s, "
+              f"{plan.duration_s:.0f} s of loop time")  # fmt: skip
+    result = run_acceptance(
+        cfg, args.controller, Path(args.runs), plan, AcceptanceCriteria(rp_limit=args.rp_limit),
+        _time_mode(args), status=sys.stderr, progress=None, realtime=_realtime(args, cfg),
+        rt_priority=DEFAULT_RT_PRIORITY if args.rt_priority is None else args.rt_priority, cpu=args.cpu,
+    )  # fmt: skip
+    for line in result_lines(result):
+        print(line)
+    return 0 if result.passed else 1
 
 
 def _cmd_identify(args: argparse.Namespace, cfg: RigConfig) -> int:
@@ -130,6 +168,21 @@ def build_parser() -> argparse.ArgumentParser:
     def with_config(sp: argparse.ArgumentParser) -> None:
         sp.add_argument("--config", type=Path, default=None, help="rig file (TOML); default: built-in rig")
 
+    def with_loop_options(sp: argparse.ArgumentParser) -> None:
+        mode = sp.add_mutually_exclusive_group()
+        mode.add_argument("--realtime", action="store_true", help="emulator free-runs on its clock")
+        mode.add_argument("--lockstep", action="store_true", help="emulator advances one sample per SYNC")
+        sp.add_argument(
+            "--rt-priority", type=int, default=None, metavar="N",
+            help=f"run the loop at SCHED_FIFO priority N when the system allows it (default {DEFAULT_RT_PRIORITY} "
+            "on a rig with hardware or a separate emulator; pins to --cpu, default the first CPU)",
+        )  # fmt: skip
+        sp.add_argument("--no-rt", action="store_true", help="no real-time priority or CPU pinning")
+        sp.add_argument(
+            "--cpu", type=int, default=None, metavar="N",
+            help="pin the loop to CPU N (a separate emulator takes the last CPU by default)",
+        )  # fmt: skip
+
     sp = sub.add_parser("init", help="write the built-in rig file, commented, for editing")
     sp.add_argument("file", nargs="?", default="rig.toml")
     sp.add_argument("--force", action="store_true", help="overwrite an existing file")
@@ -149,20 +202,22 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--controller", type=Path, default=None, help="controller.json; default: design one now")
     sp.add_argument("--duration", type=float, default=10.0, help="seconds (default 10)")
     sp.add_argument("--runs", default="runs", help="where run directories go (default: runs)")
-    mode = sp.add_mutually_exclusive_group()
-    mode.add_argument("--realtime", action="store_true", help="emulator free-runs on its clock")
-    mode.add_argument("--lockstep", action="store_true", help="emulator advances one sample per SYNC")
     sp.add_argument("--no-anti-windup", action="store_true", help="for comparison only")
-    sp.add_argument(
-        "--rt-priority", type=int, default=None, metavar="N",
-        help=f"run the loop at SCHED_FIFO priority N when the system allows it (default {DEFAULT_RT_PRIORITY} on a rig "
-        "with hardware or a separate emulator; pins to --cpu, default the first CPU)",
+    with_loop_options(sp)
+
+    sp = sub.add_parser(
+        "accept", help="acceptance test: swept-sine S_o measurement and the tests of eq 23-25 on it, with a report"
     )
-    sp.add_argument("--no-rt", action="store_true", help="no real-time priority or CPU pinning")
+    with_config(sp)
+    sp.add_argument("--controller", type=Path, default=None, help="controller.json; default: design one now")
+    sp.add_argument("--runs", default="runs", help="where run directories go (default: runs)")
     sp.add_argument(
-        "--cpu", type=int, default=None, metavar="N",
-        help="pin the loop to CPU N (a separate emulator takes the last CPU by default)",
+        "--frequencies", type=float, nargs=3, default=None, metavar=("F_MIN", "F_MAX", "N"),
+        help="N log-spaced frequencies from F_MIN to F_MAX Hz (default 1 Hz to a fifth of the sample rate, 20)",
     )
+    sp.add_argument("--amplitude", type=float, default=None, help="sine amplitude, rad/s (default 0.05)")
+    sp.add_argument("--rp-limit", type=float, default=1.05, help="robust-performance pass limit (default 1.05)")
+    with_loop_options(sp)
 
     sp = sub.add_parser("identify", help="excite one axis with a current sine (open loop), estimate J and B_v with the EKF")
     with_config(sp)
@@ -197,6 +252,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_run(args, cfg)
         if args.command == "identify":
             return _cmd_identify(args, cfg)
+        if args.command == "accept":
+            return _cmd_accept(args, cfg)
     except RIG_ERRORS as exc:
         print(f"gimbal-rig {args.command}: {exc}", file=sys.stderr)
         return 2

@@ -158,11 +158,13 @@ def run_session(
     realtime: bool = False,
     rt_priority: int = 50,
     cpu: int | None = None,
+    runner: Callable[[ControlLoop, float | None], LoopResult] | None = None,
 ) -> RunOutcome:
     """One loop session; returns its run directory and result.
 
     ``prepare`` may set injections or fault triggers before the loop starts
-    (procedures and tests use it).
+    (tests use it). ``runner`` runs the loop in place of ``loop.run(duration_s)``
+    (a procedure's scheduler does: ``Scheduler(loop).run(procedure, duration_s)``).
 
     ``realtime``: the calling thread (the loop) asks for SCHED_FIFO at
     ``rt_priority`` and is pinned to ``cpu`` (default: the first CPU it may
@@ -195,7 +197,7 @@ def run_session(
     rt = (rt_priority, cpu) if realtime else None
     return _run_on_rig(
         cfg, path, run_dir, controller, settings, duration_s, time_mode, anti_windup, status,
-        prepare, rt,
+        prepare, rt, runner,
     )
 
 
@@ -240,6 +242,7 @@ def _run_on_rig(
     status: TextIO | None,
     prepare: Callable[[ControlLoop, RigHardware], None] | None,
     rt: tuple[int, int | None] | None,
+    runner: Callable[[ControlLoop, float | None], LoopResult] | None,
 ) -> RunOutcome:
     started = time.time()
     # Every thread of the session shares the loop's CPU, only the loop is
@@ -262,7 +265,7 @@ def _run_on_rig(
                 if status is not None and rt_line is not None:
                     status.write(f"{rt_line}\n")
                     status.flush()
-                result = loop.run(duration_s)
+                result = loop.run(duration_s) if runner is None else runner(loop, duration_s)
         finally:
             recorder.close()
         emulated_drives = None

@@ -1,0 +1,299 @@
+"""`gimbal-rig accept`: the automated acceptance test of the stabilization loop.
+
+One session on the rig (or the emulator): the loop runs the designed
+controller while the scheduler runs the swept-sine S_o measurement
+(:mod:`rig.swept_sine`); then the singular-value tests of eq 23–25 are
+evaluated on the measured S_o. The run directory gets, beside the loop's
+files, ``acceptance.json`` (every figure and the measured S_o), ``figure9.png``
+(the paper's Figure 9: sigma(S_o) against W_e^{-1}, and the tests per
+frequency) and ``junit.xml`` for the test station.
+
+Pass criteria, each a test case:
+
+1. the loop ran the whole sweep (no safety stop, no late step);
+2. the current never saturated while measuring (a limited loop is not S_o);
+3. nominal performance  max_f sigma_max(W_e S_o) < ``np_limit`` (1);
+4. robust stability     max_f sigma_max(W_1 T_o) < ``rs_limit`` (1);
+5. robust performance   max_f [sigma_max(W_e S_o) + sigma_max(W_1 T_o)] <= ``rp_limit``.
+
+``rp_limit`` defaults to 1.05: the paper calls its robust performance
+"approximately satisfied", and the design's own sampled-data peak at 2 kHz
+with one sample of computation delay is 1.0014.
+"""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from controller.artifact import load_artifact
+from controller.robustness import sampled_loop_sensitivities
+from controller.weights import performance_weight, uncertainty_weight
+from rig.analysis import emulated_sensitivity
+from rig.config import RigConfig
+from rig.emulator.config import TimeMode
+from rig.emulator_config import emulator_config
+from rig.loop import ControlLoop, LoopResult
+from rig.run_command import RunOutcome, run_session
+from rig.runlog import read_samples, write_json
+from rig.scheduler import ProcedureOutcome, Scheduler
+from rig.session import uses_builtin_emulator
+from rig.swept_sine import (
+    MeasuredRobustness,
+    SensitivityMeasurement,
+    SweptSinePlan,
+    log_frequencies,
+    measure_sensitivity,
+    swept_sine,
+    weighted_tests,
+)
+
+#: Default sweep: 1 Hz to a fifth of the sample rate (400 Hz at 2 kHz), 20
+#: frequencies, 0.05 rad/s (about 0.4 A at the loop's most sensitive frequency).
+DEFAULT_F_MIN_HZ = 1.0
+DEFAULT_F_MAX_FRACTION = 0.2
+DEFAULT_POINTS = 20
+DEFAULT_AMPLITUDE_RAD_S = 0.05
+
+
+@dataclass(frozen=True)
+class AcceptanceCriteria:
+    np_limit: float = 1.0
+    rs_limit: float = 1.0
+    rp_limit: float = 1.05
+
+
+@dataclass(frozen=True)
+class Check:
+    """One pass/fail criterion, as a JUnit test case."""
+
+    name: str
+    passed: bool
+    detail: str
+
+
+@dataclass
+class AcceptanceResult:
+    run: RunOutcome
+    procedure: ProcedureOutcome
+    plan: SweptSinePlan
+    checks: list[Check] = field(default_factory=list)
+    measurement: SensitivityMeasurement | None = None
+    tests: MeasuredRobustness | None = None
+
+    @property
+    def passed(self) -> bool:
+        return bool(self.checks) and all(c.passed for c in self.checks)
+
+
+def default_plan(cfg: RigConfig) -> SweptSinePlan:
+    """The default sweep of a rig (see the module constants)."""
+    rate = cfg.rig.sample_rate_hz
+    freqs = log_frequencies(DEFAULT_F_MIN_HZ, DEFAULT_F_MAX_FRACTION * rate, DEFAULT_POINTS)
+    return SweptSinePlan(freqs, DEFAULT_AMPLITUDE_RAD_S, cfg.rig.sample_time_s)
+
+
+def run_acceptance(
+    cfg: RigConfig,
+    controller_path: Path | None = None,
+    runs_root: Path = Path("runs"),
+    plan: SweptSinePlan | None = None,
+    criteria: AcceptanceCriteria = AcceptanceCriteria(),
+    time_mode: TimeMode | None = None,
+    status: TextIO | None = None,
+    progress: Callable[[str], None] | None = None,
+    realtime: bool = False,
+    rt_priority: int = 50,
+    cpu: int | None = None,
+) -> AcceptanceResult:
+    """Run the sweep on the rig, evaluate it, write the report; never raises for a failed test.
+
+    Raises
+    ------
+    ArtifactError, ConfigError, BusError, GyroPortError
+        Before the loop starts (as ``gimbal-rig run``).
+    """
+    plan = plan if plan is not None else default_plan(cfg)
+    if not math.isclose(plan.sample_time_s, cfg.rig.sample_time_s):
+        raise ValueError(f"sweep plan at T = {plan.sample_time_s} s, rig at {cfg.rig.sample_time_s} s")
+    outcomes: list[ProcedureOutcome] = []
+
+    def runner(loop: ControlLoop, duration_s: float | None) -> LoopResult:
+        outcome = Scheduler(loop, progress).run(swept_sine(plan), duration_s)
+        outcomes.append(outcome)
+        return outcome.loop
+
+    run = run_session(
+        cfg, controller_path, plan.duration_s + 10.0, runs_root, time_mode, status=status,
+        label="accept", realtime=realtime, rt_priority=rt_priority, cpu=cpu, runner=runner,
+    )  # fmt: skip
+    (procedure,) = outcomes
+    result = AcceptanceResult(run, procedure, plan)
+    ran = procedure.completed and procedure.late_steps == 0 and run.result.safe_stop_ok
+    why = procedure.error or f"loop: {run.result.reason.value} {run.result.detail}".strip()
+    if procedure.late_steps:
+        why = f"{procedure.late_steps} step(s) landed later than planned"
+    result.checks.append(Check(
+        "the loop ran the whole sweep", ran,
+        f"{len(procedure.windows)} dwells, {run.result.samples} samples" if ran else why,
+    ))  # fmt: skip
+    if ran:
+        _evaluate(cfg, result, criteria)
+    _write_report(cfg, result, criteria)
+    return result
+
+
+def _evaluate(cfg: RigConfig, result: AcceptanceResult, criteria: AcceptanceCriteria) -> None:
+    m = measure_sensitivity(read_samples(result.run.run_dir), result.procedure.windows, result.plan)
+    weights = cfg.design_spec().weights
+    t = weighted_tests(m, performance_weight(weights.performance), uncertainty_weight(weights))
+    result.measurement, result.tests = m, t
+    saturated = [f"{a} at {f:g} Hz" for k, f in enumerate(m.frequencies_hz)
+                 for j, a in enumerate(("az", "el")) if m.saturated[k, j]]  # fmt: skip
+    result.checks.append(Check(
+        "no current saturation while measuring", not saturated,
+        "none" if not saturated else "saturated: " + ", ".join(saturated),
+    ))  # fmt: skip
+    for name, values, limit, strict in (
+        ("nominal performance: max sigma(W_e S_o)", t.ws, criteria.np_limit, True),
+        ("robust stability: max sigma(W_1 T_o)", t.wt, criteria.rs_limit, True),
+        ("robust performance: max sigma(W_e S_o) + sigma(W_1 T_o)", t.rp, criteria.rp_limit, False),
+    ):
+        peak, at_hz = t.peak(values)
+        ok = peak < limit if strict else peak <= limit
+        result.checks.append(
+            Check(f"{name} {'<' if strict else '<='} {limit:g}", ok, f"{peak:.4f} at {at_hz:g} Hz")
+        )
+
+
+def _predictions(cfg: RigConfig, controller_path: Path, f_hz: np.ndarray) -> dict[str, np.ndarray]:
+    """S_o of the design's sampled-data loop (nominal plant) and, on the
+    built-in emulator, of its truth, at ``f_hz``: (nf, 2, 2) each."""
+    artifact = load_artifact(controller_path)
+    S, _ = sampled_loop_sensitivities(
+        cfg.design_spec().plant(), artifact.discrete, artifact.computation_delay_samples
+    )
+    r = np.asarray(S.frequency_response(2 * np.pi * f_hz).complex).reshape(2, 2, -1)
+    out = {"design (nominal plant, sampled)": np.moveaxis(r, -1, 0)}
+    if uses_builtin_emulator(cfg):
+        truth = emulator_config(cfg).truth
+        out["emulator truth (analytic)"] = emulated_sensitivity(truth.az, truth.el, artifact.discrete, f_hz)
+    return out
+
+
+def _write_report(cfg: RigConfig, result: AcceptanceResult, criteria: AcceptanceCriteria) -> None:
+    run_dir = result.run.run_dir
+    report: dict[str, object] = {
+        "passed": result.passed,
+        "criteria": {"np_limit": criteria.np_limit, "rs_limit": criteria.rs_limit, "rp_limit": criteria.rp_limit},
+        "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in result.checks],
+        "plan": {
+            "frequencies_hz": list(result.plan.frequencies_hz),
+            "amplitude_rad_s": result.plan.amplitude_rad_s,
+            "settle_samples": [result.plan.settle_samples(f) for f in result.plan.frequencies_hz],
+            "measure_samples": [result.plan.measure_samples(f) for f in result.plan.frequencies_hz],
+        },
+        "windows": [
+            {"label": list(w.label) if isinstance(w.label, tuple) else w.label, "start": w.start, "stop": w.stop}
+            for w in result.procedure.windows
+        ],
+        "loop": result.run.summary,
+    }
+    m, t = result.measurement, result.tests
+    if m is not None and t is not None:
+        controller = run_dir / "controller.json"
+        predicted = _predictions(cfg, controller, m.frequencies_hz)
+        report["measurement"] = {
+            "frequencies_hz": m.frequencies_hz.tolist(),
+            "S_o_real": m.S_o.real.tolist(),
+            "S_o_imag": m.S_o.imag.tolist(),
+            "sigma": m.sigma().tolist(),
+            "sigma_We_So": t.ws.tolist(),
+            "sigma_W1_To": t.wt.tolist(),
+        }
+        report["deviation_from_prediction_db"] = {
+            name: float(np.max(np.abs(20 * np.log10(np.abs(np.diagonal(m.S_o, axis1=1, axis2=2))
+                                                     / np.abs(np.diagonal(S, axis1=1, axis2=2))))))
+            for name, S in predicted.items()
+        }  # fmt: skip
+        report["design_robustness"] = load_artifact(controller).robustness.get("discrete")
+        _figure9(m, t, predicted, cfg, criteria, run_dir / "figure9.png")
+    write_json(run_dir / "acceptance.json", report)
+    _junit(result, run_dir / "junit.xml")
+
+
+def _figure9(
+    m: SensitivityMeasurement,
+    t: MeasuredRobustness,
+    predicted: dict[str, np.ndarray],
+    cfg: RigConfig,
+    criteria: AcceptanceCriteria,
+    path: Path,
+) -> None:
+    """Figure 9: (a) sigma(S_o) measured and predicted with W_e^{-1}; (b) the tests per frequency."""
+    f = m.frequencies_hz
+    dense = np.geomspace(f[0], f[-1], 400)
+    we = performance_weight(cfg.design_spec().weights.performance)
+    we_resp = np.asarray(we.frequency_response(2 * np.pi * dense).complex).reshape(2, 2, -1)
+    fig = Figure(figsize=(11, 4.5))
+    a, b = fig.subplots(1, 2)
+    sig = m.sigma()
+    a.semilogx(f, 20 * np.log10(sig[:, 0]), "o-", ms=4, label="measured sigma_max(S_o)")
+    a.semilogx(f, 20 * np.log10(sig[:, 1]), "s-", ms=3, label="measured sigma_min(S_o)")
+    for name, S in predicted.items():
+        a.semilogx(f, 20 * np.log10(np.linalg.svd(S, compute_uv=False)[:, 0]), "--", lw=1, label=f"{name}, sigma_max")
+    a.semilogx(dense, -20 * np.log10(np.abs(we_resp[0, 0])), "k:", lw=1.5, label="1 / |w_e|")
+    a.set_title("a: singular values of the sensitivity and W_e^-1", fontsize=10)
+    a.set_ylabel("dB")
+    b.semilogx(f, t.ws, "o-", ms=4, label="sigma_max(W_e S_o)  (eq 23)")
+    b.semilogx(f, t.wt, "s-", ms=3, label="sigma_max(W_1 T_o)  (eq 24)")
+    b.semilogx(f, t.rp, "^-", ms=4, label="sum  (eq 25)")
+    b.axhline(1.0, color="k", lw=0.8)
+    b.axhline(criteria.rp_limit, color="r", lw=0.8, ls="--", label=f"RP limit {criteria.rp_limit:g}")
+    b.set_title("b: performance and robustness on the measured S_o", fontsize=10)
+    for ax in (a, b):
+        ax.set_xlabel("frequency, Hz")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def _junit(result: AcceptanceResult, path: Path) -> None:
+    failures = sum(not c.passed for c in result.checks)
+    suites = ET.Element("testsuites")
+    suite = ET.SubElement(
+        suites, "testsuite", name="gimbal-rig acceptance", tests=str(len(result.checks)),
+        failures=str(failures), errors="0", time=f"{result.run.result.wall_time_s:.3f}",
+    )  # fmt: skip
+    for c in result.checks:
+        case = ET.SubElement(suite, "testcase", classname="gimbal-rig.acceptance", name=c.name, time="0")
+        if c.passed:
+            ET.SubElement(case, "system-out").text = c.detail
+        else:
+            ET.SubElement(case, "failure", message=c.detail).text = c.detail
+    ET.ElementTree(suites).write(path, encoding="utf-8", xml_declaration=True)
+
+
+def result_lines(result: AcceptanceResult) -> list[str]:
+    """The human summary: one line per check, then the verdict."""
+    lines = [f"{'PASS' if c.passed else 'FAIL'}  {c.name}: {c.detail}" for c in result.checks]
+    lines.append(f"acceptance {'PASSED' if result.passed else 'FAILED'}; report in {result.run.run_dir}")
+    return lines
+
+
+__all__ = [
+    "AcceptanceCriteria",
+    "AcceptanceResult",
+    "Check",
+    "default_plan",
+    "result_lines",
+    "run_acceptance",
+]
