@@ -44,6 +44,7 @@ def _cmd_design(args: argparse.Namespace, cfg: RigConfig) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace, cfg: RigConfig) -> int:
+    from rig.accept_command import default_plan, result_lines, run_acceptance
     from rig.demo_command import attenuation_lines, demo_attenuation
     from rig.design_command import design_to_directory, summary_lines
 
@@ -55,8 +56,17 @@ def _cmd_demo(args: argparse.Namespace, cfg: RigConfig) -> int:
     rows = demo_attenuation(cfg, out.controller_path, Path(args.out), _progress)
     for line in attenuation_lines(rows):
         print(line)
+    plan = default_plan(cfg)
+    print(
+        f"\nacceptance test on the built-in emulator: swept sine on d_az then d_el, "
+        f"{len(plan.frequencies_hz)} frequencies {plan.frequencies_hz[0]:g}..{plan.frequencies_hz[-1]:g} Hz, "
+        "the tests of eq 23-25 on the measured S_o:"
+    )
+    accepted = run_acceptance(cfg, out.controller_path, Path(args.out) / "runs", plan)
+    for line in result_lines(accepted):
+        print(line)
     print(f"\nartifacts, run directories and plots in {Path(args.out).resolve()}")
-    return 0
+    return 0 if accepted.passed else 1
 
 
 def _cmd_run(args: argparse.Namespace, cfg: RigConfig) -> int:

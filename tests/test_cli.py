@@ -124,3 +124,6 @@ def test_demo_prints_the_attenuation_next_to_the_analytic_sensitivity(
     for _axis, _f, _open, _closed, measured_db, analytic_db in rows:
         assert abs(float(measured_db) - float(analytic_db)) < 0.5
     assert (tmp_path / "demo-base-motion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert out.count("PASS  ") == 5 and "acceptance PASSED" in out  # then the acceptance test
+    (accept_dir,) = (tmp_path / "runs").glob("*-accept")
+    assert {"acceptance.json", "figure9.png", "junit.xml"} <= {p.name for p in accept_dir.iterdir()}
