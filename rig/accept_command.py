@@ -4,9 +4,10 @@ One session on the rig (or the emulator): the loop runs the designed
 controller while the scheduler runs the swept-sine S_o measurement
 (:mod:`rig.swept_sine`); then the singular-value tests of eq 23–25 are
 evaluated on the measured S_o. The run directory gets, beside the loop's
-files, ``acceptance.json`` (every figure and the measured S_o), ``figure9.png``
-(the paper's Figure 9: sigma(S_o) against W_e^{-1}, and the tests per
-frequency) and ``junit.xml`` for the test station.
+files, ``report.md`` (for a person), ``acceptance.json`` (every figure and
+the measured S_o), ``figure9.png`` (the paper's Figure 9: sigma(S_o)
+against W_e^{-1}, and the tests per frequency) and ``junit.xml`` for the
+test station.
 
 Pass criteria, each a test case:
 
@@ -23,12 +24,13 @@ with one sample of computation delay is 1.0014.
 
 from __future__ import annotations
 
+import datetime
 import math
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import TextIO, cast
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -227,6 +229,57 @@ def _write_report(cfg: RigConfig, result: AcceptanceResult, criteria: Acceptance
         _figure9(m, t, predicted, cfg, criteria, run_dir / "figure9.png")
     write_json(run_dir / "acceptance.json", report)
     _junit(result, run_dir / "junit.xml")
+    (run_dir / "report.md").write_text(_report_text(result, report))
+
+
+def _figures_text(figures: object) -> str:
+    if not isinstance(figures, dict):
+        return "not in the artifact"
+    return ", ".join(
+        f"{name} {figures[f'{key}_peak']:.3f} at {figures[f'{key}_peak_hz']:.3g} Hz"
+        for name, key in (("NP", "nominal_performance"), ("RS", "robust_stability"), ("RP", "robust_performance"))
+        if isinstance(figures.get(f"{key}_peak"), float)
+    )
+
+
+def _report_text(result: AcceptanceResult, report: dict[str, object]) -> str:
+    """The report a person reads: verdict, checks, the measured S_o and tests per frequency."""
+    summary = result.run.summary
+    deviations = cast(dict[str, float], report.get("deviation_from_prediction_db", {}))
+    started = datetime.datetime.fromtimestamp(float(cast(float, summary.get("started_unix_s", 0.0))))
+    lines = [
+        f"# Acceptance: {'PASSED' if result.passed else 'FAILED'}",
+        "",
+        f"Rig: {summary.get('rig')}; controller: {summary.get('controller')}; "
+        f"{summary.get('sample_rate_hz')} Hz; started {started:%Y-%m-%d %H:%M:%S}.",
+        f"Swept sine of {result.plan.amplitude_rad_s:g} rad/s on d_az, then d_el; "
+        f"{len(result.plan.frequencies_hz)} frequencies per axis.",
+        "",
+        "| result | check | measured |",
+        "|---|---|---|",
+        *[f"| {'pass' if c.passed else '**FAIL**'} | {c.name} | {c.detail} |" for c in result.checks],
+    ]
+    m, t = result.measurement, result.tests
+    if m is not None and t is not None:
+        with np.errstate(divide="ignore"):  # an uncoupled axis measures exactly 0: -inf dB
+            db = 20 * np.log10(np.abs(m.S_o))
+        lines += [
+            "",
+            "| f, Hz | S_o11, dB | S_o22, dB | S_o12, dB | S_o21, dB | sigma(W_e S_o) | sigma(W_1 T_o) | sum |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|",
+            *[
+                f"| {f:g} | {db[k, 0, 0]:.2f} | {db[k, 1, 1]:.2f} | {db[k, 0, 1]:.1f} | {db[k, 1, 0]:.1f} "
+                f"| {t.ws[k]:.3f} | {t.wt[k]:.3f} | {t.rp[k]:.3f} |"
+                for k, f in enumerate(m.frequencies_hz)
+            ],
+            "",
+            f"Design prediction (sampled-data loop, nominal plant): {_figures_text(report.get('design_robustness'))}.",
+            "Largest deviation of the measured |S_o11|, |S_o22| from "
+            + "; ".join(f"the {name}: {v:.2f} dB" for name, v in deviations.items()) + ".",
+            "",
+            "![Figure 9](figure9.png)",
+        ]
+    return "\n".join(lines) + "\n"
 
 
 def _figure9(

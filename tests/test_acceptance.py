@@ -111,6 +111,9 @@ def test_acceptance_passes_on_the_default_emulator_and_reports(tmp_path: Path, d
     suite = ET.parse(run_dir / "junit.xml").getroot().find("testsuite")
     assert suite is not None and suite.get("tests") == "5" and suite.get("failures") == "0"
     assert (run_dir / "figure9.png").stat().st_size > 10_000
+    text = (run_dir / "report.md").read_text()
+    assert text.startswith("# Acceptance: PASSED") and text.count("| pass |") == 5
+    assert "| 1 | -4" in text  # |S_o11| at 1 Hz, about -42 dB
     assert len(read_samples(run_dir)) == result.run.result.samples
 
 
