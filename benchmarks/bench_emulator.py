@@ -105,6 +105,7 @@ def lockstep(samples: int) -> float:
     assert emu.gyro.sent == samples, (emu.gyro.sent, emu.gyro.dropped_overflow)
     assert emu.error is None, emu.error
     emu.stop()
+    emu.link.master.shutdown()  # the master end is the drivers' to shut (none here)
     return per_sample
 
 
