@@ -21,6 +21,8 @@ injections back to zero, then the loop's own safe stop), in a ``finally``.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import threading
 import traceback
 from collections.abc import Callable, Generator, Hashable
@@ -188,6 +190,7 @@ class Scheduler:
         stalled for longer than the lookahead) is counted in ``late_steps``:
         the windows are then not where they say.
         """
+        _normal_priority()
         loop = self.loop
         windows = outcome.windows
         queued: list[ScheduledAction] = []
@@ -261,6 +264,14 @@ class Scheduler:
                 raise _AbortedError("aborted")
         if action.sample is None:
             raise _AbortedError(f"the loop stopped before sample {action.at_sample}")
+
+
+def _normal_priority() -> None:
+    """A thread inherits its creator's policy: started by a real-time loop
+    thread, this one would compete with it at the same SCHED_FIFO priority."""
+    if hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _steps(procedure: Procedure) -> Generator[Step, None, None]:

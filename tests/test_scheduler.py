@@ -6,6 +6,8 @@ what is checked is where each injection lands in the sample log.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -173,3 +175,29 @@ def test_only_steps_are_accepted(tmp_path: Path, bad: object) -> None:
     else:
         assert outcome.completed
     assert outcome.loop.safe_stop_ok
+
+
+def test_the_procedure_runs_at_normal_priority_beside_a_real_time_loop(tmp_path: Path) -> None:
+    policies: list[int] = []
+
+    def procedure() -> Iterator:
+        policies.append(os.sched_getscheduler(0))  # in the procedure's thread
+        yield Dwell(10)
+
+    def real_time_loop() -> tuple[int, ProcedureOutcome]:
+        # where not permitted the loop runs at normal priority; the check still holds
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        try:
+            return os.sched_getscheduler(0), scheduled(procedure(), tmp_path, duration_s=5.0)[0]
+        finally:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+    box: list[tuple[int, ProcedureOutcome]] = []
+    t = threading.Thread(target=lambda: box.append(real_time_loop()))
+    t.start()
+    t.join()
+    loop_policy, outcome = box[0]
+    assert outcome.completed
+    assert policies == [os.SCHED_OTHER]
+    assert loop_policy in (os.SCHED_FIFO, os.SCHED_OTHER)
