@@ -51,12 +51,16 @@ class Sine:
         self._dphi = 0.0
         self.retune(frequency_hz, amplitude)
 
-    def retune(self, frequency_hz: float, amplitude: float | None = None) -> None:
-        """New frequency (and amplitude) from the next sample on, same phase."""
+    def check_frequency(self, frequency_hz: float) -> None:
+        """Raise ValueError unless 0 <= ``frequency_hz`` < Nyquist."""
         if not 0.0 <= frequency_hz < 0.5 / self.sample_time_s:
             raise ValueError(
                 f"sine frequency {frequency_hz!r} Hz must be in [0, {0.5 / self.sample_time_s:g}) Hz (Nyquist)"
             )
+
+    def retune(self, frequency_hz: float, amplitude: float | None = None) -> None:
+        """New frequency (and amplitude) from the next sample on, same phase."""
+        self.check_frequency(frequency_hz)
         self.frequency_hz = float(frequency_hz)
         self._dphi = 2.0 * math.pi * frequency_hz * self.sample_time_s
         if amplitude is not None:

@@ -263,11 +263,12 @@ class ControlLoop:
             due = [a for a in self._actions if a.at_sample <= k]
             self._actions = [a for a in self._actions if a.at_sample > k]
             self._next_action_sample = self._actions[0].at_sample if self._actions else math.inf
-        for a in due:
-            try:
-                a.call()
+        try:
+            for a in due:
+                a.call()  # an exception ends the loop (EXCEPTION) ...
                 a.sample = k
-            finally:
+        finally:
+            for a in due:  # ... and every waiter of this boundary is released
                 a._done.set()
 
     def _cancel_actions(self) -> None:
@@ -415,7 +416,6 @@ class ControlLoop:
             u_az, u_el = ctrl.step(error).tolist()
             amps.send_currents(u_az, u_el)
             latency = monotonic() - t_sample
-            amps.receive()
             sat_az, sat_el = ctrl.saturated.tolist()
             if sat_az or sat_el:
                 stats.saturated_samples += 1
@@ -466,3 +466,6 @@ class ControlLoop:
                 )
             k += 1
             stats.samples = k
+            # What the drives sent, after this sample's row is logged: the
+            # command that preceded a fault or an EMCY is in the record.
+            amps.receive()

@@ -104,7 +104,8 @@ class ProcedureOutcome:
     Attributes
     ----------
     loop : the loop's result (why it stopped, statistics, safe stop)
-    windows : every completed dwell, in order, where it really was
+    windows : every completed dwell, in order, where it was planned on the
+        sample clock (exact unless ``late_steps``)
     completed : the procedure ran to its end
     error : why not (an abort, the loop stopping first, an exception in the procedure)
     late_steps : dwells that began later than planned (their windows say where)
@@ -163,7 +164,14 @@ class Scheduler:
         when it is aborted, or on any of the loop's own stop conditions;
         ``duration_s`` bounds the whole run. Never raises for what the loop
         handles; the outcome says what happened.
+
+        Raises
+        ------
+        RuntimeError
+            The loop has run before (a loop and its sample clock serve one procedure).
         """
+        if self.loop.finished.is_set() or self.loop.stats.samples:
+            raise RuntimeError("this loop has run already: a scheduler needs a fresh ControlLoop")
         progress = _Progress()
         worker = threading.Thread(
             target=self._drive, args=(procedure, progress), name="procedure", daemon=True
@@ -183,12 +191,13 @@ class Scheduler:
         """Place each step on the sample clock, ahead of the loop.
 
         ``at`` is the sample where the next steps take effect: steps are
-        queued at ``at`` and a dwell moves it on by its length. This thread
-        keeps at most ``LOOKAHEAD_SAMPLES`` queued ahead of the loop (so that
-        a dwell of a few samples is exact too, and an abort has little to
-        withdraw). A step the loop made later than planned (this thread
-        stalled for longer than the lookahead) is counted in ``late_steps``:
-        the windows are then not where they say.
+        queued at ``at`` and a dwell moves it on by its length. Before it
+        plans past a dwell, this thread waits until the loop is within
+        ``LOOKAHEAD_SAMPLES`` of the dwell's start (so that a dwell of a few
+        samples is exact too, and an abort has little to withdraw). A step the
+        loop made later than planned (this thread stalled for longer than the
+        lookahead) is counted in ``late_steps``: the windows are then not
+        where they say.
         """
         _normal_priority()
         loop = self.loop
@@ -204,6 +213,8 @@ class Scheduler:
                 if self._abort.is_set():
                     raise _AbortedError("aborted")
                 if not isinstance(step, Dwell):
+                    if isinstance(step, Retune):  # refused here, not as an exception in the loop
+                        step.sine.check_frequency(step.frequency_hz)
                     queued.append(loop.at_sample(at, _action(loop, step)))
                     continue
                 self._wait_for_sample(at - LOOKAHEAD_SAMPLES)
@@ -262,6 +273,8 @@ class Scheduler:
             if self._abort.is_set():
                 action.cancel()
                 raise _AbortedError("aborted")
+            if self.loop.finished.is_set():
+                break
         if action.sample is None:
             raise _AbortedError(f"the loop stopped before sample {action.at_sample}")
 
@@ -276,13 +289,12 @@ def _normal_priority() -> None:
 
 def _steps(procedure: Procedure) -> Generator[Step, None, None]:
     """The procedure's steps (each dwell answered with None: windows are the outcome's)."""
-    step = next(procedure, None)
-    while step is not None:
-        yield step
+    while True:
         try:
             step = procedure.send(None)
         except StopIteration:
             return
+        yield step
 
 
 def _action(loop: ControlLoop, step: Step) -> Callable[[], None]:

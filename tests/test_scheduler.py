@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import os
 import threading
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -201,3 +202,56 @@ def test_the_procedure_runs_at_normal_priority_beside_a_real_time_loop(tmp_path:
     assert outcome.completed
     assert policies == [os.SCHED_OTHER]
     assert loop_policy in (os.SCHED_FIFO, os.SCHED_OTHER)
+
+
+def test_a_retune_above_nyquist_is_refused_by_the_procedure_not_the_loop(tmp_path: Path) -> None:
+    sine = Sine(1.0, 10.0, T_S)
+
+    def procedure() -> Iterator:
+        yield SetDisturbance("az", sine)
+        yield Dwell(100)
+        yield Retune(sine, 5000.0)
+        yield Dwell(100)
+
+    started = time.monotonic()
+    outcome, data = scheduled(procedure(), tmp_path, duration_s=None)
+    assert time.monotonic() - started < 10.0  # nothing waits for a call that never comes
+    assert not outcome.completed and "5000.0 Hz must be in [0, 1000) Hz (Nyquist)" in outcome.error
+    assert outcome.loop.reason is StopReason.REQUESTED and outcome.loop.safe_stop_ok
+    assert data["disturbance_az_rad_s"][-1] == 0.0
+
+
+def test_a_call_that_raises_ends_the_loop_and_releases_every_waiter_of_its_boundary(tmp_path: Path) -> None:
+    def bad() -> None:
+        raise RuntimeError("bad call")
+
+    with open_rig(DEFAULT) as hw:
+        loop = ControlLoop(hw.gyro, hw.amplifiers, open_loop_controller(T_S), loop_settings(DEFAULT))
+        first, second = loop.at_sample(50, bad), loop.at_sample(50, lambda: None)
+        later = loop.at_sample(60, lambda: None)
+        result = loop.run(5.0)
+    assert result.reason is StopReason.EXCEPTION and "bad call" in result.detail and result.safe_stop_ok
+    assert result.samples == 50
+    assert first.done and second.done and later.done  # none left waiting
+    assert (first.sample, second.sample, later.sample) == (None, None, None)
+
+
+def test_a_loop_serves_one_procedure(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        yield Dwell(10)
+
+    with open_rig(DEFAULT) as hw:
+        loop = ControlLoop(hw.gyro, hw.amplifiers, open_loop_controller(T_S), loop_settings(DEFAULT))
+        assert Scheduler(loop).run(procedure(), 5.0).completed
+        with pytest.raises(RuntimeError, match="a scheduler needs a fresh ControlLoop"):
+            Scheduler(loop).run(procedure(), 5.0)
+
+
+def test_a_bare_yield_is_no_step(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        yield Dwell(10)
+        yield None
+        yield Dwell(10)
+
+    outcome, _ = scheduled(procedure(), tmp_path, duration_s=None)
+    assert not outcome.completed and outcome.error == "TypeError: not a procedure step: None"
