@@ -224,7 +224,9 @@ def _fifo(rt: tuple[int, int | None] | None) -> Iterator[str | None]:
         return
     policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
     try:
-        yield apply_realtime(rt[0], None).description
+        # Threads the loop starts (the notifier its safe stop restarts, a
+        # procedure's) do not compete with it at its priority.
+        yield apply_realtime(rt[0], None, threads_inherit=False).description
     finally:
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, policy, param)

@@ -53,6 +53,10 @@ class RigHardware:
     _closed: bool = field(default=False, repr=False)
 
     def close(self) -> None:
+        """Disable the drives and release everything; in lockstep, give the
+        opening thread its CPU affinity back (only when called from that
+        thread: affinity is per thread, and threads the session started keep
+        the pinned CPU until they end)."""
         if self._closed:
             return
         self._closed = True

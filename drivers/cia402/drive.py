@@ -15,6 +15,7 @@ import logging
 import struct
 import time
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 
 import can
 import canopen
@@ -62,8 +63,10 @@ class Cia402Drive:
         run for SDO answers to arrive)
     axis : node id and nominal K_a, K_t of this drive
     config : timing and heartbeat settings shared by both drives
-    before_sdo : called before each SDO request; an owner that stops the
-        notifier in the cyclic phase (``CurrentAmplifierPair``) starts it again here
+    sdo_guard : a context manager factory each SDO request runs inside; an
+        owner that stops the notifier in the cyclic phase
+        (``CurrentAmplifierPair``) starts it again there and keeps it running
+        until the answer is in
 
     Attributes
     ----------
@@ -80,10 +83,10 @@ class Cia402Drive:
         network: canopen.Network,
         axis: DriveAxisConfig,
         config: AmplifierConfig,
-        before_sdo: Callable[[], None] | None = None,
+        sdo_guard: Callable[[], AbstractContextManager[object]] = contextlib.nullcontext,
     ) -> None:
         self.node_id = axis.node_id
-        self._before_sdo = before_sdo
+        self._sdo_guard = sdo_guard
         self._axis = axis
         self._config = config
         self._network = network
@@ -202,14 +205,12 @@ class Cia402Drive:
 
     # --- SDO helpers ---------------------------------------------------------
     def _sdo_write(self, index: int, subindex: int, fmt: struct.Struct, value: int) -> None:
-        if self._before_sdo is not None:
-            self._before_sdo()
-        sdo_write(self.node, index, subindex, fmt, value, self._config.sdo_timeout_s)
+        with self._sdo_guard():
+            sdo_write(self.node, index, subindex, fmt, value, self._config.sdo_timeout_s)
 
     def _sdo_read(self, index: int, subindex: int, fmt: struct.Struct) -> int:
-        if self._before_sdo is not None:
-            self._before_sdo()
-        return sdo_read(self.node, index, subindex, fmt, self._config.sdo_timeout_s)
+        with self._sdo_guard():
+            return sdo_read(self.node, index, subindex, fmt, self._config.sdo_timeout_s)
 
     def _nmt(self, state: str) -> None:
         nmt_command(self.node, state)

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
+from collections.abc import Iterator
 
 import can
 import canopen
@@ -55,10 +57,12 @@ class CurrentAmplifierPair:
         self.network = canopen.Network(bus)
         self._closed = False
         self._notifier: can.Notifier | None = None
-        self._reception_lock = threading.Lock()  # disable() may come from another thread
+        # Phase changes and SDO exchanges exclude each other: an SDO from
+        # another thread (disable()) keeps the notifier running until its answer is in.
+        self._reception_lock = threading.RLock()
         # Any SDO of a drive (the pair's or a caller's own) restarts the notifier.
-        self.az = Cia402Drive(self.network, config.az, config, self._receive_in_background)
-        self.el = Cia402Drive(self.network, config.el, config, self._receive_in_background)
+        self.az = Cia402Drive(self.network, config.az, config, self._sdo_in_background)
+        self.el = Cia402Drive(self.network, config.el, config, self._sdo_in_background)
         self._receive_in_background()
         self._sync = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         self._heartbeat_msg = can.Message(
@@ -74,12 +78,19 @@ class CurrentAmplifierPair:
         self.clamped_el = False
 
     # --- reception ----------------------------------------------------------
+    @contextlib.contextmanager
+    def _sdo_in_background(self) -> Iterator[None]:
+        """One SDO exchange: the notifier runs, and stays running until it is over."""
+        with self._reception_lock:
+            self._receive_in_background()
+            yield
+
     def _receive_in_background(self) -> None:
         """Set-up and shut-down phase: a notifier thread dispatches what arrives."""
         if self._notifier is not None or self._closed:
             return
         with self._reception_lock:
-            if self._notifier is None:
+            if self._notifier is None and not self._closed:
                 self._notifier = can.Notifier(
                     self._bus, self.network.listeners, timeout=_NOTIFIER_POLL_S
                 )
