@@ -12,7 +12,12 @@ test station.
 Pass criteria, each a test case:
 
 1. the loop ran the whole sweep (no safety stop, no late step);
-2. the current never saturated while measuring (a limited loop is not S_o);
+
+A check that an earlier one makes meaningless is reported as skipped (a
+JUnit ``<skipped>``), one whose evaluation failed as an error; every report
+has all five.
+2. the measurement is valid: the current never saturated and no gyro sample
+   was lost in a dwell (a limited loop is not S_o; a gap breaks the fit's time base);
 3. nominal performance  max_f sigma_max(W_e S_o) < ``np_limit`` (1);
 4. robust stability     max_f sigma_max(W_1 T_o) < ``rs_limit`` (1);
 5. robust performance   max_f [sigma_max(W_e S_o) + sigma_max(W_1 T_o)] <= ``rp_limit``.
@@ -25,7 +30,9 @@ with one sample of computation delay is 1.0014.
 from __future__ import annotations
 
 import datetime
+import enum
 import math
+import traceback
 import xml.etree.ElementTree as ET
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,7 +49,7 @@ from rig.analysis import emulated_sensitivity
 from rig.config import RigConfig
 from rig.emulator.config import TimeMode
 from rig.emulator_config import emulator_config
-from rig.loop import ControlLoop, LoopResult
+from rig.loop import ControlLoop, LoopResult, StopReason
 from rig.run_command import RunOutcome, run_session
 from rig.runlog import read_samples, write_json
 from rig.scheduler import ProcedureOutcome, Scheduler
@@ -72,13 +79,24 @@ class AcceptanceCriteria:
     rp_limit: float = 1.05
 
 
+class Verdict(enum.Enum):
+    PASSED = "pass"
+    FAILED = "FAIL"
+    SKIPPED = "skip"  # not evaluated: an earlier check makes it meaningless
+    ERROR = "ERROR"  # the evaluation itself failed
+
+
 @dataclass(frozen=True)
 class Check:
-    """One pass/fail criterion, as a JUnit test case."""
+    """One criterion, as a JUnit test case."""
 
     name: str
-    passed: bool
+    verdict: Verdict
     detail: str
+
+    @property
+    def passed(self) -> bool:
+        return self.verdict is Verdict.PASSED
 
 
 @dataclass
@@ -92,7 +110,23 @@ class AcceptanceResult:
 
     @property
     def passed(self) -> bool:
+        """Every check passed (a skipped or errored one is no pass)."""
         return bool(self.checks) and all(c.passed for c in self.checks)
+
+
+RAN = "the loop ran the whole sweep"
+VALID = "measurement valid: no current saturation, no lost gyro sample"
+
+
+def check_names(criteria: AcceptanceCriteria) -> list[str]:
+    """The five checks, in order (every report has all five)."""
+    return [
+        RAN,
+        VALID,
+        f"nominal performance: max sigma(W_e S_o) < {criteria.np_limit:g}",
+        f"robust stability: max sigma(W_1 T_o) < {criteria.rs_limit:g}",
+        f"robust performance: max sigma(W_e S_o) + sigma(W_1 T_o) <= {criteria.rp_limit:g}",
+    ]
 
 
 def default_plan(cfg: RigConfig) -> SweptSinePlan:
@@ -138,41 +172,58 @@ def run_acceptance(
     )  # fmt: skip
     (procedure,) = outcomes
     result = AcceptanceResult(run, procedure, plan)
-    ran = procedure.completed and procedure.late_steps == 0 and run.result.safe_stop_ok
-    why = procedure.error or f"loop: {run.result.reason.value} {run.result.detail}".strip()
-    if procedure.late_steps:
-        why = f"{procedure.late_steps} step(s) landed later than planned"
-    result.checks.append(Check(
-        "the loop ran the whole sweep", ran,
-        f"{len(procedure.windows)} dwells, {run.result.samples} samples" if ran else why,
-    ))  # fmt: skip
-    if ran:
-        _evaluate(cfg, result, criteria)
+    names = check_names(criteria)
+    verdicts: dict[str, Check] = {}
+    try:
+        r = run.result
+        ran = procedure.completed and procedure.late_steps == 0 and r.safe_stop_ok
+        ran = ran and r.reason is StopReason.REQUESTED  # the procedure, not a safety stop, ended it
+        if r.reason is not StopReason.REQUESTED:
+            why = f"loop stopped: {r.reason.value}" + (f": {r.detail}" if r.detail else "")
+        elif procedure.late_steps:
+            why = f"{procedure.late_steps} step(s) landed later than planned"
+        else:
+            why = procedure.error or ("the safe stop failed" if not r.safe_stop_ok else "")
+        detail = f"{len(procedure.windows)} dwells, {r.samples} samples" if ran else why
+        verdicts[RAN] = Check(RAN, Verdict.PASSED if ran else Verdict.FAILED, detail)
+        if ran:
+            verdicts.update({c.name: c for c in _evaluate(cfg, result, criteria, names)})
+    except Exception as exc:  # reported as an error case, never lost with the report
+        text = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        for name in names:
+            verdicts.setdefault(name, Check(name, Verdict.ERROR, f"evaluation failed: {text}"))
+    skipped = "not evaluated: " + ("the sweep did not run" if RAN in verdicts and not verdicts[RAN].passed
+                                   else "the measurement is not valid")  # fmt: skip
+    result.checks = [verdicts.get(n, Check(n, Verdict.SKIPPED, skipped)) for n in names]
     _write_report(cfg, result, criteria)
     return result
 
 
-def _evaluate(cfg: RigConfig, result: AcceptanceResult, criteria: AcceptanceCriteria) -> None:
+def _evaluate(
+    cfg: RigConfig, result: AcceptanceResult, criteria: AcceptanceCriteria, names: list[str]
+) -> list[Check]:
+    """The checks after the first: validity, then the three tests if the measurement is valid."""
     m = measure_sensitivity(read_samples(result.run.run_dir), result.procedure.windows, result.plan)
     weights = cfg.design_spec().weights
     t = weighted_tests(m, performance_weight(weights.performance), uncertainty_weight(weights))
     result.measurement, result.tests = m, t
-    saturated = [f"{a} at {f:g} Hz" for k, f in enumerate(m.frequencies_hz)
-                 for j, a in enumerate(("az", "el")) if m.saturated[k, j]]  # fmt: skip
-    result.checks.append(Check(
-        "no current saturation while measuring", not saturated,
-        "none" if not saturated else "saturated: " + ", ".join(saturated),
-    ))  # fmt: skip
-    for name, values, limit, strict in (
-        ("nominal performance: max sigma(W_e S_o)", t.ws, criteria.np_limit, True),
-        ("robust stability: max sigma(W_1 T_o)", t.wt, criteria.rs_limit, True),
-        ("robust performance: max sigma(W_e S_o) + sigma(W_1 T_o)", t.rp, criteria.rp_limit, False),
-    ):
+    problems = [
+        f"{a} at {f:g} Hz: " + ("saturated" if m.saturated[k, j] else f"{m.lost_samples[k, j]} samples lost")
+        for k, f in enumerate(m.frequencies_hz)
+        for j, a in enumerate(("az", "el"))
+        if not m.valid[k, j]
+    ]
+    checks = [Check(VALID, Verdict.FAILED if problems else Verdict.PASSED, "; ".join(problems) or "yes")]
+    if problems:
+        return checks
+    for name, values, limit, strict in zip(
+        names[2:], (t.ws, t.wt, t.rp), (criteria.np_limit, criteria.rs_limit, criteria.rp_limit),
+        (True, True, False), strict=True,
+    ):  # fmt: skip
         peak, at_hz = t.peak(values)
         ok = peak < limit if strict else peak <= limit
-        result.checks.append(
-            Check(f"{name} {'<' if strict else '<='} {limit:g}", ok, f"{peak:.4f} at {at_hz:g} Hz")
-        )
+        checks.append(Check(name, Verdict.PASSED if ok else Verdict.FAILED, f"{peak:.4f} at {at_hz:g} Hz"))
+    return checks
 
 
 def _predictions(cfg: RigConfig, controller_path: Path, f_hz: np.ndarray) -> dict[str, np.ndarray]:
@@ -191,11 +242,15 @@ def _predictions(cfg: RigConfig, controller_path: Path, f_hz: np.ndarray) -> dic
 
 
 def _write_report(cfg: RigConfig, result: AcceptanceResult, criteria: AcceptanceCriteria) -> None:
+    """junit.xml first (the station's verdict never waits on a plot), then the rest."""
     run_dir = result.run.run_dir
+    _junit(result, run_dir / "junit.xml")
     report: dict[str, object] = {
         "passed": result.passed,
         "criteria": {"np_limit": criteria.np_limit, "rs_limit": criteria.rs_limit, "rp_limit": criteria.rp_limit},
-        "checks": [{"name": c.name, "passed": c.passed, "detail": c.detail} for c in result.checks],
+        "checks": [
+            {"name": c.name, "verdict": c.verdict.name.lower(), "detail": c.detail} for c in result.checks
+        ],
         "plan": {
             "frequencies_hz": list(result.plan.frequencies_hz),
             "amplitude_rad_s": result.plan.amplitude_rad_s,
@@ -209,27 +264,41 @@ def _write_report(cfg: RigConfig, result: AcceptanceResult, criteria: Acceptance
         "loop": result.run.summary,
     }
     m, t = result.measurement, result.tests
-    if m is not None and t is not None:
-        controller = run_dir / "controller.json"
-        predicted = _predictions(cfg, controller, m.frequencies_hz)
-        report["measurement"] = {
-            "frequencies_hz": m.frequencies_hz.tolist(),
-            "S_o_real": m.S_o.real.tolist(),
-            "S_o_imag": m.S_o.imag.tolist(),
-            "sigma": m.sigma().tolist(),
-            "sigma_We_So": t.ws.tolist(),
-            "sigma_W1_To": t.wt.tolist(),
-        }
-        report["deviation_from_prediction_db"] = {
-            name: float(np.max(np.abs(20 * np.log10(np.abs(np.diagonal(m.S_o, axis1=1, axis2=2))
-                                                     / np.abs(np.diagonal(S, axis1=1, axis2=2))))))
-            for name, S in predicted.items()
-        }  # fmt: skip
-        report["design_robustness"] = load_artifact(controller).robustness.get("discrete")
-        _figure9(m, t, predicted, cfg, criteria, run_dir / "figure9.png")
+    try:
+        if m is not None and t is not None:
+            _add_measurement(cfg, result, criteria, report, m, t)
+    except Exception as exc:  # the figures are extras: the verdict is already written
+        report["report_error"] = "".join(traceback.format_exception_only(type(exc), exc)).strip()
     write_json(run_dir / "acceptance.json", report)
-    _junit(result, run_dir / "junit.xml")
     (run_dir / "report.md").write_text(_report_text(result, report))
+
+
+def _add_measurement(
+    cfg: RigConfig,
+    result: AcceptanceResult,
+    criteria: AcceptanceCriteria,
+    report: dict[str, object],
+    m: SensitivityMeasurement,
+    t: MeasuredRobustness,
+) -> None:
+    run_dir = result.run.run_dir
+    controller = run_dir / "controller.json"
+    predicted = _predictions(cfg, controller, m.frequencies_hz)
+    report["measurement"] = {
+        "frequencies_hz": m.frequencies_hz.tolist(),
+        "S_o_real": m.S_o.real.tolist(),
+        "S_o_imag": m.S_o.imag.tolist(),
+        "sigma": m.sigma().tolist(),
+        "sigma_We_So": t.ws.tolist(),
+        "sigma_W1_To": t.wt.tolist(),
+    }
+    report["deviation_from_prediction_db"] = {
+        name: float(np.max(np.abs(20 * np.log10(np.abs(np.diagonal(m.S_o, axis1=1, axis2=2))
+                                                 / np.abs(np.diagonal(S, axis1=1, axis2=2))))))
+        for name, S in predicted.items()
+    }  # fmt: skip
+    report["design_robustness"] = load_artifact(controller).robustness.get("discrete")
+    _figure9(m, t, predicted, cfg, criteria, run_dir / "figure9.png")
 
 
 def _figures_text(figures: object) -> str:
@@ -257,7 +326,10 @@ def _report_text(result: AcceptanceResult, report: dict[str, object]) -> str:
         "",
         "| result | check | measured |",
         "|---|---|---|",
-        *[f"| {'pass' if c.passed else '**FAIL**'} | {c.name} | {c.detail} |" for c in result.checks],
+        *[
+            f"| {c.verdict.value if c.passed else '**' + c.verdict.value + '**'} | {c.name} | {c.detail} |"
+            for c in result.checks
+        ],
     ]
     m, t = result.measurement, result.tests
     if m is not None and t is not None:
@@ -320,24 +392,26 @@ def _figure9(
 
 
 def _junit(result: AcceptanceResult, path: Path) -> None:
-    failures = sum(not c.passed for c in result.checks)
+    count = {v: sum(c.verdict is v for c in result.checks) for v in Verdict}
     suites = ET.Element("testsuites")
     suite = ET.SubElement(
         suites, "testsuite", name="gimbal-rig acceptance", tests=str(len(result.checks)),
-        failures=str(failures), errors="0", time=f"{result.run.result.wall_time_s:.3f}",
+        failures=str(count[Verdict.FAILED]), errors=str(count[Verdict.ERROR]),
+        skipped=str(count[Verdict.SKIPPED]), time=f"{result.run.result.wall_time_s:.3f}",
     )  # fmt: skip
+    element = {Verdict.FAILED: "failure", Verdict.ERROR: "error", Verdict.SKIPPED: "skipped"}
     for c in result.checks:
         case = ET.SubElement(suite, "testcase", classname="gimbal-rig.acceptance", name=c.name, time="0")
-        if c.passed:
+        if c.verdict is Verdict.PASSED:
             ET.SubElement(case, "system-out").text = c.detail
         else:
-            ET.SubElement(case, "failure", message=c.detail).text = c.detail
+            ET.SubElement(case, element[c.verdict], message=c.detail).text = c.detail
     ET.ElementTree(suites).write(path, encoding="utf-8", xml_declaration=True)
 
 
 def result_lines(result: AcceptanceResult) -> list[str]:
     """The human summary: one line per check, then the verdict."""
-    lines = [f"{'PASS' if c.passed else 'FAIL'}  {c.name}: {c.detail}" for c in result.checks]
+    lines = [f"{c.verdict.value.upper():<5} {c.name}: {c.detail}" for c in result.checks]
     lines.append(f"acceptance {'PASSED' if result.passed else 'FAILED'}; report in {result.run.run_dir}")
     return lines
 

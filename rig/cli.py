@@ -58,7 +58,7 @@ def _cmd_demo(args: argparse.Namespace, cfg: RigConfig) -> int:
         print(line)
     plan = default_plan(cfg)
     print(
-        f"\nacceptance test on the built-in emulator: swept sine on d_az then d_el, "
+        f"\nacceptance test on the {cfg.source} rig: swept sine on d_az then d_el, "
         f"{len(plan.frequencies_hz)} frequencies {plan.frequencies_hz[0]:g}..{plan.frequencies_hz[-1]:g} Hz, "
         "the tests of eq 23-25 on the measured S_o:"
     )

@@ -105,12 +105,21 @@ class SensitivityMeasurement:
     ----------
     frequencies_hz : (nf,)
     S_o : (nf, 2, 2) complex; ``S_o[k, i, j]`` from d_j to y_fb,i
-    saturated : (nf, 2) bool; the current was limited while measuring column j at f
+    saturated : (nf, 2) bool; the current was limited at some sample of the
+        dwell (settling included) of column j at f
+    lost_samples : (nf, 2) int; gyro samples lost in that dwell (the fit's
+        time base t = n T does not hold across a gap)
     """
 
     frequencies_hz: np.ndarray
     S_o: np.ndarray
     saturated: np.ndarray
+    lost_samples: np.ndarray
+
+    @property
+    def valid(self) -> np.ndarray:
+        """(nf, 2): the dwell neither saturated nor lost a sample."""
+        return ~self.saturated & (self.lost_samples == 0)
 
     def frd(self) -> ct.FrequencyResponseData:
         """As python-control's FRD (2 x 2, frequencies in rad/s)."""
@@ -137,6 +146,7 @@ def measure_sensitivity(
     nf = len(plan.frequencies_hz)
     S = np.zeros((nf, 2, 2), complex)
     saturated = np.zeros((nf, 2), bool)
+    lost = np.zeros((nf, 2), int)
     y_fb = [samples[f"reference_{a}_rad_s"] - samples[f"error_{a}_rad_s"] for a in AXES]
     sat = samples["saturated_az"].astype(bool) | samples["saturated_el"].astype(bool)
     for k, f in enumerate(plan.frequencies_hz):
@@ -152,7 +162,8 @@ def measure_sensitivity(
                 (Y,) = tone_amplitudes(y_fb[i][start:stop], [f], T)
                 S[k, i, j] = Y / D
             saturated[k, j] = bool(np.any(sat[w.start : stop]))
-    return SensitivityMeasurement(np.asarray(plan.frequencies_hz, float), S, saturated)
+            lost[k, j] = int(np.sum(samples["lost_samples"][w.start : stop]))
+    return SensitivityMeasurement(np.asarray(plan.frequencies_hz, float), S, saturated, lost)
 
 
 @dataclass(frozen=True)

@@ -93,7 +93,7 @@ def test_acceptance_passes_on_the_default_emulator_and_reports(tmp_path: Path, d
     assert result.passed, [c for c in result.checks if not c.passed]
     assert [c.name for c in result.checks] == [
         "the loop ran the whole sweep",
-        "no current saturation while measuring",
+        "measurement valid: no current saturation, no lost gyro sample",
         "nominal performance: max sigma(W_e S_o) < 1",
         "robust stability: max sigma(W_1 T_o) < 1",
         "robust performance: max sigma(W_e S_o) + sigma(W_1 T_o) <= 1.05",
@@ -110,6 +110,7 @@ def test_acceptance_passes_on_the_default_emulator_and_reports(tmp_path: Path, d
     assert np.asarray(report["measurement"]["S_o_real"]).shape == (12, 2, 2)
     suite = ET.parse(run_dir / "junit.xml").getroot().find("testsuite")
     assert suite is not None and suite.get("tests") == "5" and suite.get("failures") == "0"
+    assert suite.get("errors") == "0" and suite.get("skipped") == "0"
     assert (run_dir / "figure9.png").stat().st_size > 10_000
     text = (run_dir / "report.md").read_text()
     assert text.startswith("# Acceptance: PASSED") and text.count("| pass |") == 5
@@ -132,14 +133,64 @@ def test_a_gimbal_outside_the_uncertainty_set_fails_acceptance(tmp_path: Path, d
     assert json.loads((result.run.run_dir / "acceptance.json").read_text())["passed"] is False
 
 
+def junit_cases(run_dir: Path) -> list[tuple[str, str]]:
+    """(name, outcome) of each test case: passed, failure, error or skipped."""
+    suite = ET.parse(run_dir / "junit.xml").getroot().find("testsuite")
+    assert suite is not None
+    out = []
+    for case in suite.iter("testcase"):
+        kinds = [child.tag for child in case if child.tag in ("failure", "error", "skipped")]
+        out.append((case.get("name") or "", kinds[0] if kinds else "passed"))
+    return out
+
+
 def test_a_sweep_that_saturates_the_current_is_not_taken_as_s_o(tmp_path: Path, designed: Path) -> None:
     # 1 rad/s at 20-40 Hz asks for about 6.6 A; the limit is 4 A
     plan = SweptSinePlan((20.0, 40.0), 1.0, T_S, **QUICK)
     result = run_acceptance(DEFAULT, designed, tmp_path, plan)
-    saturation = result.checks[1]
-    assert saturation.name == "no current saturation while measuring" and not saturation.passed
-    assert "az at 20 Hz" in saturation.detail and "el at 40 Hz" not in saturation.detail  # el needs 2.3 A
+    validity = result.checks[1]
+    assert validity.name.startswith("measurement valid") and not validity.passed
+    assert "az at 20 Hz: saturated" in validity.detail and "el at 40 Hz" not in validity.detail  # el: 2.3 A
     assert not result.passed
+    # the tests on an invalid S_o are not taken as passed or failed: skipped
+    assert [kind for _, kind in junit_cases(result.run.run_dir)] == [
+        "passed", "failure", "skipped", "skipped", "skipped",
+    ]  # fmt: skip
+
+
+def test_a_safety_stop_fails_the_sweep_and_the_report_still_has_every_check(tmp_path: Path, designed: Path) -> None:
+    # saturation allowed for 2 ms only, and a sweep that saturates: the loop stops itself
+    limits = dataclasses.replace(DEFAULT.rig.limits, max_saturation_s=0.002)
+    cfg = dataclasses.replace(DEFAULT, rig=dataclasses.replace(DEFAULT.rig, limits=limits))
+    plan = SweptSinePlan((20.0,), 3.0, T_S, **QUICK)
+    result = run_acceptance(cfg, designed, tmp_path, plan)
+    ran = result.checks[0]
+    assert not ran.passed and "current saturated too long" in ran.detail
+    cases = junit_cases(result.run.run_dir)
+    assert len(cases) == 5 and [kind for _, kind in cases] == ["failure"] + ["skipped"] * 4
+    report = json.loads((result.run.run_dir / "acceptance.json").read_text())
+    assert report["passed"] is False and [c["verdict"] for c in report["checks"]] == ["failed"] + ["skipped"] * 4
+    assert "# Acceptance: FAILED" in (result.run.run_dir / "report.md").read_text()
+
+
+def test_a_dwell_with_a_lost_gyro_sample_is_not_a_valid_measurement() -> None:
+    # a synthetic log: S_o = 0.5 on the diagonal, and one lost sample in el's dwell
+    from rig.runlog import DTYPE
+    from rig.scheduler import SampleWindow
+
+    plan = SweptSinePlan((50.0,), 0.1, T_S, **QUICK)
+    n = plan.settle_samples(50.0) + plan.measure_samples(50.0)
+    log = np.zeros(2 * n, dtype=DTYPE)
+    k = np.arange(n)
+    d = 0.1 * np.sin(2 * np.pi * 50.0 * k * T_S)
+    log["disturbance_az_rad_s"][:n], log["error_az_rad_s"][:n] = d, -0.5 * d
+    log["disturbance_el_rad_s"][n:], log["error_el_rad_s"][n:] = d, -0.5 * d
+    log["lost_samples"][n + n // 2] = 1
+    windows = [SampleWindow(("az", 50.0), 0, n), SampleWindow(("el", 50.0), n, 2 * n)]
+    m = measure_sensitivity(log, windows, plan)
+    np.testing.assert_allclose(m.S_o[0], [[0.5, 0.0], [0.0, 0.5]], atol=1e-12)
+    assert m.lost_samples.tolist() == [[0, 1]]
+    assert m.valid.tolist() == [[True, False]]
 
 
 @pytest.mark.parametrize(
@@ -160,6 +211,6 @@ def test_gimbal_rig_accept_exit_codes(tmp_path: Path) -> None:
     cli = [sys.executable, "-m", "rig.cli", "accept", "--runs", str(tmp_path)]
     ok = subprocess.run([*cli, "--frequencies", "2", "300", "5"], cwd=ROOT, capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
-    assert ok.stdout.count("PASS  ") == 5 and "acceptance PASSED" in ok.stdout
+    assert ok.stdout.count("PASS  ") == 5 and "acceptance PASSED" in ok.stdout, ok.stdout
     bad = subprocess.run([*cli, "--frequencies", "2", "1500", "3"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "(Nyquist)" in bad.stderr
