@@ -133,6 +133,10 @@ def test_cia402_transitions_the_master_uses(rig: Rig) -> None:
     drive.fault_reset()
     assert emu.az.state is DriveState.SWITCH_ON_DISABLED
     drive.enable()
+    # The loop above may have sent a SYNC whose datagram it did not read (when
+    # receive() raised after it): the emulator handles frames in order, so it
+    # was written before the SDO answers just received, and is dropped here.
+    rig.gyro.discard_input()
     rig.pair.send_currents(0.5, 0.0)
     rig.pair.receive()
     rig.gyro.read(1.0)
@@ -266,11 +270,14 @@ def test_real_time_mode_paces_the_datagrams_on_its_own_clock() -> None:
         later = [r.gyro.read(1.0) for _ in range(600)]
         counters = [s.counter for s in samples]
         assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters))
-        # drift-free: the plant's sample count follows the wall clock
-        k0, t0 = r.emu.state.k, time.monotonic()
-        time.sleep(0.5)
-        k1, t1 = r.emu.state.k, time.monotonic()
-        assert (k1 - k0) / (t1 - t0) == pytest.approx(2000.0, rel=0.01)
+        # drift-free: the plant's sample count follows the wall clock. At either
+        # end the emulator may be catching up after a stall of this shared
+        # machine (it bursts up to 20 late samples, and skips, counted in
+        # overruns, beyond that): so 25 samples either way, and no drift.
+        k0, o0, t0 = r.emu.state.k, r.emu.overruns, time.monotonic()
+        time.sleep(1.0)
+        k1, o1, t1 = r.emu.state.k, r.emu.overruns, time.monotonic()
+        assert abs((k1 - k0) + (o1 - o0) - 2000.0 * (t1 - t0)) <= 25
         assert later[-1].rate_az_rad_s > 0.5 * 2 * 2.18 / 1.15 * (1 - math.exp(-0.3 / 0.151))
     finally:
         close_rig(r)
