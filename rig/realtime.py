@@ -73,10 +73,7 @@ def _why(exc: OSError) -> tuple[str, str]:
 
 
 def apply_realtime(
-    priority: int | None = 50,
-    cpu: int | None = None,
-    lock_memory: bool = False,
-    threads_inherit: bool = True,
+    priority: int | None = 50, cpu: int | None = None, lock_memory: bool = False
 ) -> RealtimeOutcome:
     """Ask for SCHED_FIFO at ``priority``, pin to ``cpu``, optionally mlockall.
 
@@ -86,9 +83,6 @@ def apply_realtime(
     cpu : the one CPU to run on; None leaves the affinity alone
     lock_memory : mlockall(MCL_CURRENT | MCL_FUTURE), so that no page fault
         on the hot path goes to disk
-    threads_inherit : threads the caller starts later inherit SCHED_FIFO
-        (False: SCHED_RESET_ON_FORK, they start at normal priority; the CPU
-        affinity is inherited either way)
 
     Returns
     -------
@@ -107,8 +101,7 @@ def apply_realtime(
         if not lo <= priority <= hi:
             raise ValueError(f"real-time priority {priority} outside SCHED_FIFO's {lo}..{hi}")
         try:
-            policy = os.SCHED_FIFO if threads_inherit else os.SCHED_FIFO | os.SCHED_RESET_ON_FORK
-            os.sched_setscheduler(0, policy, os.sched_param(priority))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             fifo = priority
             parts.append(f"SCHED_FIFO priority {priority}")
         except OSError as exc:

@@ -224,9 +224,11 @@ def _fifo(rt: tuple[int, int | None] | None) -> Iterator[str | None]:
         return
     policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
     try:
-        # Threads the loop starts (the notifier its safe stop restarts, a
-        # procedure's) do not compete with it at its priority.
-        yield apply_realtime(rt[0], None, threads_inherit=False).description
+        # Threads the loop starts inherit its priority: the master heartbeat
+        # (started by enable()) must not wait behind normal-priority work,
+        # and at equal SCHED_FIFO priority it never preempts the loop. A
+        # procedure's thread lowers itself (rig.scheduler).
+        yield apply_realtime(rt[0], None).description
     finally:
         with contextlib.suppress(OSError):
             os.sched_setscheduler(0, policy, param)

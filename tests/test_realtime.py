@@ -143,19 +143,3 @@ def test_a_lockstep_session_runs_its_threads_on_one_cpu_and_gives_the_affinity_b
     assert all(a == {cpu} for a in session_threads.values()), session_threads
     assert after == before
 
-
-def test_threads_started_by_a_real_time_thread_may_start_at_normal_priority() -> None:
-    def start_one(inherit: bool) -> tuple[RealtimeOutcome, int]:
-        out = apply_realtime(priority=10, threads_inherit=inherit)
-        seen: list[int] = []
-        t = threading.Thread(target=lambda: seen.append(os.sched_getscheduler(0)))
-        t.start()
-        t.join()
-        return out, seen[0]
-
-    for inherit in (True, False):
-        outcome, child_policy = in_thread(lambda inherit=inherit: start_one(inherit))
-        if outcome.fifo_priority is None:  # not permitted here: nothing to inherit
-            assert child_policy == os.SCHED_OTHER
-        else:
-            assert child_policy == (os.SCHED_FIFO if inherit else os.SCHED_OTHER)
