@@ -142,4 +142,3 @@ def test_a_lockstep_session_runs_its_threads_on_one_cpu_and_gives_the_affinity_b
     assert len(session_threads) >= 3  # the notifier, the heartbeat, the emulator's housekeeping
     assert all(a == {cpu} for a in session_threads.values()), session_threads
     assert after == before
-
