@@ -47,6 +47,7 @@ from controller.robustness import sampled_loop_sensitivities
 from controller.weights import performance_weight, uncertainty_weight
 from rig.analysis import emulated_sensitivity
 from rig.config import RigConfig
+from rig.design_command import design_to_directory
 from rig.emulator.config import TimeMode
 from rig.emulator_config import emulator_config
 from rig.loop import ControlLoop, LoopResult, StopReason
@@ -129,11 +130,24 @@ def check_names(criteria: AcceptanceCriteria) -> list[str]:
     ]
 
 
-def default_plan(cfg: RigConfig) -> SweptSinePlan:
-    """The default sweep of a rig (see the module constants)."""
+def default_plan(cfg: RigConfig, controller_path: Path | None = None) -> SweptSinePlan:
+    """The default sweep of a rig (see the module constants).
+
+    With the controller artifact, the frequencies where its design report
+    puts the NP, RS and RP peaks of the sampled-data loop are added (unless a
+    grid point is within 2 % of one): the tests only see measured frequencies.
+    """
     rate = cfg.rig.sample_rate_hz
-    freqs = log_frequencies(DEFAULT_F_MIN_HZ, DEFAULT_F_MAX_FRACTION * rate, DEFAULT_POINTS)
-    return SweptSinePlan(freqs, DEFAULT_AMPLITUDE_RAD_S, cfg.rig.sample_time_s)
+    f_max_hz = DEFAULT_F_MAX_FRACTION * rate
+    freqs = list(log_frequencies(DEFAULT_F_MIN_HZ, f_max_hz, DEFAULT_POINTS))
+    if controller_path is not None:
+        figures = load_artifact(controller_path).robustness.get("discrete") or {}
+        for key in ("nominal_performance", "robust_stability", "robust_performance"):
+            f = figures.get(f"{key}_peak_hz")
+            near = isinstance(f, float) and any(abs(g - f) <= 0.02 * f for g in freqs)
+            if isinstance(f, float) and DEFAULT_F_MIN_HZ <= f <= f_max_hz and not near:
+                freqs.append(float(f"{f:.4g}"))
+    return SweptSinePlan(tuple(sorted(freqs)), DEFAULT_AMPLITUDE_RAD_S, cfg.rig.sample_time_s)
 
 
 def run_acceptance(
@@ -151,18 +165,30 @@ def run_acceptance(
 ) -> AcceptanceResult:
     """Run the sweep on the rig, evaluate it, write the report; never raises for a failed test.
 
+    ``plan`` None: the default sweep with the design's peak frequencies added
+    (:func:`default_plan`; with no ``controller_path`` one is designed first,
+    into ``runs_root/accept-design``).
+    ``progress`` gets one line with the sweep's extent.
+
     Raises
     ------
     ArtifactError, ConfigError, BusError, GyroPortError
         Before the loop starts (as ``gimbal-rig run``).
     """
-    plan = plan if plan is not None else default_plan(cfg)
+    if plan is None:
+        if controller_path is None:  # design now, to put the design's peaks on the grid
+            controller_path = design_to_directory(cfg, runs_root / "accept-design", plots=False).controller_path
+        plan = default_plan(cfg, controller_path)
     if not math.isclose(plan.sample_time_s, cfg.rig.sample_time_s):
         raise ValueError(f"sweep plan at T = {plan.sample_time_s} s, rig at {cfg.rig.sample_time_s} s")
+    if progress is not None:
+        f = plan.frequencies_hz
+        progress(f"swept sine: {len(f)} frequencies {f[0]:g}..{f[-1]:g} Hz per axis, "
+                 f"{plan.amplitude_rad_s:g} rad/s, {plan.duration_s:.0f} s of loop time")  # fmt: skip
     outcomes: list[ProcedureOutcome] = []
 
     def runner(loop: ControlLoop, duration_s: float | None) -> LoopResult:
-        outcome = Scheduler(loop, progress).run(swept_sine(plan), duration_s)
+        outcome = Scheduler(loop).run(swept_sine(plan), duration_s)
         outcomes.append(outcome)
         return outcome.loop
 

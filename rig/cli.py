@@ -56,7 +56,7 @@ def _cmd_demo(args: argparse.Namespace, cfg: RigConfig) -> int:
     rows = demo_attenuation(cfg, out.controller_path, Path(args.out), _progress)
     for line in attenuation_lines(rows):
         print(line)
-    plan = default_plan(cfg)
+    plan = default_plan(cfg, out.controller_path)
     print(
         f"\nacceptance test on the {cfg.source} rig: swept sine on d_az then d_el, "
         f"{len(plan.frequencies_hz)} frequencies {plan.frequencies_hz[0]:g}..{plan.frequencies_hz[-1]:g} Hz, "
@@ -119,8 +119,9 @@ def _cmd_accept(args: argparse.Namespace, cfg: RigConfig) -> int:
     from rig.accept_command import AcceptanceCriteria, default_plan, result_lines, run_acceptance
     from rig.swept_sine import SweptSinePlan, log_frequencies
 
-    plan = default_plan(cfg)
+    plan = None  # the default, with the design's peak frequencies on the grid
     if args.frequencies is not None or args.amplitude is not None:
+        plan = default_plan(cfg, args.controller)
         freqs = plan.frequencies_hz
         if args.frequencies is not None:
             f_min, f_max, n = args.frequencies
@@ -132,12 +133,9 @@ def _cmd_accept(args: argparse.Namespace, cfg: RigConfig) -> int:
         except ValueError as exc:
             print(f"gimbal-rig accept: {exc}", file=sys.stderr)
             return 2
-    _progress(f"swept sine: {len(plan.frequencies_hz)} frequencies {plan.frequencies_hz[0]:g}.."
-              f"{plan.frequencies_hz[-1]:g} Hz per axis, {plan.amplitude_rad_s:g} rad/s, "
-              f"{plan.duration_s:.0f} s of loop time")  # fmt: skip
     result = run_acceptance(
         cfg, args.controller, Path(args.runs), plan, AcceptanceCriteria(rp_limit=args.rp_limit),
-        _time_mode(args), status=sys.stderr, progress=None, realtime=_realtime(args, cfg),
+        _time_mode(args), status=sys.stderr, progress=_progress, realtime=_realtime(args, cfg),
         rt_priority=DEFAULT_RT_PRIORITY if args.rt_priority is None else args.rt_priority, cpu=args.cpu,
     )  # fmt: skip
     for line in result_lines(result):

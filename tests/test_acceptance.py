@@ -193,6 +193,20 @@ def test_a_dwell_with_a_lost_gyro_sample_is_not_a_valid_measurement() -> None:
     assert m.valid.tolist() == [[True, False]]
 
 
+def test_the_default_sweep_measures_where_the_design_puts_its_peaks(designed: Path) -> None:
+    from controller.artifact import load_artifact
+    from rig.accept_command import default_plan
+
+    grid = default_plan(DEFAULT).frequencies_hz
+    assert len(grid) == 20 and grid[0] == 1.0 and grid[-1] == 400.0
+    peaks = load_artifact(designed).robustness["discrete"]
+    with_peaks = default_plan(DEFAULT, designed).frequencies_hz
+    for key in ("nominal_performance", "robust_stability", "robust_performance"):
+        f = peaks[f"{key}_peak_hz"]
+        assert any(abs(g - f) <= 0.02 * f for g in with_peaks), (key, f)
+    assert set(grid) <= set(with_peaks) and list(with_peaks) == sorted(with_peaks)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
