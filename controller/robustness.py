@@ -146,8 +146,8 @@ def maximize_on_grid(
     return best_y, best_w
 
 
-def _response(sys: ct.StateSpace, w: np.ndarray) -> np.ndarray:
-    """Frequency response (p, m, nw); discrete systems at z = e^{jwT}."""
+def response(sys: ct.StateSpace, w: np.ndarray) -> np.ndarray:
+    """Frequency response (p, m, nw) at ``w`` [rad/s]; discrete systems at z = e^{jwT}."""
     return np.asarray(sys.frequency_response(w).complex).reshape(sys.noutputs, sys.ninputs, -1)
 
 
@@ -167,7 +167,7 @@ def robustness_continuous(
     rs_peak, rs_w = hinf_norm(WT)
 
     def rp(w: np.ndarray) -> np.ndarray:
-        return sigma_max(_response(WS, w)) + sigma_max(_response(WT, w))
+        return sigma_max(response(WS, w)) + sigma_max(response(WT, w))
 
     rp_peak, rp_w = maximize_on_grid(rp, *w_range_rad_s)
     hz = 1.0 / (2.0 * math.pi)
@@ -214,10 +214,10 @@ def robustness_sampled(
     w_nyquist = math.pi / float(discrete_controller.dt)
 
     def ws(w: np.ndarray) -> np.ndarray:
-        return sigma_max(np.einsum("ijw,jkw->ikw", _response(performance_weight, w), _response(S, w)))
+        return sigma_max(np.einsum("ijw,jkw->ikw", response(performance_weight, w), response(S, w)))
 
     def wt(w: np.ndarray) -> np.ndarray:
-        return sigma_max(np.einsum("ijw,jkw->ikw", _response(uncertainty_weight, w), _response(T, w)))
+        return sigma_max(np.einsum("ijw,jkw->ikw", response(uncertainty_weight, w), response(T, w)))
 
     hz = 1.0 / (2.0 * math.pi)
     np_peak, np_w = maximize_on_grid(ws, w_min_rad_s, w_nyquist)

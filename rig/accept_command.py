@@ -43,7 +43,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from controller.artifact import load_artifact
-from controller.robustness import sampled_loop_sensitivities
+from controller.robustness import response, sampled_loop_sensitivities
 from controller.weights import performance_weight, uncertainty_weight
 from rig.analysis import emulated_sensitivity
 from rig.config import RigConfig
@@ -259,8 +259,7 @@ def _predictions(cfg: RigConfig, controller_path: Path, f_hz: np.ndarray) -> dic
     S, _ = sampled_loop_sensitivities(
         cfg.design_spec().plant(), artifact.discrete, artifact.computation_delay_samples
     )
-    r = np.asarray(S.frequency_response(2 * np.pi * f_hz).complex).reshape(2, 2, -1)
-    out = {"design (nominal plant, sampled)": np.moveaxis(r, -1, 0)}
+    out = {"design (nominal plant, sampled)": np.moveaxis(response(S, 2 * np.pi * f_hz), -1, 0)}
     if uses_builtin_emulator(cfg):
         truth = emulator_config(cfg).truth
         out["emulator truth (analytic)"] = emulated_sensitivity(truth.az, truth.el, artifact.discrete, f_hz)
@@ -392,7 +391,7 @@ def _figure9(
     f = m.frequencies_hz
     dense = np.geomspace(f[0], f[-1], 400)
     we = performance_weight(cfg.design_spec().weights.performance)
-    we_resp = np.asarray(we.frequency_response(2 * np.pi * dense).complex).reshape(2, 2, -1)
+    we_resp = response(we, 2 * np.pi * dense)
     fig = Figure(figsize=(11, 4.5))
     a, b = fig.subplots(1, 2)
     sig = m.sigma()

@@ -23,6 +23,7 @@ import control as ct
 import numpy as np
 import scipy.linalg as la
 
+from controller.robustness import response
 from rig.emulator.plant import AxisTruth
 
 
@@ -69,7 +70,7 @@ def emulated_sensitivity(
     g = np.zeros((f.size, 2, 2), complex)
     g[:, 0, 0] = sampled_truth_response(az, T, f)
     g[:, 1, 1] = sampled_truth_response(el, T, f)
-    k = np.moveaxis(np.asarray(controller.frequency_response(2 * np.pi * f).complex).reshape(2, 2, -1), -1, 0)
+    k = np.moveaxis(response(controller, 2 * np.pi * f), -1, 0)
     return np.asarray(np.linalg.inv(np.eye(2) + g @ k))
 
 

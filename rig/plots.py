@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 
 from controller.design import DesignSpec
 from controller.lqg_ltr import sweep_rho
-from controller.robustness import output_sensitivities, sigma_max
+from controller.robustness import output_sensitivities, response, sigma_max
 from controller.weights import performance_weight, uncertainty_weight
 
 W_RAD_S = np.logspace(-1, 4.5, 800)
@@ -22,7 +22,7 @@ RHOS_FIG8 = (1e-3, 1e-4)
 
 def _sv(sys: ct.StateSpace, w: np.ndarray = W_RAD_S) -> np.ndarray:
     """All singular values (nw, k) of a MIMO frequency response."""
-    r = np.asarray(sys.frequency_response(w).complex).reshape(sys.noutputs, sys.ninputs, -1)
+    r = response(sys, w)
     return np.linalg.svd(np.moveaxis(r, -1, 0), compute_uv=False)
 
 
@@ -98,8 +98,8 @@ def figure8(spec: DesignSpec, path: Path) -> None:
     hz = W_RAD_S / (2 * math.pi)
     for d in designs:
         S, T = output_sensitivities(plant, d.controller)
-        ws = sigma_max(np.asarray((We * S).frequency_response(W_RAD_S).complex).reshape(2, 2, -1))
-        wt = sigma_max(np.asarray((W1 * T).frequency_response(W_RAD_S).complex).reshape(2, 2, -1))
+        ws = sigma_max(response(We * S, W_RAD_S))
+        wt = sigma_max(response(W1 * T, W_RAD_S))
         a.semilogx(hz, ws, label=f"NP: sigma(W_e S_o), rho = {d.rho:g}")
         lines = b.semilogx(hz, wt, "--", label=f"RS: sigma(W_1 T_o), rho = {d.rho:g}")
         b.semilogx(hz, ws + wt, "-", color=lines[0].get_color(), label=f"RP: sum, rho = {d.rho:g}")

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
+from controller.robustness import response
 from rig.analysis import tone_amplitudes
 from rig.injection import Sine, Zero
 from rig.scheduler import Axis, Dwell, Procedure, Retune, SampleWindow, SetDisturbance
@@ -197,12 +198,10 @@ def weighted_tests(
     S = measurement.S_o
     T = np.eye(2) - S
 
-    def response(sys: ct.StateSpace) -> np.ndarray:
-        r = np.asarray(sys.frequency_response(w).complex).reshape(sys.noutputs, sys.ninputs, -1)
-        return np.moveaxis(r, -1, 0)
-
-    ws = np.linalg.svd(response(performance_weight) @ S, compute_uv=False)[:, 0]
-    wt = np.linalg.svd(response(uncertainty_weight) @ T, compute_uv=False)[:, 0]
+    We = np.moveaxis(response(performance_weight, w), -1, 0)  # (nf, 2, 2)
+    W1 = np.moveaxis(response(uncertainty_weight, w), -1, 0)
+    ws = np.linalg.svd(We @ S, compute_uv=False)[:, 0]
+    wt = np.linalg.svd(W1 @ T, compute_uv=False)[:, 0]
     return MeasuredRobustness(measurement.frequencies_hz, ws, wt)
 
 
