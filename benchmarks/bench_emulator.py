@@ -6,9 +6,9 @@ real-time datagram interval error.
    step, one datagram into the in-process serial line), the frames handed to
    its handler as the master's ``send`` does, so that only the emulator's own
    work is timed. Target: <= 30 µs per sample.
-2. Lockstep, the whole loop: ``rig.loop.ControlLoop`` with the designed
+2. Lockstep, the whole loop: ``rig.loop.cycle.ControlLoop`` with the designed
    controller, the real drivers and the emulator on its in-process link, as
-   ``gimbal-rig run`` opens it (``rig.session.open_rig``): simulated seconds
+   ``gimbal-rig run`` opens it (``rig.session.hardware.open_rig``): simulated seconds
    per wall second at 2 kHz (:func:`measure_lockstep_speed`; the wall time
    includes the drives' bring-up). Target: >= 10x real time.
 3. Real time at 2 kHz: the emulator free-runs as its own process
@@ -47,13 +47,13 @@ import numpy as np
 from controller.design import run_design
 from controller.runtime import RuntimeController
 from drivers.cia402.codec import MODE_CST, RPDO1_COB_BASE, SYNC_COB_ID, DriveState, encode_rpdo1
-from rig.config import DEFAULT
+from rig.config.rigfile import DEFAULT
 from rig.emulator.config import EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
-from rig.loop import ControlLoop, StopReason
-from rig.realtime import apply_realtime, default_cpus
-from rig.run_command import loop_settings
-from rig.session import open_rig
+from rig.jobs.run import loop_settings
+from rig.loop.cycle import ControlLoop, StopReason
+from rig.session.hardware import open_rig
+from rig.session.realtime import apply_realtime, default_cpus
 
 
 def _drain(path: str, stop: threading.Event, stamps: list[float] | None) -> None:

@@ -32,10 +32,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))  # the sibling benchmark module, run as a script
 
-from rig.config import default_config_text, load_config  # noqa: E402
-from rig.design_command import design_to_directory  # noqa: E402
-from rig.realtime import default_cpus  # noqa: E402
-from rig.run_command import run_session  # noqa: E402
+from rig.config.rigfile import default_config_text, load_config  # noqa: E402
+from rig.jobs.design import design_to_directory  # noqa: E402
+from rig.jobs.run import run_session  # noqa: E402
+from rig.session.realtime import default_cpus  # noqa: E402
 
 
 def _replace_once(text: str, old: str, new: str) -> str:
@@ -62,7 +62,7 @@ def realtime_run(
     emu_file.write_text(rig_text(rate_hz))
     controller = design_to_directory(load_config(emu_file), work / f"design-{rate_hz:.0f}", plots=False)
     proc = subprocess.Popen(
-        [sys.executable, "-m", "rig.cli", "emulate", "--transport", "slcan", "--realtime",
+        [sys.executable, "-m", "rig.cli.main", "emulate", "--transport", "slcan", "--realtime",
          "--config", str(emu_file), "--cpu", str(emu_cpu), "--rt-priority", str(rt_priority)]
         + (["--timing-out", str(timing_out)] if timing_out is not None else []),
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -105,7 +105,7 @@ def realtime_run(
 
 def _latencies(run_dir: Path) -> np.ndarray:
     """The per-sample latency column of the run's record (numpy .npy blocks or similar)."""
-    from rig.runlog import read_samples
+    from rig.session.runlog import read_samples
 
     return np.asarray(read_samples(run_dir)["latency_s"])
 

@@ -1,6 +1,6 @@
 """STIM300-family rate gyro: CRC, datagram codecs, stream parser and device class.
 
-The wire format is in DESIGN.md "Protocols" and docs/wire-contract.md. The
+The wire format is in docs/wire-contract.md. The
 emulator uses the codecs (:func:`encode_rate_datagram`) and never the device
 class; the control loop uses :class:`Stim300Gyro` through the
 :class:`drivers.roles.RateGyro` protocol.

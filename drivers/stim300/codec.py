@@ -1,6 +1,6 @@
 """Pure codecs for the STIM300-family normal-mode datagrams (bytes <-> values).
 
-Datagram 0x90 (rate only), 18 bytes, big-endian (DESIGN.md "Protocols")::
+Datagram 0x90 (rate only), 18 bytes, big-endian (docs/wire-contract.md)::
 
     offset  bytes  field
     0       1      identifier 0x90

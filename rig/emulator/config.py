@@ -1,6 +1,6 @@
 """Configuration of the emulator: frozen dataclasses with the paper's defaults.
 
-The rig file's ``[emulator]`` section is turned into these by ``rig.config``;
+The rig file's ``[emulator]`` section is turned into these by ``rig.config.rigfile``;
 the emulator never reads files or the environment itself.
 """
 

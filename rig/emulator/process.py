@@ -21,11 +21,11 @@ import numpy as np
 
 from rig.emulator.config import CanEndpoint, EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
-from rig.realtime import apply_realtime, default_cpus
+from rig.session.realtime import apply_realtime, default_cpus
 
 __all__ = ["main", "parse_args"]
 
-#: Builds an EmulatorConfig from a rig file; set by the CLI layer (rig.config).
+#: Builds an EmulatorConfig from a rig file; set by the CLI layer (rig.config.rigfile).
 ConfigLoader = Callable[[Path], EmulatorConfig]
 
 
@@ -81,7 +81,7 @@ def build_config(args: argparse.Namespace, load: ConfigLoader | None = None) -> 
     """The emulator configuration from the command line (and the rig file via ``load``)."""
     if args.config is not None:
         if load is None:
-            raise SystemExit("gimbal-rig emulate: --config needs the rig-file loader (rig.config)")
+            raise SystemExit("gimbal-rig emulate: --config needs the rig-file loader (rig.config.rigfile)")
         cfg = load(args.config)
     else:
         cfg = EmulatorConfig()

@@ -1,0 +1,372 @@
+"""The rig file (TOML), loaded once into validated, frozen dataclasses.
+
+The built-in default is the paper's gimbal: Tables 1 and 2 for the plant,
+eq 18–22 for the weights, design 2 with rho = 1e-4, on the in-process
+emulator. ``gimbal-rig init`` writes this file out, commented.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controller.design import DesignSpec
+from controller.lqg_ltr import StateWeight
+from controller.plant import AxisParameters
+from controller.weights import (
+    AZIMUTH_UNCERTAINTY,
+    ELEVATION_UNCERTAINTY,
+    Design2Modification,
+    SensitivityWeight,
+    UncertaintyWeight,
+    Weights,
+)
+from drivers.stim300 import AxisMapping
+from rig.config.schema import build, section, setting, to_toml
+from rig.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class LoopLimits:
+    current_limit_A: float = setting(4.0, "clamp of each axis' current reference, A", gt=0.0, le=100.0)
+    slew_limit_A_per_s: float = setting(
+        20000.0, "slew-rate limit of each current reference, A/s", gt=0.0
+    )
+    max_saturation_s: float = setting(
+        1.0, "safe stop when a current stays saturated longer than this, s", gt=0.0
+    )
+    max_lost_samples: int = setting(
+        4, "safe stop when this many consecutive gyro samples are lost", ge=0, le=255
+    )
+    gyro_timeout_s: float = setting(0.05, "safe stop when no gyro sample arrives for this long, s", gt=0.0)
+
+
+@dataclass(frozen=True)
+class RigSection:
+    sample_rate_hz: float = setting(
+        2000.0, "gyro sample rate = control rate, Hz (STIM300: 125..2000)", ge=125.0, le=2000.0
+    )
+    limits: LoopLimits = section(LoopLimits, "safety limits of the control loop")
+
+    @property
+    def sample_time_s(self) -> float:
+        return 1.0 / self.sample_rate_hz
+
+
+@dataclass(frozen=True)
+class PlantSection:
+    """Table 1 (shared by both axes)."""
+
+    amplifier_gain_A_per_A: float = setting(2.0, "current amplifier gain K_a, A/A", gt=0.0)
+    torque_constant_Nm_per_A: float = setting(2.18, "motor torque constant K_t, Nm/A", gt=0.0)
+    gyro_natural_frequency_rad_s: float = setting(1646.0, "rate gyro natural frequency w_g, rad/s", gt=0.0)
+    gyro_damping: float = setting(0.8, "rate gyro damping xi", gt=0.0)
+    gyro_delay_s: float = setting(4.5e-3, "gyro delay d, s", gt=0.0, lt=0.1)
+    cross_coupling: float = setting(
+        0.0, "off-diagonal gain of eq 16 (0 for a mass-balanced gimbal)", ge=-0.5, le=0.5
+    )
+
+
+@dataclass(frozen=True)
+class AxisSection:
+    """Table 2 (one axis) and its drive."""
+
+    inertia_kgm2: float = setting(0.1736, "inertia J, kg m^2", gt=0.0, required=True)
+    viscous_friction_Nms_per_rad: float = setting(
+        1.15, "viscous friction B_v, Nm/(rad/s)", gt=0.0, required=True
+    )
+    node_id: int = setting(1, "CANopen node id of this axis' current amplifier", ge=1, le=127)
+
+
+@dataclass(frozen=True)
+class AxesSection:
+    az: AxisSection = section(AxisSection, "azimuth axis")
+    el: AxisSection = section(
+        lambda: AxisSection(0.063, 0.61, 2),  # type: ignore[arg-type]
+        "elevation axis",
+    )
+
+    def validate(self) -> None:
+        if self.az.node_id == self.el.node_id:
+            raise ValueError(f"az.node_id and el.node_id must differ, both are {self.az.node_id}")
+
+
+@dataclass(frozen=True)
+class PerformanceWeightSection:
+    """w_e of eq 18."""
+
+    peak_M_s: float = setting(3.162, "sensitivity peak M_s", ge=1.0)
+    epsilon: float = setting(0.01, "low-frequency sensitivity epsilon (1/dc gain)", gt=0.0, lt=1.0)
+    damping_xi: float = setting(0.5, "damping xi", gt=0.0)
+    bandwidth_hz: float = setting(10.0, "bandwidth w_b/2pi, Hz", gt=0.0)
+
+
+@dataclass(frozen=True)
+class Design2Section:
+    bandwidth_hz: float = setting(15.0, "design 2 shaping-weight bandwidth, Hz", gt=0.0)
+    dc_gain_factor: float = setting(2.5, "design 2 multiplies the weight's dc gain by this", gt=0.0)
+
+
+@dataclass(frozen=True)
+class UncertaintySection:
+    """w_1a and w_1e of eq 20–21, coefficients in descending powers of s."""
+
+    azimuth_numerator: tuple[float, ...] = setting(AZIMUTH_UNCERTAINTY.numerator, "w_1a numerator")
+    azimuth_denominator: tuple[float, ...] = setting(AZIMUTH_UNCERTAINTY.denominator, "w_1a denominator")
+    elevation_numerator: tuple[float, ...] = setting(ELEVATION_UNCERTAINTY.numerator, "w_1e numerator")
+    elevation_denominator: tuple[float, ...] = setting(
+        ELEVATION_UNCERTAINTY.denominator, "w_1e denominator"
+    )
+
+    def validate(self) -> None:
+        for axis in ("azimuth", "elevation"):
+            num = getattr(self, f"{axis}_numerator")
+            den = getattr(self, f"{axis}_denominator")
+            if len(den) < 1 or den[0] == 0.0:
+                raise ValueError(f"{axis}_denominator = {list(den)} must have a nonzero leading coefficient")
+            if len(num) > len(den):
+                raise ValueError(f"{axis}_numerator = {list(num)} is improper (more coefficients than the denominator)")
+            roots = np.roots(den)
+            if np.any(roots.real >= 0.0):
+                raise ValueError(
+                    f"{axis}_denominator = {list(den)} is not stable (pole at {roots[np.argmax(roots.real)]:.4g}); "
+                    "an uncertainty weight must be stable"
+                )
+
+
+@dataclass(frozen=True)
+class DesignSection:
+    design: int = setting(2, "LQG/LTR design of §5: 1 or 2", ge=1, le=2)
+    rho: float = setting(1e-4, "LQ regulator weight, R = rho I", gt=0.0)
+    measurement_intensity: float = setting(1.0, "measurement noise intensity V (V = v I)", gt=0.0)
+    state_weight: StateWeight = setting(
+        StateWeight.OUTPUT, "LQ state weight: 'output' (Q = C^T C) or 'identity' (Q = I)"
+    )
+    reduced_order: int = setting(12, "order of the balanced truncation", ge=1, le=14)
+    computation_delay_samples: int = setting(
+        1, "computation delay assumed in the sampled-data check, samples", ge=0, le=10
+    )
+    prewarp_hz: float = setting(0.0, "Tustin prewarp frequency, Hz (0 = none)", ge=0.0)
+    comparison_rates_hz: tuple[float, ...] = setting(
+        (1000.0, 2000.0), "sample rates at which the report shows the discretization cost, Hz"
+    )
+    performance_weight: PerformanceWeightSection = section(
+        PerformanceWeightSection, "performance weight w_e, eq 18"
+    )
+    design2: Design2Section = section(Design2Section, "design-2 modification of the shaping weight, §5.2")
+    uncertainty: UncertaintySection = section(UncertaintySection, "uncertainty weights, eq 20-21")
+
+    def validate(self) -> None:
+        for rate in self.comparison_rates_hz:
+            if not rate > 0.0:
+                raise ValueError(f"comparison_rates_hz contains {rate!r}; rates must be > 0")
+
+
+@dataclass(frozen=True)
+class CanSection:
+    interface: str = setting("virtual", "python-can interface: virtual, socketcan, slcan, ...")
+    channel: str = setting("gimbal-rig", "python-can channel (vcan0, /dev/ttyACM0, a virtual bus name)")
+    bitrate: int = setting(1_000_000, "bit rate, bit/s", ge=10_000, le=1_000_000)
+    master_node_id: int = setting(127, "node id of this master (its heartbeat COB-ID is 0x700 + id)", ge=1, le=127)
+    heartbeat_period_s: float = setting(0.05, "master heartbeat period, s", gt=0.0, le=10.0)
+    consumer_timeout_s: float = setting(
+        0.2, "drives disable themselves when the master's heartbeat is silent this long, s", gt=0.0, le=60.0
+    )
+    tpdo_every_n_sync: int = setting(10, "drives report statusword and current every N SYNCs", ge=1, le=240)
+    state_timeout_s: float = setting(0.5, "time allowed for each CiA 402 state transition, s", gt=0.0)
+
+    def validate(self) -> None:
+        if self.consumer_timeout_s <= self.heartbeat_period_s:
+            raise ValueError(
+                f"consumer_timeout_s = {self.consumer_timeout_s} must exceed heartbeat_period_s = {self.heartbeat_period_s}"
+            )
+
+
+@dataclass(frozen=True)
+class GyroSection:
+    port: str = setting("", "serial device or pyserial URL of the gyro; empty = the built-in emulator")
+    baudrate: int = setting(921600, "baud rate (2000 Hz needs 460800 or more)", ge=9600)
+    azimuth_channel: str = setting("+Z", "gyro channel and sign that measure azimuth rate: +X, -X, +Y, -Y, +Z, -Z")
+    elevation_channel: str = setting("+Y", "gyro channel and sign that measure elevation rate")
+    low_latency: bool = setting(True, "ask the serial adapter for low-latency mode")
+
+    def validate(self) -> None:
+        allowed = {f"{s}{c}" for s in "+-" for c in "XYZ"}
+        for key in ("azimuth_channel", "elevation_channel"):
+            if getattr(self, key) not in allowed:
+                raise ValueError(f"{key} = {getattr(self, key)!r} must be one of {sorted(allowed)}")
+        if self.azimuth_channel[1] == self.elevation_channel[1]:
+            raise ValueError("azimuth_channel and elevation_channel must be different gyro channels")
+
+
+@dataclass(frozen=True)
+class EmulatedAxisSection:
+    """The truth of one axis (defaults: the paper's values, exact delay)."""
+
+    amplifier_gain_A_per_A: float = setting(2.0, "truth K_a, A/A", gt=0.0)
+    torque_constant_Nm_per_A: float = setting(2.18, "truth K_t, Nm/A", gt=0.0)
+    inertia_kgm2: float = setting(0.1736, "truth inertia J, kg m^2", gt=0.0)
+    viscous_friction_Nms_per_rad: float = setting(1.15, "truth viscous friction B_v, Nm/(rad/s)", gt=0.0)
+    gyro_natural_frequency_rad_s: float = setting(1646.0, "truth gyro natural frequency, rad/s", gt=0.0)
+    gyro_damping: float = setting(0.8, "truth gyro damping", gt=0.0)
+    delay_s: float = setting(4.5e-3, "truth transport delay (exact, not a Pade), s", ge=0.0, lt=0.1)
+    resonance_hz: float = setting(0.0, "structural resonance frequency, Hz (0 = none)", ge=0.0)
+    resonance_damping: float = setting(0.05, "structural resonance damping", gt=0.0)
+    resonance_peak_gain: float = setting(3.0, "resonance gain at its frequency (>1 peak, <1 notch)", gt=0.0)
+    coulomb_friction_Nm: float = setting(0.0, "Coulomb friction torque, Nm (0 = none)", ge=0.0)
+    motor_current_limit_A: float = setting(0.0, "motor current saturation, A (0 = none)", ge=0.0)
+    amplifier_bandwidth_hz: float = setting(0.0, "amplifier first-order bandwidth, Hz (0 = ideal)", ge=0.0)
+    travel_limit_rad: float = setting(0.0, "symmetric travel limit of the angle, rad (0 = free)", ge=0.0)
+    gyro_bias_rad_s: float = setting(0.0, "gyro bias, rad/s")
+    gyro_arw_deg_sqrt_h: float = setting(0.0, "gyro angle random walk, deg/sqrt(h) (0 = no noise)", ge=0.0)
+    gyro_quantization: bool = setting(True, "quantize the gyro output to 1/2^14 deg/s")
+    base_motion_frequencies_hz: tuple[float, ...] = setting((), "base (platform) motion tones, Hz")
+    base_motion_amplitudes_rad_s: tuple[float, ...] = setting((), "amplitude of each tone, rad/s")
+
+    def validate(self) -> None:
+        if len(self.base_motion_frequencies_hz) != len(self.base_motion_amplitudes_rad_s):
+            raise ValueError(
+                f"base_motion_frequencies_hz ({len(self.base_motion_frequencies_hz)} values) and "
+                f"base_motion_amplitudes_rad_s ({len(self.base_motion_amplitudes_rad_s)}) must have the same length"
+            )
+        for f in self.base_motion_frequencies_hz:
+            if not f > 0.0:
+                raise ValueError(f"base_motion_frequencies_hz contains {f!r}; frequencies must be > 0")
+
+
+@dataclass(frozen=True)
+class EmulatorSection:
+    time_mode: str = setting("lockstep", "'lockstep' (one sample per SYNC) or 'realtime' (free-running)")
+    substeps: int = setting(4, "internal model steps per gyro sample", ge=1, le=64)
+    seed: int = setting(0, "seed of the gyro noise", ge=0)
+    gyro_latency_us: int = setting(0, "value of the datagrams' latency field, us", ge=0, le=65535)
+    coupling_az_from_el: float = setting(0.0, "fraction of the elevation torque acting on azimuth", ge=-0.5, le=0.5)
+    coupling_el_from_az: float = setting(0.0, "fraction of the azimuth torque acting on elevation", ge=-0.5, le=0.5)
+    az: EmulatedAxisSection = section(EmulatedAxisSection, "truth of the azimuth axis")
+    el: EmulatedAxisSection = section(
+        lambda: EmulatedAxisSection(inertia_kgm2=0.063, viscous_friction_Nms_per_rad=0.61),  # type: ignore[arg-type]
+        "truth of the elevation axis",
+    )
+
+    def validate(self) -> None:
+        if self.time_mode not in ("lockstep", "realtime"):
+            raise ValueError(f"time_mode = {self.time_mode!r} must be 'lockstep' or 'realtime'")
+
+
+@dataclass(frozen=True)
+class RigConfig:
+    """The whole rig file."""
+
+    rig: RigSection = section(RigSection, "sampling and safety")
+    plant: PlantSection = section(PlantSection, "nominal plant, Table 1 and eq 16")
+    axes: AxesSection = section(AxesSection, "per-axis parameters, Table 2")
+    design: DesignSection = section(DesignSection, "controller design, §4-§7")
+    can: CanSection = section(CanSection, "CAN bus of the current amplifiers")
+    gyro: GyroSection = section(GyroSection, "rate gyro (STIM300 family)")
+    emulator: EmulatorSection = section(
+        EmulatorSection, "the built-in plant emulator (used when [gyro] port is empty): the truth, not the nominal model"
+    )
+    source: str = field(default="built-in default", compare=False, metadata={"internal": True})
+
+    def axis_parameters(self, axis: str) -> AxisParameters:
+        a: AxisSection = getattr(self.axes, axis)
+        p = self.plant
+        return AxisParameters(
+            p.amplifier_gain_A_per_A,
+            p.torque_constant_Nm_per_A,
+            a.inertia_kgm2,
+            a.viscous_friction_Nms_per_rad,
+            p.gyro_natural_frequency_rad_s,
+            p.gyro_damping,
+            p.gyro_delay_s,
+        )
+
+    def gyro_mapping(self) -> AxisMapping:
+        """Which gyro channel (and sign) measures each axis."""
+        return AxisMapping.from_strings(self.gyro.azimuth_channel, self.gyro.elevation_channel)
+
+    def design_spec(self, design: int | None = None, rho: float | None = None) -> DesignSpec:
+        """The controller's design inputs, optionally with another design/rho."""
+        d = self.design
+        u = d.uncertainty
+        weights = Weights(
+            SensitivityWeight(
+                d.performance_weight.peak_M_s,
+                d.performance_weight.epsilon,
+                d.performance_weight.damping_xi,
+                d.performance_weight.bandwidth_hz,
+            ),
+            Design2Modification(d.design2.bandwidth_hz, d.design2.dc_gain_factor),
+            UncertaintyWeight(u.azimuth_numerator, u.azimuth_denominator),
+            UncertaintyWeight(u.elevation_numerator, u.elevation_denominator),
+        )
+        return DesignSpec(
+            azimuth=self.axis_parameters("az"),
+            elevation=self.axis_parameters("el"),
+            cross_coupling=self.plant.cross_coupling,
+            weights=weights,
+            design=d.design if design is None else design,
+            rho=d.rho if rho is None else rho,
+            measurement_intensity=d.measurement_intensity,
+            state_weight=d.state_weight,
+            reduced_order=d.reduced_order,
+            sample_rate_hz=self.rig.sample_rate_hz,
+            computation_delay_samples=d.computation_delay_samples,
+            prewarp_hz=d.prewarp_hz if d.prewarp_hz > 0.0 else None,
+            comparison_rates_hz=d.comparison_rates_hz,
+        )
+
+    def validate(self) -> None:
+        nyquist = self.rig.sample_rate_hz / 2.0
+        if self.design.prewarp_hz >= nyquist:
+            raise ValueError(
+                f"[design] prewarp_hz = {self.design.prewarp_hz} must be below the Nyquist frequency {nyquist:g} Hz"
+            )
+        if not math.isfinite(self.rig.sample_time_s):
+            raise ValueError("[rig] sample_rate_hz must be finite")
+
+
+DEFAULT = RigConfig()
+
+
+def load_config(path: Path | None) -> RigConfig:
+    """Load and validate a rig file; ``None`` gives the built-in default.
+
+    Raises
+    ------
+    ConfigError
+        One clear error naming the file, the key, the value and what is
+        allowed.
+    """
+    if path is None:
+        return DEFAULT
+    where = f"rig file {path}"
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise ConfigError(f"{where}: cannot be read ({exc.strerror})") from None
+    try:
+        table = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+    cfg = build(RigConfig, table, where)
+    return _with_source(cfg, str(path))
+
+
+def _with_source(cfg: RigConfig, source: str) -> RigConfig:
+    from dataclasses import replace
+
+    return replace(cfg, source=source)
+
+
+def default_config_text() -> str:
+    """The commented rig file ``gimbal-rig init`` writes."""
+    header = (
+        "# gimbal-rig rig file. Every key is optional: a missing key takes the\n"
+        "# built-in default shown here (the paper's gimbal, Tables 1-2, eq 17-22).\n"
+    )
+    return header.replace("Every key is optional", "Every key but the [required] ones is optional") + to_toml(DEFAULT)

@@ -1,0 +1,1 @@
+"""What each command does, as functions that the command line and Python scripts both call: design, run, identify, accept, demo."""

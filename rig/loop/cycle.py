@@ -1,0 +1,471 @@
+"""The gyro-paced stabilization loop.
+
+Each cycle::
+
+    datagram -> rates [rad/s] -> y_fb = rate + d          (eq 8, eq 26)
+      -> e = r - y_fb -> controller step (clamp, slew, anti-windup)
+      -> both RPDOs + SYNC                                  (sent at once)
+      -> receive what the drives sent (TPDO, EMCY)          (after the command)
+      -> log row into a preallocated block
+
+The command leaves as soon as the datagram is decoded: no logging I/O, no
+allocation beyond the frames' bytes and Python floats, and the garbage
+collector frozen for the run. Every exit path (end of the run, a safety
+condition, Ctrl-C, any exception) ends in the safe stop: zero current,
+drives disabled, the master heartbeat stopped, the reason recorded.
+"""
+
+from __future__ import annotations
+
+import enum
+import gc
+import math
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+
+from drivers.errors import (
+    AmplifierEmergencyError,
+    AmplifierError,
+    AmplifierFaultError,
+    BusError,
+    GyroError,
+    GyroTimeoutError,
+)
+from drivers.roles import RateGyro
+from rig.loop.injection import AxisInjection
+from rig.session.runlog import SampleRecorder
+
+
+class CyclicAmplifiers(Protocol):
+    """What the loop needs of the amplifiers (``CurrentAmplifierPair``)."""
+
+    def enable(self) -> None: ...
+    def send_currents(self, current_az_A: float, current_el_A: float) -> None: ...
+    def receive(self) -> None: ...
+    def disable(self) -> None: ...
+    def stop_heartbeat(self) -> None: ...
+
+
+class StepController(Protocol):
+    """What the loop needs of a controller: ``controller.runtime.RuntimeController``,
+    or an excitation source in its place (identification)."""
+
+    u: np.ndarray  # the computed (unlimited) output of the last step
+    saturated: np.ndarray  # which axes the last step limited
+
+    def step(self, error_rad_s: np.ndarray) -> np.ndarray: ...
+
+
+class StopReason(enum.Enum):
+    COMPLETED = "completed"  # the requested duration ran out
+    REQUESTED = "requested"  # stop() from another thread (a scheduler)
+    INTERRUPTED = "interrupted"  # Ctrl-C / SIGINT / SIGTERM
+    GYRO_TIMEOUT = "gyro timeout"
+    LOST_SAMPLES = "lost gyro samples"
+    GYRO_ERROR = "gyro error"
+    DRIVE_FAULT = "drive fault"
+    EMERGENCY = "drive emergency (EMCY)"
+    BUS_ERROR = "CAN bus error"
+    SATURATION = "current saturated too long"
+    ENABLE_FAILED = "drives could not be enabled"
+    EXCEPTION = "exception in the loop"
+
+
+class ScheduledAction:
+    """A call the loop makes at a sample boundary (see :meth:`ControlLoop.at_sample`).
+
+    Attributes
+    ----------
+    sample : the index of the first sample that saw the call's effect (set
+        when it ran; None until then, and for good if the loop ended first)
+    """
+
+    def __init__(self, at_sample: int, call: Callable[[], None], loop: ControlLoop) -> None:
+        self.at_sample = at_sample
+        self.call = call
+        self.sample: int | None = None
+        self._done = threading.Event()
+        self._loop = loop
+
+    @property
+    def done(self) -> bool:
+        """The loop ran the call, or it never will (cancelled, or the loop ended)."""
+        return self._done.is_set()
+
+    def wait(self, timeout_s: float | None = None) -> int | None:
+        """Block until the loop ran the call (its sample index) or never will (None).
+
+        With a timeout, None also when it has not run yet (see :attr:`done`).
+        """
+        self._done.wait(timeout_s)
+        return self.sample
+
+    def cancel(self) -> None:
+        """Withdraw the call if the loop has not made it yet."""
+        self._loop._withdraw(self)
+
+
+class _SafetyTripError(Exception):
+    def __init__(self, reason: StopReason, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """Limits the loop enforces (the controller clamps and slew-limits itself)."""
+
+    sample_time_s: float
+    gyro_timeout_s: float = 0.05
+    max_lost_samples: int = 4
+    max_saturation_s: float = 1.0
+    first_sample_timeout_s: float = 2.0
+    #: Real time: busy-poll the gyro from this long before the next sample is
+    #: due until as long after (0: just block in the read). See
+    #: ``Stim300Gyro.wait_for_input``; the loop needs ``wait_for_input`` then.
+    spin_before_sample_s: float = 0.0
+
+
+@dataclass
+class LoopStats:
+    """Running figures, readable from another thread (the status line)."""
+
+    samples: int = 0
+    lost_samples: int = 0
+    saturated_samples: int = 0
+    sum_sq_error_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    last_rate_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    last_latency_s: float = 0.0
+    latencies_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def rms_error_rad_s(self) -> np.ndarray:
+        return np.sqrt(self.sum_sq_error_rad_s / max(self.samples, 1))
+
+
+@dataclass(frozen=True)
+class LoopResult:
+    reason: StopReason
+    detail: str
+    samples: int
+    lost_samples: int
+    saturated_time_s: float
+    rms_error_rad_s: tuple[float, float]
+    latency_s: dict[str, float]
+    safe_stop_ok: bool
+    wall_time_s: float
+
+    @property
+    def fault(self) -> bool:
+        return self.reason not in (StopReason.COMPLETED, StopReason.REQUESTED)
+
+    def summary(self) -> dict[str, object]:
+        return {
+            "stop_reason": self.reason.value,
+            "stop_detail": self.detail,
+            "samples": self.samples,
+            "lost_samples": self.lost_samples,
+            "saturated_time_s": self.saturated_time_s,
+            "rms_error_az_rad_s": self.rms_error_rad_s[0],
+            "rms_error_el_rad_s": self.rms_error_rad_s[1],
+            "latency_s": self.latency_s,
+            "safe_stop_ok": self.safe_stop_ok,
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def latency_statistics(latencies_s: np.ndarray) -> dict[str, float]:
+    if latencies_s.size == 0:
+        return {}
+    p50, p99, p999 = np.percentile(latencies_s, [50.0, 99.0, 99.9])
+    return {"p50": float(p50), "p99": float(p99), "p99.9": float(p999), "max": float(latencies_s.max())}
+
+
+class ControlLoop:
+    """The stabilization loop on a rate gyro and two current amplifiers.
+
+    Parameters
+    ----------
+    gyro : the rate source (``Stim300Gyro`` on a serial port or the emulator's pty)
+    amplifiers : the two drives (``CurrentAmplifierPair``)
+    controller : the run-time controller (limits and anti-windup inside)
+    settings : safety limits
+    recorder : where samples go (``None``: not recorded)
+    discard_stale : called once after the drives are enabled, before the first
+        cycle, to drop gyro samples that queued up meanwhile (e.g.
+        ``Stim300Gyro.discard_input``): a free-running gyro keeps sending during
+        the bring-up, and those samples are stale, not latency to act on
+    wait_for_input : ``Stim300Gyro.wait_for_input``, used when
+        ``settings.spin_before_sample_s`` > 0
+    """
+
+    def __init__(
+        self,
+        gyro: RateGyro,
+        amplifiers: CyclicAmplifiers,
+        controller: StepController,
+        settings: LoopSettings,
+        recorder: SampleRecorder | None = None,
+        discard_stale: Callable[[], None] | None = None,
+        wait_for_input: Callable[[float, float], bool] | None = None,
+    ) -> None:
+        self.gyro = gyro
+        self.amplifiers = amplifiers
+        self.controller = controller
+        self.settings = settings
+        self.recorder = recorder
+        self._discard_stale = discard_stale
+        self._wait_for_input = wait_for_input if settings.spin_before_sample_s > 0.0 else None
+        self.az = AxisInjection()
+        self.el = AxisInjection()
+        self.stats = LoopStats()
+        self._stop = threading.Event()
+        self._actions: list[ScheduledAction] = []  # sorted by at_sample
+        self._actions_lock = threading.Lock()
+        self._next_action_sample: float = math.inf  # read by the cycle, once a sample
+        self.finished = threading.Event()  # set when run() has returned or will at once
+
+    def stop(self) -> None:
+        """Ask the loop to stop at the next sample boundary (thread-safe)."""
+        self._stop.set()
+
+    def at_sample(self, sample: int, call: Callable[[], None]) -> ScheduledAction:
+        """Have the loop make ``call`` between samples ``sample - 1`` and ``sample``
+        (thread-safe): sample ``sample`` is the first to see its effect, e.g. a
+        new injection signal. A sample index already passed means the next
+        boundary; the handle tells which sample it was. Samples count from 0
+        at the first sample of :meth:`run`.
+        """
+        action = ScheduledAction(int(sample), call, self)
+        with self._actions_lock:
+            if self.finished.is_set():
+                action._done.set()  # the loop is over: never run
+                return action
+            self._actions.append(action)
+            self._actions.sort(key=lambda a: a.at_sample)
+            self._next_action_sample = self._actions[0].at_sample
+        return action
+
+    def _withdraw(self, action: ScheduledAction) -> None:
+        with self._actions_lock:
+            if action in self._actions:
+                self._actions.remove(action)
+                self._next_action_sample = self._actions[0].at_sample if self._actions else math.inf
+                action._done.set()
+
+    def _run_actions(self, k: int) -> None:
+        with self._actions_lock:
+            due = [a for a in self._actions if a.at_sample <= k]
+            self._actions = [a for a in self._actions if a.at_sample > k]
+            self._next_action_sample = self._actions[0].at_sample if self._actions else math.inf
+        try:
+            for a in due:
+                a.call()  # an exception ends the loop (EXCEPTION) ...
+                a.sample = k
+        finally:
+            for a in due:  # ... and every waiter of this boundary is released
+                a._done.set()
+
+    def _cancel_actions(self) -> None:
+        with self._actions_lock:
+            self.finished.set()
+            pending, self._actions = self._actions, []
+            self._next_action_sample = math.inf
+        for a in pending:
+            a._done.set()
+
+    def run(self, duration_s: float | None = None) -> LoopResult:
+        """Enable the drives, run until ``duration_s`` or a stop, safe-stop.
+
+        Never raises for what the loop handles (safety conditions, driver
+        errors, Ctrl-C, exceptions in the step): the result says why it
+        stopped. The safe stop runs in a ``finally``.
+        """
+        n_samples = math.inf if duration_s is None else round(duration_s / self.settings.sample_time_s)
+        latencies = np.zeros(int(min(n_samples, 10_000_000)) if math.isfinite(n_samples) else 1 << 20)
+        self.stats = LoopStats(latencies_s=latencies)
+        self.finished.clear()
+        reason, detail = StopReason.COMPLETED, ""
+        t_start = time.monotonic()
+        gc_was_enabled = gc.isenabled()
+        try:
+            try:
+                self.amplifiers.enable()
+            except (AmplifierError, BusError) as exc:
+                raise _SafetyTripError(StopReason.ENABLE_FAILED, str(exc)) from exc
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            if self._discard_stale is not None:  # after the collection: it takes a while too
+                self._discard_stale()
+            self._cycle_all(n_samples, latencies)
+            if self._stop.is_set():
+                reason = StopReason.REQUESTED
+        except _SafetyTripError as exc:
+            reason, detail = exc.reason, str(exc)
+        except GyroTimeoutError as exc:
+            reason, detail = StopReason.GYRO_TIMEOUT, str(exc)
+        except GyroError as exc:
+            reason, detail = StopReason.GYRO_ERROR, str(exc)
+        except AmplifierEmergencyError as exc:
+            reason, detail = StopReason.EMERGENCY, str(exc)
+        except AmplifierFaultError as exc:
+            reason, detail = StopReason.DRIVE_FAULT, str(exc)
+        except BusError as exc:
+            reason, detail = StopReason.BUS_ERROR, str(exc)
+        except AmplifierError as exc:
+            reason, detail = StopReason.DRIVE_FAULT, str(exc)
+        except KeyboardInterrupt:
+            reason, detail = StopReason.INTERRUPTED, "interrupted (Ctrl-C or signal)"
+        except Exception as exc:
+            reason = StopReason.EXCEPTION
+            detail = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+            gc.unfreeze()
+            safe_ok = self._safe_stop()
+            self._cancel_actions()
+        s = self.stats
+        n = s.samples
+        return LoopResult(
+            reason,
+            detail,
+            n,
+            s.lost_samples,
+            s.saturated_samples * self.settings.sample_time_s,
+            (float(s.rms_error_rad_s()[0]), float(s.rms_error_rad_s()[1])),
+            latency_statistics(latencies[: min(n, latencies.size)]),
+            safe_ok,
+            time.monotonic() - t_start,
+        )
+
+    def _safe_stop(self) -> bool:
+        """Zero current, drives disabled, heartbeat stopped; never raises."""
+        ok = True
+        try:
+            self.amplifiers.disable()
+        except Exception:
+            ok = False
+        try:
+            self.amplifiers.stop_heartbeat()
+        except Exception:
+            ok = False
+        return ok
+
+    def _cycle_all(self, n_samples: float, latencies: np.ndarray) -> None:
+        cfg = self.settings
+        gyro, amps, ctrl, rec = self.gyro, self.amplifiers, self.controller, self.recorder
+        az, el = self.az, self.el
+        stats = self.stats
+        error = np.zeros(2)
+        sum_sq = stats.sum_sq_error_rad_s
+        sq_az, sq_el = sum_sq.tolist()
+        last_rate = stats.last_rate_rad_s
+        max_sat = max(1, round(cfg.max_saturation_s / cfg.sample_time_s))
+        max_lost = cfg.max_lost_samples
+        saturated_run = 0
+        stop = self._stop
+        monotonic = time.monotonic
+        n_lat = latencies.size
+        # Prime: the first SYNC (with zero current). A lockstep emulator
+        # answers it with the first datagram; a free-running gyro ignores it.
+        amps.send_currents(0.0, 0.0)
+        amps.receive()
+        timeout = cfg.first_sample_timeout_s
+        wait = self._wait_for_input
+        spin_s = cfg.spin_before_sample_s
+        T = cfg.sample_time_s
+        due = 0.0  # when the next sample is expected (set after the first)
+        k = 0
+        while k < n_samples and not stop.is_set():
+            if wait is not None and k:
+                wait(due - spin_s, due + spin_s)
+            sample = gyro.read(timeout)
+            t_sample = sample.time_s
+            due = t_sample + T
+            timeout = cfg.gyro_timeout_s
+            lost = sample.lost_before
+            if lost:
+                stats.lost_samples += lost
+                if lost > max_lost:
+                    raise _SafetyTripError(
+                        StopReason.LOST_SAMPLES,
+                        f"{lost} consecutive gyro samples lost before counter {sample.counter} "
+                        f"(limit {max_lost})",
+                    )
+            if k >= self._next_action_sample:  # a scheduler's change, at this boundary
+                self._run_actions(k)
+            d_az = az.disturbance.next_value()
+            d_el = el.disturbance.next_value()
+            r_az = az.reference.next_value()
+            r_el = el.reference.next_value()
+            rate_az = sample.rate_az_rad_s
+            rate_el = sample.rate_el_rad_s
+            e_az = r_az - (rate_az + d_az)
+            e_el = r_el - (rate_el + d_el)
+            error[0] = e_az
+            error[1] = e_el
+            # Python floats from here on: numpy scalars cost more in the
+            # drivers' scaling and in the log row than the one tolist().
+            u_az, u_el = ctrl.step(error).tolist()
+            amps.send_currents(u_az, u_el)
+            latency = monotonic() - t_sample
+            sat_az, sat_el = ctrl.saturated.tolist()
+            if sat_az or sat_el:
+                stats.saturated_samples += 1
+                saturated_run += 1
+                if saturated_run > max_sat:
+                    raise _SafetyTripError(
+                        StopReason.SATURATION,
+                        f"current saturated for {saturated_run * cfg.sample_time_s:.3f} s "
+                        f"(limit {cfg.max_saturation_s} s)",
+                    )
+            else:
+                saturated_run = 0
+            # running sums as floats, published into the stats' arrays (the
+            # status line reads them from another thread)
+            sq_az += e_az * e_az
+            sq_el += e_el * e_el
+            sum_sq[0] = sq_az
+            sum_sq[1] = sq_el
+            last_rate[0] = rate_az
+            last_rate[1] = rate_el
+            stats.last_latency_s = latency
+            if k < n_lat:
+                latencies[k] = latency
+            if rec is not None:
+                cmd_az, cmd_el = ctrl.u.tolist()
+                rec.record(
+                    (
+                        t_sample,
+                        sample.counter,
+                        rate_az,
+                        rate_el,
+                        d_az,
+                        d_el,
+                        r_az,
+                        r_el,
+                        e_az,
+                        e_el,
+                        cmd_az,
+                        cmd_el,
+                        u_az,
+                        u_el,
+                        sat_az,
+                        sat_el,
+                        latency,
+                        lost,
+                        sample.status,
+                    )
+                )
+            k += 1
+            stats.samples = k
+            # What the drives sent, after this sample's row is logged: the
+            # command that preceded a fault or an EMCY is in the record.
+            amps.receive()

@@ -1,0 +1,322 @@
+"""Procedures as generators of typed steps, and the one scheduler that runs them.
+
+A procedure (the swept sine of an acceptance test, an excitation) is a
+generator that yields steps::
+
+    def procedure():
+        sine = Sine(0.002, 1.0, T)
+        yield SetDisturbance("az", sine)
+        yield Dwell(4000, label=("az", 1.0))
+        yield Retune(sine, 2.0)
+        ...
+
+The :class:`Scheduler` runs the loop in the calling thread and the procedure
+in a thread of its own. Every change is made by the loop at a sample
+boundary (:meth:`ControlLoop.at_sample`), and the steps are placed on the
+sample clock, not the wall clock: a ``Dwell(n)`` lasts exactly ``n`` samples,
+so a run in lockstep is reproducible sample for sample whatever the machine
+does. The scheduler owns abort, pause and the final safe step (all
+injections back to zero, then the loop's own safe stop), in a ``finally``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import traceback
+from collections.abc import Callable, Generator, Hashable
+from dataclasses import dataclass, field
+from typing import Literal
+
+from rig.loop.cycle import ControlLoop, LoopResult, ScheduledAction
+from rig.loop.injection import Signal, Sine, Zero
+
+Axis = Literal["az", "el"]
+
+#: Steps are queued at most this far ahead of the loop (1 s at 2 kHz).
+LOOKAHEAD_SAMPLES = 2000
+#: After a pause, the next step comes this many samples after the loop's present one.
+RESUME_MARGIN_SAMPLES = 500
+#: How long the final safe step waits for the loop's next boundary before
+#: clearing the injections directly.
+FINAL_STEP_TIMEOUT_S = 1.0
+_POLL_S = 0.02
+
+
+@dataclass(frozen=True)
+class SetDisturbance:
+    """From the next boundary on, the output disturbance d of ``axis`` is ``signal``."""
+
+    axis: Axis
+    signal: Signal
+
+
+@dataclass(frozen=True)
+class SetReference:
+    """From the next boundary on, the rate reference r of ``axis`` is ``signal``."""
+
+    axis: Axis
+    signal: Signal
+
+
+@dataclass(frozen=True)
+class Retune:
+    """A new frequency (and amplitude) of a running sine, phase kept (a swept sine's step)."""
+
+    sine: Sine
+    frequency_hz: float
+    amplitude: float | None = None
+
+
+@dataclass(frozen=True)
+class Dwell:
+    """Hold everything for ``samples`` samples (a :class:`SampleWindow` of the outcome)."""
+
+    samples: int
+    label: Hashable = None
+
+
+Step = SetDisturbance | SetReference | Retune | Dwell
+Procedure = Generator[Step, None, None]
+
+
+@dataclass(frozen=True)
+class SampleWindow:
+    """Samples ``start`` (inclusive) to ``stop`` (exclusive) of the run: a dwell's span.
+
+    The run's sample log has one row per sample, so these index it directly.
+    """
+
+    label: Hashable
+    start: int
+    stop: int
+
+
+class _AbortedError(Exception):
+    """The procedure was aborted (:meth:`Scheduler.abort`) or the loop stopped under it."""
+
+
+@dataclass
+class ProcedureOutcome:
+    """What a scheduled run did.
+
+    Attributes
+    ----------
+    loop : the loop's result (why it stopped, statistics, safe stop)
+    windows : every completed dwell, in order, where it was planned on the
+        sample clock (exact unless ``late_steps``)
+    completed : the procedure ran to its end
+    error : why not (an abort, the loop stopping first, an exception in the procedure)
+    late_steps : dwells that began later than planned (their windows say where)
+    """
+
+    loop: LoopResult
+    windows: list[SampleWindow] = field(default_factory=list)
+    completed: bool = False
+    error: str = ""
+    late_steps: int = 0
+
+
+@dataclass
+class _Progress:
+    """The procedure thread's record, made into the outcome once the loop is done."""
+
+    windows: list[SampleWindow] = field(default_factory=list)
+    completed: bool = False
+    error: str = ""
+    late_steps: int = 0
+
+
+class Scheduler:
+    """Runs one procedure on one loop.
+
+    Parameters
+    ----------
+    loop : the stabilization loop (not yet running)
+    progress : called with one line per dwell (``label``, samples), from the
+        procedure's thread
+    """
+
+    def __init__(self, loop: ControlLoop, progress: Callable[[str], None] | None = None) -> None:
+        self.loop = loop
+        self._progress = progress
+        self._abort = threading.Event()
+        self._running = threading.Event()
+        self._running.set()  # cleared while paused
+
+    def abort(self) -> None:
+        """End the procedure at its next step; the final safe step follows (thread-safe)."""
+        self._abort.set()
+        self._running.set()
+
+    def pause(self) -> None:
+        """Hold before the next step: the present injections go on, the loop keeps running."""
+        self._running.clear()
+
+    def resume(self) -> None:
+        self._running.set()
+
+    def run(self, procedure: Procedure, duration_s: float | None = None) -> ProcedureOutcome:
+        """Run the loop here and ``procedure`` beside it; return when both are done.
+
+        The loop stops when the procedure ends (after the final safe step),
+        when it is aborted, or on any of the loop's own stop conditions;
+        ``duration_s`` bounds the whole run. Never raises for what the loop
+        handles; the outcome says what happened.
+
+        Raises
+        ------
+        RuntimeError
+            The loop has run before (a loop and its sample clock serve one procedure).
+        """
+        if self.loop.finished.is_set() or self.loop.stats.samples:
+            raise RuntimeError("this loop has run already: a scheduler needs a fresh ControlLoop")
+        progress = _Progress()
+        worker = threading.Thread(
+            target=self._drive, args=(procedure, progress), name="procedure", daemon=True
+        )
+        worker.start()
+        try:
+            result = self.loop.run(duration_s)
+        finally:
+            # The loop's end releases every wait of the procedure's thread
+            # (pending actions end undone, a pause sees it).
+            worker.join(timeout=5.0)
+        p = progress
+        return ProcedureOutcome(result, p.windows, p.completed, p.error, p.late_steps)
+
+    # --- the procedure's thread ---------------------------------------------
+    def _drive(self, procedure: Procedure, outcome: _Progress) -> None:
+        """Place each step on the sample clock, ahead of the loop.
+
+        ``at`` is the sample where the next steps take effect: steps are
+        queued at ``at`` and a dwell moves it on by its length. Before it
+        plans past a dwell, this thread waits until the loop is within
+        ``LOOKAHEAD_SAMPLES`` of the dwell's start (so that a dwell of a few
+        samples is exact too, and an abort has little to withdraw). A step the
+        loop made later than planned (this thread stalled for longer than the
+        lookahead) is counted in ``late_steps``: the windows are then not
+        where they say.
+        """
+        _normal_priority()
+        loop = self.loop
+        windows = outcome.windows
+        queued: list[ScheduledAction] = []
+        at = 0
+        last_label: Hashable = None
+        try:
+            for step in _steps(procedure):
+                if not self._running.is_set():
+                    self._wait_while_paused()
+                    at = max(at, loop.stats.samples + RESUME_MARGIN_SAMPLES)
+                if self._abort.is_set():
+                    raise _AbortedError("aborted")
+                if not isinstance(step, Dwell):
+                    if isinstance(step, Retune):  # refused here, not as an exception in the loop
+                        step.sine.check_frequency(step.frequency_hz)
+                    queued.append(loop.at_sample(at, _action(loop, step)))
+                    continue
+                self._wait_for_sample(at - LOOKAHEAD_SAMPLES)
+                windows.append(SampleWindow(step.label, at, at + int(step.samples)))
+                last_label = step.label
+                if self._progress is not None:
+                    self._progress(f"{step.label}: samples {at}..{at + int(step.samples)}")
+                at += int(step.samples)
+            # The last dwell ends with the final safe step, on its sample.
+            self._wait_for(loop.at_sample(at, self._zero_all))
+            outcome.completed = True
+        except _AbortedError as exc:
+            outcome.error = f"{exc} (in {last_label})" if last_label is not None else str(exc)
+        except Exception as exc:
+            outcome.error = "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        finally:
+            procedure.close()
+            for action in queued:
+                action.cancel()  # nothing planned beyond an abort happens
+            outcome.late_steps = sum(a.sample is not None and a.sample != a.at_sample for a in queued)
+            reached = loop.stats.samples
+            while windows and not outcome.completed and windows[-1].stop > reached:
+                windows.pop()  # a dwell cut short (or not begun) is no measurement
+            # Not completed: the final safe step at the next boundary, or at
+            # once if the loop is over or stuck (nothing is left injected).
+            final = None if outcome.completed else loop.at_sample(0, self._zero_all)
+            if final is not None and final.wait(FINAL_STEP_TIMEOUT_S) is None:
+                self._zero_all()
+            loop.stop()
+
+    def _zero_all(self) -> None:
+        for axis in (self.loop.az, self.loop.el):
+            axis.set_disturbance(Zero())
+            axis.set_reference(Zero())
+
+    def _wait_while_paused(self) -> None:
+        while not self._running.wait(_POLL_S):
+            if self.loop.finished.is_set():
+                raise _AbortedError("the loop stopped while the procedure was paused")
+
+    def _wait_for_sample(self, sample: int) -> None:
+        """Return once the loop is at ``sample`` (at once if it is past it)."""
+        if sample > self.loop.stats.samples:
+            self._wait_for(self.loop.at_sample(sample, lambda: None))
+
+    def _wait_for(self, action: ScheduledAction) -> None:
+        """Return once the loop has made ``action``.
+
+        Raises
+        ------
+        _AbortedError
+            On an abort (the action is withdrawn), or if the loop ended first.
+        """
+        while not action.done:
+            action.wait(_POLL_S)
+            if self._abort.is_set():
+                action.cancel()
+                raise _AbortedError("aborted")
+            if self.loop.finished.is_set():
+                break
+        if action.sample is None:
+            raise _AbortedError(f"the loop stopped before sample {action.at_sample}")
+
+
+def _normal_priority() -> None:
+    """A thread inherits its creator's policy: started by a real-time loop
+    thread, this one would compete with it at the same SCHED_FIFO priority."""
+    if hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def _steps(procedure: Procedure) -> Generator[Step, None, None]:
+    """The procedure's steps (each dwell answered with None: windows are the outcome's)."""
+    while True:
+        try:
+            step = procedure.send(None)
+        except StopIteration:
+            return
+        yield step
+
+
+def _action(loop: ControlLoop, step: Step) -> Callable[[], None]:
+    if isinstance(step, SetDisturbance):
+        injection = loop.az if step.axis == "az" else loop.el
+        return lambda: injection.set_disturbance(step.signal)
+    if isinstance(step, SetReference):
+        injection = loop.az if step.axis == "az" else loop.el
+        return lambda: injection.set_reference(step.signal)
+    if isinstance(step, Retune):
+        return lambda: step.sine.retune(step.frequency_hz, step.amplitude)
+    raise TypeError(f"not a procedure step: {step!r}")
+
+
+__all__ = [
+    "Dwell",
+    "Procedure",
+    "ProcedureOutcome",
+    "Retune",
+    "SampleWindow",
+    "Scheduler",
+    "SetDisturbance",
+    "SetReference",
+    "Step",
+]

@@ -1,0 +1,1 @@
+"""Specifications of the controller design: the paper's figures, with tolerances."""

@@ -1,0 +1,314 @@
+"""The controller artifact (controller.json) and the design report written by
+`design_to_directory`; `load_artifact` refuses every malformed artifact with
+one ArtifactError that names the problem."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from controller.artifact import (
+    SCHEMA,
+    SIGN_CONVENTION,
+    ControllerArtifact,
+    check_fits,
+    load_artifact,
+    parse_artifact,
+)
+from controller.errors import ArtifactError, ControllerError
+from rig.config.rigfile import DEFAULT
+from rig.jobs.design import DesignOutputs, design_to_directory
+
+FIGURE_KEYS = {
+    "closed_loop_stable",
+    "nominal_performance_peak",
+    "nominal_performance_peak_hz",
+    "robust_stability_peak",
+    "robust_stability_peak_hz",
+    "robust_performance_peak",
+    "robust_performance_peak_hz",
+}
+LOOPS = ("continuous_full", "continuous_reduced", "discrete")
+
+
+@pytest.fixture(scope="module")
+def outputs(tmp_path_factory: pytest.TempPathFactory) -> DesignOutputs:
+    return design_to_directory(DEFAULT, tmp_path_factory.mktemp("design"), plots=False)
+
+
+@pytest.fixture(scope="module")
+def document(outputs: DesignOutputs) -> dict[str, Any]:
+    doc: dict[str, Any] = json.loads(outputs.controller_path.read_text())
+    return doc
+
+
+@pytest.fixture()
+def doc(document: dict[str, Any]) -> dict[str, Any]:
+    """A fresh copy of the good document, to break."""
+    return copy.deepcopy(document)
+
+
+def artifact_error(tmp_path: Path, content: Any) -> str:
+    path = tmp_path / "controller.json"
+    path.write_text(content if isinstance(content, str) else json.dumps(content))
+    with pytest.raises(ArtifactError) as info:
+        load_artifact(path)
+    message = str(info.value)
+    assert message.startswith(f"controller artifact {path}: ")
+    assert "\n" not in message
+    return message[len(f"controller artifact {path}: ") :]
+
+
+# --- what design_to_directory writes -----------------------------------------
+
+
+def test_writes_the_artifact_and_the_report(outputs: DesignOutputs) -> None:
+    out_dir = outputs.controller_path.parent
+    assert outputs.controller_path == out_dir / "controller.json"
+    assert outputs.report_path == out_dir / "design-report.json"
+    assert sorted(p.name for p in out_dir.iterdir()) == ["controller.json", "design-report.json"]
+    assert outputs.plot_paths == []
+
+
+def test_artifact_keys(document: dict[str, Any]) -> None:
+    required = {
+        "schema",
+        "schema_version",
+        "sample_time_s",
+        "discrete",
+        "continuous",
+        "inputs",
+        "outputs",
+        "sign_convention",
+        "design_inputs",
+        "robustness",
+        "versions",
+        "computation_delay_samples",
+    }
+    assert required <= set(document)
+    assert document["schema"] == SCHEMA == "gimbal-rig/controller"
+    assert document["schema_version"] == 1
+    assert document["sample_time_s"] == pytest.approx(1 / 2000, rel=1e-12)
+    assert document["sign_convention"] == SIGN_CONVENTION == "u = K e, e = r - y"
+    assert document["computation_delay_samples"] == 1
+
+
+def test_artifact_inputs_and_outputs_have_names_and_units(document: dict[str, Any]) -> None:
+    assert document["inputs"] == [
+        {"name": "e_az", "unit": "rad/s"},
+        {"name": "e_el", "unit": "rad/s"},
+    ]
+    assert document["outputs"] == [
+        {"name": "i_ref_az", "unit": "A"},
+        {"name": "i_ref_el", "unit": "A"},
+    ]
+
+
+@pytest.mark.parametrize("section", ["discrete", "continuous", "continuous_full"])
+def test_matrices_are_lists_of_rows(document: dict[str, Any], section: str) -> None:
+    m = document[section]
+    n = len(m["A"])
+    assert n == (14 if section == "continuous_full" else 12)
+    for key, rows, cols in (("A", n, n), ("B", n, 2), ("C", 2, n), ("D", 2, 2)):
+        assert isinstance(m[key], list) and len(m[key]) == rows
+        assert all(isinstance(r, list) and len(r) == cols for r in m[key])
+        assert all(isinstance(x, float) for r in m[key] for x in r)
+
+
+def test_discrete_states_its_method(document: dict[str, Any]) -> None:
+    assert document["discrete"]["method"] == "tustin"
+    assert document["discrete"]["prewarp_hz"] is None
+
+
+def test_design_inputs_are_the_spec(document: dict[str, Any]) -> None:
+    d = document["design_inputs"]
+    assert (d["design"], d["rho"], d["sample_rate_hz"], d["reduced_order"]) == (2, 1e-4, 2000.0, 12)
+    assert d["state_weight"] == "output"
+    assert d["azimuth"]["inertia_kgm2"] == 0.1736
+    assert d["elevation"]["viscous_friction_Nms_per_rad"] == 0.61
+    assert d["weights"]["performance"] == {
+        "peak_M_s": 3.162,
+        "epsilon": 0.01,
+        "damping_xi": 0.5,
+        "bandwidth_hz": 10.0,
+    }
+
+
+def test_robustness_and_versions_in_the_artifact(
+    document: dict[str, Any], outputs: DesignOutputs
+) -> None:
+    assert set(document["robustness"]) == set(LOOPS)
+    for loop in LOOPS:
+        assert set(document["robustness"][loop]) == FIGURE_KEYS
+    assert document["robustness"]["discrete"] == outputs.result.figures_discrete.to_json()
+    assert {"gimbal-rig", "control", "numpy", "scipy", "slycot"} <= set(document["versions"])
+    assert document["versions"]["gimbal-rig"] == "0.1.0"
+
+
+def test_report_has_the_three_tests_for_each_loop(outputs: DesignOutputs) -> None:
+    report = json.loads(outputs.report_path.read_text())
+    for loop in LOOPS:
+        figures = report[loop]
+        assert set(figures) >= FIGURE_KEYS
+        assert figures["closed_loop_stable"] is True
+        # design 2, rho = 1e-4 (§5.2): nominal performance and robust
+        # stability hold with margin, robust performance is about 1.
+        assert 0.5 < figures["nominal_performance_peak"] < 1.0
+        assert 0.2 < figures["robust_stability_peak"] < 1.0
+        assert figures["robust_performance_peak"] == pytest.approx(1.0, abs=0.03)
+    assert (report["design"], report["rho"]) == (2, 1e-4)
+    assert (report["order_full"], report["order_reduced"]) == (14, 12)
+    assert report["rig_file"] == "built-in default"
+
+
+# --- load_artifact ------------------------------------------------------------
+
+
+def test_load_round_trips_exactly(outputs: DesignOutputs) -> None:
+    art = load_artifact(outputs.controller_path)
+    assert isinstance(art, ControllerArtifact)
+    assert art.path == outputs.controller_path
+    assert art.sample_time_s == 1 / 2000
+    assert art.discrete.dt == 1 / 2000
+    assert art.n_states == 12
+    assert art.computation_delay_samples == 1
+    for key in ("A", "B", "C", "D"):
+        np.testing.assert_array_equal(getattr(art.discrete, key), getattr(outputs.result.discrete, key))
+        np.testing.assert_array_equal(getattr(art.continuous, key), getattr(outputs.result.reduced, key))
+    assert art.design_inputs["rho"] == 1e-4
+    assert set(art.robustness) == set(LOOPS)
+
+
+def test_not_json(tmp_path: Path) -> None:
+    assert artifact_error(tmp_path, "{not json") == (
+        "not valid JSON (line 1: Expecting property name enclosed in double quotes)"
+    )
+
+
+def test_unreadable(tmp_path: Path) -> None:
+    path = tmp_path / "absent.json"
+    with pytest.raises(ArtifactError, match=r"absent\.json: cannot be read \(No such file or directory\)"):
+        load_artifact(path)
+
+
+def test_not_an_object(tmp_path: Path) -> None:
+    assert artifact_error(tmp_path, [1, 2]) == "expected a JSON object, got list"
+
+
+def test_wrong_schema(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["schema"] = "someone-else/controller"
+    assert artifact_error(tmp_path, doc) == (
+        "schema is 'someone-else/controller', expected 'gimbal-rig/controller'"
+    )
+
+
+def test_wrong_schema_version(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["schema_version"] = 2
+    assert artifact_error(tmp_path, doc) == "schema_version 2 is not supported (this is 1)"
+
+
+def test_missing_discrete_a(tmp_path: Path, doc: dict[str, Any]) -> None:
+    del doc["discrete"]["A"]
+    assert artifact_error(tmp_path, doc) == "missing discrete.A"
+
+
+def test_b_with_three_columns(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["discrete"]["B"] = [[*row, 0.0] for row in doc["discrete"]["B"]]
+    assert artifact_error(tmp_path, doc) == (
+        "discrete must be A n×n, B n×2, C 2×n, D 2×2 (2 rate errors in, 2 currents out); "
+        "got A (12, 12), B (12, 3), C (2, 12), D (2, 2)"
+    )
+
+
+def test_ragged_matrix(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["continuous"]["C"][1] = doc["continuous"]["C"][1][:-1]
+    assert artifact_error(tmp_path, doc) == "continuous.C is not a matrix of numbers"
+
+
+def test_nan_in_a_matrix(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["discrete"]["D"][0][1] = float("nan")
+    assert artifact_error(tmp_path, json.dumps(doc)) == "discrete.D has non-finite values"
+
+
+def test_null_in_a_matrix(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["discrete"]["A"][3][4] = None
+    assert artifact_error(tmp_path, doc) == "discrete.A has non-finite values"
+
+
+def test_unstable_discrete_controller(tmp_path: Path, doc: dict[str, Any]) -> None:
+    a = np.array(doc["discrete"]["A"])
+    radius = np.abs(np.linalg.eigvals(a)).max()
+    assert 0.99 < radius < 1.0
+    doc["discrete"]["A"] = (a * 1.01 / radius).tolist()
+    message = artifact_error(tmp_path, doc)
+    assert message.startswith("discrete controller is unstable (|pole| = 1.01")
+
+
+def test_unstable_continuous_controller(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["continuous"]["A"] = (-np.array(doc["continuous"]["A"])).tolist()
+    assert artifact_error(tmp_path, doc).startswith("continuous controller is unstable (pole at ")
+
+
+def test_mismatched_orders(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["continuous"] = doc["continuous_full"]
+    assert artifact_error(tmp_path, doc) == (
+        "continuous (14 states) and discrete (12) differ in order"
+    )
+
+
+@pytest.mark.parametrize("dt", [0, -5e-4, 1.0, "0.0005", None, True])
+def test_bad_sample_time(tmp_path: Path, doc: dict[str, Any], dt: Any) -> None:
+    doc["sample_time_s"] = dt
+    assert artifact_error(tmp_path, doc) == f"sample_time_s must be a number in (0, 1) s, got {dt!r}"
+
+
+def test_missing_sample_time(tmp_path: Path, doc: dict[str, Any]) -> None:
+    del doc["sample_time_s"]
+    assert artifact_error(tmp_path, doc) == "sample_time_s must be a number in (0, 1) s, got None"
+
+
+def test_wrong_sign_convention(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["sign_convention"] = "u = -K y"
+    assert artifact_error(tmp_path, doc) == (
+        "sign_convention 'u = -K y', expected 'u = K e, e = r - y'"
+    )
+
+
+def test_swapped_inputs(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["inputs"].reverse()
+    assert artifact_error(tmp_path, doc).startswith("inputs/outputs must be ")
+
+
+def test_parse_artifact_names_its_source(doc: dict[str, Any]) -> None:
+    doc["schema_version"] = "1"
+    with pytest.raises(ArtifactError, match=r"^controller artifact: schema_version '1' is not supported"):
+        parse_artifact(doc)
+
+
+def test_artifact_error_is_a_controller_error() -> None:
+    assert issubclass(ArtifactError, ControllerError)
+
+
+# --- check_fits ---------------------------------------------------------------
+
+
+def test_check_fits_accepts_the_rig_rate(outputs: DesignOutputs) -> None:
+    check_fits(load_artifact(outputs.controller_path), DEFAULT.rig.sample_time_s)
+
+
+def test_check_fits_refuses_a_1_khz_artifact_on_a_2_khz_rig(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["sample_time_s"] = 1e-3
+    path = tmp_path / "controller.json"
+    path.write_text(json.dumps(doc))
+    art = load_artifact(path)
+    with pytest.raises(ArtifactError) as info:
+        check_fits(art, 1 / 2000)
+    assert str(info.value) == (
+        f"controller artifact {path} was discretized at 1 ms (1000 Hz) but the rig samples at "
+        "0.5 ms (2000 Hz); run `gimbal-rig design` for this rig"
+    )

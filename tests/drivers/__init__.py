@@ -1,0 +1,1 @@
+"""Specifications of the drivers: exact bytes of the codecs, device classes on fake transports."""

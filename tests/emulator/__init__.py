@@ -1,0 +1,1 @@
+"""Specifications of the plant emulator: truth model, wire behaviour, processes."""

@@ -1,0 +1,1 @@
+"""Specifications of the identification EKF."""

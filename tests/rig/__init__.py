@@ -1,0 +1,1 @@
+"""Specifications of the rig layer: configuration, the loop, procedures, jobs, the command line."""

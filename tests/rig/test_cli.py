@@ -1,0 +1,129 @@
+"""`gimbal-rig init` and `gimbal-rig design`, run in-process through rig.cli.main.main."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from controller.artifact import load_artifact
+from rig.cli.main import main
+from rig.config.rigfile import DEFAULT, default_config_text, load_config
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def test_init_writes_the_default_rig_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "rig.toml"
+    assert main(["init", str(path)]) == 0
+    assert path.read_text() == default_config_text()
+    assert load_config(path) == DEFAULT
+    assert capsys.readouterr().out == f"wrote {path}\n"
+
+
+def test_init_refuses_to_overwrite_without_force(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "rig.toml"
+    path.write_text("# mine\n")
+    assert main(["init", str(path)]) == 2
+    assert path.read_text() == "# mine\n"
+    assert capsys.readouterr().err == f"gimbal-rig init: {path} exists; use --force to overwrite\n"
+    assert main(["init", str(path), "--force"]) == 0
+    assert load_config(path) == DEFAULT
+
+
+def test_design_writes_artifact_and_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    assert main(["design", "--out", str(out), "--no-plots"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == ["controller.json", "design-report.json"]
+    art = load_artifact(out / "controller.json")
+    assert art.sample_time_s == 1 / 2000
+    report = json.loads((out / "design-report.json").read_text())
+    assert (report["design"], report["rho"]) == (2, 1e-4)
+    stdout = capsys.readouterr().out
+    assert stdout.startswith("design 2, rho = 0.0001: controller order 14 -> 12")
+    assert f"wrote {out / 'controller.json'}, {out / 'design-report.json'}\n" in stdout
+
+
+def test_design_with_a_bad_config_is_one_line_naming_the_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text(default_config_text().replace("rho = 0.0001", "rho = -1.0"))
+    out = tmp_path / "out"
+    assert main(["design", "--config", str(bad), "--out", str(out), "--no-plots"]) == 2
+    captured = capsys.readouterr()
+    assert captured.err == (
+        f"gimbal-rig design: rig file {bad}: [design] rho = -1.0 is out of range: must be > 0\n"
+    )
+    assert captured.out == ""
+    assert not out.exists()
+
+
+def test_design_reads_the_config(tmp_path: Path) -> None:
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text(default_config_text().replace("sample_rate_hz = 2000.0", "sample_rate_hz = 1000.0"))
+    out = tmp_path / "out"
+    assert main(["design", "--config", str(cfg), "--out", str(out), "--no-plots"]) == 0
+    assert load_artifact(out / "controller.json").sample_time_s == 1 / 1000
+    assert json.loads((out / "design-report.json").read_text())["rig_file"] == str(cfg)
+
+
+def test_design_1_does_not_recover(tmp_path: Path) -> None:
+    """§5.1: design 1 (the eq 18 weight as shaping filter) misses nominal performance."""
+    out = tmp_path / "out"
+    assert main(["design", "--design", "1", "--rho", "1e-3", "--out", str(out), "--no-plots"]) == 0
+    report = json.loads((out / "design-report.json").read_text())
+    assert (report["design"], report["rho"]) == (1, 1e-3)
+    assert report["continuous_full"]["nominal_performance_peak"] > 1.0
+    assert report["discrete"]["nominal_performance_peak"] > 1.0
+
+
+def test_design_rejects_a_design_other_than_1_or_2(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["design", "--design", "3"])
+    assert info.value.code == 2
+    assert "invalid choice: 3" in capsys.readouterr().err
+
+
+def test_design_with_plots_writes_figures_5_6_8(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    assert main(["design", "--out", str(out)]) == 0
+    for name in ("figure5.png", "figure6.png", "figure8.png"):
+        data = (out / name).read_bytes()
+        assert data.startswith(PNG_SIGNATURE), name
+        assert len(data) > 10_000, name
+    assert (out / "controller.json").is_file()
+
+
+def test_run_on_the_built_in_emulator_writes_a_run_directory(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import json
+
+    from rig.session.runlog import read_samples
+
+    assert main(["run", "--duration", "0.5", "--runs", str(tmp_path)]) == 0
+    (run_dir,) = tmp_path.iterdir()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "completed" and summary["samples"] == 1000
+    assert len(read_samples(run_dir)) == 1000
+    assert {p.name for p in run_dir.iterdir()} >= {"rig.toml", "controller.json", "samples", "summary.json"}
+    assert "stopped: completed" in capsys.readouterr().out
+
+
+def test_demo_prints_the_attenuation_next_to_the_analytic_sensitivity(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["demo", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    rows = [line.split() for line in out.splitlines() if line.startswith(("az ", "el "))]
+    assert len(rows) == 6  # 3 tones x 2 axes
+    for _axis, _f, _open, _closed, measured_db, analytic_db in rows:
+        assert abs(float(measured_db) - float(analytic_db)) < 0.5
+    assert (tmp_path / "demo-base-motion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert out.count("PASS  ") == 5 and "acceptance PASSED" in out  # then the acceptance test
+    (accept_dir,) = (tmp_path / "runs").glob("*-accept")
+    assert {"acceptance.json", "figure9.png", "junit.xml"} <= {p.name for p in accept_dir.iterdir()}

@@ -1,0 +1,326 @@
+"""The rig file: built-in default (the paper's gimbal), `init` text, and one
+clear ConfigError per bad input naming file, key, value and what is allowed."""
+
+from __future__ import annotations
+
+import re
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from controller.design import DesignSpec
+from controller.lqg_ltr import StateWeight
+from controller.plant import AxisParameters
+from controller.weights import AZIMUTH_UNCERTAINTY, ELEVATION_UNCERTAINTY
+from rig.config.rigfile import DEFAULT, RigConfig, default_config_text, load_config
+from rig.errors import ConfigError
+
+# The [axes] keys a rig file must state (the paper's Table 2).
+AXES = """
+[axes.az]
+inertia_kgm2 = 0.1736
+viscous_friction_Nms_per_rad = 1.15
+node_id = 1
+
+[axes.el]
+inertia_kgm2 = 0.063
+viscous_friction_Nms_per_rad = 0.61
+node_id = 2
+"""
+
+
+def write(tmp_path: Path, text: str, name: str = "rig.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def config_error(path: Path) -> str:
+    with pytest.raises(ConfigError) as info:
+        load_config(path)
+    message = str(info.value)
+    assert "\n" not in message, "one error, one line"
+    assert message.startswith(f"rig file {path}: ")
+    return message
+
+
+# --- the built-in default is the paper's gimbal ------------------------------
+
+
+def test_default_plant_is_table_1() -> None:
+    p = DEFAULT.plant
+    assert p.amplifier_gain_A_per_A == 2.0
+    assert p.torque_constant_Nm_per_A == 2.18
+    assert p.gyro_natural_frequency_rad_s == 1646.0
+    assert p.gyro_damping == 0.8
+    assert p.gyro_delay_s == pytest.approx(4.5e-3, rel=1e-12)
+    assert p.cross_coupling == 0.0
+
+
+def test_default_axes_are_table_2() -> None:
+    assert DEFAULT.axes.az.inertia_kgm2 == 0.1736
+    assert DEFAULT.axes.az.viscous_friction_Nms_per_rad == 1.15
+    assert DEFAULT.axes.el.inertia_kgm2 == 0.063
+    assert DEFAULT.axes.el.viscous_friction_Nms_per_rad == 0.61
+    assert DEFAULT.axes.az.node_id != DEFAULT.axes.el.node_id
+
+
+def test_default_weights_are_eq_18_and_design_2_with_rho_1e_4() -> None:
+    d = DEFAULT.design
+    assert d.performance_weight.peak_M_s == 3.162
+    assert d.performance_weight.epsilon == 0.01
+    assert d.performance_weight.damping_xi == 0.5
+    assert d.performance_weight.bandwidth_hz == 10.0
+    assert d.design == 2
+    assert d.rho == 1e-4
+    assert d.design2.bandwidth_hz == 15.0
+    assert d.design2.dc_gain_factor == 2.5
+    assert d.uncertainty.azimuth_numerator == AZIMUTH_UNCERTAINTY.numerator
+    assert d.uncertainty.azimuth_denominator == AZIMUTH_UNCERTAINTY.denominator
+    assert d.uncertainty.elevation_numerator == ELEVATION_UNCERTAINTY.numerator
+    assert d.uncertainty.elevation_denominator == ELEVATION_UNCERTAINTY.denominator
+    assert DEFAULT.rig.sample_rate_hz == 2000.0
+    assert DEFAULT.rig.sample_time_s == pytest.approx(5e-4, rel=1e-12)
+
+
+def test_no_path_gives_the_built_in_default() -> None:
+    assert load_config(None) is DEFAULT
+    assert RigConfig() == DEFAULT
+
+
+# --- what `gimbal-rig init` writes -------------------------------------------
+
+
+def test_default_text_parses_back_to_exactly_the_default(tmp_path: Path) -> None:
+    cfg = load_config(write(tmp_path, default_config_text()))
+    assert cfg == DEFAULT
+    assert cfg.source == str(tmp_path / "rig.toml")
+
+
+def test_default_text_has_a_comment_line_above_every_key() -> None:
+    lines = default_config_text().splitlines()
+    keys = [i for i, line in enumerate(lines) if re.match(r"^[A-Za-z_][\w]* = ", line)]
+    sections = [i for i, line in enumerate(lines) if line.startswith("[")]
+    assert len(keys) >= 40
+    for i in keys + sections:
+        assert lines[i - 1].startswith("# ") and len(lines[i - 1]) > 3, f"no comment above {lines[i]!r}"
+
+
+def test_default_text_states_ranges_and_marks_required_keys() -> None:
+    text = default_config_text()
+    assert "# LQ regulator weight, R = rho I (> 0)\nrho = 0.0001\n" in text
+    assert "# inertia J, kg m^2 (> 0) [required]\ninertia_kgm2 = 0.1736\n" in text
+    assert text.count("[required]") == 4 + 1  # 2 keys x 2 axes, and the header
+
+
+def test_default_text_is_plain_toml_with_every_section() -> None:
+    table = tomllib.loads(default_config_text())
+    assert set(table) == {"rig", "plant", "axes", "design", "can", "gyro", "emulator"}
+    assert table["design"]["uncertainty"]["azimuth_denominator"] == [1.0, 650.35, 572624.0]
+
+
+# --- design_spec carries the values to controller.design.DesignSpec ------------
+
+
+def test_design_spec_of_the_default_is_the_controller_default() -> None:
+    spec = DEFAULT.design_spec()
+    assert spec == DesignSpec()
+    assert spec.azimuth == AxisParameters(2.0, 2.18, 0.1736, 1.15, 1646.0, 0.8, 4.5e-3)
+    assert spec.elevation == AxisParameters(2.0, 2.18, 0.063, 0.61, 1646.0, 0.8, 4.5e-3)
+    assert spec.prewarp_hz is None
+    assert spec.sample_time_s == pytest.approx(5e-4, rel=1e-12)
+
+
+def test_design_spec_carries_file_values(tmp_path: Path) -> None:
+    text = (
+        "[rig]\nsample_rate_hz = 1000.0\n"
+        "[plant]\ntorque_constant_Nm_per_A = 2.5\ncross_coupling = 0.05\n"
+        "[axes.az]\ninertia_kgm2 = 0.2\nviscous_friction_Nms_per_rad = 1.3\n"
+        "[axes.el]\ninertia_kgm2 = 0.07\nviscous_friction_Nms_per_rad = 0.7\nnode_id = 5\n"
+        "[design]\ndesign = 1\nrho = 2e-3\nmeasurement_intensity = 0.5\nstate_weight = 'identity'\n"
+        "reduced_order = 10\ncomputation_delay_samples = 2\nprewarp_hz = 20.0\n"
+        "[design.performance_weight]\npeak_M_s = 2.0\nepsilon = 0.02\n"
+        "damping_xi = 0.7\nbandwidth_hz = 8.0\n"
+        "[design.design2]\nbandwidth_hz = 12.0\ndc_gain_factor = 3.0\n"
+        "[design.uncertainty]\nazimuth_numerator = [1.0, 2.0]\nazimuth_denominator = [1.0, 3.0]\n"
+    )
+    spec = load_config(write(tmp_path, text)).design_spec()
+    assert spec.sample_rate_hz == 1000.0
+    assert spec.cross_coupling == 0.05
+    assert spec.azimuth.torque_constant_Nm_per_A == 2.5
+    assert spec.elevation.torque_constant_Nm_per_A == 2.5
+    assert (spec.azimuth.inertia_kgm2, spec.azimuth.viscous_friction_Nms_per_rad) == (0.2, 1.3)
+    assert (spec.elevation.inertia_kgm2, spec.elevation.viscous_friction_Nms_per_rad) == (0.07, 0.7)
+    assert (spec.design, spec.rho, spec.measurement_intensity) == (1, 2e-3, 0.5)
+    assert spec.state_weight is StateWeight.IDENTITY
+    assert (spec.reduced_order, spec.computation_delay_samples, spec.prewarp_hz) == (10, 2, 20.0)
+    pw = spec.weights.performance
+    assert (pw.peak_M_s, pw.epsilon, pw.damping_xi, pw.bandwidth_hz) == (2.0, 0.02, 0.7, 8.0)
+    assert (spec.weights.design2.bandwidth_hz, spec.weights.design2.dc_gain_factor) == (12.0, 3.0)
+    assert spec.weights.uncertainty_az.numerator == (1.0, 2.0)
+    assert spec.weights.uncertainty_az.denominator == (1.0, 3.0)
+    assert spec.weights.uncertainty_el == ELEVATION_UNCERTAINTY
+
+
+def test_design_spec_overrides_design_and_rho() -> None:
+    spec = DEFAULT.design_spec(design=1, rho=1e-3)
+    assert (spec.design, spec.rho) == (1, 1e-3)
+    assert DEFAULT.design_spec(design=None, rho=None) == DesignSpec()
+
+
+def test_a_file_with_only_the_required_keys_is_the_default(tmp_path: Path) -> None:
+    assert load_config(write(tmp_path, AXES)) == DEFAULT
+
+
+# --- one clear error per bad input -------------------------------------------
+
+
+def test_negative_inertia(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES.replace("inertia_kgm2 = 0.063", "inertia_kgm2 = -0.063"))
+    assert config_error(path) == (
+        f"rig file {path}: [axes.el] inertia_kgm2 = -0.063 is out of range: must be > 0"
+    )
+
+
+def test_missing_required_key(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES.replace("viscous_friction_Nms_per_rad = 1.15\n", ""))
+    assert config_error(path) == (
+        f"rig file {path}: missing key 'viscous_friction_Nms_per_rad' in [axes.az] "
+        "(viscous friction B_v, Nm/(rad/s)); a rig file must state it"
+    )
+
+
+def test_a_file_without_the_axes_section_is_missing_the_required_keys(tmp_path: Path) -> None:
+    """A file that forgets the identified parameters must not silently
+    describe the paper's gimbal."""
+    path = write(tmp_path, "[rig]\nsample_rate_hz = 1000.0\n")
+    assert config_error(path) == (
+        f"rig file {path}: missing key 'inertia_kgm2' in [axes.az] (inertia J, kg m^2); "
+        "a rig file must state it"
+    )
+    path = write(tmp_path, AXES.split("[axes.el]")[0], "no-el.toml")
+    assert "missing key 'inertia_kgm2' in [axes.el]" in config_error(path)
+
+
+@pytest.mark.parametrize("rho", ["0.0", "-1e-4"])
+def test_rho_must_be_positive(tmp_path: Path, rho: str) -> None:
+    path = write(tmp_path, AXES + f"[design]\nrho = {rho}\n")
+    assert config_error(path) == (
+        f"rig file {path}: [design] rho = {float(rho)!r} is out of range: must be > 0"
+    )
+
+
+def test_unstable_uncertainty_weight(tmp_path: Path) -> None:
+    path = write(
+        tmp_path, AXES + "[design.uncertainty]\nelevation_denominator = [1.0, -2059.65, 2375266.0]\n"
+    )
+    message = config_error(path)
+    assert message.startswith(
+        f"rig file {path}: [design.uncertainty] elevation_denominator = [1.0, -2059.65, 2375266.0] "
+        "is not stable (pole at 1030"
+    )
+    assert message.endswith("an uncertainty weight must be stable")
+
+
+def test_uncertainty_weight_with_a_pole_at_the_origin_is_unstable(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES + "[design.uncertainty]\nazimuth_denominator = [1.0, 650.35, 0.0]\n")
+    assert "[design.uncertainty] azimuth_denominator = [1.0, 650.35, 0.0] is not stable" in (
+        config_error(path)
+    )
+
+
+def test_unknown_top_level_key(tmp_path: Path) -> None:
+    path = write(tmp_path, "colour = 'red'\n" + AXES)
+    assert config_error(path) == (
+        f"rig file {path}: unknown key 'colour' in top level; "
+        "allowed: axes, can, design, emulator, gyro, plant, rig"
+    )
+
+
+def test_unknown_key_in_a_section(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES + "[rig]\nsample_rate = 1000.0\n")
+    assert config_error(path) == (
+        f"rig file {path}: unknown key 'sample_rate' in [rig]; allowed: limits, sample_rate_hz"
+    )
+
+
+def test_string_for_a_number(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES + "[design]\nrho = 'small'\n")
+    assert config_error(path) == (
+        f"rig file {path}: [design] rho = 'small' has the wrong type: must be a number"
+    )
+
+
+def test_float_for_an_integer(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES + "[can]\nbitrate = 1e6\n")
+    assert config_error(path) == (
+        f"rig file {path}: [can] bitrate = 1000000.0 has the wrong type: must be an integer"
+    )
+
+
+def test_bool_for_a_number(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES + "[plant]\ngyro_damping = true\n")
+    assert config_error(path) == (
+        f"rig file {path}: [plant] gyro_damping = True has the wrong type: must be a number"
+    )
+
+
+def test_an_integer_is_accepted_for_a_number(tmp_path: Path) -> None:
+    cfg = load_config(write(tmp_path, AXES + "[plant]\ngyro_natural_frequency_rad_s = 1646\n"))
+    assert cfg.plant.gyro_natural_frequency_rad_s == 1646.0
+    assert isinstance(cfg.plant.gyro_natural_frequency_rad_s, float)
+
+
+def test_not_toml(tmp_path: Path) -> None:
+    path = write(tmp_path, "this is = not [toml\n")
+    message = config_error(path)
+    assert message.startswith(f"rig file {path}: not valid TOML (")
+    assert "line 1" in message
+
+
+def test_unreadable_path(tmp_path: Path) -> None:
+    missing = tmp_path / "nowhere.toml"
+    assert config_error(missing) == (
+        f"rig file {missing}: cannot be read (No such file or directory)"
+    )
+    assert config_error(tmp_path) == f"rig file {tmp_path}: cannot be read (Is a directory)"
+
+
+def test_equal_node_ids(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES.replace("node_id = 2", "node_id = 1"))
+    assert config_error(path) == (
+        f"rig file {path}: [axes] az.node_id and el.node_id must differ, both are 1"
+    )
+
+
+def test_prewarp_above_nyquist(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES + "[rig]\nsample_rate_hz = 1000.0\n[design]\nprewarp_hz = 600.0\n")
+    assert config_error(path) == (
+        f"rig file {path}: [design] prewarp_hz = 600.0 must be below the Nyquist frequency 500 Hz"
+    )
+
+
+def test_prewarp_below_nyquist_is_accepted(tmp_path: Path) -> None:
+    cfg = load_config(write(tmp_path, AXES + "[design]\nprewarp_hz = 999.0\n"))
+    assert cfg.design_spec().prewarp_hz == 999.0
+
+
+def test_unknown_gyro_channel(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES + "[gyro]\nazimuth_channel = '+W'\n")
+    assert config_error(path) == (
+        f"rig file {path}: [gyro] azimuth_channel = '+W' must be one of "
+        "['+X', '+Y', '+Z', '-X', '-Y', '-Z']"
+    )
+
+
+def test_out_of_range_integer_names_both_bounds(tmp_path: Path) -> None:
+    path = write(tmp_path, AXES + "[design]\ndesign = 3\n")
+    assert config_error(path) == (
+        f"rig file {path}: [design] design = 3 is out of range: must be >= 1 and <= 2"
+    )
+
+
+def test_config_is_frozen() -> None:
+    with pytest.raises(AttributeError):
+        DEFAULT.design.rho = 1.0  # type: ignore[misc]

@@ -1,0 +1,67 @@
+"""rig.session.runlog: the sample log, block by block, read back with plain numpy."""
+
+from __future__ import annotations
+
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from rig.session.runlog import COLUMNS, DTYPE, SampleRecorder, read_samples
+
+
+def row(k: int) -> tuple[float, ...]:
+    """Row k: column j holds k + j/100, except the flag and count columns."""
+    values = [k + j / 100 for j in range(len(COLUMNS))]
+    values[COLUMNS.index("saturated_az")] = k % 2 == 0  # a bool, as the loop passes it
+    values[COLUMNS.index("counter")] = k % 256  # an int
+    return tuple(values)
+
+
+def test_rows_come_back_in_order_with_named_fields_in_blocks(tmp_path: Path) -> None:
+    rec = SampleRecorder(tmp_path, block_rows=4)
+    for k in range(10):
+        rec.record(row(k))
+    rec.close()
+    files = sorted(p.name for p in (tmp_path / "samples").iterdir())
+    assert files == ["block-000000.npy", "block-000001.npy", "block-000002.npy"]  # 4 + 4 + 2
+    assert [np.load(tmp_path / "samples" / f).shape for f in files] == [(4,), (4,), (2,)]
+    data = read_samples(tmp_path)
+    assert data.dtype == DTYPE and data.shape == (10,)
+    assert rec.rows_written == 10
+    for k in range(10):
+        assert data[k].tolist() == tuple(float(v) for v in row(k))  # exact: float64 all the way
+    assert data["saturated_az"].tolist() == [1.0, 0.0] * 5
+    assert data["time_s"][3] == 3.0 and data["rate_az_rad_s"][3] == 3.02
+
+
+def test_a_block_is_on_disk_as_soon_as_it_is_full(tmp_path: Path) -> None:
+    rec = SampleRecorder(tmp_path, block_rows=5)
+    for k in range(7):
+        rec.record(row(k))
+    for _ in range(200):  # the writer thread writes the full block; the partial one waits
+        if rec.rows_written == 5:
+            break
+        threading.Event().wait(0.01)
+    assert read_samples(tmp_path)["time_s"].tolist() == [0.0, 1.0, 2.0, 3.0, 4.0]
+    rec.close()
+    assert read_samples(tmp_path).shape == (7,)
+
+
+def test_a_writer_behind_costs_a_fresh_buffer_not_a_lost_row(tmp_path: Path) -> None:
+    rec = SampleRecorder(tmp_path, block_rows=2)
+    blocked = threading.Lock()
+    blocked.acquire()
+    real_put = rec._free.put
+
+    def slow_return(buf: np.ndarray) -> None:  # the writer hands buffers back only when let
+        with blocked:
+            real_put(buf)
+
+    rec._free.put = slow_return  # type: ignore[method-assign]
+    for k in range(12):
+        rec.record(row(k))
+    assert rec.extra_buffers > 0
+    blocked.release()
+    rec.close()
+    assert read_samples(tmp_path)["time_s"].tolist() == [float(k) for k in range(12)]

@@ -1,0 +1,257 @@
+"""rig.procedures.scheduler: procedures of typed steps on the sample clock, abort and the final safe step.
+
+Runs on the built-in emulator in lockstep with the zero-current controller:
+what is checked is where each injection lands in the sample log.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.config.rigfile import DEFAULT
+from rig.jobs.run import loop_settings, open_loop_controller
+from rig.loop.cycle import ControlLoop, StopReason
+from rig.loop.injection import Constant, Sine
+from rig.procedures.scheduler import (
+    Dwell,
+    Procedure,
+    ProcedureOutcome,
+    Retune,
+    SampleWindow,
+    Scheduler,
+    SetDisturbance,
+    SetReference,
+)
+from rig.session.hardware import open_rig
+from rig.session.runlog import SampleRecorder, read_samples
+
+T_S = DEFAULT.rig.sample_time_s
+
+
+def scheduled(
+    procedure: Procedure,
+    run_dir: Path,
+    duration_s: float | None = 30.0,
+    before: Callable[[Scheduler], None] | None = None,
+) -> tuple[ProcedureOutcome, np.ndarray]:
+    with open_rig(DEFAULT) as hw:
+        rec = SampleRecorder(run_dir)
+        loop = ControlLoop(hw.gyro, hw.amplifiers, open_loop_controller(T_S), loop_settings(DEFAULT), rec)
+        scheduler = Scheduler(loop)
+        if before is not None:
+            before(scheduler)
+        try:
+            outcome = scheduler.run(procedure, duration_s)
+        finally:
+            rec.close()
+    return outcome, read_samples(run_dir)
+
+
+def test_steps_land_on_their_samples_and_dwells_last_exactly(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        yield SetDisturbance("az", Constant(1.0))
+        yield Dwell(300, "one")
+        yield SetDisturbance("el", Constant(2.0))
+        yield SetReference("az", Constant(-3.0))
+        yield Dwell(7, "short")
+        yield SetDisturbance("az", Constant(4.0))
+        yield Dwell(500, "four")
+
+    outcome, data = scheduled(procedure(), tmp_path)
+    assert outcome.completed and outcome.error == "" and outcome.late_steps == 0
+    assert outcome.windows == [SampleWindow("one", 0, 300), SampleWindow("short", 300, 307),
+                               SampleWindow("four", 307, 807)]  # fmt: skip
+    d_az, d_el, r_az = data["disturbance_az_rad_s"], data["disturbance_el_rad_s"], data["reference_az_rad_s"]
+    assert np.all(d_az[:300] == 1.0) and np.all(d_az[300:307] == 1.0) and np.all(d_az[307:807] == 4.0)
+    assert np.all(d_el[:300] == 0.0) and np.all(d_el[300:807] == 2.0)
+    assert np.all(r_az[:300] == 0.0) and np.all(r_az[300:807] == -3.0)
+    # the final safe step: every injection back to zero right after the last dwell
+    assert np.all(d_az[807:] == 0.0) and np.all(d_el[807:] == 0.0) and np.all(r_az[807:] == 0.0)
+    assert outcome.loop.reason is StopReason.REQUESTED and outcome.loop.safe_stop_ok
+    assert len(data) == outcome.loop.samples < 807 + 50  # the loop stops soon after
+
+
+def test_a_retuned_sine_keeps_its_phase_across_the_frequency_step(tmp_path: Path) -> None:
+    sine = Sine(1.0, 10.0, T_S)
+
+    def procedure() -> Iterator:
+        yield SetDisturbance("az", sine)
+        yield Dwell(150)  # 0.75 periods of 10 Hz: the step comes at phase 3/2 pi
+        yield Retune(sine, 40.0, 0.5)
+        yield Dwell(100)
+
+    outcome, data = scheduled(procedure(), tmp_path)
+    assert outcome.completed
+    d = data["disturbance_az_rad_s"]
+    k = np.arange(250)
+    phase = np.where(k < 150, 2 * np.pi * 10 * k * T_S, 2 * np.pi * (10 * 150 + 40 * (k - 150)) * T_S)
+    expected = np.where(k < 150, 1.0, 0.5) * np.sin(phase)
+    np.testing.assert_allclose(d[:250], expected, atol=1e-12)
+
+
+def in_thread_when(scheduler: Scheduler, sample: int, action: Callable[[], None]) -> None:
+    """``action()`` from another thread once the loop has passed ``sample``."""
+
+    def watch() -> None:
+        while scheduler.loop.stats.samples <= sample and not scheduler.loop.finished.is_set():
+            threading.Event().wait(0.002)
+        action()
+
+    threading.Thread(target=watch, daemon=True).start()
+
+
+def test_abort_ends_the_procedure_with_the_final_safe_step(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        yield SetDisturbance("az", Constant(1.0))
+        yield Dwell(1000, "first")
+        yield Dwell(1_000_000, "endless")  # 500 s: only an abort ends it
+
+    outcome, data = scheduled(
+        procedure(), tmp_path, duration_s=None, before=lambda s: in_thread_when(s, 1500, s.abort)
+    )
+    assert not outcome.completed and outcome.error == "aborted (in endless)"
+    assert outcome.windows == [SampleWindow("first", 0, 1000)]  # the cut dwell is no measurement
+    assert outcome.loop.reason is StopReason.REQUESTED and outcome.loop.safe_stop_ok
+    assert 1500 < outcome.loop.samples < 20_000
+    d = data["disturbance_az_rad_s"]
+    assert d[1500] == 1.0 and d[-1] == 0.0  # injected until the abort, nothing after
+
+
+def test_an_exception_in_the_procedure_stops_the_loop_safely(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        yield SetDisturbance("el", Constant(1.0))
+        yield Dwell(200)
+        raise RuntimeError("bad step table")
+
+    outcome, data = scheduled(procedure(), tmp_path, duration_s=None)
+    assert not outcome.completed and outcome.error == "RuntimeError: bad step table"
+    assert outcome.loop.reason is StopReason.REQUESTED and outcome.loop.safe_stop_ok
+    assert data["disturbance_el_rad_s"][-1] == 0.0
+
+
+def test_a_loop_that_stops_first_ends_the_procedure(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        yield Dwell(100_000, "longer than the run")
+
+    outcome, _ = scheduled(procedure(), tmp_path, duration_s=0.5)
+    assert outcome.loop.reason is StopReason.COMPLETED and outcome.loop.samples == 1000
+    assert not outcome.completed and "loop stopped before sample" in outcome.error
+    assert outcome.windows == []
+
+
+def test_a_paused_procedure_waits_and_goes_on_from_where_the_loop_is(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        yield SetDisturbance("az", Constant(1.0))
+        yield Dwell(200, "first")
+
+    def paused(s: Scheduler) -> None:
+        s.pause()
+        in_thread_when(s, 600, s.resume)
+
+    outcome, data = scheduled(procedure(), tmp_path, before=paused)
+    assert outcome.completed and outcome.late_steps == 0
+    (w,) = outcome.windows
+    assert w.start > 600 and w.stop == w.start + 200
+    d = data["disturbance_az_rad_s"]
+    assert np.all(d[: w.start] == 0.0) and np.all(d[w.start : w.stop] == 1.0)
+
+
+@pytest.mark.parametrize("bad", [SetDisturbance("az", Constant(1.0)), "not a step"])
+def test_only_steps_are_accepted(tmp_path: Path, bad: object) -> None:
+    def procedure() -> Iterator:
+        yield Dwell(10)
+        yield bad
+
+    outcome, _ = scheduled(procedure(), tmp_path, duration_s=None)
+    if isinstance(bad, str):
+        assert not outcome.completed and "not a procedure step" in outcome.error
+    else:
+        assert outcome.completed
+    assert outcome.loop.safe_stop_ok
+
+
+def test_the_procedure_runs_at_normal_priority_beside_a_real_time_loop(tmp_path: Path) -> None:
+    policies: list[int] = []
+
+    def procedure() -> Iterator:
+        policies.append(os.sched_getscheduler(0))  # in the procedure's thread
+        yield Dwell(10)
+
+    def real_time_loop() -> tuple[int, ProcedureOutcome]:
+        # where not permitted the loop runs at normal priority; the check still holds
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        try:
+            return os.sched_getscheduler(0), scheduled(procedure(), tmp_path, duration_s=5.0)[0]
+        finally:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+    box: list[tuple[int, ProcedureOutcome]] = []
+    t = threading.Thread(target=lambda: box.append(real_time_loop()))
+    t.start()
+    t.join()
+    loop_policy, outcome = box[0]
+    assert outcome.completed
+    assert policies == [os.SCHED_OTHER]
+    assert loop_policy in (os.SCHED_FIFO, os.SCHED_OTHER)
+
+
+def test_a_retune_above_nyquist_is_refused_by_the_procedure_not_the_loop(tmp_path: Path) -> None:
+    sine = Sine(1.0, 10.0, T_S)
+
+    def procedure() -> Iterator:
+        yield SetDisturbance("az", sine)
+        yield Dwell(100)
+        yield Retune(sine, 5000.0)
+        yield Dwell(100)
+
+    started = time.monotonic()
+    outcome, data = scheduled(procedure(), tmp_path, duration_s=None)
+    assert time.monotonic() - started < 10.0  # nothing waits for a call that never comes
+    assert not outcome.completed and "5000.0 Hz must be in [0, 1000) Hz (Nyquist)" in outcome.error
+    assert outcome.loop.reason is StopReason.REQUESTED and outcome.loop.safe_stop_ok
+    assert data["disturbance_az_rad_s"][-1] == 0.0
+
+
+def test_a_call_that_raises_ends_the_loop_and_releases_every_waiter_of_its_boundary(tmp_path: Path) -> None:
+    def bad() -> None:
+        raise RuntimeError("bad call")
+
+    with open_rig(DEFAULT) as hw:
+        loop = ControlLoop(hw.gyro, hw.amplifiers, open_loop_controller(T_S), loop_settings(DEFAULT))
+        first, second = loop.at_sample(50, bad), loop.at_sample(50, lambda: None)
+        later = loop.at_sample(60, lambda: None)
+        result = loop.run(5.0)
+    assert result.reason is StopReason.EXCEPTION and "bad call" in result.detail and result.safe_stop_ok
+    assert result.samples == 50
+    assert first.done and second.done and later.done  # none left waiting
+    assert (first.sample, second.sample, later.sample) == (None, None, None)
+
+
+def test_a_loop_serves_one_procedure(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        yield Dwell(10)
+
+    with open_rig(DEFAULT) as hw:
+        loop = ControlLoop(hw.gyro, hw.amplifiers, open_loop_controller(T_S), loop_settings(DEFAULT))
+        assert Scheduler(loop).run(procedure(), 5.0).completed
+        with pytest.raises(RuntimeError, match="a scheduler needs a fresh ControlLoop"):
+            Scheduler(loop).run(procedure(), 5.0)
+
+
+def test_a_bare_yield_is_no_step(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        yield Dwell(10)
+        yield None
+        yield Dwell(10)
+
+    outcome, _ = scheduled(procedure(), tmp_path, duration_s=None)
+    assert not outcome.completed and outcome.error == "TypeError: not a procedure step: None"
