@@ -50,10 +50,10 @@ from drivers.cia402.codec import MODE_CST, RPDO1_COB_BASE, SYNC_COB_ID, DriveSta
 from rig.config.rigfile import DEFAULT
 from rig.emulator.config import EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
-from rig.jobs.run import loop_settings
 from rig.loop.cycle import ControlLoop, StopReason
 from rig.session.hardware import open_rig
 from rig.session.realtime import apply_realtime, default_cpus
+from rig.session.session import loop_settings
 
 
 def _drain(path: str, stop: threading.Event, stamps: list[float] | None) -> None:

@@ -3,7 +3,7 @@
 1. Real time at 1 kHz and at 2 kHz, ``--seconds`` each (default 60): the
    emulator runs as its own process (``gimbal-rig emulate --transport slcan
    --realtime --config FILE --cpu LAST``: SCHED_FIFO, pinned to the last CPU,
-   its gyro on a pty), the loop runs here through ``run_session`` on a rig
+   its gyro on a pty), the loop runs here through a ``Session`` on a rig
    file naming the SLCAN pty and the gyro pty, at SCHED_FIFO pinned to the
    first CPU (``realtime=True``). Printed: the latency from datagram
    arrival (decoded) to SYNC sent, p50 / p99 / p99.9 / max, from the loop's
@@ -34,8 +34,9 @@ sys.path.insert(0, str(ROOT / "benchmarks"))  # the sibling benchmark module, ru
 
 from rig.config.rigfile import default_config_text, load_config  # noqa: E402
 from rig.jobs.design import design_to_directory  # noqa: E402
-from rig.jobs.run import run_session  # noqa: E402
+from rig.jobs.run import run_controller  # noqa: E402
 from rig.session.realtime import default_cpus  # noqa: E402
+from rig.session.session import RealtimePolicy, Session  # noqa: E402
 
 
 def _replace_once(text: str, old: str, new: str) -> str:
@@ -76,10 +77,8 @@ def realtime_run(
         emu_rt = proc.stderr.readline().strip()
         loop_file = work / f"loop-{rate_hz:.0f}.toml"
         loop_file.write_text(rig_text(rate_hz, info["can"]["channel"], info["gyro"]))
-        outcome = run_session(
-            load_config(loop_file), controller.controller_path, seconds, work / "runs",
-            realtime=True, rt_priority=rt_priority, cpu=loop_cpu, label=f"bench-{rate_hz:.0f}",
-        )  # fmt: skip
+        session = Session(load_config(loop_file), work / "runs", realtime=RealtimePolicy(True, rt_priority, loop_cpu))
+        outcome = run_controller(session, controller.controller_path, seconds, label=f"bench-{rate_hz:.0f}")
     finally:
         proc.send_signal(signal.SIGINT)
         try:

@@ -34,25 +34,23 @@ import enum
 import math
 import traceback
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO, cast
+from typing import cast
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from controller.artifact import load_artifact
+from controller.artifact import check_fits, load_artifact
 from controller.robustness import response, sampled_loop_sensitivities
+from controller.runtime import AntiWindup
 from controller.weights import performance_weight, uncertainty_weight
 from rig.analysis.sampled_loop import emulated_sensitivity
 from rig.config.emulator import emulator_config
 from rig.config.rigfile import RigConfig
-from rig.emulator.config import TimeMode
-from rig.jobs.design import design_to_directory
-from rig.jobs.run import RunOutcome, run_session
-from rig.loop.cycle import ControlLoop, LoopResult, StopReason
-from rig.procedures.scheduler import ProcedureOutcome, Scheduler
+from rig.jobs.run import controller_for, runtime_controller
+from rig.loop.cycle import StopReason
+from rig.procedures.scheduler import ProcedureOutcome
 from rig.procedures.swept_sine import (
     MeasuredRobustness,
     SensitivityMeasurement,
@@ -64,6 +62,7 @@ from rig.procedures.swept_sine import (
 )
 from rig.session.hardware import uses_builtin_emulator
 from rig.session.runlog import read_samples, write_json
+from rig.session.session import RunOutcome, Session
 
 #: Default sweep: 1 Hz to a fifth of the sample rate (400 Hz at 2 kHz), 20
 #: frequencies, 0.05 rad/s (about 0.4 A at the loop's most sensitive frequency).
@@ -151,52 +150,42 @@ def default_plan(cfg: RigConfig, controller_path: Path | None = None) -> SweptSi
 
 
 def run_acceptance(
-    cfg: RigConfig,
+    session: Session,
     controller_path: Path | None = None,
-    runs_root: Path = Path("runs"),
     plan: SweptSinePlan | None = None,
     criteria: AcceptanceCriteria = AcceptanceCriteria(),
-    time_mode: TimeMode | None = None,
-    status: TextIO | None = None,
-    progress: Callable[[str], None] | None = None,
-    realtime: bool = False,
-    rt_priority: int = 50,
-    cpu: int | None = None,
 ) -> AcceptanceResult:
-    """Run the sweep on the rig, evaluate it, write the report; never raises for a failed test.
+    """Run the sweep on the session's rig, evaluate it, write the report; never raises for a failed test.
 
     ``plan`` None: the default sweep with the design's peak frequencies added
     (:func:`default_plan`; with no ``controller_path`` one is designed first,
-    into ``runs_root/accept-design``).
-    ``progress`` gets one line with the sweep's extent.
+    into the run directory). The session's ``progress`` gets one line with
+    the sweep's extent, then one per dwell.
 
     Raises
     ------
     ArtifactError, ConfigError, BusError, GyroPortError
         Before the loop starts (as ``gimbal-rig run``).
     """
+    cfg = session.cfg
+    run_dir = session.new_run_directory("accept")
+    controller_path = controller_for(cfg, controller_path, run_dir)
+    artifact = load_artifact(controller_path)
+    check_fits(artifact, cfg.rig.sample_time_s)
     if plan is None:
-        if controller_path is None:  # design now, to put the design's peaks on the grid
-            controller_path = design_to_directory(cfg, runs_root / "accept-design", plots=False).controller_path
         plan = default_plan(cfg, controller_path)
     if not math.isclose(plan.sample_time_s, cfg.rig.sample_time_s):
         raise ValueError(f"sweep plan at T = {plan.sample_time_s} s, rig at {cfg.rig.sample_time_s} s")
-    if progress is not None:
+    if session.progress is not None:
         f = plan.frequencies_hz
-        progress(f"swept sine: {len(f)} frequencies {f[0]:g}..{f[-1]:g} Hz per axis, "
-                 f"{plan.amplitude_rad_s:g} rad/s, {plan.duration_s:.0f} s of loop time")  # fmt: skip
-    outcomes: list[ProcedureOutcome] = []
-
-    def runner(loop: ControlLoop, duration_s: float | None) -> LoopResult:
-        outcome = Scheduler(loop).run(swept_sine(plan), duration_s)
-        outcomes.append(outcome)
-        return outcome.loop
-
-    run = run_session(
-        cfg, controller_path, plan.duration_s + 10.0, runs_root, time_mode, status=status,
-        label="accept", realtime=realtime, rt_priority=rt_priority, cpu=cpu, runner=runner,
+        session.progress(f"swept sine: {len(f)} frequencies {f[0]:g}..{f[-1]:g} Hz per axis, "
+                         f"{plan.amplitude_rad_s:g} rad/s, {plan.duration_s:.0f} s of loop time")  # fmt: skip
+    run = session.run(
+        runtime_controller(cfg, artifact, AntiWindup.OBSERVER), procedure=swept_sine(plan),
+        duration_s=plan.duration_s + 10.0, artifact_path=controller_path, run_dir=run_dir,
     )  # fmt: skip
-    (procedure,) = outcomes
+    procedure = run.procedure
+    assert procedure is not None  # a procedure ran
     result = AcceptanceResult(run, procedure, plan)
     names = check_names(criteria)
     verdicts: dict[str, Check] = {}

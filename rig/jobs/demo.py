@@ -9,7 +9,6 @@ analytic |S_o| of the sampled-data loop.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,14 +16,16 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from controller.artifact import load_artifact
-from controller.runtime import AntiWindup, RuntimeController
+from controller.runtime import AntiWindup
 from rig.analysis.sampled_loop import emulated_sensitivity, tone_amplitudes
 from rig.config.emulator import emulator_config
 from rig.config.rigfile import RigConfig
-from rig.jobs.run import loop_settings, open_loop_controller, runtime_controller
-from rig.loop.cycle import ControlLoop, LoopResult, StopReason
-from rig.session.hardware import open_rig
-from rig.session.runlog import SampleRecorder, read_samples, write_json
+from rig.emulator.config import TimeMode
+from rig.errors import SafetyStopError
+from rig.jobs.run import open_loop_controller, runtime_controller
+from rig.loop.cycle import StopReason
+from rig.session.runlog import read_samples
+from rig.session.session import Session
 
 DEMO_TONES_HZ = (1.0, 5.0, 20.0)
 DEMO_AMPLITUDES_RAD_S = (0.1, 0.05, 0.02)
@@ -59,42 +60,33 @@ def with_demo_base_motion(cfg: RigConfig) -> RigConfig:
     return dataclasses.replace(cfg, emulator=dataclasses.replace(e, time_mode="lockstep", **axes))
 
 
-def _run(cfg: RigConfig, controller: RuntimeController, run_dir: Path) -> tuple[LoopResult, np.ndarray]:
-    with open_rig(cfg) as hw:
-        recorder = SampleRecorder(run_dir)
-        loop = ControlLoop(
-            hw.gyro, hw.amplifiers, controller, loop_settings(cfg), recorder, discard_stale=hw.gyro.discard_input
-        )
-        try:
-            result = loop.run(DEMO_SECONDS)
-        finally:
-            recorder.close()
-    write_json(run_dir / "summary.json", result.summary())
-    return result, read_samples(run_dir)
+def demo_attenuation(session: Session, controller_path: Path) -> list[ToneAttenuation]:
+    """Closed- and open-loop runs with base motion, in lockstep; the attenuation per tone.
 
-
-def demo_attenuation(
-    cfg: RigConfig, controller_path: Path, out_dir: Path, progress: Callable[[str], None] = lambda _: None
-) -> list[ToneAttenuation]:
-    """Closed- and open-loop runs with base motion; the attenuation per tone.
+    Two run directories under the session's root (``demo-closed-loop``,
+    ``demo-open-loop``); the plot goes into the closed loop's.
 
     Raises
     ------
-    RigError
+    SafetyStopError
         If either run stops for another reason than its end.
     """
-    from rig.errors import SafetyStopError
-
-    cfg = with_demo_base_motion(cfg)
+    cfg = with_demo_base_motion(session.cfg)
+    demo = Session(cfg, session.runs_root, TimeMode.LOCKSTEP, progress=session.progress)
+    progress = session.progress or (lambda _: None)
     artifact = load_artifact(controller_path)
     T = cfg.rig.sample_time_s
     progress(f"closed loop on the emulator, {DEMO_SECONDS:g} s of base motion")
-    closed, y_cl = _run(cfg, runtime_controller(cfg, artifact, AntiWindup.OBSERVER), out_dir / "closed-loop")
+    closed = demo.run(
+        runtime_controller(cfg, artifact, AntiWindup.OBSERVER), label="demo-closed-loop",
+        duration_s=DEMO_SECONDS, artifact_path=controller_path,
+    )  # fmt: skip
     progress("open loop (drives enabled, zero current), same base motion")
-    opened, y_ol = _run(cfg, open_loop_controller(cfg.rig.sample_time_s), out_dir / "open-loop")
-    for name, r in (("closed loop", closed), ("open loop", opened)):
+    opened = demo.run(open_loop_controller(T), label="demo-open-loop", duration_s=DEMO_SECONDS)
+    for name, r in (("closed loop", closed.result), ("open loop", opened.result)):
         if r.reason is not StopReason.COMPLETED:
             raise SafetyStopError(f"demo {name} stopped: {r.reason.value} {r.detail}")
+    y_cl, y_ol = read_samples(closed.run_dir), read_samples(opened.run_dir)
     truth = emulator_config(cfg).truth
     out: list[ToneAttenuation] = []
     settle = int(SETTLE_S / T)
@@ -105,7 +97,7 @@ def demo_attenuation(
         ol = tone_amplitudes(y_ol[f"rate_{axis}_rad_s"][settle:], tones, T)
         for j, f in enumerate(tones):
             out.append(ToneAttenuation(axis, f, abs(ol[j]), abs(cl[j]), 20 * float(np.log10(abs(S[j, i, i])))))
-    _plot(y_cl, y_ol, T, out_dir / "demo-base-motion.png")
+    _plot(y_cl, y_ol, T, closed.run_dir / "demo-base-motion.png")
     return out
 
 

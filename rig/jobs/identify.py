@@ -9,10 +9,10 @@ applied current reference ``applied_<axis>_A`` and the gyro rate
 (:func:`identification.ekf.identify_axis`). Row k of the log holds the rate
 measured before the command of row k acts, which is the EKF's convention.
 
-Writes into the output directory: ``plant-parameters.json`` (merged with the
-other axis' entry if the file is already there), ``identification-<axis>.png``
-(J and B_v vs time with ±2 sigma, as Figure 4), and the run directory
-``runs/<stamp>-identify-<axis>/`` (resolved rig file, samples, summary).
+Writes into its run directory ``<runs>/<stamp>-identify-<axis>/``, beside
+the session's files (resolved rig file, samples, log, summary):
+``plant-parameters.json`` and ``identification-<axis>.png`` (J and B_v vs
+time with ±2 sigma, as Figure 4).
 """
 
 from __future__ import annotations
@@ -32,15 +32,11 @@ from controller.artifact import package_versions
 from identification.ekf import AxisModel, EkfTuning, IdentificationResult, identify_axis
 from identification.errors import IdentificationError
 from rig.config.plant_file import AxisEstimate, write_plant_parameters
-from rig.config.rigfile import RigConfig
-from rig.config.schema import to_toml
-from rig.emulator.config import TimeMode
 from rig.errors import ConfigError, SafetyStopError
-from rig.jobs.run import loop_settings, terminate_as_interrupt
-from rig.loop.cycle import ControlLoop, LoopResult
+from rig.loop.cycle import LoopResult
 from rig.procedures.excitation import SineExcitation
-from rig.session.hardware import open_rig
-from rig.session.runlog import SampleRecorder, new_run_directory, read_samples, write_json
+from rig.session.runlog import read_samples
+from rig.session.session import Session
 
 Progress = Callable[[str], None]
 
@@ -61,28 +57,27 @@ class IdentifyOutcome:
 
 
 def identify_session(
-    cfg: RigConfig,
+    session: Session,
     axis: str = "az",
     duration_s: float = 10.0,
     amplitude_A: float = 0.5,
     frequency_hz: float = 4.0,
-    out_dir: Path = Path("out"),
-    time_mode: TimeMode | None = None,
     initial_guess: tuple[float, float] | None = None,
     tuning: EkfTuning | None = None,
-    progress: Progress = lambda _: None,
+    plant_path: Path | None = None,
 ) -> IdentifyOutcome:
     """Excite ``axis`` with a current sine, run the EKF on the log, write the results.
 
     Parameters
     ----------
-    cfg : the rig
+    session : the rig, its real-time policy and where run directories go;
+        ``plant-parameters.json`` and the plot go into the run directory
     axis : "az" or "el"
     duration_s : length of the excitation
     amplitude_A, frequency_hz : the sine of the current reference
-    out_dir : where plant-parameters.json, the plot and the run directory go
-    time_mode : the built-in emulator's time mode (None: the rig file's)
     initial_guess : (J, B_v) the EKF starts from; default: the rig file's axis values
+    plant_path : the plant-parameters file to write, or to merge this axis
+        into if it exists (default: ``plant-parameters.json`` in the run directory)
     tuning : the EKF's noise model (default :class:`EkfTuning`)
 
     Raises
@@ -95,6 +90,8 @@ def identify_session(
     BusError, GyroPortError
         The rig cannot be opened.
     """
+    cfg = session.cfg
+    progress = session.progress or (lambda _: None)
     T = cfg.rig.sample_time_s
     excitation = SineExcitation(axis, amplitude_A, frequency_hz, T, cfg.rig.limits.current_limit_A)
     if not (math.isfinite(duration_s) and duration_s >= MIN_DATA_S):
@@ -103,32 +100,15 @@ def identify_session(
     guess = initial_guess or (section.inertia_kgm2, section.viscous_friction_Nms_per_rad)
     if not all(math.isfinite(g) and g > 0 for g in guess):
         raise ConfigError(f"initial guess (J, B_v) = {guess!r} must be finite and > 0")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    run_dir = new_run_directory(out_dir / "runs", f"identify-{axis}")
-    (run_dir / "rig.toml").write_text(f"# resolved rig file of this run (from {cfg.source})\n" + to_toml(cfg))
 
     progress(f"exciting {axis} with {amplitude_A:g} A at {frequency_hz:g} Hz for {duration_s:g} s, open loop")
-    started = time.time()
-    with open_rig(cfg, time_mode) as hw:
-        rig_description = hw.description
-        recorder = SampleRecorder(run_dir)
-        # SineExcitation is a rig.loop.cycle.StepController: it stands in the controller's place.
-        loop = ControlLoop(
-            hw.gyro,
-            hw.amplifiers,
-            excitation,
-            loop_settings(cfg),
-            recorder,
-            discard_stale=hw.gyro.discard_input,  # a free-running gyro's bring-up backlog
-        )
-        try:
-            with terminate_as_interrupt():
-                loop_result = loop.run(duration_s)
-        finally:
-            recorder.close()
-    summary = {**loop_result.summary(), "rig": rig_description, "started_unix_s": started, "excited_axis": axis,
-               "amplitude_A": amplitude_A, "frequency_hz": frequency_hz}
-    write_json(run_dir / "summary.json", summary)
+    # SineExcitation is a rig.loop.cycle.StepController: it stands in the controller's place.
+    run = session.run(
+        excitation, label=f"identify-{axis}", duration_s=duration_s,
+        summary={"excited_axis": axis, "amplitude_A": amplitude_A, "frequency_hz": frequency_hz},
+    )  # fmt: skip
+    run_dir, loop_result = run.run_dir, run.result
+    rig_description = str(run.summary["rig"])
     progress(f"run ended ({loop_result.reason.value}) after {loop_result.samples} samples; run directory {run_dir}")
 
     samples = read_samples(run_dir)
@@ -181,9 +161,9 @@ def identify_session(
         },
         versions=_versions(),
     )
-    plant_path = out_dir / "plant-parameters.json"
+    plant_path = plant_path if plant_path is not None else run_dir / "plant-parameters.json"
     write_plant_parameters(plant_path, {axis: estimate})
-    plot_path = out_dir / f"identification-{axis}.png"
+    plot_path = run_dir / f"identification-{axis}.png"
     write_identification_plot(result, axis, plot_path)
     return IdentifyOutcome(axis, estimate, result, loop_result, run_dir, plant_path, plot_path)
 

@@ -142,6 +142,8 @@ class LoopStats:
     sum_sq_error_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
     last_rate_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
     last_latency_s: float = 0.0
+    #: the latest latencies, sample k at ``k % latencies_s.size`` (a ring:
+    #: the whole run's are in the sample log)
     latencies_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def rms_error_rad_s(self) -> np.ndarray:
@@ -177,6 +179,11 @@ class LoopResult:
             "safe_stop_ok": self.safe_stop_ok,
             "wall_time_s": self.wall_time_s,
         }
+
+
+#: How many of the latest latencies the loop keeps in memory (8 MiB; 8.7 min
+#: at 2 kHz). The sample log keeps every one; a session's summary is over those.
+LATENCY_WINDOW = 1 << 20
 
 
 def latency_statistics(latencies_s: np.ndarray) -> dict[str, float]:
@@ -287,7 +294,7 @@ class ControlLoop:
         stopped. The safe stop runs in a ``finally``.
         """
         n_samples = math.inf if duration_s is None else round(duration_s / self.settings.sample_time_s)
-        latencies = np.zeros(int(min(n_samples, 10_000_000)) if math.isfinite(n_samples) else 1 << 20)
+        latencies = np.zeros(max(1, int(min(n_samples, LATENCY_WINDOW))))
         self.stats = LoopStats(latencies_s=latencies)
         self.finished.clear()
         reason, detail = StopReason.COMPLETED, ""
@@ -340,7 +347,7 @@ class ControlLoop:
             s.lost_samples,
             s.saturated_samples * self.settings.sample_time_s,
             (float(s.rms_error_rad_s()[0]), float(s.rms_error_rad_s()[1])),
-            latency_statistics(latencies[: min(n, latencies.size)]),
+            latency_statistics(latencies[: min(n, latencies.size)]),  # the last LATENCY_WINDOW samples
             safe_ok,
             time.monotonic() - t_start,
         )
@@ -437,8 +444,7 @@ class ControlLoop:
             last_rate[0] = rate_az
             last_rate[1] = rate_el
             stats.last_latency_s = latency
-            if k < n_lat:
-                latencies[k] = latency
+            latencies[k % n_lat] = latency
             if rec is not None:
                 cmd_az, cmd_el = ctrl.u.tolist()
                 rec.record(

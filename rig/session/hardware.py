@@ -23,6 +23,17 @@ from rig.emulator.config import CanEndpoint, TimeMode, Transport
 from rig.emulator.emulator import Emulator
 from rig.session.realtime import current_cpu
 
+# CAN frame lengths for the bus-load estimate: 47 bits of overhead + 8 per
+# data byte, plus about 10 % stuffing (an 8-byte frame is 111-135 bits).
+_STUFFING = 1.1
+
+
+def bus_load(cfg: RigConfig) -> float:
+    """Fraction of the bus the cyclic traffic takes (SYNC, 2 RPDO, TPDOs)."""
+    bits = lambda dlc: (47 + 8 * dlc) * _STUFFING  # noqa: E731
+    per_cycle = bits(0) + 2 * bits(4) + 2 * bits(6) / cfg.can.tpdo_every_n_sync
+    return per_cycle * cfg.rig.sample_rate_hz / cfg.can.bitrate
+
 
 def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
     """The CiA 402 master's configuration from the rig file."""
@@ -173,4 +184,4 @@ def _restore(affinity: tuple[int, set[int]] | None) -> None:
             os.sched_setaffinity(0, affinity[1])
 
 
-__all__ = ["RigHardware", "amplifier_config", "open_rig", "uses_builtin_emulator"]
+__all__ = ["RigHardware", "amplifier_config", "bus_load", "open_rig", "uses_builtin_emulator"]

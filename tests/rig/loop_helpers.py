@@ -11,10 +11,10 @@ import numpy as np
 
 from controller.runtime import AntiWindup, RuntimeController
 from rig.config.rigfile import DEFAULT, RigConfig
-from rig.jobs.run import loop_settings
 from rig.loop.cycle import ControlLoop, LoopResult
 from rig.session.hardware import RigHardware, open_rig
 from rig.session.runlog import SampleRecorder, read_samples
+from rig.session.session import loop_settings
 
 T_S = 1 / 2000
 

@@ -19,7 +19,6 @@ from rig.config.emulator import emulator_config
 from rig.config.rigfile import DEFAULT, RigConfig
 from rig.jobs.accept import run_acceptance
 from rig.jobs.design import design_to_directory
-from rig.jobs.run import loop_settings
 from rig.loop.cycle import ControlLoop, StopReason
 from rig.procedures.scheduler import Scheduler
 from rig.procedures.swept_sine import (
@@ -31,6 +30,7 @@ from rig.procedures.swept_sine import (
 )
 from rig.session.hardware import open_rig
 from rig.session.runlog import SampleRecorder, read_samples
+from rig.session.session import Session, loop_settings
 from tests.rig.loop_helpers import controller_from
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -89,7 +89,7 @@ def test_the_measured_sensitivity_is_the_sampled_loops_within_a_tenth_of_a_db(tm
 
 def test_acceptance_passes_on_the_default_emulator_and_reports(tmp_path: Path, designed: Path) -> None:
     plan = SweptSinePlan(log_frequencies(1.0, 400.0, 12), 0.05, T_S, **QUICK)
-    result = run_acceptance(DEFAULT, designed, tmp_path, plan)
+    result = run_acceptance(Session(DEFAULT, tmp_path), designed, plan)
     assert result.passed, [c for c in result.checks if not c.passed]
     assert [c.name for c in result.checks] == [
         "the loop ran the whole sweep",
@@ -121,7 +121,7 @@ def test_acceptance_passes_on_the_default_emulator_and_reports(tmp_path: Path, d
 def test_a_gimbal_outside_the_uncertainty_set_fails_acceptance(tmp_path: Path, designed: Path) -> None:
     # twice the transport delay: more phase lag than eq 20-21 allow
     plan = SweptSinePlan(log_frequencies(2.0, 300.0, 10), 0.05, T_S, **QUICK)
-    result = run_acceptance(with_truth(DEFAULT, delay_s=2.0), designed, tmp_path, plan)
+    result = run_acceptance(Session(with_truth(DEFAULT, delay_s=2.0), tmp_path), designed, plan)
     assert not result.passed
     failed = {c.name.split(":")[0] for c in result.checks if not c.passed}
     assert failed == {"nominal performance", "robust performance"}
@@ -147,7 +147,7 @@ def junit_cases(run_dir: Path) -> list[tuple[str, str]]:
 def test_a_sweep_that_saturates_the_current_is_not_taken_as_s_o(tmp_path: Path, designed: Path) -> None:
     # 1 rad/s at 20-40 Hz asks for about 6.6 A; the limit is 4 A
     plan = SweptSinePlan((20.0, 40.0), 1.0, T_S, **QUICK)
-    result = run_acceptance(DEFAULT, designed, tmp_path, plan)
+    result = run_acceptance(Session(DEFAULT, tmp_path), designed, plan)
     validity = result.checks[1]
     assert validity.name.startswith("measurement valid") and not validity.passed
     assert "az at 20 Hz: saturated" in validity.detail and "el at 40 Hz" not in validity.detail  # el: 2.3 A
@@ -163,7 +163,7 @@ def test_a_safety_stop_fails_the_sweep_and_the_report_still_has_every_check(tmp_
     limits = dataclasses.replace(DEFAULT.rig.limits, max_saturation_s=0.002)
     cfg = dataclasses.replace(DEFAULT, rig=dataclasses.replace(DEFAULT.rig, limits=limits))
     plan = SweptSinePlan((20.0,), 3.0, T_S, **QUICK)
-    result = run_acceptance(cfg, designed, tmp_path, plan)
+    result = run_acceptance(Session(cfg, tmp_path), designed, plan)
     ran = result.checks[0]
     assert not ran.passed and "current saturated too long" in ran.detail
     cases = junit_cases(result.run.run_dir)

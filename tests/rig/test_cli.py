@@ -117,13 +117,14 @@ def test_run_on_the_built_in_emulator_writes_a_run_directory(
 def test_demo_prints_the_attenuation_next_to_the_analytic_sensitivity(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    assert main(["demo", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "--runs", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     rows = [line.split() for line in out.splitlines() if line.startswith(("az ", "el "))]
     assert len(rows) == 6  # 3 tones x 2 axes
     for _axis, _f, _open, _closed, measured_db, analytic_db in rows:
         assert abs(float(measured_db) - float(analytic_db)) < 0.5
-    assert (tmp_path / "demo-base-motion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (closed_dir,) = tmp_path.glob("*-demo-closed-loop")
+    assert (closed_dir / "demo-base-motion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert out.count("PASS  ") == 5 and "acceptance PASSED" in out  # then the acceptance test
-    (accept_dir,) = (tmp_path / "runs").glob("*-accept")
+    (accept_dir,) = tmp_path.glob("*-accept")
     assert {"acceptance.json", "figure9.png", "junit.xml"} <= {p.name for p in accept_dir.iterdir()}

@@ -23,6 +23,7 @@ from rig.errors import ConfigError
 from rig.jobs.identify import identify_session
 from rig.procedures.excitation import SineExcitation
 from rig.session.runlog import read_samples
+from rig.session.session import Session
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -36,7 +37,7 @@ def with_truth(cfg: RigConfig, axis: str, J: float, B: float) -> RigConfig:
 def test_identify_on_the_emulator_recovers_its_truth(tmp_path: Path) -> None:
     cfg = with_truth(DEFAULT, "az", 0.2, 0.9)
     messages: list[str] = []
-    out = identify_session(cfg, "az", 4.0, 0.5, 4.0, tmp_path, progress=messages.append)
+    out = identify_session(Session(cfg, tmp_path, progress=messages.append), "az", 4.0, 0.5, 4.0)
     e = out.estimate
     assert abs(e.J_kgm2 / 0.2 - 1) < 0.02, e
     assert abs(e.B_v_Nms_per_rad / 0.9 - 1) < 0.02, e
@@ -60,16 +61,17 @@ def test_identify_on_the_emulator_recovers_its_truth(tmp_path: Path) -> None:
 
 
 def test_cli_identify_then_design_reads_the_plant_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "out"
-    assert main(["identify", "--axis", "el", "--duration", "1.5", "--out", str(out)]) == 0
+    out = tmp_path / "runs"
+    assert main(["identify", "--axis", "el", "--duration", "1.5", "--runs", str(out)]) == 0
     stdout = capsys.readouterr().out
     assert stdout.startswith("gimbal-rig identify el on the built-in default rig\nel: J = ")
-    plant = out / "plant-parameters.json"
+    (run_dir,) = out.glob("*-identify-el")
+    plant = run_dir / "plant-parameters.json"
     estimates = load_plant_parameters(plant)
     assert list(estimates) == ["el"]
     el = estimates["el"]
     assert abs(el.J_kgm2 / 0.063 - 1) < 0.02 and abs(el.B_v_Nms_per_rad / 0.61 - 1) < 0.02
-    assert (out / "identification-el.png").read_bytes().startswith(PNG_SIGNATURE)
+    assert (run_dir / "identification-el.png").read_bytes().startswith(PNG_SIGNATURE)
 
     # a second session on the other axis keeps the first one's entry
     doc = json.loads(plant.read_text())
@@ -93,9 +95,11 @@ def test_cli_identify_then_design_reads_the_plant_file(tmp_path: Path, capsys: p
 
 
 def test_a_session_merges_into_an_existing_plant_file(tmp_path: Path) -> None:
-    first = identify_session(DEFAULT, "el", 1.0, 0.5, 4.0, tmp_path)
-    second = identify_session(DEFAULT, "az", 1.0, 0.5, 4.0, tmp_path)
-    assert first.plant_path == second.plant_path
+    session, plant = Session(DEFAULT, tmp_path), tmp_path / "plant-parameters.json"
+    first = identify_session(session, "el", 1.0, 0.5, 4.0, plant_path=plant)
+    second = identify_session(session, "az", 1.0, 0.5, 4.0, plant_path=plant)
+    assert first.plant_path == second.plant_path == plant
+    assert first.run_dir != second.run_dir
     both = load_plant_parameters(second.plant_path)
     assert sorted(both) == ["az", "el"]
     assert both["el"].J_kgm2 == first.estimate.J_kgm2
@@ -150,11 +154,11 @@ def test_identify_refuses_bad_arguments_before_enabling_anything(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "out"
-    assert main(["identify", "--amplitude-A", "5", "--out", str(out)]) == 2
+    assert main(["identify", "--amplitude-A", "5", "--runs", str(out)]) == 2
     assert "at most the rig's current limit 4 A" in capsys.readouterr().err
-    assert main(["identify", "--frequency-hz", "1500", "--out", str(out)]) == 2
+    assert main(["identify", "--frequency-hz", "1500", "--runs", str(out)]) == 2
     assert "below the Nyquist frequency 1000 Hz" in capsys.readouterr().err
-    assert main(["identify", "--duration", "0.2", "--out", str(out)]) == 2
+    assert main(["identify", "--duration", "0.2", "--runs", str(out)]) == 2
     assert "at least 1 s" in capsys.readouterr().err
     assert not out.exists()
 

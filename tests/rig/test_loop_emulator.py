@@ -15,10 +15,11 @@ from controller.runtime import AntiWindup, RuntimeController
 from rig.analysis.sampled_loop import emulated_sensitivity, tone_amplitudes
 from rig.config.emulator import emulator_config
 from rig.config.rigfile import DEFAULT
-from rig.jobs.run import loop_settings, open_loop_controller
+from rig.jobs.run import open_loop_controller
 from rig.loop.cycle import ControlLoop, StopReason
 from rig.loop.injection import Samples
 from rig.session.hardware import open_rig
+from rig.session.session import loop_settings
 from tests.rig.loop_helpers import (
     T_S,
     Trigger,
@@ -192,8 +193,9 @@ def test_can_send_error_stops_the_loop_and_the_drives_stop_themselves(discrete, 
 def test_an_artifact_for_another_sample_rate_is_refused_before_anything_is_enabled(tmp_path):
     cfg_1k = dataclasses.replace(DEFAULT, rig=dataclasses.replace(DEFAULT.rig, sample_rate_hz=1000.0))
     from rig.jobs.design import design_to_directory
-    from rig.jobs.run import run_session
+    from rig.jobs.run import run_controller
+    from rig.session.session import Session
 
     art = design_to_directory(cfg_1k, tmp_path / "design", plots=False).controller_path
     with pytest.raises(ArtifactError, match=r"1000 Hz.*2000 Hz"):
-        run_session(DEFAULT, art, 1.0, tmp_path / "runs")
+        run_controller(Session(DEFAULT, tmp_path / "runs"), art, 1.0)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from rig.config.rigfile import DEFAULT
-from rig.jobs.run import loop_settings, open_loop_controller
+from rig.jobs.run import open_loop_controller
 from rig.loop.cycle import ControlLoop, StopReason
 from rig.loop.injection import Constant, Sine
 from rig.procedures.scheduler import (
@@ -32,6 +32,7 @@ from rig.procedures.scheduler import (
 )
 from rig.session.hardware import open_rig
 from rig.session.runlog import SampleRecorder, read_samples
+from rig.session.session import loop_settings
 
 T_S = DEFAULT.rig.sample_time_s
 
