@@ -51,8 +51,8 @@ from rig.config.rigfile import DEFAULT
 from rig.emulator.config import EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
 from rig.loop.cycle import ControlLoop, StopReason
+from rig.realtime import apply_realtime, default_cpus
 from rig.session.hardware import open_rig
-from rig.session.realtime import apply_realtime, default_cpus
 from rig.session.session import loop_settings
 
 

@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))  # the sibling benchmark module, ru
 from rig.config.rigfile import default_config_text, load_config  # noqa: E402
 from rig.jobs.design import design_to_directory  # noqa: E402
 from rig.jobs.run import run_controller  # noqa: E402
-from rig.session.realtime import default_cpus  # noqa: E402
+from rig.realtime import default_cpus  # noqa: E402
 from rig.session.session import RealtimePolicy, Session  # noqa: E402
 
 

@@ -24,9 +24,9 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from rig.config.files import write_json
 from rig.config.rigfile import RigConfig
 from rig.errors import ConfigError
-from rig.session.runlog import write_json
 
 SCHEMA = "gimbal-rig/plant-parameters"
 SCHEMA_VERSION = 1

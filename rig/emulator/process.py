@@ -21,7 +21,7 @@ import numpy as np
 
 from rig.emulator.config import CanEndpoint, EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
-from rig.session.realtime import apply_realtime, default_cpus
+from rig.realtime import apply_realtime, default_cpus
 
 __all__ = ["main", "parse_args"]
 

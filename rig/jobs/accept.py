@@ -47,6 +47,7 @@ from controller.runtime import AntiWindup
 from controller.weights import performance_weight, uncertainty_weight
 from rig.analysis.sampled_loop import emulated_sensitivity
 from rig.config.emulator import emulator_config
+from rig.config.files import write_json
 from rig.config.rigfile import RigConfig
 from rig.jobs.run import controller_for, runtime_controller
 from rig.loop.cycle import StopReason
@@ -61,7 +62,7 @@ from rig.procedures.swept_sine import (
     weighted_tests,
 )
 from rig.session.hardware import uses_builtin_emulator
-from rig.session.runlog import read_samples, write_json
+from rig.session.runlog import read_samples
 from rig.session.session import RunOutcome, Session
 
 #: Default sweep: 1 Hz to a fifth of the sample rate (400 Hz at 2 kHz), 20

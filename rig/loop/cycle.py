@@ -39,7 +39,6 @@ from drivers.errors import (
 )
 from drivers.roles import RateGyro
 from rig.loop.injection import AxisInjection
-from rig.session.runlog import SampleRecorder
 
 
 class CyclicAmplifiers(Protocol):
@@ -50,6 +49,12 @@ class CyclicAmplifiers(Protocol):
     def receive(self) -> None: ...
     def disable(self) -> None: ...
     def stop_heartbeat(self) -> None: ...
+
+
+class Recorder(Protocol):
+    """Where the loop puts each sample's row (``rig.session.runlog.SampleRecorder``)."""
+
+    def record(self, values: tuple[float, ...]) -> None: ...
 
 
 class StepController(Protocol):
@@ -217,7 +222,7 @@ class ControlLoop:
         amplifiers: CyclicAmplifiers,
         controller: StepController,
         settings: LoopSettings,
-        recorder: SampleRecorder | None = None,
+        recorder: Recorder | None = None,
         discard_stale: Callable[[], None] | None = None,
         wait_for_input: Callable[[float, float], bool] | None = None,
     ) -> None:

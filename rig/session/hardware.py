@@ -21,7 +21,7 @@ from rig.config.emulator import emulator_config
 from rig.config.rigfile import RigConfig
 from rig.emulator.config import CanEndpoint, TimeMode, Transport
 from rig.emulator.emulator import Emulator
-from rig.session.realtime import current_cpu
+from rig.realtime import current_cpu
 
 # CAN frame lengths for the bus-load estimate: 47 bits of overhead + 8 per
 # data byte, plus about 10 % stuffing (an 8-byte frame is 111-135 bits).

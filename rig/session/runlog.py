@@ -26,12 +26,10 @@ block, and a real-time loop waking meanwhile waited for it.
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import os
 import queue
 import threading
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -72,12 +70,6 @@ def new_run_directory(root: Path, label: str) -> Path:
         except FileExistsError:
             continue
     raise FileExistsError(f"cannot create a new run directory under {root}")
-
-
-def write_json(path: Path, obj: Any) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=1, allow_nan=False, default=str) + "\n")
-    os.replace(tmp, path)
 
 
 def read_samples(run_dir: Path) -> np.ndarray:

@@ -39,14 +39,15 @@ from typing import TextIO
 
 import numpy as np
 
+from rig.config.files import write_json
 from rig.config.rigfile import RigConfig
 from rig.config.schema import to_toml
 from rig.emulator.config import TimeMode
 from rig.loop.cycle import ControlLoop, LoopResult, LoopSettings, StepController, latency_statistics
 from rig.procedures.scheduler import Procedure, ProcedureOutcome, Scheduler
+from rig.realtime import apply_realtime, default_cpus
 from rig.session.hardware import RigHardware, bus_load, open_rig, uses_builtin_emulator
-from rig.session.realtime import apply_realtime, default_cpus
-from rig.session.runlog import SampleRecorder, new_run_directory, read_samples, write_json
+from rig.session.runlog import SampleRecorder, new_run_directory, read_samples
 from rig.session.status import StatusLine
 
 __all__ = [

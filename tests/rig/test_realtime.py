@@ -1,4 +1,4 @@
-"""rig.session.realtime: SCHED_FIFO, CPU affinity and mlockall, with one line saying what happened.
+"""rig.realtime: SCHED_FIFO, CPU affinity and mlockall, with one line saying what happened.
 
 Each test runs the function in a fresh thread, because policy and affinity
 are per thread on Linux and must not leak into the rest of the test run.
@@ -16,7 +16,7 @@ from typing import TypeVar
 
 import pytest
 
-from rig.session.realtime import RealtimeOutcome, apply_realtime, current_cpu, default_cpus
+from rig.realtime import RealtimeOutcome, apply_realtime, current_cpu, default_cpus
 
 T = TypeVar("T")
 
@@ -90,7 +90,7 @@ def test_default_cpus_are_allowed_and_different_when_possible() -> None:
 def test_memory_locking_in_a_separate_process() -> None:
     # mlockall(MCL_FUTURE) would stay in force for the rest of the test run: a child does it.
     code = (
-        "from rig.session.realtime import apply_realtime\n"
+        "from rig.realtime import apply_realtime\n"
         "o = apply_realtime(priority=None, lock_memory=True)\n"
         "locked = [l for l in open('/proc/self/status') if l.startswith('VmLck:')][0].split()[1]\n"
         "print(o.memory_locked, int(locked) > 0, o.description)\n"
