@@ -136,12 +136,15 @@ def _has_required(cls: Any) -> bool:
     return False
 
 
-def build(cls: type[T], table: Any, where: str, prefix: str = "") -> T:
+def build(cls: type[T], table: Any, where: str, prefix: str = "", default: T | None = None) -> T:
     """Build the frozen dataclass ``cls`` from a TOML table, validating it.
 
-    Missing keys take their defaults; unknown keys, wrong types and values
-    out of range raise ``ConfigError`` naming the key (``[section] key``),
-    the value and what is allowed.
+    Missing keys take their values from ``default`` (``cls()`` if None),
+    key by key and section by section: a nested section's default is the
+    enclosing default's value there, so a partial ``[axes.el]`` keeps the
+    elevation axis' own defaults, never the azimuth's (the class's). Unknown
+    keys, wrong types and values out of range raise ``ConfigError`` naming
+    the key (``[section] key``), the value and what is allowed.
     """
     label = f"[{prefix}]" if prefix else "top level"
     if not isinstance(table, dict):
@@ -163,21 +166,22 @@ def build(cls: type[T], table: Any, where: str, prefix: str = "") -> T:
             f"{where}: missing key {missing[0]!r} in {label} ({fields[missing[0]].metadata['doc']}); "
             "a rig file must state it"
         )
+    base = default if default is not None else cls()
     kwargs: dict[str, Any] = {}
     for name in fields:
         # an absent section that holds required keys is as missing as the keys
         tp = hints[name]
         if name not in table and dataclasses.is_dataclass(tp) and _has_required(tp):
-            build(tp, {}, where, f"{prefix}.{name}" if prefix else name)  # type: ignore[arg-type]  # raises
+            build(tp, {}, where, f"{prefix}.{name}" if prefix else name, getattr(base, name))  # type: ignore[arg-type]  # raises
     for name, value in table.items():
         tp = hints[name]
         sub = f"{prefix}.{name}" if prefix else name
         if dataclasses.is_dataclass(tp):
-            kwargs[name] = build(tp, value, where, sub)  # type: ignore[arg-type]
+            kwargs[name] = build(tp, value, where, sub, getattr(base, name))  # type: ignore[arg-type]
         else:
             key = f"{label} {name}" if prefix else name
             kwargs[name] = _convert(key, value, tp, fields[name].metadata, where)
-    obj = cls(**kwargs)
+    obj = dataclasses.replace(base, **kwargs)  # type: ignore[type-var]
     validate = getattr(obj, "validate", None)
     if validate is not None:
         try:

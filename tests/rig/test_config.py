@@ -3,6 +3,7 @@ clear ConfigError per bad input naming file, key, value and what is allowed."""
 
 from __future__ import annotations
 
+import dataclasses
 import re
 import tomllib
 from pathlib import Path
@@ -324,3 +325,102 @@ def test_out_of_range_integer_names_both_bounds(tmp_path: Path) -> None:
 def test_config_is_frozen() -> None:
     with pytest.raises(AttributeError):
         DEFAULT.design.rho = 1.0  # type: ignore[misc]
+
+
+# --- a partial section keeps its own defaults, key by key ---------------------
+
+
+def _sections(obj: object, path: tuple[str, ...] = ()) -> list[tuple[tuple[str, ...], object]]:
+    """Every section of the default rig file below the top, with its path."""
+    out: list[tuple[tuple[str, ...], object]] = [(path, obj)] if path else []
+    for f in dataclasses.fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            out += _sections(value, (*path, f.name))
+    return out
+
+
+def _plain_keys(section: object) -> list[str]:
+    return [
+        f.name
+        for f in dataclasses.fields(section)  # type: ignore[arg-type]
+        if not dataclasses.is_dataclass(getattr(section, f.name)) and not f.metadata.get("internal")
+    ]
+
+
+SECTIONS = [(p, s) for p, s in _sections(DEFAULT) if _plain_keys(s)]
+
+
+def _a_different_valid_value(section: object, key: str) -> object | None:
+    """A value of the same type inside the key's declared range (None: none at hand)."""
+    value = getattr(section, key)
+    meta = next(f.metadata for f in dataclasses.fields(section) if f.name == key)  # type: ignore[arg-type]
+    if isinstance(value, bool):
+        return not value
+    if isinstance(value, int):
+        candidates: list[object] = [value + 3, value - 3, value + 1, value - 1]  # +3: node ids 1, 2 stay distinct
+    elif isinstance(value, float) and value:
+        candidates = [value * 0.875, value * 1.125]
+    else:
+        return None
+    for c in candidates:
+        ok = all(
+            meta.get(bound) is None or test(c, meta[bound])
+            for bound, test in (
+                ("gt", lambda a, b: a > b), ("ge", lambda a, b: a >= b),
+                ("lt", lambda a, b: a < b), ("le", lambda a, b: a <= b),
+            )
+        )  # fmt: skip
+        if ok:
+            return c
+    return None
+
+
+@pytest.mark.parametrize(("path", "section"), SECTIONS, ids=[".".join(p) for p, _ in SECTIONS])
+def test_every_subset_of_a_sections_keys_keeps_that_sections_own_defaults(
+    path: tuple[str, ...], section: object
+) -> None:
+    """For every section (the elevation axis and its emulated truth
+    included), any subset of its keys, one of them changed, gives that
+    section's own default for every key not written: never another
+    section's (the class's)."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from rig.config.schema import build, to_toml
+
+    keys = _plain_keys(section)
+    required = {f.name for f in dataclasses.fields(section) if f.metadata.get("required")}  # type: ignore[arg-type]
+    written = tomllib.loads(to_toml(section))  # the section's own values, as a file states them
+
+    @settings(max_examples=60, deadline=None, derandomize=True)
+    @given(st.sets(st.sampled_from(keys)), st.sampled_from(keys))
+    def check(subset: set[str], changed: str) -> None:
+        table = {k: written[k] for k in subset | required}
+        expected = section
+        new = _a_different_valid_value(section, changed)
+        if changed in table and new is not None:
+            table[changed] = new
+            expected = dataclasses.replace(section, **{changed: new})  # type: ignore[type-var]
+        doc = tomllib.loads(AXES)  # the keys every rig file states
+        node = doc
+        for name in path[:-1]:
+            node = node.setdefault(name, {})
+        node[path[-1]] = table
+        got: object = build(RigConfig, doc, "rig file")
+        for name in path:
+            got = getattr(got, name)
+        assert got == expected
+
+    check()
+
+
+def test_a_partial_elevation_section_is_the_elevation_axis(tmp_path: Path) -> None:
+    """The cases found: only ``delay_s`` or ``coulomb_friction_Nm`` in
+    ``[emulator.el]``, only the required keys in ``[axes.el]``."""
+    cfg = load_config(write(tmp_path, AXES + "\n[emulator.el]\ndelay_s = 0.005\n"))
+    assert (cfg.emulator.el.inertia_kgm2, cfg.emulator.el.viscous_friction_Nms_per_rad) == (0.063, 0.61)
+    assert cfg.emulator.el.delay_s == 0.005
+    cfg = load_config(write(tmp_path, AXES + "\n[emulator.el]\ncoulomb_friction_Nm = 0.1\n"))
+    assert cfg.emulator.el == dataclasses.replace(DEFAULT.emulator.el, coulomb_friction_Nm=0.1)
+    assert load_config(write(tmp_path, AXES.replace("node_id = 2\n", ""))).axes.el.node_id == 2
