@@ -1,4 +1,4 @@
-"""PNG plots that reproduce the paper's Figures 5, 6 and 8."""
+"""The paper's Figures 5, 6 and 8 as matplotlib Figures (and PNG files)."""
 
 from __future__ import annotations
 
@@ -55,16 +55,16 @@ def _open_loops(spec: DesignSpec, design: int, rhos: tuple[float, ...], ax: Axes
     ax.set_ylim(-80, 100)
 
 
-def figure5(spec: DesignSpec, path: Path) -> None:
+def figure5(spec: DesignSpec) -> Figure:
     """Figure 5: open-loop singular values vs the Kalman loop, design 1."""
     fig = Figure(figsize=(7, 4.5))
     ax = fig.subplots()
     _open_loops(spec, 1, RHOS_FIG5, ax)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return fig
 
 
-def figure6(spec: DesignSpec, path: Path) -> None:
+def figure6(spec: DesignSpec) -> Figure:
     """Figure 6: (a) Kalman loops of both designs and the design-2 weight,
     (b) open loops of design 2 vs its Kalman loop."""
     fig = Figure(figsize=(12, 4.5))
@@ -82,10 +82,10 @@ def figure6(spec: DesignSpec, path: Path) -> None:
     _open_loops(spec, 2, RHOS_FIG5, b)
     b.set_title("(b) design 2: open loops and Kalman filter loop", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return fig
 
 
-def figure8(spec: DesignSpec, path: Path) -> None:
+def figure8(spec: DesignSpec) -> Figure:
     """Figure 8: (a) nominal performance, (b) robust stability and robust
     performance, design 2, for rho = 1e-3 and 1e-4."""
     plant = spec.plant()
@@ -108,13 +108,14 @@ def figure8(spec: DesignSpec, path: Path) -> None:
     _axes(a, "(a) nominal performance", "magnitude")
     _axes(b, "(b) robust stability and robust performance", "magnitude")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    return fig
 
 
 def write_design_plots(spec: DesignSpec, out_dir: Path) -> list[Path]:
     """Write figure5.png, figure6.png and figure8.png to ``out_dir``."""
-    paths = [out_dir / "figure5.png", out_dir / "figure6.png", out_dir / "figure8.png"]
-    figure5(spec, paths[0])
-    figure6(spec, paths[1])
-    figure8(spec, paths[2])
+    paths = []
+    for name, make in (("figure5", figure5), ("figure6", figure6), ("figure8", figure8)):
+        path = out_dir / f"{name}.png"
+        make(spec).savefig(path, dpi=110)
+        paths.append(path)
     return paths

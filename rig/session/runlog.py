@@ -72,6 +72,16 @@ def new_run_directory(root: Path, label: str) -> Path:
     raise FileExistsError(f"cannot create a new run directory under {root}")
 
 
+def sample_clock_s(samples: np.ndarray, sample_time_s: float) -> np.ndarray:
+    """Each row's time on the rig's sample clock, s from the first row: the
+    row index plus the gyro samples lost before it, times the sample time.
+    (``time_s`` is when the row's datagram was read, on this computer's
+    monotonic clock: in lockstep it runs faster than the rig.)"""
+    lost = np.cumsum(np.asarray(samples["lost_samples"], dtype=float))
+    lost -= lost[0] if lost.size else 0.0
+    return (np.arange(samples.size) + lost) * sample_time_s
+
+
 def read_samples(run_dir: Path) -> np.ndarray:
     """All complete blocks of a run, in order, as one structured array."""
     blocks = sorted((Path(run_dir) / "samples").glob("block-*.npy"))
