@@ -18,8 +18,10 @@ sensitivity) is maximized on a logarithmic grid, refined around the largest
 local maxima with a bounded scalar search.
 
 The sampled-data loop is the zero-order-hold plant, a configurable
-computation delay of k samples and the discrete controller; its S_o(e^{jwT})
-is weighed with W(jw) up to the Nyquist frequency.
+computation delay of k samples plus a fraction f of one, and the discrete
+controller (:func:`controller.sampled_data.held_plant`, exact for any f); its
+S_o(e^{jwT}) is weighed with W(jw) up to the Nyquist frequency. Whatever model
+a controller was designed on, it is verified on this loop.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ import control as ct
 import numpy as np
 import scipy.optimize as so
 import slycot
+
+from controller.sampled_data import LoopDelay, held_plant
 
 GRID_POINTS = 600
 REFINE_PEAKS = 3
@@ -186,12 +190,12 @@ def delay(samples: int, n_channels: int, dt: float) -> ct.StateSpace:
 
 
 def sampled_loop_sensitivities(
-    plant: ct.StateSpace, discrete_controller: ct.StateSpace, delay_samples: int
+    plant: ct.StateSpace, discrete_controller: ct.StateSpace, delay_samples: int, delay_fraction: float = 0.0
 ) -> tuple[ct.StateSpace, ct.StateSpace]:
-    """S_o and T_o of the sampled-data loop: ZOH plant, delay, controller."""
+    """S_o and T_o of the sampled-data loop: held plant, delay of
+    ``delay_samples + delay_fraction`` periods, controller."""
     dt = float(discrete_controller.dt)
-    plant_d = ct.sample_system(plant, dt, method="zoh")
-    loop_plant = plant_d * delay(delay_samples, plant.ninputs, dt)
+    loop_plant = held_plant(plant, dt, LoopDelay(delay_samples, delay_fraction))
     return output_sensitivities(loop_plant, discrete_controller)
 
 
@@ -202,13 +206,15 @@ def robustness_sampled(
     performance_weight: ct.StateSpace,
     uncertainty_weight: ct.StateSpace,
     w_min_rad_s: float = 1e-2,
+    delay_fraction: float = 0.0,
 ) -> RobustnessFigures:
     """The tests of eq 23–25 on the sampled-data loop, up to Nyquist.
 
     The weights are continuous and evaluated at s = jw; the loop at
-    z = e^{jwT}.
+    z = e^{jwT}. The computation delay is ``delay_samples + delay_fraction``
+    sample periods.
     """
-    S, T = sampled_loop_sensitivities(plant, discrete_controller, delay_samples)
+    S, T = sampled_loop_sensitivities(plant, discrete_controller, delay_samples, delay_fraction)
     if not is_stable(S):
         return RobustnessFigures.unstable()
     w_nyquist = math.pi / float(discrete_controller.dt)
