@@ -21,10 +21,18 @@ the controller is exactly the designed one. ``AntiWindup.NONE`` drops the
 term (for comparison).
 
 The step allocates nothing: every product is written into preallocated
-arrays. The linear part is one matrix-vector product of the stacked system
-``[u; x+] = [[C, D], [A, B]] [x; e]``: each small BLAS call costs more than
-its arithmetic, so one call instead of four, and the anti-windup product only
-when an output was limited (otherwise its term is exactly zero).
+arrays. Its arithmetic has one fixed order, so that a C implementation
+(:mod:`controller.export_c`) reproduces it bit for bit: each row of the
+stacked system ``[u; x+] = [[C, D], [A, B]] [x; e]`` is the sum of its
+products taken left to right, ``((M_i0 z_0 + M_i1 z_1) + M_i2 z_2) + ...``
+with every product and every sum rounded once (no fused multiply-add). A
+BLAS matrix-vector product does not promise that order (it splits the sum
+over vector lanes and fuses), so the step forms all products with one
+elementwise multiply and sums them with ``np.add.accumulate``, which is
+sequential by definition; two ufunc calls instead of one BLAS call, about
+2 µs more per step. The anti-windup term, ``x+ += H (u_applied - u)``, is
+formed the same way, and only when an output was limited (otherwise it is
+exactly zero).
 """
 
 from __future__ import annotations
@@ -99,18 +107,27 @@ class RuntimeController:
             self.H = anti_windup_gain(self.A, self.B, self.C)
         else:
             self.H = np.zeros((n, p))
-        self._M = np.ascontiguousarray(np.block([[self.C, self.D], [self.A, self.B]]))
+        # The stacked system transposed: row j holds column j of [[C, D], [A, B]],
+        # so that the running sum over j runs down contiguous rows and its
+        # last row is [u; x+].
+        self._Mt = np.ascontiguousarray(np.block([[self.C, self.D], [self.A, self.B]]).T)
+        self._prod = np.zeros_like(self._Mt)
+        self._sums = np.zeros_like(self._Mt)
+        self._Ht = np.ascontiguousarray(self.H.T)
+        self._h_prod = np.zeros_like(self._Ht)
+        self._h_sums = np.zeros_like(self._Ht)
         self._xe = np.zeros(n + m_in)  # [x; e], the stacked product's input
-        self._ux = np.zeros(p + n)  # [u; x+], its output
+        self._xe_col = self._xe[:, None]
+        self._ux = self._sums[-1]  # [u; x+], its output (a view of the last running sum)
         self._n, self._p = n, p
         self._neg_limit_A = -self.limit_A
         # The state lives in the product's input and the computed output in
-        # its output (views): no copy in or out of the stacked product.
+        # its output (views).
         self.x = self._xe[:n]
-        self._tmp_n = np.zeros(n)
         self.u = self._ux[:p]  # computed (unsaturated) output
         self.u_applied = np.zeros(p)  # what leaves: clamped and slew-limited
         self._du = np.zeros(p)
+        self._du_col = self._du[:, None]
         # the clamp window of the next step, from the last applied output,
         # and the limits, as lists of floats
         self._lo: list[float] = [0.0] * p
@@ -152,9 +169,11 @@ class RuntimeController:
         ``saturated`` tells which axes were clamped or slew-limited.
         """
         p = self._p
-        xe, ux = self._xe, self._ux
-        xe[self._n :] = error_rad_s  # xe[:n] is self.x
-        np.dot(self._M, xe, out=ux)  # [u; A x + B e]; self.u is ux[:p]
+        ux = self._ux
+        self._xe[self._n :] = error_rad_s  # xe[:n] is self.x
+        # [u; A x + B e] in the fixed order (module docstring); self.u is ux[:p]
+        np.multiply(self._Mt, self._xe_col, out=self._prod)
+        np.add.accumulate(self._prod, axis=0, out=self._sums)
         x = self.x
         x[:] = ux[p:]
         # Clamp to the window set by the previous step, in floats (see
@@ -175,7 +194,8 @@ class RuntimeController:
         # x+ = A x + B e + H (u_applied - u); the term is zero unless limited
         if limited:
             np.subtract(ua, self.u, out=self._du)
-            np.dot(self.H, self._du, out=self._tmp_n)
-            x += self._tmp_n
+            np.multiply(self._Ht, self._du_col, out=self._h_prod)
+            np.add.accumulate(self._h_prod, axis=0, out=self._h_sums)
+            np.add(x, self._h_sums[-1], out=x)
         self._set_window()
         return ua

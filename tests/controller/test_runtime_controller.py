@@ -109,3 +109,34 @@ def test_bad_matrices_or_limits_are_refused(kd):
         RuntimeController(kd.A, kd.B[:, :1], kd.C, kd.D, T_S, 1.0)
     with pytest.raises(DesignError, match="limits must be > 0"):
         RuntimeController(kd.A, kd.B, kd.C, kd.D, T_S, 0.0)
+
+
+def sequential_step(M: np.ndarray, z: list[float]) -> list[float]:
+    """Each row of M z summed left to right in Python floats: the order the step promises."""
+    out = []
+    for row in M.tolist():
+        acc = row[0] * z[0]
+        for m, v in zip(row[1:], z[1:], strict=True):
+            acc = acc + m * v
+        out.append(acc)
+    return out
+
+
+def test_the_step_sums_left_to_right_bit_for_bit_and_blas_would_not(kd):
+    """The fixed order that the C export reproduces; a BLAS product differs
+    in the last bits on the same numbers (the reason for the order)."""
+    c = make(kd)
+    M = np.block([[kd.C, kd.D], [kd.A, kd.B]])
+    rng = np.random.default_rng(3)
+    x = [0.0] * kd.nstates
+    blas_differs = 0
+    for _ in range(300):
+        e = rng.normal(0.0, 1e-2, size=2)
+        z = [*x, *e.tolist()]
+        expected = sequential_step(M, z)
+        u = c.step(e)
+        assert u.tolist() == expected[:2]
+        assert c.x.tolist() == expected[2:]
+        blas_differs += int(not np.array_equal(M @ np.array(z), np.array(expected)))
+        x = expected[2:]
+    assert blas_differs > 0
