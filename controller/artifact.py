@@ -12,7 +12,10 @@ Schema ``gimbal-rig/controller`` version 1::
                           "method": "tustin", "prewarp_hz": null},
       "continuous":      {"A": .., "B": .., "C": .., "D": ..},   # the reduced one
       "continuous_full": {"A": .., "B": .., "C": .., "D": ..},   # before truncation
-      "computation_delay_samples": 1,
+      "design_method": "paper",        # or "delay-aware", "pade-hold-delay"
+      "computation_delay_samples": 1,  # the delay the sampled-data loop was verified
+      "computation_delay_fraction": 0.0,  # (and a delay-aware design made) for
+      "tuning": null,                  # or what the delay-aware tuning found
       "design_inputs": {...},          # DesignSpec as JSON
       "robustness": {"continuous_full": {...}, "continuous_reduced": {...},
                      "discrete": {...}},
@@ -21,7 +24,11 @@ Schema ``gimbal-rig/controller`` version 1::
 
 Matrices are lists of rows. ``discrete`` is what runs; the controller maps
 the rate error e = r - y [rad/s] of (az, el) to the current reference [A] of
-(az, el).
+(az, el). Its ``method`` says how it came from ``continuous``: "tustin"
+(the paper's method), or "discrete-synthesis" (designed in discrete time;
+``continuous`` is its inverse Tustin, which Tustin maps back onto it).
+An artifact without ``design_method`` or ``computation_delay_fraction``
+(written before they existed) is the paper's method with no fraction.
 """
 
 from __future__ import annotations
@@ -38,6 +45,7 @@ from typing import Any
 import control as ct
 import numpy as np
 
+from controller.delay_aware import DesignMethod
 from controller.errors import ArtifactError
 
 SCHEMA = "gimbal-rig/controller"
@@ -46,6 +54,7 @@ SIGN_CONVENTION = "u = K e, e = r - y"
 INPUTS = ({"name": "e_az", "unit": "rad/s"}, {"name": "e_el", "unit": "rad/s"})
 OUTPUTS = ({"name": "i_ref_az", "unit": "A"}, {"name": "i_ref_el", "unit": "A"})
 _PACKAGES = ("gimbal-rig", "control", "numpy", "scipy", "slycot")
+DESIGN_METHODS = tuple(m.value for m in DesignMethod)
 
 
 @dataclass(frozen=True)
@@ -60,6 +69,8 @@ class ControllerArtifact:
     robustness: dict[str, Any]
     versions: dict[str, str]
     path: Path | None = None
+    design_method: str = "paper"
+    computation_delay_fraction: float = 0.0
 
     @property
     def n_states(self) -> int:
@@ -106,8 +117,14 @@ def artifact_document(
     design_inputs: Any,
     robustness: dict[str, Any],
     prewarp_hz: float | None = None,
+    design_method: str = "paper",
+    computation_delay_fraction: float = 0.0,
+    tuning: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """The JSON document of an artifact (see the module docstring)."""
+    if design_method not in DESIGN_METHODS:
+        raise ArtifactError(f"design_method {design_method!r} must be one of {list(DESIGN_METHODS)}")
+    discretization = "discrete-synthesis" if design_method == DesignMethod.DELAY_AWARE.value else "tustin"
     return {
         "schema": SCHEMA,
         "schema_version": SCHEMA_VERSION,
@@ -115,10 +132,13 @@ def artifact_document(
         "sign_convention": SIGN_CONVENTION,
         "inputs": list(INPUTS),
         "outputs": list(OUTPUTS),
-        "discrete": {**_matrices(discrete), "method": "tustin", "prewarp_hz": prewarp_hz},
+        "discrete": {**_matrices(discrete), "method": discretization, "prewarp_hz": prewarp_hz},
         "continuous": _matrices(continuous),
         "continuous_full": _matrices(continuous_full),
+        "design_method": design_method,
         "computation_delay_samples": int(computation_delay_samples),
+        "computation_delay_fraction": float(computation_delay_fraction),
+        "tuning": _to_jsonable(tuning),
         "design_inputs": _to_jsonable(design_inputs),
         "robustness": _to_jsonable(robustness),
         "versions": package_versions(),
@@ -193,6 +213,12 @@ def parse_artifact(doc: Any, where: str = "controller artifact") -> ControllerAr
     delay = doc.get("computation_delay_samples")
     if not isinstance(delay, int) or isinstance(delay, bool) or delay < 0:
         raise ArtifactError(f"{where}: computation_delay_samples must be an integer >= 0, got {delay!r}")
+    method = doc.get("design_method", "paper")
+    if method not in DESIGN_METHODS:
+        raise ArtifactError(f"{where}: design_method {method!r} must be one of {list(DESIGN_METHODS)}")
+    fraction = doc.get("computation_delay_fraction", 0.0)
+    if not isinstance(fraction, int | float) or isinstance(fraction, bool) or not 0.0 <= fraction < 1.0:
+        raise ArtifactError(f"{where}: computation_delay_fraction must be a number in [0, 1), got {fraction!r}")
     discrete = _state_space(doc, "discrete", where, float(dt))
     continuous = _state_space(doc, "continuous", where, None)
     if continuous.nstates != discrete.nstates:
@@ -207,6 +233,8 @@ def parse_artifact(doc: Any, where: str = "controller artifact") -> ControllerAr
         dict(doc.get("design_inputs") or {}),
         dict(doc.get("robustness") or {}),
         dict(doc.get("versions") or {}),
+        design_method=method,
+        computation_delay_fraction=float(fraction),
     )
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from controller.delay_aware import DesignMethod
 from controller.design import DesignSpec
 from controller.lqg_ltr import StateWeight
 from controller.plant import AxisParameters
@@ -147,8 +148,19 @@ class DesignSection:
         StateWeight.OUTPUT, "LQ state weight: 'output' (Q = C^T C) or 'identity' (Q = I)"
     )
     reduced_order: int = setting(12, "order of the balanced truncation", ge=1, le=14)
+    method: DesignMethod = setting(
+        DesignMethod.PAPER,
+        "'paper' (continuous LQG/LTR, then Tustin), 'delay-aware' (discrete LQG/LTR on the held plant with "
+        "the computation delay below, rho and V tuned) or 'pade-hold-delay' (a Pade of hold and delay, for comparison)",
+    )
     computation_delay_samples: int = setting(
-        1, "computation delay assumed in the sampled-data check, samples", ge=0, le=10
+        1, "computation delay of the loop, whole samples (the sampled-data check; a delay-aware design's model)", ge=0, le=10
+    )
+    computation_delay_fraction: float = setting(
+        0.0, "and a fraction of a sample on top: the measured latency gyro datagram -> SYNC over the period", ge=0.0, lt=1.0
+    )
+    tune: bool = setting(
+        True, "delay-aware methods: tune rho and V, from the values above, for the lowest sampled-data RP peak"
     )
     prewarp_hz: float = setting(0.0, "Tustin prewarp frequency, Hz (0 = none)", ge=0.0)
     comparison_rates_hz: tuple[float, ...] = setting(
@@ -289,8 +301,10 @@ class RigConfig:
         """Which gyro channel (and sign) measures each axis."""
         return AxisMapping.from_strings(self.gyro.azimuth_channel, self.gyro.elevation_channel)
 
-    def design_spec(self, design: int | None = None, rho: float | None = None) -> DesignSpec:
-        """The controller's design inputs, optionally with another design/rho."""
+    def design_spec(
+        self, design: int | None = None, rho: float | None = None, method: DesignMethod | None = None
+    ) -> DesignSpec:
+        """The controller's design inputs, optionally with another design, rho or method."""
         d = self.design
         u = d.uncertainty
         weights = Weights(
@@ -318,6 +332,9 @@ class RigConfig:
             computation_delay_samples=d.computation_delay_samples,
             prewarp_hz=d.prewarp_hz if d.prewarp_hz > 0.0 else None,
             comparison_rates_hz=d.comparison_rates_hz,
+            method=d.method if method is None else method,
+            computation_delay_fraction=d.computation_delay_fraction,
+            tune=d.tune,
         )
 
     def validate(self) -> None:
@@ -370,3 +387,18 @@ def default_config_text() -> str:
         "# built-in default shown here (the paper's gimbal, Tables 1-2, eq 17-22).\n"
     )
     return header.replace("Every key is optional", "Every key but the [required] ones is optional") + to_toml(DEFAULT)
+
+
+def with_sample_rate(cfg: RigConfig, rate_hz: float) -> RigConfig:
+    """``cfg`` at another sample rate (``design --rate``), validated as a rig file's key.
+
+    Raises
+    ------
+    ConfigError
+        If the rate is out of the rig file's range or leaves the prewarp
+        frequency above Nyquist.
+    """
+    table = tomllib.loads(to_toml(cfg))
+    table.setdefault("rig", {})["sample_rate_hz"] = rate_hz
+    out = build(RigConfig, table, f"--rate {rate_hz:g}")
+    return _with_source(out, f"{cfg.source} at {rate_hz:g} Hz")

@@ -130,8 +130,8 @@ def check_names(criteria: AcceptanceCriteria) -> list[str]:
     ]
 
 
-def default_plan(cfg: RigConfig, controller_path: Path | None = None) -> SweptSinePlan:
-    """The default sweep of a rig (see the module constants).
+def default_plan(cfg: RigConfig, controller_path: Path | None = None, points: int = DEFAULT_POINTS) -> SweptSinePlan:
+    """The default sweep of a rig (see the module constants), on ``points`` log-spaced frequencies.
 
     With the controller artifact, the frequencies where its design report
     puts the NP, RS and RP peaks of the sampled-data loop are added (unless a
@@ -139,7 +139,7 @@ def default_plan(cfg: RigConfig, controller_path: Path | None = None) -> SweptSi
     """
     rate = cfg.rig.sample_rate_hz
     f_max_hz = DEFAULT_F_MAX_FRACTION * rate
-    freqs = list(log_frequencies(DEFAULT_F_MIN_HZ, f_max_hz, DEFAULT_POINTS))
+    freqs = list(log_frequencies(DEFAULT_F_MIN_HZ, f_max_hz, points))
     if controller_path is not None:
         figures = load_artifact(controller_path).robustness.get("discrete") or {}
         for key in ("nominal_performance", "robust_stability", "robust_performance"):
@@ -247,8 +247,9 @@ def _predictions(cfg: RigConfig, controller_path: Path, f_hz: np.ndarray) -> dic
     built-in emulator, of its truth, at ``f_hz``: (nf, 2, 2) each."""
     artifact = load_artifact(controller_path)
     S, _ = sampled_loop_sensitivities(
-        cfg.design_spec().plant(), artifact.discrete, artifact.computation_delay_samples
-    )
+        cfg.design_spec().plant(), artifact.discrete, artifact.computation_delay_samples,
+        artifact.computation_delay_fraction,
+    )  # fmt: skip
     out = {"design (nominal plant, sampled)": np.moveaxis(response(S, 2 * np.pi * f_hz), -1, 0)}
     if uses_builtin_emulator(cfg):
         truth = emulator_config(cfg).truth
@@ -312,7 +313,13 @@ def _add_measurement(
                                                  / np.abs(np.diagonal(S, axis1=1, axis2=2))))))
         for name, S in predicted.items()
     }  # fmt: skip
-    report["design_robustness"] = load_artifact(controller).robustness.get("discrete")
+    artifact = load_artifact(controller)
+    report["design_robustness"] = artifact.robustness.get("discrete")
+    report["design"] = {
+        "method": artifact.design_method,
+        "computation_delay_samples": artifact.computation_delay_samples,
+        "computation_delay_fraction": artifact.computation_delay_fraction,
+    }
     _figure9(m, t, predicted, cfg, criteria, run_dir / "figure9.png")
 
 
@@ -324,6 +331,13 @@ def _figures_text(figures: object) -> str:
         for name, key in (("NP", "nominal_performance"), ("RS", "robust_stability"), ("RP", "robust_performance"))
         if isinstance(figures.get(f"{key}_peak"), float)
     )
+
+
+def _design_text(design: object) -> str:
+    if not isinstance(design, dict):
+        return ""
+    delay = design["computation_delay_samples"] + design["computation_delay_fraction"]
+    return f"; {design['method']} method, designed for {delay:g} sample(s) of computation delay"
 
 
 def _report_text(result: AcceptanceResult, report: dict[str, object]) -> str:
@@ -360,7 +374,8 @@ def _report_text(result: AcceptanceResult, report: dict[str, object]) -> str:
                 for k, f in enumerate(m.frequencies_hz)
             ],
             "",
-            f"Design prediction (sampled-data loop, nominal plant): {_figures_text(report.get('design_robustness'))}.",
+            f"Design prediction (sampled-data loop, nominal plant{_design_text(report.get('design'))}): "
+            f"{_figures_text(report.get('design_robustness'))}.",
             "Largest deviation of the measured |S_o11|, |S_o22| from "
             + "; ".join(f"the {name}: {v:.2f} dB" for name, v in deviations.items()) + ".",
             "",

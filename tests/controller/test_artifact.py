@@ -125,6 +125,36 @@ def test_discrete_states_its_method(document: dict[str, Any]) -> None:
     assert document["discrete"]["prewarp_hz"] is None
 
 
+def test_the_design_method_and_the_delay_it_was_made_for(document: dict[str, Any]) -> None:
+    assert document["design_method"] == "paper"
+    assert (document["computation_delay_samples"], document["computation_delay_fraction"]) == (1, 0.0)
+    assert document["tuning"] is None
+
+
+def test_an_artifact_from_before_the_design_method_is_the_papers(tmp_path: Path, doc: dict[str, Any]) -> None:
+    for key in ("design_method", "computation_delay_fraction", "tuning"):
+        del doc[key]
+    path = tmp_path / "controller.json"
+    path.write_text(json.dumps(doc))
+    art = load_artifact(path)
+    assert (art.design_method, art.computation_delay_fraction) == ("paper", 0.0)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("design_method", "magic", "design_method 'magic' must be one of ['paper', 'delay-aware', 'pade-hold-delay']"),
+        ("computation_delay_fraction", 1.0, r"computation_delay_fraction must be a number in [0, 1), got 1.0"),
+        ("computation_delay_fraction", "0.5", r"computation_delay_fraction must be a number in [0, 1), got '0.5'"),
+    ],
+)
+def test_a_bad_method_or_fraction_is_refused(
+    tmp_path: Path, doc: dict[str, Any], key: str, value: Any, message: str
+) -> None:
+    doc[key] = value
+    assert artifact_error(tmp_path, doc) == message
+
+
 def test_design_inputs_are_the_spec(document: dict[str, Any]) -> None:
     d = document["design_inputs"]
     assert (d["design"], d["rho"], d["sample_rate_hz"], d["reduced_order"]) == (2, 1e-4, 2000.0, 12)

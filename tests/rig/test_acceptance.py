@@ -16,7 +16,7 @@ from controller.design import run_design
 from controller.weights import performance_weight, uncertainty_weight
 from rig.analysis.sampled_loop import emulated_sensitivity
 from rig.config.emulator import emulator_config
-from rig.config.rigfile import DEFAULT, RigConfig
+from rig.config.rigfile import DEFAULT, RigConfig, default_config_text
 from rig.jobs.accept import run_acceptance
 from rig.jobs.design import design_to_directory
 from rig.loop.cycle import ControlLoop, StopReason
@@ -228,3 +228,59 @@ def test_gimbal_rig_accept_exit_codes(tmp_path: Path) -> None:
     assert ok.stdout.count("PASS  ") == 5 and "acceptance PASSED" in ok.stdout, ok.stdout
     bad = subprocess.run([*cli, "--frequencies", "2", "1500", "3"], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2 and "(Nyquist)" in bad.stderr
+
+
+def rig_file_at_1_khz_with_one_sample_of_delay(tmp_path: Path) -> Path:
+    """A 1 kHz rig with the delay-aware design, on the built-in emulator.
+
+    In lockstep the emulator applies each command at the SYNC right after the
+    sample it was computed from: no computation delay. A rig whose command
+    lands one sample later (what the design assumes, computation_delay_samples
+    = 1) is emulated by adding that sample to the truth's transport delay of
+    the current reference, 4.5 -> 5.5 ms: the two delays are in series.
+    """
+    import re
+
+    text = default_config_text().replace("sample_rate_hz = 2000.0", "sample_rate_hz = 1000.0")
+    text = text.replace('method = "paper"', 'method = "delay-aware"')
+    text, n = re.subn(r"^delay_s = 0\.0045$", "delay_s = 0.0055", text, flags=re.MULTILINE)
+    assert n == 2  # [emulator.az] and [emulator.el]
+    path = tmp_path / "rig-1khz.toml"
+    path.write_text(text)
+    return path
+
+
+def test_at_1_khz_the_delay_aware_controller_passes_the_papers_criteria_on_the_emulator(tmp_path: Path) -> None:
+    """NP < 1, RS < 1 and RP <= 1 (not the default 1.05) on the measured S_o,
+    on 8 grid frequencies plus the design's NP, RS and RP peak frequencies;
+    the paper's controller on the same rig misses RP <= 1."""
+    from controller.artifact import load_artifact
+    from controller.delay_aware import DesignMethod
+    from rig.config.rigfile import load_config
+    from rig.jobs.accept import AcceptanceCriteria, default_plan
+
+    cfg = load_config(rig_file_at_1_khz_with_one_sample_of_delay(tmp_path))
+    assert emulator_config(cfg).truth.az.delay_s == 0.0055
+    criteria = AcceptanceCriteria(rp_limit=1.0)
+    outcomes = {}
+    for method in (DesignMethod.DELAY_AWARE, DesignMethod.PAPER):
+        path = design_to_directory(cfg, tmp_path / method.value, plots=False, method=method).controller_path
+        art = load_artifact(path)
+        assert (art.design_method, art.sample_time_s, art.computation_delay_samples) == (method.value, 1e-3, 1)
+        plan = dataclasses.replace(default_plan(cfg, path, points=8), **QUICK)
+        peaks = art.robustness["discrete"]
+        for key in ("nominal_performance", "robust_stability", "robust_performance"):
+            f = peaks[f"{key}_peak_hz"]
+            assert any(abs(g - f) <= 0.02 * f for g in plan.frequencies_hz), (key, f)
+        outcomes[method] = run_acceptance(Session(cfg, tmp_path / "runs"), path, plan, criteria)
+    da = outcomes[DesignMethod.DELAY_AWARE]
+    assert da.passed, [c for c in da.checks if not c.passed]
+    assert da.tests is not None
+    (np_peak, _), (rs_peak, _), (rp_peak, _) = (da.tests.peak(v) for v in (da.tests.ws, da.tests.wt, da.tests.rp))
+    assert 0.6 < np_peak < 0.7 and 0.5 < rs_peak < 0.7 and 0.85 < rp_peak < 0.95  # design: 0.676, 0.633, 0.877
+    report = json.loads((da.run.run_dir / "acceptance.json").read_text())
+    assert report["design"] == {"method": "delay-aware", "computation_delay_samples": 1, "computation_delay_fraction": 0.0}
+    assert "delay-aware method, designed for 1 sample(s) of computation delay" in (da.run.run_dir / "report.md").read_text()
+    paper = outcomes[DesignMethod.PAPER]
+    assert [c.name.split(":")[0] for c in paper.checks if not c.passed] == ["robust performance"]
+    assert paper.tests is not None and 1.0 < paper.tests.peak(paper.tests.rp)[0] < 1.05  # design: 1.033

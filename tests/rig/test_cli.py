@@ -36,7 +36,7 @@ def test_init_refuses_to_overwrite_without_force(
 
 def test_design_writes_artifact_and_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
-    assert main(["design", "--out", str(out), "--no-plots"]) == 0
+    assert main(["design", "--no-compare", "--out", str(out), "--no-plots"]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["controller.json", "design-report.json"]
     art = load_artifact(out / "controller.json")
     assert art.sample_time_s == 1 / 2000
@@ -53,7 +53,7 @@ def test_design_with_a_bad_config_is_one_line_naming_the_key(
     bad = tmp_path / "bad.toml"
     bad.write_text(default_config_text().replace("rho = 0.0001", "rho = -1.0"))
     out = tmp_path / "out"
-    assert main(["design", "--config", str(bad), "--out", str(out), "--no-plots"]) == 2
+    assert main(["design", "--config", str(bad), "--no-compare", "--out", str(out), "--no-plots"]) == 2
     captured = capsys.readouterr()
     assert captured.err == (
         f"gimbal-rig design: rig file {bad}: [design] rho = -1.0 is out of range: must be > 0\n"
@@ -66,7 +66,7 @@ def test_design_reads_the_config(tmp_path: Path) -> None:
     cfg = tmp_path / "rig.toml"
     cfg.write_text(default_config_text().replace("sample_rate_hz = 2000.0", "sample_rate_hz = 1000.0"))
     out = tmp_path / "out"
-    assert main(["design", "--config", str(cfg), "--out", str(out), "--no-plots"]) == 0
+    assert main(["design", "--config", str(cfg), "--no-compare", "--out", str(out), "--no-plots"]) == 0
     assert load_artifact(out / "controller.json").sample_time_s == 1 / 1000
     assert json.loads((out / "design-report.json").read_text())["rig_file"] == str(cfg)
 
@@ -74,11 +74,88 @@ def test_design_reads_the_config(tmp_path: Path) -> None:
 def test_design_1_does_not_recover(tmp_path: Path) -> None:
     """§5.1: design 1 (the eq 18 weight as shaping filter) misses nominal performance."""
     out = tmp_path / "out"
-    assert main(["design", "--design", "1", "--rho", "1e-3", "--out", str(out), "--no-plots"]) == 0
+    assert main(["design", "--design", "1", "--rho", "1e-3", "--no-compare", "--out", str(out), "--no-plots"]) == 0
     report = json.loads((out / "design-report.json").read_text())
     assert (report["design"], report["rho"]) == (1, 1e-3)
     assert report["continuous_full"]["nominal_performance_peak"] > 1.0
     assert report["discrete"]["nominal_performance_peak"] > 1.0
+
+
+def test_design_at_1_khz_delay_aware_records_its_method_and_delay_beside_the_papers(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    assert main(["design", "--rate", "1000", "--method", "delay-aware", "--out", str(out), "--no-plots"]) == 0
+    doc = json.loads((out / "controller.json").read_text())
+    assert doc["sample_time_s"] == 1e-3
+    assert (doc["design_method"], doc["computation_delay_samples"], doc["computation_delay_fraction"]) == (
+        "delay-aware", 1, 0.0
+    )
+    assert doc["discrete"]["method"] == "discrete-synthesis"
+    assert doc["tuning"]["start_rho"] == 1e-4 and doc["tuning"]["rho"] == doc["design_inputs"]["rho"]
+    assert doc["design_inputs"]["method"] == "delay-aware" and doc["design_inputs"]["tune"] is False
+    art = load_artifact(out / "controller.json")
+    assert (art.design_method, art.n_states) == ("delay-aware", 12)
+    report = json.loads((out / "design-report.json").read_text())
+    side = report["comparison"]
+    assert set(side) == {"delay-aware", "paper"}
+    for method in side.values():
+        assert set(method) >= {"continuous_full", "continuous_reduced", "discrete"}
+    da, paper = side["delay-aware"]["discrete"], side["paper"]["discrete"]
+    assert da["nominal_performance_peak"] < 1 and da["robust_stability_peak"] < 1
+    assert da["robust_performance_peak"] <= 1.0 < paper["robust_performance_peak"]
+    stdout = capsys.readouterr().out
+    assert "discrete at 1000 Hz with 1 sample(s) delay (delay-aware method)" in stdout.splitlines()[0]
+    rows = [line.split() for line in stdout.splitlines() if line.startswith(("paper ", "delay-aware "))]
+    assert [(r[0], " ".join(r[1:4])) for r in rows] == [
+        ("delay-aware", "continuous, full yes"),
+        ("delay-aware", "continuous, reduced yes"),
+        ("delay-aware", "sampled, 1000 Hz"),
+        ("paper", "continuous, full yes"),
+        ("paper", "continuous, reduced yes"),
+        ("paper", "sampled, 1000 Hz"),
+        ("paper", "sampled, 2000 Hz"),
+    ]
+    assert float(rows[2][7]) == pytest.approx(da["robust_performance_peak"], abs=1e-4)
+    assert rows[2][8] == "pass" and rows[5][8] == "FAIL"
+
+
+def test_the_rig_files_method_and_delay_are_the_designs(tmp_path: Path) -> None:
+    cfg = tmp_path / "rig.toml"
+    text = default_config_text().replace('method = "paper"', 'method = "delay-aware"')
+    cfg.write_text(text.replace("computation_delay_fraction = 0.0", "computation_delay_fraction = 0.25"))
+    out = tmp_path / "out"
+    assert main(["design", "--config", str(cfg), "--no-compare", "--out", str(out), "--no-plots"]) == 0
+    art = load_artifact(out / "controller.json")
+    assert (art.design_method, art.computation_delay_samples, art.computation_delay_fraction) == ("delay-aware", 1, 0.25)
+    assert art.sample_time_s == 1 / 2000
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--rate", "3000"], "gimbal-rig design: --rate 3000: [rig] sample_rate_hz = 3000.0 is out of range: must be >= 125 and <= 2000\n"),
+    ],
+)
+def test_design_refuses_a_rate_the_rig_file_would_refuse(
+    argv: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["design", *argv, "--out", str(tmp_path / "out"), "--no-plots"]) == 2
+    assert capsys.readouterr().err == message
+    assert not (tmp_path / "out").exists()
+
+
+def test_run_and_accept_refuse_a_1_khz_controller_on_the_2_khz_rig(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    assert main(["design", "--rate", "1000", "--method", "delay-aware", "--no-compare", "--out", str(out), "--no-plots"]) == 0
+    capsys.readouterr()
+    for command in (["run", "--duration", "0.1"], ["accept"]):
+        assert main([*command, "--controller", str(out / "controller.json"), "--runs", str(tmp_path / "runs")]) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"gimbal-rig {command[0]}: controller artifact {out / 'controller.json'} was discretized at 1 ms")
+        assert err.endswith("but the rig samples at 0.5 ms (2000 Hz); run `gimbal-rig design` for this rig\n")
 
 
 def test_design_rejects_a_design_other_than_1_or_2(capsys: pytest.CaptureFixture[str]) -> None:
@@ -90,7 +167,7 @@ def test_design_rejects_a_design_other_than_1_or_2(capsys: pytest.CaptureFixture
 
 def test_design_with_plots_writes_figures_5_6_8(tmp_path: Path) -> None:
     out = tmp_path / "out"
-    assert main(["design", "--out", str(out)]) == 0
+    assert main(["design", "--no-compare", "--out", str(out)]) == 0
     for name in ("figure5.png", "figure6.png", "figure8.png"):
         data = (out / name).read_bytes()
         assert data.startswith(PNG_SIGNATURE), name
