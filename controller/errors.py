@@ -13,3 +13,7 @@ class DesignError(ControllerError, ValueError):
 
 class ArtifactError(ControllerError, ValueError):
     """A controller artifact is malformed, of another schema, or does not fit."""
+
+
+class ExportError(ControllerError, ValueError):
+    """A controller cannot be exported as asked (a bad name, a non-finite coefficient)."""

@@ -24,4 +24,8 @@ class SafetyStopError(RigError, RuntimeError):
     """The loop stopped for a safety reason (the reason is in the message)."""
 
 
+class CompilerError(RigError, RuntimeError):
+    """The C compiler refused the exported controller (its messages are in the message)."""
+
+
 RIG_ERRORS: tuple[type[Exception], ...] = (RigError, DriverError, ControllerError)
