@@ -337,7 +337,8 @@ def _design_text(design: object) -> str:
     if not isinstance(design, dict):
         return ""
     delay = design["computation_delay_samples"] + design["computation_delay_fraction"]
-    return f"; {design['method']} method, designed for {delay:g} sample(s) of computation delay"
+    made = "verified with" if design["method"] == "paper" else "designed for"
+    return f"; {design['method']} method, {made} {delay:g} sample(s) of computation delay"
 
 
 def _report_text(result: AcceptanceResult, report: dict[str, object]) -> str:

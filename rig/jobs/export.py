@@ -63,7 +63,8 @@ def export_to_directory(cfg: RigConfig, controller_path: Path, out_dir: Path, pr
     )  # fmt: skip
     description = [
         f"controller: {controller_path.name}, {artifact.design_method} method, {artifact.n_states} states,",
-        f"  designed for {artifact.computation_delay_samples + artifact.computation_delay_fraction:g} sample(s) "
+        f"  {'verified with' if artifact.design_method == 'paper' else 'designed for'} "
+        f"{artifact.computation_delay_samples + artifact.computation_delay_fraction:g} sample(s) "
         f"of computation delay at {1 / artifact.sample_time_s:g} Hz; sampled-data loop {figures or 'figures not recorded'}",
         f"limits from {cfg.source}: +-{lim.current_limit_A:g} A, {lim.slew_limit_A_per_s:g} A/s; observer anti-windup",
     ]
