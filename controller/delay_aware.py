@@ -5,8 +5,8 @@ by Tustin; the sampled-data loop then has a zero-order hold (about half a
 period of delay) and the computation delay (m + f periods) that the design
 never saw. At 2 kHz that costs about 0.01 of the robust-performance peak, at
 1 kHz about 0.04 (RP 1.033 against 0.991), and retuning rho and V of the
-paper's method does not win it back: over rho in 1e-6..1e-3 and V in
-0.2..1 its best sampled-data peak at 1 kHz stays at 1.03.
+paper's method for its sampled-data loop does not win it back (1.013 at
+best, rho = 6.9e-5, V = 0.79).
 
 Two ways to put the hold and the delay into the design model, both followed
 by the paper's LQG/LTR recipe with the same weights (eq 18–22), and both
