@@ -148,6 +148,11 @@ def summary_lines(result: DesignResult, comparison: DesignResult | None = None) 
                 f"{f.nominal_performance_peak:>10.4f}{f.robust_stability_peak:>10.4f}"
                 f"{f.robust_performance_peak:>10.4f}   {verdict(f)}"
             )
+    if any(r is not None and r.method is not DesignMethod.PAPER for r in (result, comparison)):
+        lines.append(
+            "(continuous rows of a delay-aware controller: its continuous counterpart with no hold and "
+            "no delay, which it counts on)"
+        )
     return lines
 
 
