@@ -32,7 +32,6 @@ rational.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import control as ct
@@ -167,7 +166,3 @@ def hold_and_delay_pade(sample_time_s: float, delay: LoopDelay, n_inputs: int, o
     one = ct.ss(ct.tf(num, den))
     return ct.append(*([one] * n_inputs)) if n_inputs > 1 else one
 
-
-def nyquist_rad_s(sample_time_s: float) -> float:
-    """pi / T."""
-    return math.pi / sample_time_s
