@@ -34,12 +34,9 @@ sequential by definition; two ufunc calls instead of one BLAS call, about
 formed the same way, and only when an output was limited (otherwise it is
 exactly zero).
 
-The GIL. numpy's BLAS calls release it, its ufuncs on arrays this small do
-not. The loop's other threads (the master heartbeat, an in-process emulator,
-a procedure's scheduler) have relied on the step's one BLAS product to get
-their turn every sample, where nothing else in the cycle blocks; so the
-step keeps one BLAS call, a 1×1 product that computes nothing, at the place
-the product was (about 0.6 µs).
+The step never releases the GIL (its ufuncs on arrays this small do not):
+handing it to the loop's other threads is the loop's business
+(``rig.loop.cycle.hand_over_gil``).
 """
 
 from __future__ import annotations
@@ -135,7 +132,6 @@ class RuntimeController:
         self.u_applied = np.zeros(p)  # what leaves: clamped and slew-limited
         self._du = np.zeros(p)
         self._du_col = self._du[:, None]
-        self._one_1x1, self._one, self._gil_out = np.ones((1, 1)), np.ones(1), np.zeros(1)
         # the clamp window of the next step, from the last applied output,
         # and the limits, as lists of floats
         self._lo: list[float] = [0.0] * p
@@ -179,7 +175,6 @@ class RuntimeController:
         p = self._p
         ux = self._ux
         self._xe[self._n :] = error_rad_s  # xe[:n] is self.x
-        np.dot(self._one_1x1, self._one, out=self._gil_out)  # hands the GIL over (module docstring)
         # [u; A x + B e] in the fixed order (module docstring); self.u is ux[:p]
         np.multiply(self._Mt, self._xe_col, out=self._prod)
         np.add.accumulate(self._prod, axis=0, out=self._sums)

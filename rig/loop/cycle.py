@@ -40,6 +40,21 @@ from drivers.errors import (
 from drivers.roles import RateGyro
 from rig.loop.injection import AxisInjection
 
+_GIL_A, _GIL_B, _GIL_OUT = np.ones((1, 1)), np.ones(1), np.zeros(1)
+
+
+def hand_over_gil() -> None:
+    """Release the GIL and take it back (about 0.6 µs): the one point of each
+    cycle where the session's other threads (the master heartbeat, an
+    in-process emulator's housekeeping, a procedure's scheduler) get their
+    turn when nothing in the cycle blocks (lockstep, a gyro read that finds
+    its datagram waiting). Without it they wait for the interpreter's switch
+    interval (5 ms, about 170 samples of a lockstep run): a procedure's steps
+    landed late and a real-time heartbeat went missing. A numpy BLAS call is
+    the cheapest call that releases the GIL; ``time.sleep(0)`` is a syscall.
+    """
+    np.dot(_GIL_A, _GIL_B, out=_GIL_OUT)
+
 
 class CyclicAmplifiers(Protocol):
     """What the loop needs of the amplifiers (``CurrentAmplifierPair``)."""
@@ -428,6 +443,7 @@ class ControlLoop:
             u_az, u_el = ctrl.step(error).tolist()
             amps.send_currents(u_az, u_el)
             latency = monotonic() - t_sample
+            hand_over_gil()  # after the command has left
             sat_az, sat_el = ctrl.saturated.tolist()
             if sat_az or sat_el:
                 stats.saturated_samples += 1

@@ -140,32 +140,3 @@ def test_the_step_sums_left_to_right_bit_for_bit_and_blas_would_not(kd):
         blas_differs += int(not np.array_equal(M @ np.array(z), np.array(expected)))
         x = expected[2:]
     assert blas_differs > 0
-
-
-def test_the_step_hands_the_gil_over_every_sample(kd):
-    """Another thread gets its turn during the steps, not only at the
-    interpreter's switch interval (5 ms): the loop's helper threads rely on it."""
-    import threading
-    import time
-
-    c = make(kd)
-    e = np.array([1e-3, -2e-3])
-    turns = 0
-    done = threading.Event()
-
-    def other() -> None:
-        nonlocal turns
-        while not done.is_set():
-            turns += 1
-            time.sleep(0)  # gives the GIL back at once
-
-    t = threading.Thread(target=other)
-    t.start()
-    start = time.perf_counter()
-    for _ in range(20000):
-        c.step(e)
-    elapsed = time.perf_counter() - start
-    done.set()
-    t.join()
-    at_switch_interval = elapsed / 0.005  # what it would get without the hand-over
-    assert turns > 5 * at_switch_interval + 20, (turns, elapsed)

@@ -142,3 +142,39 @@ def test_a_lockstep_session_runs_its_threads_on_one_cpu_and_gives_the_affinity_b
     assert len(session_threads) >= 3  # the notifier, the heartbeat, the emulator's housekeeping
     assert all(a == {cpu} for a in session_threads.values()), session_threads
     assert after == before
+
+
+def test_the_cycles_hand_over_gives_other_threads_their_turn() -> None:
+    """A thread that needs the GIL gets it at the cycle's hand-over, not only
+    at the interpreter's switch interval (5 ms): the same busy cycles, with
+    and without the hand-over, back to back (a ratio: the machine's load
+    affects both alike)."""
+    import threading
+
+    from rig.loop.cycle import hand_over_gil
+
+    def turns_of_another_thread(hand_over: bool) -> int:
+        turns = 0
+        done = threading.Event()
+
+        def other() -> None:
+            nonlocal turns
+            while not done.is_set():
+                turns += 1
+                done.wait(0)  # one turn: gives the GIL back at once
+
+        t = threading.Thread(target=other)
+        t.start()
+        busy = 0
+        for _ in range(20000):
+            for _ in range(50):  # a cycle's pure-Python work, which never releases the GIL
+                busy += 1
+            if hand_over:
+                hand_over_gil()
+        done.set()
+        t.join()
+        return turns
+
+    without = turns_of_another_thread(False)
+    with_hand_over = turns_of_another_thread(True)
+    assert with_hand_over > 3 * without + 20, (with_hand_over, without)
