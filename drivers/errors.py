@@ -60,6 +60,38 @@ class AmplifierConfigError(AmplifierError, ValueError):
     """A drive's configuration (SDO read back, limits, scaling) is unusable."""
 
 
+class AmplifierSdoAbortError(AmplifierConfigError):
+    """A drive refused an SDO transfer; the message names node, object, value and a hint.
+
+    Attributes
+    ----------
+    node_id, index, subindex : the object
+    code : the CiA 301 abort code
+    value : the value written (None for a read)
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        node_id: int,
+        index: int,
+        subindex: int,
+        code: int,
+        value: int | None,
+    ) -> None:
+        super().__init__(message)
+        self.node_id = node_id
+        self.index = index
+        self.subindex = subindex
+        self.code = code
+        self.value = value
+
+
+class AmplifierRebootError(AmplifierFaultError):
+    """A drive sent its boot-up frame while it was driven: it rebooted."""
+
+
 class AmplifierCommandError(AmplifierError, ValueError):
     """A current reference that cannot be sent (not a number)."""
 

@@ -3,7 +3,9 @@
 Public API
 ----------
 codec : pure wire formats (RPDO1, TPDO1, EMCY, statusword, current scaling)
-AmplifierConfig, DriveAxisConfig : frozen configuration
+bringup : discovery and configuration of one drive (what it has, then what to write)
+scaling : the basis of 0x6071 and its cross-checks (``build_scaling``)
+AmplifierConfig, DriveAxisConfig, TorqueBasis : frozen configuration
 Cia402Drive : one node; CurrentAmplifierPair : both axes (``drivers.roles.CurrentAmplifiers``)
 open_bus : python-can buses with ``ignore_config=True``
 eds_path : the EDS file of the emulated drive
@@ -14,11 +16,13 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+from drivers.cia402.bringup import DriveDictionary, Identity
 from drivers.cia402.bus import open_bus
 from drivers.cia402.codec import (
     Controlword,
     DriveState,
     Emergency,
+    TorqueBasis,
     TorqueScaling,
     Tpdo1,
     current_to_target_torque,
@@ -35,6 +39,7 @@ from drivers.cia402.codec import (
 from drivers.cia402.config import AmplifierConfig, DriveAxisConfig
 from drivers.cia402.drive import Cia402Drive
 from drivers.cia402.pair import CurrentAmplifierPair
+from drivers.cia402.scaling import RatedValues, build_scaling
 
 
 def eds_path() -> Path:
@@ -48,10 +53,15 @@ __all__ = [
     "Controlword",
     "CurrentAmplifierPair",
     "DriveAxisConfig",
+    "DriveDictionary",
     "DriveState",
     "Emergency",
+    "Identity",
+    "RatedValues",
+    "TorqueBasis",
     "TorqueScaling",
     "Tpdo1",
+    "build_scaling",
     "current_to_target_torque",
     "decode_emcy",
     "decode_rpdo1",

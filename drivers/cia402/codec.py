@@ -198,18 +198,36 @@ def decode_tpdo1(data: bytes | bytearray) -> Tpdo1:
 
 
 # --- current scaling --------------------------------------------------------
+class TorqueBasis(Enum):
+    """What one unit of target torque 0x6071 is on a given drive."""
+
+    RATED_TORQUE = "rated_torque"  # CiA 402: per-thousand of the motor rated torque 0x6076
+    RATED_CURRENT = "rated_current"  # per-thousand of the motor rated current 0x6075
+    VENDOR = "vendor"  # a vendor unit: a stated number of amperes of motor current
+
+
 @dataclass(frozen=True, slots=True)
 class TorqueScaling:
-    """Conversion between a current reference [A] and target torque [‰].
+    """Conversion between a current reference [A] and target torque 0x6071 [drive units].
 
     Attributes
     ----------
-    gain_permille_per_A : ``1e6 * K_a * K_t / T_rated_mNm``
+    gain_permille_per_A : target-torque units per ampere of current reference
+        (the name keeps the CiA 402 unit, per-thousand of rated torque;
+        on another basis it is that basis' unit)
     limit_permille : symmetric clamp of the target torque (≤ 32767)
+    basis : what one unit is (see :class:`TorqueBasis`)
+    current_permille_per_unit : current actual 0x6078 [‰ of 0x6075] a drive
+        reports per unit of target torque, or None where it cannot be known
+    torque_permille_per_unit : torque actual 0x6077 [‰ of 0x6076] per unit of
+        target torque, or None
     """
 
     gain_permille_per_A: float
     limit_permille: int
+    basis: TorqueBasis = TorqueBasis.RATED_TORQUE
+    current_permille_per_unit: float | None = None
+    torque_permille_per_unit: float | None = 1.0
 
     @classmethod
     def from_drive(
@@ -252,7 +270,11 @@ class TorqueScaling:
         by_current = 1000.0 * K_t * max_current_mA / rated_torque_mNm
         limit = min(max_torque_permille, math.floor(by_current + 1e-9), INT16_MAX)
         gain = 1e6 * K_a * K_t / rated_torque_mNm
-        return cls(gain_permille_per_A=gain, limit_permille=int(limit))
+        return cls(
+            gain_permille_per_A=gain,
+            limit_permille=int(limit),
+            current_permille_per_unit=rated_torque_mNm / (K_t * rated_current_mA),
+        )
 
     @property
     def max_current_A(self) -> float:

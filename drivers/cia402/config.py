@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
+from drivers.cia402.codec import TorqueBasis
 from drivers.errors import AmplifierConfigError
 
 
@@ -16,11 +18,36 @@ class DriveAxisConfig:
     node_id : CANopen node id, 1..127
     K_a : nominal amplifier gain [A/A] (paper Table 1: 2)
     K_t : nominal motor torque constant [Nm/A] (paper Table 1: 2.18)
+    torque_basis : what one unit of target torque 0x6071 is on this drive
+    vendor_A_per_unit : motor current [A] of one unit of 0x6071 (``VENDOR`` basis only)
     """
 
     node_id: int
     K_a: float = 2.0
     K_t: float = 2.18
+    torque_basis: TorqueBasis = TorqueBasis.RATED_TORQUE
+    vendor_A_per_unit: float = 0.0
+
+    def __post_init__(self) -> None:
+        """Check the basis.
+
+        Raises
+        ------
+        AmplifierConfigError
+            A vendor basis without a positive ``vendor_A_per_unit``, or a factor without it.
+        """
+        vendor = self.torque_basis is TorqueBasis.VENDOR
+        ok = self.vendor_A_per_unit > 0 and math.isfinite(self.vendor_A_per_unit)
+        if vendor and not ok:
+            raise AmplifierConfigError(
+                f"node {self.node_id}: torque_basis 'vendor' needs vendor_A_per_unit > 0, "
+                f"got {self.vendor_A_per_unit}"
+            )
+        if not vendor and self.vendor_A_per_unit != 0.0:
+            raise AmplifierConfigError(
+                f"node {self.node_id}: vendor_A_per_unit = {self.vendor_A_per_unit} is used only "
+                f"with torque_basis 'vendor' (got {self.torque_basis.value!r})"
+            )
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,13 +58,26 @@ class AmplifierConfig:
     ----------
     az, el : the two drives
     master_node_id : node id of the master's heartbeat (COB-ID 0x700 + id)
-    cycle_period_s : SYNC period, written to 0x1006 in µs
-    master_heartbeat_period_s : period of the master's heartbeat
-    heartbeat_consumer_timeout_s : the drives' consumer time on the master (0x1016)
+    cycle_period_s : SYNC period: written to 0x1006 in µs where the drive has
+        it, and to 0x60C2 (value, index) where it has that
+    master_heartbeat_period_s : period of the master's heartbeat (and of its
+        node-guarding requests to drives without a heartbeat consumer)
+    heartbeat_consumer_timeout_s : the drives' consumer time on the master
+        (0x1016), or their life time (0x100C guard time x 0x100D factor)
     drive_heartbeat_period_s : the drives' heartbeat producer time (0x1017)
+    command_timeout_s : the drives' RPDO1 deadline (event timer 0x1400:5), where
+        they have one: no RPDO1 for this long and the drive reacts per 0x6007
+        (set to "fault": the torque goes to zero); 0 = not set
     tpdo_every_n_sync : TPDO1 transmission type (one TPDO per N SYNCs), 1..240
     tpdo_loss_limit_sync : SYNCs sent without a TPDO before the cyclic call raises
         (0 = never)
+    scaling_tolerance : largest relative difference allowed between 0x6076 and
+        K_t·0x6075, and (doubled) between the actual current or torque a drive
+        reports in the first cycles and the command
+    actual_check_sync : SYNCs after enabling during which the reported actual
+        current or torque is compared with the command
+    follow_grace_sync : SYNCs after enabling that a drive may take to set
+        statusword bit 12 ("target followed") in CST
     sdo_timeout_s : time to wait for each SDO answer
     state_timeout_s : time to reach each state of the enable sequence
     state_poll_period_s : pause between statusword reads while waiting
@@ -50,8 +90,12 @@ class AmplifierConfig:
     master_heartbeat_period_s: float = 0.05
     heartbeat_consumer_timeout_s: float = 0.2
     drive_heartbeat_period_s: float = 0.1
+    command_timeout_s: float = 0.02
     tpdo_every_n_sync: int = 10
     tpdo_loss_limit_sync: int = 100
+    scaling_tolerance: float = 0.02
+    actual_check_sync: int = 4000
+    follow_grace_sync: int = 50
     sdo_timeout_s: float = 0.3
     state_timeout_s: float = 0.5
     state_poll_period_s: float = 0.002
@@ -94,6 +138,24 @@ class AmplifierConfig:
             raise AmplifierConfigError(
                 "heartbeat_consumer_timeout_s must exceed master_heartbeat_period_s, got "
                 f"{self.heartbeat_consumer_timeout_s} <= {self.master_heartbeat_period_s}"
+            )
+        if not 0 <= self.command_timeout_s <= 65.535:
+            raise AmplifierConfigError(
+                f"command_timeout_s must be in 0..65.535 (0 = off), got {self.command_timeout_s}"
+            )
+        if 0 < self.command_timeout_s < 2 * self.cycle_period_s:
+            raise AmplifierConfigError(
+                f"command_timeout_s = {self.command_timeout_s} must be at least two cycles "
+                f"({2 * self.cycle_period_s} s) or 0"
+            )
+        if not 0 < self.scaling_tolerance < 0.5:
+            raise AmplifierConfigError(
+                f"scaling_tolerance must be in (0, 0.5), got {self.scaling_tolerance}"
+            )
+        if self.actual_check_sync < 0 or self.follow_grace_sync < 1:
+            raise AmplifierConfigError(
+                "actual_check_sync must be >= 0 and follow_grace_sync >= 1, got "
+                f"{self.actual_check_sync}, {self.follow_grace_sync}"
             )
         if not 1 <= self.tpdo_every_n_sync <= 240:
             raise AmplifierConfigError(

@@ -20,15 +20,15 @@ from contextlib import AbstractContextManager
 import can
 import canopen
 
+from drivers.cia402 import bringup
+from drivers.cia402.bringup import DriveDictionary, PdoSetup
 from drivers.cia402.codec import (
     EMCY_COB_BASE,
     EMCY_STRUCT,
-    MODE_CST,
+    HEARTBEAT_COB_BASE,
     RPDO1_COB_BASE,
     RPDO1_STRUCT,
-    SYNC_COB_ID,
     TPDO1_COB_BASE,
-    TPDO1_STRUCT,
     Controlword,
     DriveState,
     Emergency,
@@ -37,21 +37,43 @@ from drivers.cia402.codec import (
     decode_state,
 )
 from drivers.cia402.config import AmplifierConfig, DriveAxisConfig
-from drivers.cia402.sdo import I8, I16, U8, U16, U32, nmt_command, sdo_read, sdo_write
+from drivers.cia402.scaling import build_scaling
+from drivers.cia402.sdo import (
+    I16,
+    U16,
+    nmt_command,
+    sdo_read,
+    sdo_read_optional,
+    sdo_write,
+)
 from drivers.errors import (
     AmplifierConfigError,
     AmplifierEmergencyError,
     AmplifierError,
     AmplifierFaultError,
+    AmplifierRebootError,
     AmplifierTimeoutError,
 )
 
 logger = logging.getLogger(__name__)
 
 
-_PDO_INVALID = 0x8000_0000
 _RPDO1_MAPPING = (0x6040_0010, 0x6071_0010)
-_TPDO1_MAPPING = (0x6041_0010, 0x6077_0010, 0x6078_0010)
+_STATUSWORD_ENTRY, _TORQUE_ACTUAL_ENTRY, _CURRENT_ACTUAL_ENTRY = 0x6041_0010, 0x6077_0010, 0x6078_0010
+#: Statusword bits that CST needs once enabled: 9 remote, 12 target followed.
+SW_REMOTE = 0x0200
+SW_TARGET_FOLLOWED = 0x1000
+_SW_FAULT = 0x0008
+#: NMT states in heartbeat / guarding frames.
+_NMT_BOOT_UP, _NMT_STOPPED, _NMT_OPERATIONAL, _NMT_PRE_OPERATIONAL = 0x00, 0x04, 0x05, 0x7F
+_NMT_NAMES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-operational"}
+#: The actual check judges a command only from this many units of 0x6071 on
+#: (near zero, quantization and offsets dominate) and ...
+_ACTUAL_JUDGE_MIN_UNITS = 20
+#: ... stops after this many consecutive mismatches (one is noise).
+_ACTUAL_MISMATCHES_TO_STOP = 3
+#: Bounded list of warning EMCYs kept for the report.
+_MAX_WARNINGS = 32
 
 
 class Cia402Drive:
@@ -72,9 +94,18 @@ class Cia402Drive:
     ----------
     node_id : int
     scaling : TorqueScaling or None until :meth:`configure` has read the drive
+        (None again after the drive rebooted)
+    found : what :meth:`configure` discovered (:class:`~drivers.cia402.bringup.DriveDictionary`)
+    guarded : the drive watches the master by node guarding (the master sends
+        the guarding requests from the cyclic path)
+    setup_notes : what the bring-up set, for reports
     statusword, torque_actual_permille, current_actual_permille : latest TPDO1
+        (the actual values stay 0 when the drive does not have the object)
     tpdo_count : TPDO1 frames received
     emergency : the pending (not yet reset) EMCY, or None
+    warnings : EMCYs judged warnings (no fault bit, error register bit 0 clear)
+    nmt_state : last NMT state the node reported (heartbeat, guarding), or None
+    actual_checks : commands whose actual current or torque agreed with them
     rpdo : the preallocated RPDO1 frame
     """
 
@@ -95,13 +126,31 @@ class Cia402Drive:
         self.node.sdo.RESPONSE_TIMEOUT = config.sdo_timeout_s
         self.node.sdo.MAX_RETRIES = 1  # canopen counts attempts: 1 = no retry
         self.scaling: TorqueScaling | None = None
+        self.found: DriveDictionary | None = None
+        self.guarded = False
+        self.setup_notes: list[str] = []
         self.statusword = 0
         self.torque_actual_permille = 0
         self.current_actual_permille = 0
         self.tpdo_count = 0
         self.emergency: Emergency | None = None
+        self.warnings: list[Emergency] = []
+        self.nmt_state: int | None = None
+        self.actual_checks = 0
         self._armed = False
         self._syncs_since_tpdo = 0
+        # TPDO1 layout: statusword first, then what the drive has (see configure)
+        self._tpdo_struct = struct.Struct("<Hhh")
+        self._torque_at = 1
+        self._current_at = 2
+        self._tpdo_cob_id = TPDO1_COB_BASE + axis.node_id
+        # the targets sent with the last two SYNCs (the actual check's reference)
+        self._sent_target = 0
+        self._prev_target = 0
+        self._tpdos_since_enable = 0
+        self._follow_grace_tpdo = 1
+        self._actual_tpdos_left = 0
+        self._actual_mismatches = 0
         self._block: tuple[type[AmplifierError], str] | None = (
             AmplifierFaultError,
             f"node {self.node_id}: not enabled (call enable() first)",
@@ -111,30 +160,119 @@ class Cia402Drive:
             data=bytearray(RPDO1_STRUCT.size),
             is_extended_id=False,
         )
-        network.subscribe(TPDO1_COB_BASE + axis.node_id, self._on_tpdo)
+        network.subscribe(self._tpdo_cob_id, self._on_tpdo)
         network.subscribe(EMCY_COB_BASE + axis.node_id, self._on_emcy)
+        network.subscribe(HEARTBEAT_COB_BASE + axis.node_id, self._on_nmt_state)
 
-    # --- monitoring (notifier thread) ---------------------------------------
+    # --- monitoring (notifier thread, or the cyclic path's receive) ----------
     def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if len(data) != TPDO1_STRUCT.size:
+        fmt = self._tpdo_struct
+        if len(data) != fmt.size:
             self._block = (
                 AmplifierFaultError,
                 f"node {self.node_id}: TPDO1 of {len(data)} bytes, expected "
-                f"{TPDO1_STRUCT.size} (check the 0x1A00 mapping)",
+                f"{fmt.size} (check the 0x1A00 mapping)",
             )
             return
-        sw, torque, current = TPDO1_STRUCT.unpack(data)
+        values = fmt.unpack(data)
+        sw = values[0]
         self.statusword = sw
-        self.torque_actual_permille = torque
-        self.current_actual_permille = current
+        if self._torque_at:
+            self.torque_actual_permille = values[self._torque_at]
+        if self._current_at:
+            self.current_actual_permille = values[self._current_at]
         self.tpdo_count += 1
         self._syncs_since_tpdo = 0
-        if self._armed and sw & 0x6F != 0x27:
-            self._armed = False
-            self._block = (
-                AmplifierFaultError,
+        if not self._armed:
+            return
+        if sw & 0x6F != 0x27:
+            self._trip(
                 f"node {self.node_id}: left 'operation enabled', statusword 0x{sw:04X} "
-                f"({decode_state(sw).value})",
+                f"({decode_state(sw).value})"
+            )
+            return
+        self._tpdos_since_enable += 1
+        if sw & (SW_REMOTE | SW_TARGET_FOLLOWED) != SW_REMOTE | SW_TARGET_FOLLOWED:
+            self._check_cst_bits(sw)
+        if self._actual_tpdos_left:
+            self._actual_tpdos_left -= 1
+            self._check_actual()
+
+    def _trip(self, text: str, cls: type[AmplifierError] = AmplifierFaultError) -> None:
+        self._armed = False
+        self._block = (cls, text)
+
+    def _check_cst_bits(self, sw: int) -> None:
+        """Statusword bits 9 (remote) and 12 (target followed) in "operation enabled"."""
+        if not sw & SW_REMOTE:
+            self._trip(
+                f"node {self.node_id}: statusword 0x{sw:04X} has bit 9 (remote) = 0: the drive "
+                "does not take its controlword from the bus"
+            )
+        elif self._tpdos_since_enable > self._follow_grace_tpdo:
+            self._trip(
+                f"node {self.node_id}: enabled but ignoring the target torque: statusword "
+                f"0x{sw:04X} has bit 12 (target followed) = 0 after "
+                f"{self._config.follow_grace_sync} SYNCs; check that the interpolation period "
+                f"0x60C2 matches the cycle ({round(self._config.cycle_period_s * 1e6)} µs)"
+            )
+
+    def _check_actual(self) -> None:
+        """In the first cycles: does the drive make the current (torque) it is told?"""
+        scaling = self.scaling
+        if scaling is None:
+            return
+        if self._current_at and scaling.current_permille_per_unit is not None:
+            per_unit, actual, what = (
+                scaling.current_permille_per_unit, self.current_actual_permille,
+                "current actual 0x6078 (per-thousand of 0x6075)",
+            )  # fmt: skip
+        elif self._torque_at and scaling.torque_permille_per_unit is not None:
+            per_unit, actual, what = (
+                scaling.torque_permille_per_unit, self.torque_actual_permille,
+                "torque actual 0x6077 (per-thousand of 0x6076)",
+            )  # fmt: skip
+        else:
+            self._actual_tpdos_left = 0  # nothing to compare with
+            return
+        target, previous = self._sent_target, self._prev_target
+        if abs(target) < _ACTUAL_JUDGE_MIN_UNITS or abs(target - previous) > 0.05 * abs(target):
+            return  # too small, or changing: not a fair comparison
+        expected = target * per_unit
+        tolerance = 2 * self._config.scaling_tolerance * abs(expected) + 2.0
+        if abs(actual - expected) <= tolerance:
+            self.actual_checks += 1
+            self._actual_mismatches = 0
+            return
+        self._actual_mismatches += 1
+        if self._actual_mismatches >= _ACTUAL_MISMATCHES_TO_STOP:
+            self._trip(
+                f"node {self.node_id}: the drive reports {what} = {actual} for a target torque "
+                f"of {target} (expected {expected:.0f}, {100 * (actual / expected - 1):+.1f} %): "
+                f"the basis of 0x6071 (torque_basis = {scaling.basis.value!r}) or the motor "
+                "data do not match the drive"
+            )
+
+    def _on_nmt_state(self, can_id: int, data: bytearray, timestamp: float) -> None:
+        """Heartbeat, boot-up and node-guarding answers of this node."""
+        if not data:
+            return
+        state = data[0] & 0x7F
+        previous, self.nmt_state = self.nmt_state, state
+        if state == _NMT_BOOT_UP:
+            if self.scaling is not None or self._armed:
+                self.scaling = None  # its configuration is gone: bring it up again
+                self._trip(
+                    f"node {self.node_id} rebooted (boot-up frame on "
+                    f"0x{can_id:03X}): its configuration is lost",
+                    AmplifierRebootError,
+                )
+            return
+        if self._armed and state != _NMT_OPERATIONAL:
+            self._trip(
+                f"node {self.node_id}: left NMT operational (now "
+                f"{_NMT_NAMES.get(state, hex(state))}, was "
+                f"{_NMT_NAMES.get(previous, '?') if previous is not None else '?'})"
             )
 
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
@@ -147,13 +285,20 @@ class Cia402Drive:
         emcy = Emergency(*EMCY_STRUCT.unpack(data))
         if emcy.is_reset:
             return
+        # Judged by the error register's generic-error bit (CiA 301: set for
+        # every error) and the statusword's fault bit: without either it is a
+        # warning (a CAN error-passive report, a temperature warning).
+        if not emcy.error_register & 0x01 and not self.statusword & _SW_FAULT:
+            if len(self.warnings) < _MAX_WARNINGS:
+                self.warnings.append(emcy)
+            logger.warning("node %d: EMCY warning %s", self.node_id, emcy.text)
+            return
         self.emergency = emcy
-        self._armed = False
-        self._block = (
-            AmplifierEmergencyError,
+        self._trip(
             f"node {self.node_id}: EMCY {emcy.text}, error register "
-            f"0x{emcy.error_register:02X}, vendor {emcy.vendor.hex()}, statusword "
+            f"0x{emcy.error_register:02X} (class: {emcy.error_class}), vendor {emcy.vendor.hex()}, statusword "
             f"0x{self.statusword:04X} ({decode_state(self.statusword).value})",
+            AmplifierEmergencyError,
         )
 
     # --- cyclic path ---------------------------------------------------------
@@ -200,29 +345,72 @@ class Cia402Drive:
             raise AmplifierConfigError(f"node {self.node_id}: not configured")
         torque, clamped = current_to_target_torque(current_A, scaling)
         RPDO1_STRUCT.pack_into(self.rpdo.data, 0, 0x0F, torque)
+        self._prev_target = self._sent_target
+        self._sent_target = torque
         self._syncs_since_tpdo += 1
         return clamped
 
-    # --- SDO helpers ---------------------------------------------------------
-    def _sdo_write(self, index: int, subindex: int, fmt: struct.Struct, value: int) -> None:
-        with self._sdo_guard():
-            sdo_write(self.node, index, subindex, fmt, value, self._config.sdo_timeout_s)
+    # --- SDO helpers (bringup.SdoAccess) -------------------------------------
+    def sdo_write(
+        self, index: int, subindex: int, fmt: struct.Struct, value: int, hint: str | None = None
+    ) -> None:
+        """Write an object (see :func:`drivers.cia402.sdo.sdo_write`).
 
-    def _sdo_read(self, index: int, subindex: int, fmt: struct.Struct) -> int:
+        Raises
+        ------
+        AmplifierTimeoutError, AmplifierSdoAbortError, BusError
+        """
+        with self._sdo_guard():
+            sdo_write(self.node, index, subindex, fmt, value, self._config.sdo_timeout_s, hint)
+
+    def sdo_read(self, index: int, subindex: int, fmt: struct.Struct) -> int:
+        """Read an object (see :func:`drivers.cia402.sdo.sdo_read`).
+
+        Raises
+        ------
+        AmplifierTimeoutError, AmplifierSdoAbortError, BusError
+        """
         with self._sdo_guard():
             return sdo_read(self.node, index, subindex, fmt, self._config.sdo_timeout_s)
+
+    def sdo_read_optional(self, index: int, subindex: int, fmt: struct.Struct) -> int | None:
+        """Read an object that may not exist (None then).
+
+        Raises
+        ------
+        AmplifierTimeoutError, AmplifierSdoAbortError, BusError
+        """
+        with self._sdo_guard():
+            return sdo_read_optional(self.node, index, subindex, fmt, self._config.sdo_timeout_s)
+
+    # the names the rest of the package (and the tests) used before
+    _sdo_write = sdo_write
+    _sdo_read = sdo_read
 
     def _nmt(self, state: str) -> None:
         nmt_command(self.node, state)
 
     # --- bring-up -----------------------------------------------------------
-    def configure(self) -> TorqueScaling:
-        """NMT pre-operational, SDO configuration and read-back of the limits.
+    def discover(self) -> DriveDictionary:
+        """Read what the drive has, changing nothing (see :func:`drivers.cia402.bringup.discover`).
 
-        Writes 0x6060 = 10 (CST), 0x1005/0x1006 (SYNC), 0x1016 sub 1 (consumer
-        of the master's heartbeat), 0x1017, RPDO1 0x1400/0x1600 (transmission
-        type 1) and TPDO1 0x1800/0x1A00 (every N SYNCs); reads 0x6061, 0x6075,
-        0x6076, 0x6073, 0x6072 and builds :attr:`scaling`.
+        Raises
+        ------
+        AmplifierTimeoutError, AmplifierSdoAbortError, BusError
+        """
+        self.found = bringup.discover(self)
+        return self.found
+
+    def configure(self) -> TorqueScaling:
+        """NMT pre-operational, then the bring-up of :mod:`drivers.cia402.bringup`.
+
+        Discovers the drive, refuses one that is not CiA 402 or has no CST,
+        sets 0x6060 = 10, the SYNC COB-ID (only if it differs), the cycle
+        (0x1006 / 0x60C2), the master watch (0x1016 or node guarding, 0x1017,
+        0x6007), RPDO1 (controlword, target torque; transmission type 1; its
+        deadline 0x1400:5 where it exists) and TPDO1 (statusword, and torque /
+        current actual where they exist; every N SYNCs), then builds and
+        cross-checks :attr:`scaling` on the axis' torque basis.
 
         Returns
         -------
@@ -233,47 +421,56 @@ class Cia402Drive:
         AmplifierTimeoutError
             The drive does not answer an SDO.
         AmplifierConfigError
-            An SDO is refused, 0x6061 is not 10, or the read-back limits are unusable.
+            The drive is not a CST-capable CiA 402 drive, refuses the cycle or
+            another write (:class:`~drivers.errors.AmplifierSdoAbortError`: node,
+            object, value, abort code and hint), or its motor data do not fit
+            the axis' torque basis.
         BusError
             A frame cannot be sent.
         """
         cfg = self._config
         nid = self.node_id
+        self.scaling = None
         self._nmt("PRE-OPERATIONAL")
-        w = self._sdo_write
-        w(0x6060, 0, I8, MODE_CST)
-        w(0x1005, 0, U32, SYNC_COB_ID)
-        w(0x1006, 0, U32, round(cfg.cycle_period_s * 1e6))
-        consumer_ms = round(cfg.heartbeat_consumer_timeout_s * 1000)
-        w(0x1016, 1, U32, (cfg.master_node_id << 16) | consumer_ms)
-        w(0x1017, 0, U16, round(cfg.drive_heartbeat_period_s * 1000))
-        for comm, mapping, cob_id, ttype, entries in (
-            (0x1400, 0x1600, RPDO1_COB_BASE + nid, 1, _RPDO1_MAPPING),
-            (0x1800, 0x1A00, TPDO1_COB_BASE + nid, cfg.tpdo_every_n_sync, _TPDO1_MAPPING),
-        ):
-            w(comm, 1, U32, _PDO_INVALID | cob_id)
-            w(comm, 2, U8, ttype)
-            w(mapping, 0, U8, 0)
-            for sub, entry in enumerate(entries, start=1):
-                w(mapping, sub, U32, entry)
-            w(mapping, 0, U8, len(entries))
-            w(comm, 1, U32, cob_id)
-        mode = self._sdo_read(0x6061, 0, I8)
-        if mode != MODE_CST:
-            raise AmplifierConfigError(
-                f"node {nid}: modes of operation display 0x6061 = {mode}, expected {MODE_CST}"
-            )
-        self.scaling = TorqueScaling.from_drive(
-            K_a=self._axis.K_a,
-            K_t=self._axis.K_t,
-            rated_current_mA=self._sdo_read(0x6075, 0, U32),
-            rated_torque_mNm=self._sdo_read(0x6076, 0, U32),
-            max_current_permille=self._sdo_read(0x6073, 0, U16),
-            max_torque_permille=self._sdo_read(0x6072, 0, U16),
+        found = self.discover()
+        bringup.check_drive(found, nid)
+        notes = [f"device type 0x{found.device_type:08X}, vendor 0x{found.identity.vendor_id:08X}"]
+        bringup.check_mode(self)
+        bringup.configure_sync_cob_id(self, found)
+        notes.append(bringup.configure_cycle(self, found, cfg.cycle_period_s))
+        self.guarded, watch = bringup.configure_supervision(self, found, cfg)
+        notes.append(watch)
+        deadline_ms = round(cfg.command_timeout_s * 1000) if found.rpdo_deadline else None
+        rpdo_cob = bringup.configure_pdo(
+            self, PdoSetup(0x1400, 0x1600, 1, _RPDO1_MAPPING, deadline_ms or None)
         )
-        if self.scaling.limit_permille == 0:
-            raise AmplifierConfigError(f"node {nid}: max current or max torque is 0")
+        tpdo_entries = [_STATUSWORD_ENTRY]
+        self._torque_at = self._current_at = 0
+        if found.torque_actual:
+            self._torque_at = len(tpdo_entries)
+            tpdo_entries.append(_TORQUE_ACTUAL_ENTRY)
+        if found.current_actual:
+            self._current_at = len(tpdo_entries)
+            tpdo_entries.append(_CURRENT_ACTUAL_ENTRY)
+        tpdo_cob = bringup.configure_pdo(
+            self, PdoSetup(0x1800, 0x1A00, cfg.tpdo_every_n_sync, tuple(tpdo_entries))
+        )
+        self._tpdo_struct = struct.Struct("<H" + "h" * (len(tpdo_entries) - 1))
+        self._use_pdo_ids(rpdo_cob, tpdo_cob)
+        notes.append(f"RPDO1 0x{rpdo_cob:03X}, TPDO1 0x{tpdo_cob:03X} ({len(tpdo_entries)} objects)")
+        self.scaling = build_scaling(self._axis, found.rated, cfg.scaling_tolerance)
+        notes.append(f"0x6071 basis {self.scaling.basis.value}")
+        self.setup_notes = notes
         return self.scaling
+
+    def _use_pdo_ids(self, rpdo_cob: int, tpdo_cob: int) -> None:
+        """Send and listen on the identifiers the drive uses (its own, kept)."""
+        self.rpdo.arbitration_id = rpdo_cob
+        if tpdo_cob != self._tpdo_cob_id:
+            with contextlib.suppress(KeyError, ValueError):
+                self._network.unsubscribe(self._tpdo_cob_id, self._on_tpdo)
+            self._tpdo_cob_id = tpdo_cob
+            self._network.subscribe(tpdo_cob, self._on_tpdo)
 
     def start(self) -> None:
         """NMT start (operational): the drive acts on SYNC and PDOs.
@@ -374,8 +571,20 @@ class Cia402Drive:
         ):
             self._command(cw)
             sw = self._wait_state((target,), f"controlword 0x{cw:02X} ({cw.name})")
+        if not sw & SW_REMOTE:
+            self._command(Controlword.DISABLE_VOLTAGE)
+            raise AmplifierFaultError(
+                f"node {self.node_id}: statusword 0x{sw:04X} has bit 9 (remote) = 0 after "
+                "enabling: the drive does not take its controlword from the bus"
+            )
+        cfg = self._config
         self.statusword = sw
         self._syncs_since_tpdo = 0
+        self._tpdos_since_enable = 0
+        self._follow_grace_tpdo = -(-cfg.follow_grace_sync // cfg.tpdo_every_n_sync)
+        self._actual_tpdos_left = -(-cfg.actual_check_sync // cfg.tpdo_every_n_sync)
+        self._actual_mismatches = 0
+        self._sent_target = self._prev_target = 0
         self._block = None
         self._armed = True
 
@@ -455,8 +664,9 @@ class Cia402Drive:
         self._armed = False
         self._block = (AmplifierFaultError, f"node {self.node_id}: closed")
         for cob_id, cb in (
-            (TPDO1_COB_BASE + self.node_id, self._on_tpdo),
+            (self._tpdo_cob_id, self._on_tpdo),
             (EMCY_COB_BASE + self.node_id, self._on_emcy),
+            (HEARTBEAT_COB_BASE + self.node_id, self._on_nmt_state),
         ):
             with contextlib.suppress(KeyError, ValueError):
                 self._network.unsubscribe(cob_id, cb)

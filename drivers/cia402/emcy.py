@@ -112,6 +112,13 @@ class Emergency(NamedTuple):
         """Readable text of the error code."""
         return emcy_text(self.error_code)
 
+    @property
+    def error_class(self) -> str:
+        """The CiA 301 class of the code (``"current"``, ``"monitoring"``, ...)."""
+        if self.error_code & 0xFF00 == 0xFF00:
+            return "device specific"
+        return EMCY_CODES.get(self.error_code & 0xF000, "unknown class")
+
 
 def decode_emcy(data: bytes | bytearray) -> Emergency:
     """Decode an 8-byte EMCY frame.

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+import time
 from collections.abc import Iterator
 
 import can
@@ -21,6 +22,9 @@ logger = logging.getLogger(__name__)
 #: How long the notifier thread blocks in one receive, and so how long
 #: stopping it at the start of the cyclic phase may take.
 _NOTIFIER_POLL_S = 0.01
+#: After enable(), the background heartbeat hands over to the cyclic path; if
+#: no cycle comes within this time it stops anyway (the drives then time out).
+HANDOVER_S = 1.0
 
 
 class CurrentAmplifierPair:
@@ -37,6 +41,18 @@ class CurrentAmplifierPair:
     woken by every TPDO took the GIL, and the bus's receive lock, from the
     real-time loop at random points of its cycle (2 kHz over SLCAN: latency
     p99 230 µs with it, 160 µs without; ``benchmarks/bench_loop.py``).
+
+    Supervision is tied to the cyclic path. In the cyclic phase the master's
+    heartbeat (and the node-guarding requests to drives that have no
+    heartbeat consumer) is one more frame of :meth:`send_currents`, every
+    ``round(master_heartbeat_period_s / cycle_period_s)`` cycles: when the
+    cycle stalls, the heartbeat stops with it, and each drive's consumer
+    (or life guarding) takes the torque away within ``heartbeat_consumer_timeout_s``
+    of the last cycle; drives with an RPDO deadline do within
+    ``command_timeout_s``. Outside the cyclic phase (bring-up, shut-down)
+    a background thread produces the heartbeat; it hands over at the first
+    cycle and stops for good :data:`HANDOVER_S` after :meth:`enable` if no
+    cycle came.
 
     Parameters
     ----------
@@ -70,10 +86,19 @@ class CurrentAmplifierPair:
             data=bytes([NMT_OPERATIONAL]),
             is_extended_id=False,
         )
-        # A serial-line adapter takes the three cyclic frames in one write:
-        # one system call instead of three on the hot path, order kept.
+        # A serial-line adapter takes the cyclic frames in one write: one
+        # system call instead of three on the hot path, order kept.
         self._send_frames = bus.send_frames if isinstance(bus, SlcanBus) else None
-        self._heartbeat: can.broadcastmanager.CyclicSendTaskABC | None = None
+        self._heartbeat: threading.Thread | None = None
+        self._heartbeat_stop = threading.Event()
+        self._heartbeat_error: str | None = None
+        # the cyclic path's heartbeat: every N cycles (the first cycle sends one)
+        self._hb_every = max(1, round(config.master_heartbeat_period_s / config.cycle_period_s))
+        self._hb_countdown = 1
+        self._cyclic_heartbeat = False  # True once the cyclic path produces it
+        self._enabled_at: float | None = None
+        self._frames: tuple[can.Message, ...] = (self.az.rpdo, self.el.rpdo, self._sync)
+        self._frames_hb: tuple[can.Message, ...] = (*self._frames, self._heartbeat_msg)
         self.clamped_az = False
         self.clamped_el = False
 
@@ -118,34 +143,71 @@ class CurrentAmplifierPair:
             notify(msg.arbitration_id, msg.data, msg.timestamp)
             msg = recv(0.0)
 
-    # --- heartbeat ---------------------------------------------------------
+    # --- heartbeat -----------------------------------------------------------
     @property
     def heartbeat_running(self) -> bool:
-        """True while the master's heartbeat is being produced."""
+        """True while the master's heartbeat is produced (background or cyclic)."""
         return self._heartbeat is not None
 
+    def _guard_frames(self) -> tuple[can.Message, ...]:
+        """Node-guarding requests (RTR on 0x700 + id) for the drives that need them."""
+        return tuple(
+            can.Message(
+                arbitration_id=HEARTBEAT_COB_BASE + d.node_id, is_remote_frame=True, dlc=1,
+                is_extended_id=False,
+            )
+            for d in (self.az, self.el)
+            if d.guarded
+        )  # fmt: skip
+
     def start_heartbeat(self) -> None:
-        """Produce the master's heartbeat (0x700 + master id, 0x05) periodically.
+        """Produce the master's heartbeat (0x700 + master id, 0x05) and the guarding
+        requests: in the background now, from the cyclic path once it runs.
 
         Raises
         ------
         BusError
-            The periodic task cannot be started.
+            The thread cannot be started.
         """
         if self._heartbeat is not None:
             return
+        self._heartbeat_stop.clear()
+        self._heartbeat_error = None
+        thread = threading.Thread(target=self._background_heartbeat, name="master-heartbeat", daemon=True)
+        self._heartbeat = thread
         try:
-            self._heartbeat = self._bus.send_periodic(
-                self._heartbeat_msg, self._config.master_heartbeat_period_s
-            )
-        except (can.CanError, NotImplementedError) as exc:
+            thread.start()
+        except RuntimeError as exc:
+            self._heartbeat = None
             raise BusError(f"{self._channel}: cannot start the master heartbeat: {exc}") from exc
 
+    def _background_heartbeat(self) -> None:
+        period = self._config.master_heartbeat_period_s
+        stop = self._heartbeat_stop
+        while not stop.wait(period):
+            if self._cyclic_heartbeat:
+                continue  # the cyclic path produces it
+            enabled_at = self._enabled_at
+            if enabled_at is not None and time.monotonic() - enabled_at > HANDOVER_S:
+                continue  # enabled, and no cycle came: let the drives time out
+            try:
+                send = self._bus.send
+                send(self._heartbeat_msg)
+                for frame in self._guard_frames():
+                    send(frame)
+            except can.CanError as exc:
+                self._heartbeat_error = str(exc)
+                logger.warning("%s: master heartbeat not sent: %s", self._channel, exc)
+
     def stop_heartbeat(self) -> None:
-        """Stop the master's heartbeat (the drives' consumers will time out)."""
-        task, self._heartbeat = self._heartbeat, None
-        if task is not None:
-            task.stop()
+        """Stop the master's heartbeat, background and cyclic (the drives' consumers
+        will time out)."""
+        self._cyclic_heartbeat = False
+        thread, self._heartbeat = self._heartbeat, None
+        self._heartbeat_stop.set()
+        self._frames_hb = self._frames  # no heartbeat from the cyclic path either
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=1.0)
 
     # --- role: CurrentAmplifiers -------------------------------------------
     def configure(self) -> None:
@@ -169,12 +231,17 @@ class CurrentAmplifierPair:
         AmplifierConfigError, BusError
             From the bring-up and the enable sequence of either drive.
         """
+        self._cyclic_heartbeat = False
+        self._enabled_at = None
         self.start_heartbeat()
         for drive in (self.az, self.el):
             if drive.scaling is None:
                 drive.configure()
             drive.start()
             drive.enable()
+        self._frames_hb = (*self._frames, self._heartbeat_msg, *self._guard_frames())
+        self._hb_countdown = 1
+        self._enabled_at = time.monotonic()
         self._receive_in_cycle()
 
     def send_currents(self, current_az_A: float, current_el_A: float) -> None:
@@ -208,14 +275,27 @@ class CurrentAmplifierPair:
         el.check()
         self.clamped_az = az.pack_current(current_az_A)
         self.clamped_el = el.pack_current(current_el_A)
+        countdown = self._hb_countdown - 1
         try:
-            if self._send_frames is not None:
-                self._send_frames((az.rpdo, el.rpdo, self._sync))
+            if countdown:
+                self._hb_countdown = countdown
+                if self._send_frames is not None:
+                    self._send_frames(self._frames)
+                else:
+                    send = self._bus.send
+                    send(az.rpdo)
+                    send(el.rpdo)
+                    send(self._sync)
             else:
-                send = self._bus.send
-                send(az.rpdo)
-                send(el.rpdo)
-                send(self._sync)
+                # this cycle also carries the master heartbeat (and guarding requests)
+                self._hb_countdown = self._hb_every
+                self._cyclic_heartbeat = True
+                if self._send_frames is not None:
+                    self._send_frames(self._frames_hb)
+                else:
+                    send = self._bus.send
+                    for frame in self._frames_hb:
+                        send(frame)
         except can.CanError as exc:
             raise BusError(f"{self._channel}: cyclic frames not sent: {exc}") from exc
 
@@ -275,6 +355,8 @@ class CurrentAmplifierPair:
         """
         for drive in (self.az, self.el):
             drive.disarm("disabled")
+        self._cyclic_heartbeat = False  # the background heartbeat (if running) resumes
+        self._enabled_at = None
         try:
             self._bus.send(self.az.rpdo)
             self._bus.send(self.el.rpdo)

@@ -185,8 +185,12 @@ class EmulatedDrive:
     # --- state --------------------------------------------------------------
     @property
     def statusword(self) -> int:
-        """0x6041 of the current state."""
-        return STATUSWORD_OF_STATE.get(self.state, 0)
+        """0x6041 of the current state, with bit 9 (remote) and, in CST while
+        enabled, bit 12 (target followed)."""
+        sw = STATUSWORD_OF_STATE.get(self.state, 0) | 0x0200
+        if self.state is S.OPERATION_ENABLED and self._mode == MODE_CST:
+            sw |= 0x1000
+        return sw
 
     @property
     def operational(self) -> bool:
@@ -290,6 +294,24 @@ class EmulatedDrive:
         else:
             self.send_emcy(EMCY_HEARTBEAT, _REG_COMM)
         return True
+
+    def reboot(self) -> None:
+        """A power cycle: every setting back to the EDS default, boot-up frame, pre-operational."""
+        self.node.nmt.stop_heartbeat()
+        self.node.data_store.clear()
+        self.state = S.SWITCH_ON_DISABLED
+        self._controlword = 0
+        self._rpdo_latch = None
+        self._target_permille = 0
+        self._mode = 0
+        self.current_ref_A = 0.0
+        self.motor_current_A = 0.0
+        self._sync_count = 0
+        self._tpdo_every = 10
+        self._consumer_timeout_s = 0.0
+        self._last_master_hb = None
+        self._scaling = self._read_scaling()
+        self.boot()
 
     def boot(self) -> None:
         """NMT boot-up: send the boot-up frame and enter PRE-OPERATIONAL."""

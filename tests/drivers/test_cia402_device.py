@@ -73,6 +73,7 @@ class ScriptedDrive:
         self.rpdos: list[bytes] = []
         self.syncs = 0
         self.mute_tpdo = False
+        self.ignore_target = False
         self._last_cw = 0
         self._rpdo_cw: int | None = None
         self._publish()
@@ -84,8 +85,16 @@ class ScriptedDrive:
         value: int = var.raw
         return value
 
+    @property
+    def statusword(self) -> int:
+        """Bit 9 (remote) always; bit 12 (target followed) while enabled unless ``ignore_target``."""
+        sw = STATUSWORD_OF_STATE[self.state] | 0x0200
+        if self.state is S.OPERATION_ENABLED and not self.ignore_target:
+            sw |= 0x1000
+        return sw
+
     def _publish(self) -> None:
-        self.node.set_data(0x6041, 0, struct.pack("<H", STATUSWORD_OF_STATE[self.state]))
+        self.node.set_data(0x6041, 0, struct.pack("<H", self.statusword))
 
     def _apply(self, cw: int) -> None:
         rising = cw & 0x80 and not self._last_cw & 0x80
@@ -125,8 +134,7 @@ class ScriptedDrive:
         if self._rpdo_cw is not None:
             self._apply(self._rpdo_cw)
         if not self.mute_tpdo and self.syncs % self.od(0x1800, 2) == 0:
-            sw = STATUSWORD_OF_STATE[self.state]
-            self.network.send_message(0x180 + self.node_id, encode_tpdo1(sw, 0, 0))
+            self.network.send_message(0x180 + self.node_id, encode_tpdo1(self.statusword, 0, 0))
 
     def fault(self, code: int | None = None) -> None:
         """Fall in fault (optionally sending an EMCY first)."""
@@ -165,9 +173,10 @@ class Rig:
         self.peer_bus.shutdown()
 
 
+# the scripted peer reports no actual current: no actual check
 FAST = AmplifierConfig(
     az=DriveAxisConfig(1), el=DriveAxisConfig(2),
-    tpdo_every_n_sync=2, tpdo_loss_limit_sync=20,
+    tpdo_every_n_sync=2, tpdo_loss_limit_sync=20, actual_check_sync=0, follow_grace_sync=4,
     sdo_timeout_s=0.1, state_timeout_s=0.2,
     master_heartbeat_period_s=0.01, heartbeat_consumer_timeout_s=0.05,
 )
@@ -224,7 +233,7 @@ def test_cyclic_frames_exact_bytes_and_clamp(rig: Rig) -> None:
     assert az.rpdos == [b"\x0f\x00\x90\x01", b"\x0f\x00\xd0\x07"]
     assert el.rpdos == [b"\x0f\x00\x38\xff", b"\x0f\x00\x30\xf8"]
     assert receive_until(pair, lambda: pair.az.tpdo_count == 1 and pair.el.tpdo_count == 1)
-    assert pair.az.statusword == STATUSWORD_OF_STATE[S.OPERATION_ENABLED]
+    assert pair.az.statusword == STATUSWORD_OF_STATE[S.OPERATION_ENABLED] | 0x1200  # remote, target followed
 
 
 def test_the_cyclic_phase_has_one_reader_and_any_sdo_ends_it(rig: Rig) -> None:
@@ -260,7 +269,7 @@ def test_fault_raises_on_next_cycle_then_reset_and_reenable(rig: Rig) -> None:
     rig.drives["el"].fault()
     pair.send_currents(0.1, 0.1)
     pair.send_currents(0.1, 0.1)  # TPDO every 2 SYNCs carries the fault
-    left = r"node 2: left 'operation enabled', statusword 0x0008 \(fault\)"
+    left = r"node 2: left 'operation enabled', statusword 0x0208 \(fault\)"
     with pytest.raises(AmplifierFaultError, match=left):
         receive_until(pair, lambda: False)
     sent = len(rig.drives["el"].rpdos)
@@ -354,7 +363,7 @@ def test_sdo_timeout_names_the_node(rig: Rig) -> None:
     rig.start_peer(("az",))  # node 2 is absent
     pair = rig.make_pair()
     pair.az.configure()
-    with pytest.raises(AmplifierTimeoutError, match=r"node 2: no SDO answer writing 0x6060"):
+    with pytest.raises(AmplifierTimeoutError, match=r"node 2: no SDO answer reading 0x1000 sub 0"):
         pair.el.configure()
 
 
@@ -365,7 +374,7 @@ def test_drive_that_never_reaches_switched_on(rig: Rig) -> None:
     started = time.monotonic()
     with pytest.raises(AmplifierTimeoutError, match=r"node 1: expected state 'switched on' "
                        r"within 0.2 s after controlword 0x07 \(SWITCH_ON\); last statusword "
-                       r"0x0021 \(ready to switch on\)"):
+                       r"0x0221 \(ready to switch on\)"):
         pair.enable()
     assert 0.2 <= time.monotonic() - started < 1.0
 

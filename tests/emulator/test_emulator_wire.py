@@ -264,10 +264,14 @@ def test_real_time_mode_paces_the_datagrams_on_its_own_clock() -> None:
         r.pair.enable()
         r.gyro.discard_input()
         samples = [r.gyro.read(1.0) for _ in range(1000)]
-        r.pair.send_currents(1.0, 0.0)  # applied at SYNC, plant keeps its own clock
-        r.pair.receive()
         r.gyro.discard_input()
-        later = [r.gyro.read(1.0) for _ in range(600)]
+        later = []
+        for _ in range(600):  # applied at SYNC, the plant keeps its own clock
+            # the cycle carries the master heartbeat: a loop that stopped
+            # cycling would have the drives time out after 0.2 s
+            r.pair.send_currents(1.0, 0.0)
+            r.pair.receive()
+            later.append(r.gyro.read(1.0))
         counters = [s.counter for s in samples]
         assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(counters))
         # drift-free: the plant's sample count follows the wall clock. At either

@@ -138,7 +138,7 @@ def test_a_lockstep_session_runs_its_threads_on_one_cpu_and_gives_the_affinity_b
     assert len(inside) == 1
     (cpu,) = inside
     assert description.endswith(f", pinned to CPU {cpu})") or len(before) == 1
-    session_threads = {n: a for n, a in threads.items() if n.startswith(("Notifier", "Cyclic", "emulator"))}
+    session_threads = {n: a for n, a in threads.items() if n.startswith(("Notifier", "master-heartbeat", "emulator"))}
     assert len(session_threads) >= 3  # the notifier, the heartbeat, the emulator's housekeeping
     assert all(a == {cpu} for a in session_threads.values()), session_threads
     assert after == before

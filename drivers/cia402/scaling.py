@@ -1,0 +1,146 @@
+"""The scaling of 0x6071 on one drive, from the rig file's basis and what the drive reports.
+
+Pure functions: the bring-up reads the objects, this module turns them into a
+:class:`~drivers.cia402.codec.TorqueScaling` or refuses with both numbers.
+
+The amplifier reference i_ref [A] (eq 11) asks for motor current K_a·i_ref and
+torque K_t·K_a·i_ref. One unit of target torque 0x6071 is, by basis:
+
+========================  ==============================  =========================
+basis                     one unit of 0x6071               units per ampere of i_ref
+========================  ==============================  =========================
+``rated_torque`` (CiA)    T_rated / 1000 (0x6076, mNm)     1e6·K_a·K_t / T_rated_mNm
+``rated_current``         I_rated / 1000 (0x6075, mA)      1e6·K_a / I_rated_mA
+``vendor``                a stated number of amperes a     K_a / a
+========================  ==============================  =========================
+
+On the rated-torque basis the drive turns torque into current with its own
+motor constant; where it reports both 0x6075 and 0x6076, T_rated must equal
+K_t·I_rated (the rig file's K_t) within the tolerance, or the motor would get
+T_rated / (K_t·I_rated) times the current commanded.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from drivers.cia402.codec import INT16_MAX, TorqueBasis, TorqueScaling
+from drivers.cia402.config import DriveAxisConfig
+from drivers.errors import AmplifierConfigError
+
+__all__ = ["RatedValues", "build_scaling"]
+
+
+@dataclass(frozen=True, slots=True)
+class RatedValues:
+    """What a drive reported of its motor data (None: the object does not exist).
+
+    Attributes
+    ----------
+    rated_current_mA : 0x6075; rated_torque_mNm : 0x6076
+    max_current_permille : 0x6073 (‰ of 0x6075); max_torque_permille : 0x6072 (‰ of 0x6076)
+    """
+
+    rated_current_mA: int | None = None
+    rated_torque_mNm: int | None = None
+    max_current_permille: int | None = None
+    max_torque_permille: int | None = None
+
+
+def build_scaling(
+    axis: DriveAxisConfig, rated: RatedValues, tolerance: float
+) -> TorqueScaling:
+    """The scaling of this axis' 0x6071, checked against what the drive reported.
+
+    Parameters
+    ----------
+    axis : node id, nominal K_a and K_t, the basis (and vendor factor)
+    rated : the drive's motor data
+    tolerance : relative tolerance of the 0x6076 / K_t·0x6075 cross-check
+
+    Returns
+    -------
+    TorqueScaling
+        With the expected current and torque actual per unit where the drive's
+        objects allow them to be known.
+
+    Raises
+    ------
+    AmplifierConfigError
+        The basis needs an object the drive lacks (or reports as 0), the
+        cross-check fails (both numbers and the ratio in the message), or the
+        limits leave no torque at all.
+    """
+    nid = axis.node_id
+    K_a, K_t = axis.K_a, axis.K_t
+    if not (K_a > 0 and K_t > 0 and math.isfinite(K_a * K_t)):
+        raise AmplifierConfigError(f"node {nid}: K_a and K_t must be positive, got {K_a}, {K_t}")
+    i_rated = _positive(nid, rated.rated_current_mA, "rated current 0x6075", "mA")
+    t_rated = _positive(nid, rated.rated_torque_mNm, "rated torque 0x6076", "mNm")
+    basis = axis.torque_basis
+    if basis is TorqueBasis.RATED_TORQUE:
+        if t_rated is None:
+            raise AmplifierConfigError(
+                f"node {nid}: torque_basis 'rated_torque' needs the motor rated torque 0x6076, "
+                "which the drive does not have: set the axis' torque_basis to 'rated_current' "
+                "or 'vendor' (with vendor_A_per_unit)"
+            )
+        if i_rated is not None:
+            _cross_check(nid, K_t, i_rated, t_rated, tolerance)
+        gain = 1e6 * K_a * K_t / t_rated
+        current_per_unit = None if i_rated is None else t_rated / (K_t * i_rated)
+        torque_per_unit: float | None = 1.0
+    elif basis is TorqueBasis.RATED_CURRENT:
+        if i_rated is None:
+            raise AmplifierConfigError(
+                f"node {nid}: torque_basis 'rated_current' needs the motor rated current 0x6075, "
+                "which the drive does not have"
+            )
+        gain = 1e6 * K_a / i_rated
+        current_per_unit = 1.0
+        torque_per_unit = None if t_rated is None else K_t * i_rated / t_rated
+    else:
+        a = axis.vendor_A_per_unit
+        gain = K_a / a
+        current_per_unit = None if i_rated is None else 1e6 * a / i_rated
+        torque_per_unit = None if t_rated is None else 1e6 * K_t * a / t_rated
+    limit = float(INT16_MAX)
+    if rated.max_torque_permille is not None and torque_per_unit is not None:
+        limit = min(limit, rated.max_torque_permille / torque_per_unit)
+    if rated.max_current_permille is not None and current_per_unit is not None:
+        limit = min(limit, rated.max_current_permille / current_per_unit)
+    limit_units = math.floor(limit + 1e-9)
+    if limit_units <= 0:
+        raise AmplifierConfigError(
+            f"node {nid}: max torque 0x6072 = {rated.max_torque_permille} and max current "
+            f"0x6073 = {rated.max_current_permille} leave no torque to command"
+        )
+    return TorqueScaling(
+        gain_permille_per_A=gain,
+        limit_permille=int(limit_units),
+        basis=basis,
+        current_permille_per_unit=current_per_unit,
+        torque_permille_per_unit=torque_per_unit,
+    )
+
+
+def _positive(nid: int, value: int | None, name: str, unit: str) -> int | None:
+    if value is None:
+        return None
+    if value <= 0:
+        raise AmplifierConfigError(f"node {nid}: {name} = {value} {unit}, must be > 0")
+    return value
+
+
+def _cross_check(nid: int, K_t: float, i_rated_mA: int, t_rated_mNm: int, tolerance: float) -> None:
+    expected_mNm = K_t * i_rated_mA  # Nm/A · mA = mNm
+    ratio = expected_mNm / t_rated_mNm
+    if abs(ratio - 1.0) > tolerance:
+        raise AmplifierConfigError(
+            f"node {nid}: rated torque 0x6076 = {t_rated_mNm} mNm but K_t·0x6075 = "
+            f"{K_t:g} Nm/A x {i_rated_mA} mA = {expected_mNm:.0f} mNm ({100 * (ratio - 1):+.1f} %, "
+            f"tolerance {100 * tolerance:g} %): on the rated-torque basis the motor would get "
+            f"{ratio:.3f} times the current commanded. Check the drive's motor data and the "
+            "axis' torque_basis ('rated_current' if 0x6071 is per-thousand of 0x6075 on this drive)"
+        )
