@@ -95,6 +95,9 @@ class EmulatorConfig:
     az, el : the two drives; master_node_id : whose heartbeat the drives consume
     gyro : the serial side
     seed : seed of the gyro noise
+    drive_profile : ``"lenient"`` (the project's own fast drive) or a strict
+        profile of :data:`rig.emulator.profiles.PROFILES` (``"generic"``,
+        ``"epos4"``, ...), for both drives
     realtime_spin_s : real time only: busy-wait this long before each deadline
         (precise, but it holds the GIL and a core: use it when the emulator is
         its own process; 0 = sleep only, the right choice in-process)
@@ -111,6 +114,7 @@ class EmulatorConfig:
     master_node_id: int = 0x7F
     gyro: GyroEmulation = field(default_factory=GyroEmulation)
     seed: int = 0
+    drive_profile: str = "lenient"
     realtime_spin_s: float = 0.0
 
     def __post_init__(self) -> None:
@@ -118,6 +122,9 @@ class EmulatorConfig:
             raise ValueError(f"sample_rate_Hz must be in 125..2000, got {self.sample_rate_Hz}")
         if self.substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {self.substeps}")
+        from rig.emulator.profiles import profile_named
+
+        profile_named(self.drive_profile)  # raises ValueError naming the known ones
         ids = (self.az.node_id, self.el.node_id, self.master_node_id)
         if len(set(ids)) != 3 or not all(1 <= i <= 127 for i in ids):
             raise ValueError(f"node ids (az, el, master) must differ and be in 1..127, got {ids}")

@@ -18,6 +18,7 @@ import canopen
 from drivers.cia402 import eds_path
 from drivers.cia402.codec import (
     MODE_CST,
+    RPDO1_COB_BASE,
     RPDO1_STRUCT,
     STATUSWORD_OF_STATE,
     TPDO1_COB_BASE,
@@ -28,7 +29,7 @@ from drivers.cia402.codec import (
 )
 from rig.emulator.config import DriveEmulation
 
-__all__ = ["EMCY_HEARTBEAT", "EMCY_OVER_CURRENT", "EmulatedDrive", "cia402_transition"]
+__all__ = ["EMCY_HEARTBEAT", "EMCY_OVER_CURRENT", "EmulatedDrive", "S", "cia402_transition"]
 
 EMCY_OVER_CURRENT = 0x2310  # continuous over-current
 EMCY_HEARTBEAT = 0x8130  # life guard / heartbeat error
@@ -116,6 +117,7 @@ class EmulatedDrive:
         self._truth_K_a = truth_K_a
         self.current_ref_A = 0.0
         self.motor_current_A = 0.0
+        self.torque_off_at: float | None = None
         self._sync_count = 0
         self._tpdo_every = 10
         self._consumer_master = master_node_id
@@ -175,7 +177,7 @@ class EmulatedDrive:
             self._consumer_timeout_s = (value & 0xFFFF) / 1000.0
             # monitoring starts now (stricter than CiA 301's "after the first heartbeat":
             # a master that dies right after configuring still stops the motor)
-            self._last_master_hb = time.monotonic()
+            self._last_master_hb = time.time()
         elif index == 0x1800 and subindex == 2:
             self._tpdo_every = max(1, data[0]) if data[0] <= 240 else 1
         elif index in (0x6072, 0x6073, 0x6075, 0x6076):
@@ -210,8 +212,12 @@ class EmulatedDrive:
             self.current_ref_A = 0.0
         self.state = new
 
-    def fault(self, error_code: int, register: int = _REG_GENERIC, emcy: bool = True) -> None:
+    def fault(
+        self, error_code: int, register: int = _REG_GENERIC, emcy: bool = True, t: float | None = None
+    ) -> None:
         """Fault reaction: zero current, state FAULT, and (by default) an EMCY."""
+        if self.current_ref_A != 0.0:
+            self.torque_off_at = time.time() if t is None else t
         self.current_ref_A = 0.0
         self.state = S.FAULT
         self.node.data_store.setdefault(0x1001, {})[0] = bytes([register])
@@ -223,7 +229,7 @@ class EmulatedDrive:
         self.node.emcy.send(error_code, register, vendor)
 
     # --- cyclic path (loop thread) ------------------------------------------
-    def on_rpdo(self, data: bytes | bytearray) -> None:
+    def on_rpdo(self, data: bytes | bytearray, t: float = 0.0) -> None:
         """Latch RPDO1 (acted on at the next SYNC, transmission type 1).
 
         The latch is one attribute write of a tuple, atomic under the GIL, so
@@ -233,7 +239,7 @@ class EmulatedDrive:
         if len(data) == RPDO1_STRUCT.size and self.operational:
             self._rpdo_latch = RPDO1_STRUCT.unpack(data)
 
-    def on_sync(self) -> bytes | None:
+    def on_sync(self, t: float = 0.0) -> bytes | None:
         """Apply the latched RPDO; return the TPDO1 payload when it is due."""
         if not self.operational:
             return None
@@ -273,6 +279,15 @@ class EmulatedDrive:
         """COB-ID of TPDO1."""
         return self._tpdo_cob
 
+    @property
+    def rpdo_cob_id(self) -> int:
+        """COB-ID of RPDO1."""
+        return RPDO1_COB_BASE + self.node_id
+
+    def on_guard_request(self, t: float) -> bytes | None:
+        """This drive has no node guarding: no answer."""
+        return None
+
     # --- heartbeat consumer --------------------------------------------------
     def on_master_heartbeat(self, now_s: float) -> None:
         """The master's heartbeat arrived."""
@@ -290,7 +305,7 @@ class EmulatedDrive:
             return False
         self._last_master_hb = None  # fires once per loss; re-armed by the next heartbeat
         if self.state in (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE, S.SWITCHED_ON):
-            self.fault(EMCY_HEARTBEAT, _REG_COMM)
+            self.fault(EMCY_HEARTBEAT, _REG_COMM, t=now_s)
         else:
             self.send_emcy(EMCY_HEARTBEAT, _REG_COMM)
         return True

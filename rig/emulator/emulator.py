@@ -27,19 +27,22 @@ import can
 import canopen
 import numpy as np
 
-from drivers.cia402.codec import HEARTBEAT_COB_BASE, RPDO1_COB_BASE, SYNC_COB_ID
-from rig.emulator.config import EmulatorConfig, TimeMode, Transport
+from drivers.cia402.codec import HEARTBEAT_COB_BASE, SYNC_COB_ID
+from rig.emulator.config import DriveEmulation, EmulatorConfig, TimeMode, Transport
 from rig.emulator.drive import EmulatedDrive
 from rig.emulator.gyro import GyroLine
 from rig.emulator.inproc import InProcessLink
 from rig.emulator.plant import DiscreteTruth, PlantState
+from rig.emulator.profiles import profile_named
 from rig.emulator.slcan import SlcanAdapter
+from rig.emulator.strict_drive import StrictDrive
 
 __all__ = ["Axis", "Emulator"]
 
 logger = logging.getLogger(__name__)
 
 Axis = str  # "az" or "el"
+Drive = EmulatedDrive | StrictDrive
 
 #: Real time: the plant step and the datagram's encoding start this long
 #: before its deadline, so that only the write happens on it (the step took
@@ -103,10 +106,18 @@ class Emulator:
             )
             self.can_endpoint = {"interface": c.interface, "channel": c.channel}
         self.network = _Network(self.bus)
-        self.az = EmulatedDrive(self.network, cfg.az, cfg.master_node_id, cfg.truth.az.K_a)
-        self.el = EmulatedDrive(self.network, cfg.el, cfg.master_node_id, cfg.truth.el.K_a)
-        self._drives = {cfg.az.node_id: self.az, cfg.el.node_id: self.el}
-        self._rpdo = {RPDO1_COB_BASE + d.node_id: d for d in (self.az, self.el)}
+        self.az: Drive = self._make_drive(cfg.az, cfg.truth.az.K_a)
+        self.el: Drive = self._make_drive(cfg.el, cfg.truth.el.K_a)
+        self._drives: dict[int, Drive] = {cfg.az.node_id: self.az, cfg.el.node_id: self.el}
+        # RPDO1 routes: the lenient drives' are taken without the lock in the
+        # synchronous mode (see _serve); the strict drives' go through the
+        # locked path with the frame's timestamp, and follow their COB-IDs.
+        self._rpdo: dict[int, EmulatedDrive] = {
+            d.rpdo_cob_id: d for d in (self.az, self.el) if isinstance(d, EmulatedDrive)
+        }
+        self._strict = tuple(d for d in (self.az, self.el) if isinstance(d, StrictDrive))
+        self._rpdo_strict: dict[int, StrictDrive] = {}
+        self._route_strict()
         self.model = DiscreteTruth(cfg.truth, cfg.sample_period_s, cfg.substeps)
         self._plant = self.model.stepper()  # stepped in place, one product per sample
         self._rng = np.random.default_rng(cfg.seed)
@@ -123,6 +134,15 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.gyro_times_s: list[float] | None = None  # set to [] to record emission times
+
+    def _make_drive(self, axis: DriveEmulation, truth_K_a: float) -> Drive:
+        profile = profile_named(self.config.drive_profile)
+        if profile is None:
+            return EmulatedDrive(self.network, axis, self.config.master_node_id, truth_K_a)
+        return StrictDrive(self.network, axis.node_id, profile, truth_K_a, self.config.sample_period_s)
+
+    def _route_strict(self) -> None:
+        self._rpdo_strict = {d.rpdo_cob_id: d for d in self._strict}
 
     @property
     def state(self) -> PlantState:
@@ -250,7 +270,12 @@ class Emulator:
 
         self._calls.put(apply)
 
-    def _axis(self, axis: Axis) -> EmulatedDrive:
+    def inject_reboot(self, axis: Axis) -> None:
+        """The drive reboots (a power glitch): defaults back, boot-up frame, pre-operational."""
+        drive = self._axis(axis)
+        self._calls.put(drive.reboot)
+
+    def _axis(self, axis: Axis) -> Drive:
         if axis == "az":
             return self.az
         if axis == "el":
@@ -262,7 +287,7 @@ class Emulator:
         """Handle one received frame (the loop calls this; public for benchmarks)."""
         can_id = msg.arbitration_id
         if can_id == SYNC_COB_ID:
-            self._on_sync()
+            self._on_sync((msg.timestamp or time.time()) if self._strict else 0.0)
             if self._lockstep:
                 self.advance()
             return
@@ -270,18 +295,30 @@ class Emulator:
         if drive is not None:
             drive.on_rpdo(msg.data)
             return
+        strict = self._rpdo_strict.get(can_id)
+        if strict is not None:
+            strict.on_rpdo(msg.data, msg.timestamp or time.time())
+            return
         if can_id & 0x780 == HEARTBEAT_COB_BASE:
-            now = time.monotonic()
-            master = can_id - HEARTBEAT_COB_BASE
+            now = msg.timestamp or time.time()
+            node = can_id - HEARTBEAT_COB_BASE
+            if msg.is_remote_frame:  # node guarding request
+                guarded = self._drives.get(node)
+                answer = guarded.on_guard_request(now) if guarded is not None else None
+                if answer is not None and not self.network.silent:
+                    self.bus.send(can.Message(arbitration_id=can_id, data=answer, is_extended_id=False))
+                return
             for d in (self.az, self.el):
-                if d.heartbeat_master == master:
+                if d.heartbeat_master == node:
                     d.on_master_heartbeat(now)
             return
         self.network.notify(can_id, msg.data, msg.timestamp)
+        if self._strict:
+            self._route_strict()  # an SDO may have changed a COB-ID
 
-    def _on_sync(self) -> None:
+    def _on_sync(self, t: float) -> None:
         for d in (self.az, self.el):
-            tpdo = d.on_sync()
+            tpdo = d.on_sync(t)
             if tpdo is not None and not self.network.silent:
                 self.bus.send(
                     can.Message(arbitration_id=d.tpdo_cob_id, data=tpdo, is_extended_id=False)
@@ -313,7 +350,7 @@ class Emulator:
             calls.get_nowait()()
 
     def _check_heartbeats(self) -> None:
-        now = time.monotonic()
+        now = time.time()  # the frames' timestamps are on this clock
         for d in (self.az, self.el):
             d.check_heartbeat(now)
 
@@ -350,7 +387,7 @@ class Emulator:
             try:
                 if can_id == SYNC_COB_ID:
                     self._run_calls()
-                    self._on_sync()
+                    self._on_sync(time.time() if self._strict else 0.0)
                     self.advance()  # synchronous mode is lockstep
                 else:
                     self.process_message(msg)
