@@ -58,4 +58,5 @@ def emulator_config(cfg: RigConfig) -> EmulatorConfig:
         master_node_id=cfg.can.master_node_id,
         gyro=GyroEmulation(mapping=cfg.gyro_mapping(), latency_us=e.gyro_latency_us),
         seed=e.seed,
+        drive_profile=e.drive_profile,
     )

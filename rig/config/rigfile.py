@@ -25,8 +25,10 @@ from controller.weights import (
     UncertaintyWeight,
     Weights,
 )
+from drivers.cia402.codec import TorqueBasis
 from drivers.stim300 import AxisMapping
 from rig.config.schema import build, section, setting, to_toml
+from rig.emulator.profiles import PROFILES, profile_named
 from rig.errors import ConfigError
 
 
@@ -80,6 +82,24 @@ class AxisSection:
         1.15, "viscous friction B_v, Nm/(rad/s)", gt=0.0, required=True
     )
     node_id: int = setting(1, "CANopen node id of this axis' current amplifier", ge=1, le=127)
+    torque_basis: TorqueBasis = setting(
+        TorqueBasis.RATED_TORQUE,
+        "what one unit of target torque 0x6071 is on this axis' drive: 'rated_torque' (CiA 402: "
+        "per-thousand of 0x6076), 'rated_current' (per-thousand of 0x6075) or 'vendor' (vendor_A_per_unit)",
+    )
+    vendor_A_per_unit: float = setting(
+        0.0, "motor current of one unit of 0x6071, A (torque_basis 'vendor' only; 0 otherwise)", ge=0.0
+    )
+
+    def validate(self) -> None:
+        vendor = self.torque_basis is TorqueBasis.VENDOR
+        if vendor and not self.vendor_A_per_unit > 0.0:
+            raise ValueError("torque_basis = 'vendor' needs vendor_A_per_unit > 0 (A of motor current per unit of 0x6071)")
+        if not vendor and self.vendor_A_per_unit != 0.0:
+            raise ValueError(
+                f"vendor_A_per_unit = {self.vendor_A_per_unit} is used only with torque_basis = 'vendor' "
+                f"(got {self.torque_basis.value!r})"
+            )
 
 
 @dataclass(frozen=True)
@@ -178,6 +198,13 @@ class CanSection:
     )
     tpdo_every_n_sync: int = setting(10, "drives report statusword and current every N SYNCs", ge=1, le=240)
     state_timeout_s: float = setting(0.5, "time allowed for each CiA 402 state transition, s", gt=0.0)
+    command_timeout_s: float = setting(
+        0.02,
+        "drives with an RPDO deadline (0x1400:5) take the torque away when no command arrives for this long, s "
+        "(0 = not set; at least two cycles)",
+        ge=0.0,
+        le=65.535,
+    )
 
     def validate(self) -> None:
         if self.consumer_timeout_s <= self.heartbeat_period_s:
@@ -252,9 +279,16 @@ class EmulatorSection:
         "truth of the elevation axis",
     )
 
+    drive_profile: str = setting(
+        "lenient",
+        "the emulated drives: 'lenient' (the fast one of the loop tests) or a strict profile: "
+        + ", ".join(repr(n) for n in PROFILES),
+    )
+
     def validate(self) -> None:
         if self.time_mode not in ("lockstep", "realtime"):
             raise ValueError(f"time_mode = {self.time_mode!r} must be 'lockstep' or 'realtime'")
+        profile_named(self.drive_profile)  # ValueError naming the known profiles
 
 
 @dataclass(frozen=True)
@@ -321,6 +355,11 @@ class RigConfig:
         )
 
     def validate(self) -> None:
+        timeout = self.can.command_timeout_s
+        if 0.0 < timeout < 2.0 * self.rig.sample_time_s:
+            raise ValueError(
+                f"[can] command_timeout_s = {timeout} must be at least two cycles ({2.0 * self.rig.sample_time_s:g} s) or 0"
+            )
         nyquist = self.rig.sample_rate_hz / 2.0
         if self.design.prewarp_hz >= nyquist:
             raise ValueError(

@@ -18,7 +18,7 @@ import can
 from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair, DriveAxisConfig, open_bus
 from drivers.stim300 import Stim300Gyro, open_stim300
 from rig.config.emulator import emulator_config
-from rig.config.rigfile import RigConfig
+from rig.config.rigfile import AxisSection, RigConfig
 from rig.emulator.config import CanEndpoint, TimeMode, Transport
 from rig.emulator.emulator import Emulator
 from rig.realtime import current_cpu
@@ -38,13 +38,20 @@ def bus_load(cfg: RigConfig) -> float:
 def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
     """The CiA 402 master's configuration from the rig file."""
     p, c = cfg.plant, cfg.can
+
+    def axis(a: AxisSection) -> DriveAxisConfig:
+        return DriveAxisConfig(
+            a.node_id, p.amplifier_gain_A_per_A, p.torque_constant_Nm_per_A, a.torque_basis, a.vendor_A_per_unit
+        )
+
     return AmplifierConfig(
-        az=DriveAxisConfig(cfg.axes.az.node_id, p.amplifier_gain_A_per_A, p.torque_constant_Nm_per_A),
-        el=DriveAxisConfig(cfg.axes.el.node_id, p.amplifier_gain_A_per_A, p.torque_constant_Nm_per_A),
+        az=axis(cfg.axes.az),
+        el=axis(cfg.axes.el),
         master_node_id=c.master_node_id,
         cycle_period_s=cfg.rig.sample_time_s,
         master_heartbeat_period_s=c.heartbeat_period_s,
         heartbeat_consumer_timeout_s=c.consumer_timeout_s,
+        command_timeout_s=c.command_timeout_s,
         tpdo_every_n_sync=c.tpdo_every_n_sync,
         state_timeout_s=c.state_timeout_s,
     )
