@@ -194,6 +194,7 @@ class Cia402Drive:
         self._tpdos_since_enable += 1
         if sw & (SW_REMOTE | SW_TARGET_FOLLOWED) != SW_REMOTE | SW_TARGET_FOLLOWED:
             self._check_cst_bits(sw)
+            return  # not following: the actual values say nothing about the scaling
         if self._actual_tpdos_left:
             self._actual_tpdos_left -= 1
             self._check_actual()

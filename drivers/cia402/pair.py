@@ -234,9 +234,12 @@ class CurrentAmplifierPair:
         self._cyclic_heartbeat = False
         self._enabled_at = None
         self.start_heartbeat()
+        # every bring-up first, then the enable sequences back to back: a drive
+        # enabled early does not wait through another's configuration
         for drive in (self.az, self.el):
             if drive.scaling is None:
                 drive.configure()
+        for drive in (self.az, self.el):
             drive.start()
             drive.enable()
         self._frames_hb = (*self._frames, self._heartbeat_msg, *self._guard_frames())

@@ -423,6 +423,9 @@ class StrictDrive:
     def _apply_controlword(self, controlword: int) -> None:
         self.state = cia402_transition(self.state, controlword, self._controlword)
         self._controlword = controlword
+        if self.state is not S.OPERATION_ENABLED:
+            # the command watch restarts with the first RPDO / SYNC once enabled again
+            self._last_rpdo = self._last_sync = None
         self._update_current()
 
     def _motor_current_for(self, target: int) -> float:
@@ -587,9 +590,15 @@ class StrictDrive:
         return fired
 
     def _loss_reaction(self, code: int, t: float) -> bool:
-        """A communication loss: EMCY, and per 0x6007 while enabled. True if the torque went."""
+        """A communication loss: EMCY, and per 0x6007 while enabled. True if the torque went.
+
+        The heartbeat and guarding watch (CiA 301, NMT level) reports a loss in
+        any state; the command watch (RPDO deadline, SYNC loss) only while enabled.
+        """
         option = self._get(0x6007) if self.profile.abort_connection else 1
         enabled = self.state in (S.OPERATION_ENABLED, S.QUICK_STOP_ACTIVE)
+        if not enabled and code in (EMCY_RPDO_TIMEOUT, EMCY_SYNC_LOSS):
+            return False
         if not enabled or option == 0:
             self.send_emcy(code, _REG_COMM)
             return False
