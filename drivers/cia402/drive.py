@@ -294,6 +294,10 @@ class Cia402Drive:
                 self.warnings.append(emcy)
             logger.warning("node %d: EMCY warning %s", self.node_id, emcy.text)
             return
+        if self.emergency is not None:
+            # the first error is the cause; what follows it is logged
+            logger.warning("node %d: further EMCY %s", self.node_id, emcy.text)
+            return
         self.emergency = emcy
         self._trip(
             f"node {self.node_id}: EMCY {emcy.text}, error register "

@@ -45,14 +45,16 @@ class CurrentAmplifierPair:
     Supervision is tied to the cyclic path. In the cyclic phase the master's
     heartbeat (and the node-guarding requests to drives that have no
     heartbeat consumer) is one more frame of :meth:`send_currents`, every
-    ``round(master_heartbeat_period_s / cycle_period_s)`` cycles: when the
-    cycle stalls, the heartbeat stops with it, and each drive's consumer
-    (or life guarding) takes the torque away within ``heartbeat_consumer_timeout_s``
-    of the last cycle; drives with an RPDO deadline do within
-    ``command_timeout_s``. Outside the cyclic phase (bring-up, shut-down)
-    a background thread produces the heartbeat; it hands over at the first
-    cycle and stops for good :data:`HANDOVER_S` after :meth:`enable` if no
-    cycle came.
+    ``round(master_heartbeat_period_s / cycle_period_s)`` cycles. A
+    background thread wakes every heartbeat period: outside the cyclic phase
+    (bring-up, shut-down) it produces the heartbeat; in it, it sends one only
+    if cycles ran since its last wake-up and none carried a heartbeat (a loop
+    slower than its nominal rate, such as a test stepping by hand). When the
+    cycle stalls, nothing is sent from either: each drive's consumer (or life
+    guarding) takes the torque away at most ``master_heartbeat_period_s +
+    heartbeat_consumer_timeout_s`` after the last cycle, and a drive with an
+    RPDO deadline ``command_timeout_s`` after it. If no cycle comes after
+    :meth:`enable`, the thread stops after :data:`HANDOVER_S`.
 
     Parameters
     ----------
@@ -95,8 +97,9 @@ class CurrentAmplifierPair:
         # the cyclic path's heartbeat: every N cycles (the first cycle sends one)
         self._hb_every = max(1, round(config.master_heartbeat_period_s / config.cycle_period_s))
         self._hb_countdown = 1
-        self._cyclic_heartbeat = False  # True once the cyclic path produces it
-        self._enabled_at: float | None = None
+        self._cyclic_heartbeats = 0  # heartbeats the cyclic path sent (the thread watches it)
+        self._heartbeats_at_enable = 0
+        self._enabled_at: float | None = None  # set while in the cyclic phase
         self._frames: tuple[can.Message, ...] = (self.az.rpdo, self.el.rpdo, self._sync)
         self._frames_hb: tuple[can.Message, ...] = (*self._frames, self._heartbeat_msg)
         self.clamped_az = False
@@ -184,12 +187,13 @@ class CurrentAmplifierPair:
     def _background_heartbeat(self) -> None:
         period = self._config.master_heartbeat_period_s
         stop = self._heartbeat_stop
+        seen = (self._hb_countdown, self._cyclic_heartbeats)
         while not stop.wait(period):
-            if self._cyclic_heartbeat:
-                continue  # the cyclic path produces it
-            enabled_at = self._enabled_at
-            if enabled_at is not None and time.monotonic() - enabled_at > HANDOVER_S:
-                continue  # enabled, and no cycle came: let the drives time out
+            now_seen = (self._hb_countdown, self._cyclic_heartbeats)
+            if not self._due_from_background(now_seen, seen):
+                seen = now_seen
+                continue
+            seen = now_seen
             try:
                 send = self._bus.send
                 send(self._heartbeat_msg)
@@ -199,10 +203,21 @@ class CurrentAmplifierPair:
                 self._heartbeat_error = str(exc)
                 logger.warning("%s: master heartbeat not sent: %s", self._channel, exc)
 
+    def _due_from_background(self, now_seen: tuple[int, int], seen: tuple[int, int]) -> bool:
+        """Whether the background thread sends the heartbeat at this wake-up."""
+        enabled_at = self._enabled_at
+        if enabled_at is None:
+            return True  # bring-up or shut-down: the thread is the producer
+        if now_seen[1] == self._heartbeats_at_enable:
+            # enabled, no cycle yet: keep the drives alive for the hand-over only
+            return time.monotonic() - enabled_at <= HANDOVER_S
+        cycled = now_seen[0] != seen[0]
+        cyclic_sent = now_seen[1] != seen[1]
+        return cycled and not cyclic_sent
+
     def stop_heartbeat(self) -> None:
         """Stop the master's heartbeat, background and cyclic (the drives' consumers
         will time out)."""
-        self._cyclic_heartbeat = False
         thread, self._heartbeat = self._heartbeat, None
         self._heartbeat_stop.set()
         self._frames_hb = self._frames  # no heartbeat from the cyclic path either
@@ -231,7 +246,6 @@ class CurrentAmplifierPair:
         AmplifierConfigError, BusError
             From the bring-up and the enable sequence of either drive.
         """
-        self._cyclic_heartbeat = False
         self._enabled_at = None
         self.start_heartbeat()
         # every bring-up first, then the enable sequences back to back: a drive
@@ -244,6 +258,7 @@ class CurrentAmplifierPair:
             drive.enable()
         self._frames_hb = (*self._frames, self._heartbeat_msg, *self._guard_frames())
         self._hb_countdown = 1
+        self._heartbeats_at_enable = self._cyclic_heartbeats
         self._enabled_at = time.monotonic()
         self._receive_in_cycle()
 
@@ -292,7 +307,7 @@ class CurrentAmplifierPair:
             else:
                 # this cycle also carries the master heartbeat (and guarding requests)
                 self._hb_countdown = self._hb_every
-                self._cyclic_heartbeat = True
+                self._cyclic_heartbeats += 1
                 if self._send_frames is not None:
                     self._send_frames(self._frames_hb)
                 else:
@@ -358,8 +373,7 @@ class CurrentAmplifierPair:
         """
         for drive in (self.az, self.el):
             drive.disarm("disabled")
-        self._cyclic_heartbeat = False  # the background heartbeat (if running) resumes
-        self._enabled_at = None
+        self._enabled_at = None  # the background heartbeat (if running) resumes
         try:
             self._bus.send(self.az.rpdo)
             self._bus.send(self.el.rpdo)

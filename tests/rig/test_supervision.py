@@ -1,0 +1,121 @@
+"""Supervision tied to the loop, on the built-in emulator in several drive profiles.
+
+A stalled cyclic path (0.5 s, every other thread alive: the master's
+heartbeat thread, the emulator's housekeeping) must take the torque away
+within the stated bound and stop the loop with the reason; a drive that
+reboots mid-run stops it with "node N rebooted".
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from rig.config.rigfile import DEFAULT, RigConfig
+from rig.loop.cycle import ControlLoop, StopReason
+from rig.session.hardware import amplifier_config, open_rig
+from rig.session.session import loop_settings
+from tests.rig.loop_helpers import Trigger
+
+#: How late the emulated drives' watchdogs may act: the housekeeping timer's
+#: period (5 ms) and a scheduling delay on a shared machine.
+GRANULARITY_S = 0.02
+
+
+class ConstantCurrent:
+    """A stand-in controller: the same current reference on both axes."""
+
+    def __init__(self, current_A: float) -> None:
+        self.u = np.full(2, current_A)
+        self.saturated = np.zeros(2, dtype=bool)
+
+    def step(self, error_rad_s: np.ndarray) -> np.ndarray:
+        return self.u
+
+
+def rig_with(profile: str, rate_hz: float) -> RigConfig:
+    return dataclasses.replace(
+        DEFAULT,
+        rig=dataclasses.replace(DEFAULT.rig, sample_rate_hz=rate_hz),
+        emulator=dataclasses.replace(DEFAULT.emulator, drive_profile=profile),
+    )
+
+
+def stated_bound_s(cfg: RigConfig, has_deadline: bool) -> float:
+    """The bound the README states: the RPDO deadline where the drive has one,
+    else the master heartbeat period plus the consumer (or life) time."""
+    a = amplifier_config(cfg)
+    if has_deadline:
+        return a.command_timeout_s
+    return a.master_heartbeat_period_s + a.heartbeat_consumer_timeout_s
+
+
+@pytest.mark.parametrize(
+    ("profile", "rate_hz", "has_deadline", "emcy"),
+    [
+        ("lenient", 2000.0, False, "0x8130"),
+        ("generic", 2000.0, True, "0x8250"),
+        ("guarding", 1000.0, True, "0x8250"),
+        ("epos4", 1000.0, True, "0x8250"),
+    ],
+)
+def test_a_stalled_loop_takes_the_torque_away_within_the_bound(
+    profile: str, rate_hz: float, has_deadline: bool, emcy: str
+) -> None:
+    cfg = rig_with(profile, rate_hz)
+    stall: dict[str, float] = {}
+    alive: set[str] = set()
+
+    def stall_the_cycle() -> None:  # inside the cyclic path: the loop's own thread sleeps
+        stall["start"] = time.time()
+        time.sleep(0.5)
+        alive.update(t.name for t in threading.enumerate() if t.is_alive())
+
+    with open_rig(cfg) as hw:
+        assert hw.emulator is not None
+        loop = ControlLoop(hw.gyro, hw.amplifiers, ConstantCurrent(0.5), loop_settings(cfg))
+        loop.az.disturbance = Trigger(300, stall_the_cycle)
+        result = loop.run(2.0)
+        off = [d.torque_off_at for d in (hw.emulator.az, hw.emulator.el)]
+    assert {"master-heartbeat", "emulator"} <= alive  # every other thread was alive throughout
+    assert result.reason is StopReason.EMERGENCY, (result.reason, result.detail)
+    assert emcy in result.detail
+    bound = stated_bound_s(cfg, has_deadline)
+    for t_off in off:
+        assert t_off is not None
+        assert stall["start"] < t_off <= stall["start"] + bound + GRANULARITY_S, (t_off - stall["start"], bound)
+    assert result.safe_stop_ok
+
+
+@pytest.mark.parametrize(("profile", "rate_hz"), [("lenient", 2000.0), ("generic", 1000.0), ("guarding", 1000.0)])
+def test_a_drive_rebooting_mid_run_stops_the_loop_with_node_n_rebooted(profile: str, rate_hz: float) -> None:
+    cfg = rig_with(profile, rate_hz)
+    with open_rig(cfg) as hw:
+        assert hw.emulator is not None
+        emulator = hw.emulator
+        loop = ControlLoop(hw.gyro, hw.amplifiers, ConstantCurrent(0.2), loop_settings(cfg))
+        loop.el.disturbance = Trigger(200, lambda: emulator.inject_reboot("el"))
+        result = loop.run(1.0)
+    assert result.reason is StopReason.DRIVE_FAULT
+    assert result.detail.startswith("node 2 rebooted"), result.detail
+
+
+def test_a_loop_slower_than_its_rate_keeps_the_drives_alive() -> None:
+    """The heartbeat comes from the cycles, and from the thread when cycles run but
+    are too few to carry it: a loop stepped by hand 30 ms apart is not a stall."""
+    cfg = rig_with("lenient", 2000.0)
+    with open_rig(cfg) as hw:
+        assert hw.emulator is not None
+        pair = hw.amplifiers
+        pair.enable()
+        for _ in range(20):  # 0.6 s at 33 cycles per second, 60 times below 2 kHz
+            pair.send_currents(0.1, 0.1)
+            pair.receive()
+            hw.gyro.read(1.0)
+            time.sleep(0.03)
+        assert hw.emulator.az.state.name == "OPERATION_ENABLED"
+        assert hw.emulator.az.current_ref_A == pytest.approx(0.1, abs=3e-3)
