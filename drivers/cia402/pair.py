@@ -15,7 +15,7 @@ from drivers.cia402.codec import HEARTBEAT_COB_BASE, NMT_OPERATIONAL, SYNC_COB_I
 from drivers.cia402.config import AmplifierConfig
 from drivers.cia402.drive import Cia402Drive
 from drivers.cia402.slcan import SlcanBus
-from drivers.errors import AmplifierError, BusError
+from drivers.errors import AmplifierConfigError, AmplifierError, BusError
 
 logger = logging.getLogger(__name__)
 
@@ -104,6 +104,34 @@ class CurrentAmplifierPair:
         self._frames_hb: tuple[can.Message, ...] = (*self._frames, self._heartbeat_msg)
         self.clamped_az = False
         self.clamped_el = False
+
+    @property
+    def config(self) -> AmplifierConfig:
+        """The configuration the pair was made with."""
+        return self._config
+
+    def probe(self, node_id: int) -> Cia402Drive:
+        """A drive object for another node on the bus (``scan``); :meth:`forget` it after.
+
+        Raises
+        ------
+        AmplifierConfigError
+            The node id is not in 1..127.
+        """
+        from drivers.cia402.config import DriveAxisConfig
+
+        if not 1 <= node_id <= 127:
+            raise AmplifierConfigError(f"node id must be in 1..127, got {node_id}")
+        return Cia402Drive(self.network, DriveAxisConfig(node_id), self._config, self._sdo_in_background)
+
+    def forget(self, drive: Cia402Drive) -> None:
+        """Drop a drive made by :meth:`probe` (never one of the axes)."""
+        if drive is not self.az and drive is not self.el:
+            drive.close()
+
+    def sdo_phase(self) -> contextlib.AbstractContextManager[None]:
+        """A block in which the notifier dispatches what arrives (set-up traffic)."""
+        return self._sdo_in_background()
 
     # --- reception ----------------------------------------------------------
     @contextlib.contextmanager

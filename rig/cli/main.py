@@ -14,9 +14,9 @@ import sys
 from collections.abc import Sequence
 from importlib import metadata
 
-from rig.cli import accept, demo, design, identify, init, report, run
+from rig.cli import accept, demo, design, identify, init, report, run, scan
 
-COMMANDS = (init, design, run, identify, accept, demo, report)
+COMMANDS = (init, design, run, identify, accept, demo, report, scan)
 
 
 def _version() -> str:

@@ -269,6 +269,8 @@ class StrictDrive:
         elif index == 0x6007:
             if value not in (0, 1, 2, 3):
                 raise SdoAbortedError(_INVALID_VALUE)
+        elif index in (0x100C, 0x100D):
+            self._last_guard = None  # life guarding from the next guarding request on
         elif index == 0x1016 and subindex == 1:
             master = (value >> 16) & 0xFF
             self._consumer_master = master if value & 0xFFFF and 1 <= master <= 127 else None
@@ -556,8 +558,10 @@ class StrictDrive:
     def on_master_heartbeat(self, t: float) -> None:
         self._last_heartbeat = t
 
-    def on_guard_request(self, t: float) -> bytes:
-        """A node-guarding RTR: the answer (toggle bit and NMT state)."""
+    def on_guard_request(self, t: float) -> bytes | None:
+        """A node-guarding RTR: the answer (toggle bit and NMT state), if the drive guards."""
+        if not self.profile.node_guarding:
+            return None
         self._last_guard = t
         answer = bytes([self._guard_toggle | _NMT_STATE_CODE.get(self.nmt_state, 0x7F)])
         self._guard_toggle ^= 0x80

@@ -63,6 +63,8 @@ def open_bench(profile: str, rate_hz: float = 1000.0, **axis: object) -> Bench:
 def close_bench(b: Bench) -> None:
     b.pair.disable()
     b.pair.close()
+    assert b.emu.link is not None
+    b.emu.link.master.shutdown()
     b.emu.stop()
     assert b.emu.error is None
 
