@@ -90,7 +90,7 @@ class AmplifierConfig:
     master_heartbeat_period_s: float = 0.05
     heartbeat_consumer_timeout_s: float = 0.2
     drive_heartbeat_period_s: float = 0.1
-    command_timeout_s: float = 0.02
+    command_timeout_s: float = 0.05
     tpdo_every_n_sync: int = 10
     tpdo_loss_limit_sync: int = 100
     scaling_tolerance: float = 0.02

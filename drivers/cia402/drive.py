@@ -296,7 +296,7 @@ class Cia402Drive:
             return
         if self.emergency is not None:
             # the first error is the cause; what follows it is logged
-            logger.warning("node %d: further EMCY %s", self.node_id, emcy.text)
+            logger.info("node %d: further EMCY %s", self.node_id, emcy.text)
             return
         self.emergency = emcy
         self._trip(

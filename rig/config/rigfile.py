@@ -199,7 +199,7 @@ class CanSection:
     tpdo_every_n_sync: int = setting(10, "drives report statusword and current every N SYNCs", ge=1, le=240)
     state_timeout_s: float = setting(0.5, "time allowed for each CiA 402 state transition, s", gt=0.0)
     command_timeout_s: float = setting(
-        0.02,
+        0.05,
         "drives with an RPDO deadline (0x1400:5) take the torque away when no command arrives for this long, s "
         "(0 = not set; at least two cycles)",
         ge=0.0,
