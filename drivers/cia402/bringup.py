@@ -114,6 +114,7 @@ class DriveDictionary:
     cycle_period_us : 0x1006 as found
     interpolation : 0x60C2 (value, index) as found
     heartbeat_consumers : number of 0x1016 entries (0: none)
+    producer_heartbeat : 0x1017 exists
     node_guarding : 0x100C and 0x100D exist
     rpdo_deadline : 0x1400:5 (event timer) exists
     abort_connection : 0x6007 exists

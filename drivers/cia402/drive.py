@@ -388,10 +388,6 @@ class Cia402Drive:
         with self._sdo_guard():
             return sdo_read_optional(self.node, index, subindex, fmt, self._config.sdo_timeout_s)
 
-    # the names the rest of the package (and the tests) used before
-    _sdo_write = sdo_write
-    _sdo_read = sdo_read
-
     def _nmt(self, state: str) -> None:
         nmt_command(self.node, state)
 
@@ -500,11 +496,11 @@ class Cia402Drive:
         AmplifierTimeoutError, AmplifierConfigError, BusError
             As for any SDO read.
         """
-        sw = self._sdo_read(0x6041, 0, U16)
+        sw = self.sdo_read(0x6041, 0, U16)
         return sw, decode_state(sw)
 
     def _command(self, controlword: int) -> None:
-        self._sdo_write(0x6040, 0, U16, controlword)
+        self.sdo_write(0x6040, 0, U16, controlword)
 
     def _wait_state(self, expected: tuple[DriveState, ...], after: str) -> int:
         cfg = self._config
@@ -554,7 +550,7 @@ class Cia402Drive:
         self._armed = False
         self._block = (AmplifierFaultError, f"node {self.node_id}: enable() in progress")
         RPDO1_STRUCT.pack_into(self.rpdo.data, 0, Controlword.SHUTDOWN, 0)
-        self._sdo_write(0x6071, 0, I16, 0)
+        self.sdo_write(0x6071, 0, I16, 0)
         sw, state = self.read_state()
         if state is DriveState.FAULT:
             raise AmplifierFaultError(
@@ -649,7 +645,7 @@ class Cia402Drive:
             As for the enable sequence.
         """
         self.disarm("disabled")
-        self._sdo_write(0x6071, 0, I16, 0)
+        self.sdo_write(0x6071, 0, I16, 0)
         self._command(Controlword.DISABLE_VOLTAGE)
         self._wait_state(
             (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT), "controlword 0x00 (DISABLE_VOLTAGE)"

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 from rig.cli import common
 
@@ -32,6 +33,14 @@ def main(args: argparse.Namespace) -> int:
     from rig.jobs.scan import report_json, report_lines, scan_rig
 
     cfg = common.load_config(args)
+    limit = cfg.rig.limits.current_limit_A
+    if args.current_check is not None and not 0.0 < args.current_check <= limit:
+        print(
+            f"gimbal-rig scan: --current-check {args.current_check} A must be > 0 and <= the rig's "
+            f"[rig.limits] current_limit_A = {limit} A",
+            file=sys.stderr,
+        )
+        return 2
     report, where = scan_rig(cfg, args.current_check, args.listen)
     if args.json:
         print(json.dumps(report_json(report, where), indent=2))

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 from drivers.stim300 import AxisMapping
 from rig.emulator.plant import GimbalTruth
+from rig.emulator.profiles import profile_named
 
 __all__ = [
     "CanEndpoint",
@@ -122,8 +123,6 @@ class EmulatorConfig:
             raise ValueError(f"sample_rate_Hz must be in 125..2000, got {self.sample_rate_Hz}")
         if self.substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {self.substeps}")
-        from rig.emulator.profiles import profile_named
-
         profile_named(self.drive_profile)  # raises ValueError naming the known ones
         ids = (self.az.node_id, self.el.node_id, self.master_node_id)
         if len(set(ids)) != 3 or not all(1 <= i <= 127 for i in ids):

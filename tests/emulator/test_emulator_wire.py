@@ -247,7 +247,7 @@ def test_over_current_faults_the_drive_with_an_emcy() -> None:
     try:
         r.pair.enable()
         # the master reads back max current; lower it on the drive side after bring-up
-        r.pair.az._sdo_write(0x6073, 0, struct.Struct("<H"), 100)  # 0.5 A
+        r.pair.az.sdo_write(0x6073, 0, struct.Struct("<H"), 100)  # 0.5 A
         with pytest.raises(AmplifierEmergencyError, match="0x2310"):
             for _ in range(50):
                 r.pair.send_currents(1.0, 0.0)
