@@ -13,7 +13,7 @@ from drivers.cia402.scan import NodeReport, ScanReport, scan
 from rig.config.rigfile import RigConfig
 from rig.session.hardware import open_rig
 
-__all__ = ["report_lines", "scan_rig"]
+__all__ = ["report_json", "report_lines", "scan_rig"]
 
 
 def scan_rig(
