@@ -144,9 +144,8 @@ class Cia402Drive:
         self._torque_at = 1
         self._current_at = 2
         self._tpdo_cob_id = TPDO1_COB_BASE + axis.node_id
-        # the targets sent with the last two SYNCs (the actual check's reference)
-        self._sent_target = 0
-        self._prev_target = 0
+        # the target of the RPDO1 at the previous actual check (one TPDO earlier)
+        self._target_at_last_check = 0
         self._tpdos_since_enable = 0
         self._follow_grace_tpdo = 1
         self._actual_tpdos_left = 0
@@ -236,7 +235,11 @@ class Cia402Drive:
         else:
             self._actual_tpdos_left = 0  # nothing to compare with
             return
-        target, previous = self._sent_target, self._prev_target
+        # The command in the RPDO1 buffer (this cycle's, or the next one's when
+        # the TPDO came in late), judged only when it is the same as one TPDO
+        # earlier: the cyclic path keeps no history for this check.
+        target = RPDO1_STRUCT.unpack_from(self.rpdo.data)[1]
+        previous, self._target_at_last_check = self._target_at_last_check, target
         if abs(target) < _ACTUAL_JUDGE_MIN_UNITS or abs(target - previous) > 0.05 * abs(target):
             return  # too small, or changing: not a fair comparison
         expected = target * per_unit
@@ -350,8 +353,6 @@ class Cia402Drive:
             raise AmplifierConfigError(f"node {self.node_id}: not configured")
         torque, clamped = current_to_target_torque(current_A, scaling)
         RPDO1_STRUCT.pack_into(self.rpdo.data, 0, 0x0F, torque)
-        self._prev_target = self._sent_target
-        self._sent_target = torque
         self._syncs_since_tpdo += 1
         return clamped
 
@@ -585,7 +586,7 @@ class Cia402Drive:
         self._follow_grace_tpdo = -(-cfg.follow_grace_sync // cfg.tpdo_every_n_sync)
         self._actual_tpdos_left = -(-cfg.actual_check_sync // cfg.tpdo_every_n_sync)
         self._actual_mismatches = 0
-        self._sent_target = self._prev_target = 0
+        self._target_at_last_check = 0
         self._block = None
         self._armed = True
 
