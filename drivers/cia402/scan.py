@@ -273,7 +273,9 @@ def scan(
             pair.forget(drive)
         pair.start_heartbeat()  # the drives watch the master from their configuration on
         for axis, node in described:
-            if axis is not None and not node.error:
+            if axis is not None and node.error:
+                node = _replace_axis(node, AxisCheck(axis, False, node.error))
+            elif axis is not None:
                 node = _with_axis(node, pair, axis, current_check_A, check_cycles, between_cycles)
             report.nodes.append(node)
         report.missing_axes.extend(f"{a} (node {n})" for n, a in axes.items() if n not in nodes)

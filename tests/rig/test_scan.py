@@ -99,3 +99,20 @@ def test_scan_command_prints_a_table_and_json(tmp_path, capsys) -> None:
     path.write_text(to_toml(rig_with("rated-current")))
     assert main(["scan", "--config", str(path)]) == 1
     assert "NOT configurable" in capsys.readouterr().out
+
+
+def test_an_axis_whose_dictionary_cannot_be_read_is_not_ok() -> None:
+    emu = Emulator(EmulatorConfig(sample_rate_Hz=1000.0, transport=Transport.IN_PROCESS, drive_profile="generic")).start()
+    try:
+        assert emu.link is not None
+        del emu.el.node.object_dictionary[0x1018]  # a device without the mandatory identity object
+        pair = CurrentAmplifierPair(emu.link.master, AmplifierConfig(cycle_period_s=0.001))
+        report = scan(pair, listen_s=0.2)
+        pair.close()
+        emu.link.master.shutdown()
+    finally:
+        emu.stop()
+    el = report.nodes[1]
+    assert el.axis is not None and not el.axis.configurable
+    assert "node 2: reading 0x1018 sub 1 refused, abort 0x06020000" in el.axis.detail
+    assert not report.ok
