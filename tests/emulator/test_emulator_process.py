@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import subprocess
@@ -12,7 +13,13 @@ import can
 import can.interfaces.slcan
 import pytest
 
-from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair, open_bus
+from drivers.cia402 import (
+    AmplifierConfig,
+    CurrentAmplifierPair,
+    DriveAxisConfig,
+    TorqueBasis,
+    open_bus,
+)
 from drivers.stim300 import open_stim300
 from rig.emulator.slcan import format_frame, parse_frame
 
@@ -60,6 +67,64 @@ def test_emulate_process_over_slcan() -> None:
             # 0.5 s of 1 A: az at 1 - e^{-0.5/0.151} of its DC gain 3.79 rad/s
             assert rates[-1].rate_az_rad_s == pytest.approx(3.79 * 0.964, rel=0.01)
             assert rates[-1].rate_el_rad_s < -7.0
+            pair.disable()
+        finally:
+            pair.close()
+            gyro.close()
+            bus.shutdown()
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=5) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+@pytest.mark.parametrize("profile", ["epos4", "rated-current"])
+def test_a_strict_drive_profile_in_its_own_process_over_slcan_in_real_time(profile: str, tmp_path: Path) -> None:
+    """The emulator as a bench would have it (own process, real time, SLCAN) with a strict
+    drive: brought up at 1 ms on the basis the drive needs, 200 cycles paced by the gyro,
+    and the current the drive reports is the one commanded."""
+    from rig.config.rigfile import DEFAULT, to_toml
+
+    rig = dataclasses.replace(
+        DEFAULT,
+        rig=dataclasses.replace(DEFAULT.rig, sample_rate_hz=1000.0),
+        emulator=dataclasses.replace(DEFAULT.emulator, drive_profile=profile),
+    )
+    path = tmp_path / "rig.toml"
+    path.write_text(to_toml(rig))
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli.main", "emulate", "--transport", "slcan", "--realtime",
+         "--config", str(path), "--rt-priority", "0"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stdout is not None
+        info = json.loads(proc.stdout.readline())
+        bus = open_bus("slcan", info["can"]["channel"], 1_000_000)
+        basis = TorqueBasis.RATED_CURRENT if profile == "rated-current" else TorqueBasis.RATED_TORQUE
+        cfg = AmplifierConfig(
+            az=DriveAxisConfig(1, torque_basis=basis), el=DriveAxisConfig(2, torque_basis=basis),
+            cycle_period_s=0.001,
+        )  # fmt: skip
+        pair = CurrentAmplifierPair(bus, cfg)
+        gyro = open_stim300(info["gyro"])
+        try:
+            pair.enable()
+            gyro.discard_input()
+            for _ in range(200):
+                gyro.read(1.0)
+                pair.send_currents(0.5, -0.25)
+                pair.receive()
+            assert pair.az.tpdo_count >= 15
+            # what the drive reports, by its own scaling: 1 A and -0.5 A of motor current
+            if profile == "epos4":  # torque actual only, per-thousand of 10.9 Nm at 2.18 Nm/A
+                assert pair.az.torque_actual_permille == pytest.approx(200, abs=1)
+                assert pair.el.torque_actual_permille == pytest.approx(-100, abs=1)
+            else:  # current actual, per-thousand of 5 A
+                assert pair.az.current_actual_permille == pytest.approx(200, abs=1)
+                assert pair.el.current_actual_permille == pytest.approx(-100, abs=1)
             pair.disable()
         finally:
             pair.close()
