@@ -8,8 +8,8 @@ emulator's in-process link in lockstep at 1 kHz:
    drive makes, and its error against the command; or the refusal;
 2. a 0.5 s stall of the cyclic path inside the loop (every other thread
    alive): the time from the stall to zero torque on each drive, against the
-   stated bound (RPDO deadline where the drive has one, else heartbeat
-   period + consumer time), and the loop's stop reason;
+   stated bound (RPDO deadline where the drive has one, else the consumer
+   time + the background heartbeat's 10 ms look), and the loop's stop reason;
 3. a drive rebooting mid-run: the loop's stop reason.
 
     python benchmarks/bench_bringup.py
@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair, DriveAxisConfig, TorqueBasis
+from drivers.cia402.pair import WATCH_PERIOD_S
 from drivers.errors import AmplifierError
 from drivers.stim300 import Stim300Gyro
 from rig.config.rigfile import DEFAULT, RigConfig
@@ -118,7 +119,7 @@ def stall(profile: str) -> str:
         offs = [d.torque_off_at for d in (hw.emulator.az, hw.emulator.el)]
     a = amplifier_config(cfg)
     deadline = found is not None and found.rpdo_deadline
-    bound = a.command_timeout_s if deadline else a.master_heartbeat_period_s + a.heartbeat_consumer_timeout_s
+    bound = a.command_timeout_s if deadline else a.heartbeat_consumer_timeout_s + WATCH_PERIOD_S
     times = ", ".join("never" if t is None else f"{(t - mark['t']) * 1e3:.1f} ms" for t in offs)
     return f"0.5 s stall: zero torque after {times} (bound {bound * 1e3:.0f} ms); stop: {result.reason.value}: {result.detail[:70]}"
 

@@ -144,8 +144,8 @@ class Cia402Drive:
         self._torque_at = 1
         self._current_at = 2
         self._tpdo_cob_id = TPDO1_COB_BASE + axis.node_id
-        # the target of the RPDO1 at the previous actual check (one TPDO earlier)
-        self._target_at_last_check = 0
+        # the targets of the RPDO1 at the two previous actual checks (TPDOs)
+        self._targets_at_checks = (0, 0)
         self._tpdos_since_enable = 0
         self._follow_grace_tpdo = 1
         self._actual_tpdos_left = 0
@@ -235,12 +235,16 @@ class Cia402Drive:
         else:
             self._actual_tpdos_left = 0  # nothing to compare with
             return
-        # The command in the RPDO1 buffer (this cycle's, or the next one's when
-        # the TPDO came in late), judged only when it is the same as one TPDO
-        # earlier: the cyclic path keeps no history for this check.
+        # The command in the RPDO1 buffer (this cycle's, or a later one's when
+        # the TPDO came in late), judged only when it is the same, within 5 %,
+        # as at the two TPDOs before: a command steady over two TPDO intervals,
+        # so that which cycle the actual value belongs to does not matter. The
+        # cyclic path keeps no history for this check.
         target = RPDO1_STRUCT.unpack_from(self.rpdo.data)[1]
-        previous, self._target_at_last_check = self._target_at_last_check, target
-        if abs(target) < _ACTUAL_JUDGE_MIN_UNITS or abs(target - previous) > 0.05 * abs(target):
+        older, previous = self._targets_at_checks
+        self._targets_at_checks = (previous, target)
+        band = 0.05 * abs(target)
+        if abs(target) < _ACTUAL_JUDGE_MIN_UNITS or abs(target - previous) > band or abs(target - older) > band:
             return  # too small, or changing: not a fair comparison
         expected = target * per_unit
         tolerance = 2 * self._config.scaling_tolerance * abs(expected) + 2.0
@@ -586,7 +590,7 @@ class Cia402Drive:
         self._follow_grace_tpdo = -(-cfg.follow_grace_sync // cfg.tpdo_every_n_sync)
         self._actual_tpdos_left = -(-cfg.actual_check_sync // cfg.tpdo_every_n_sync)
         self._actual_mismatches = 0
-        self._target_at_last_check = 0
+        self._targets_at_checks = (0, 0)
         self._block = None
         self._armed = True
 

@@ -25,6 +25,9 @@ _NOTIFIER_POLL_S = 0.01
 #: After enable(), the background heartbeat hands over to the cyclic path; if
 #: no cycle comes within this time it stops anyway (the drives then time out).
 HANDOVER_S = 1.0
+#: How often the background heartbeat looks whether the cycle still runs: after
+#: a stall it sends at most one more heartbeat, within this time.
+WATCH_PERIOD_S = 0.01
 
 
 class CurrentAmplifierPair:
@@ -46,13 +49,15 @@ class CurrentAmplifierPair:
     heartbeat (and the node-guarding requests to drives that have no
     heartbeat consumer) is one more frame of :meth:`send_currents`, every
     ``round(master_heartbeat_period_s / cycle_period_s)`` cycles. A
-    background thread wakes every heartbeat period: outside the cyclic phase
-    (bring-up, shut-down) it produces the heartbeat; in it, it sends one only
-    if cycles ran since its last wake-up and none carried a heartbeat (a loop
-    slower than its nominal rate, such as a test stepping by hand). When the
-    cycle stalls, nothing is sent from either: each drive's consumer (or life
-    guarding) takes the torque away at most ``master_heartbeat_period_s +
-    heartbeat_consumer_timeout_s`` after the last cycle, and a drive with an
+    background thread looks every :data:`WATCH_PERIOD_S`: outside the cyclic
+    phase (bring-up, shut-down) it produces the heartbeat every period; in
+    it, it sends one when a period has passed without one and cycles ran
+    since its last look (so that a loop slower than its nominal rate, a test
+    stepping by hand or a loaded machine's lockstep run, keeps its drives).
+    When the cycle stalls, at most one more heartbeat goes out, within
+    :data:`WATCH_PERIOD_S`: each drive's consumer (or life
+    guarding) takes the torque away at most ``heartbeat_consumer_timeout_s +
+    WATCH_PERIOD_S`` after the last cycle, and a drive with an
     RPDO deadline ``command_timeout_s`` after it. If no cycle comes after
     :meth:`enable`, the thread stops after :data:`HANDOVER_S`.
 
@@ -198,12 +203,18 @@ class CurrentAmplifierPair:
         Raises
         ------
         BusError
-            The thread cannot be started.
+            The first heartbeat cannot be sent or the thread cannot be started.
         """
         if self._heartbeat is not None:
             return
         self._heartbeat_stop.clear()
         self._heartbeat_error = None
+        # The first one now, in the caller's thread: a drive whose consumer starts
+        # when it is configured (right after this) hears the master at once.
+        try:
+            self._bus.send(self._heartbeat_msg)
+        except can.CanError as exc:
+            raise BusError(f"{self._channel}: master heartbeat not sent: {exc}") from exc
         thread = threading.Thread(target=self._background_heartbeat, name="master-heartbeat", daemon=True)
         self._heartbeat = thread
         try:
@@ -214,14 +225,21 @@ class CurrentAmplifierPair:
 
     def _background_heartbeat(self) -> None:
         period = self._config.master_heartbeat_period_s
+        watch = min(WATCH_PERIOD_S, period)
         stop = self._heartbeat_stop
+        clock = time.monotonic
         seen = (self._hb_countdown, self._cyclic_heartbeats)
-        while not stop.wait(period):
+        last_sent = clock()  # start_heartbeat sent the first one
+        while not stop.wait(watch):
+            now = clock()
             now_seen = (self._hb_countdown, self._cyclic_heartbeats)
-            if not self._due_from_background(now_seen, seen):
-                seen = now_seen
-                continue
+            if now_seen[1] != seen[1]:
+                last_sent = now  # the cyclic path sent one since the last look
+            due = now - last_sent >= period and self._due_from_background(now_seen, seen)
             seen = now_seen
+            if not due:
+                continue
+            last_sent = now
             try:
                 send = self._bus.send
                 send(self._heartbeat_msg)
@@ -232,16 +250,15 @@ class CurrentAmplifierPair:
                 logger.warning("%s: master heartbeat not sent: %s", self._channel, exc)
 
     def _due_from_background(self, now_seen: tuple[int, int], seen: tuple[int, int]) -> bool:
-        """Whether the background thread sends the heartbeat at this wake-up."""
+        """Whether the background thread may send the heartbeat at this look."""
         enabled_at = self._enabled_at
         if enabled_at is None:
             return True  # bring-up or shut-down: the thread is the producer
         if now_seen[1] == self._heartbeats_at_enable:
             # enabled, no cycle yet: keep the drives alive for the hand-over only
             return time.monotonic() - enabled_at <= HANDOVER_S
-        cycled = now_seen[0] != seen[0]
-        cyclic_sent = now_seen[1] != seen[1]
-        return cycled and not cyclic_sent
+        # cycles ran within the last WATCH_PERIOD_S (none: the cycle stalled)
+        return now_seen != seen
 
     def stop_heartbeat(self) -> None:
         """Stop the master's heartbeat, background and cyclic (the drives' consumers

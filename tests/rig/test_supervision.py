@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pytest
 
+from drivers.cia402.pair import WATCH_PERIOD_S
 from rig.config.rigfile import DEFAULT, RigConfig
 from rig.loop.cycle import ControlLoop, StopReason
 from rig.session.hardware import amplifier_config, open_rig
@@ -47,11 +48,11 @@ def rig_with(profile: str, rate_hz: float) -> RigConfig:
 
 def stated_bound_s(cfg: RigConfig, has_deadline: bool) -> float:
     """The bound the README states: the RPDO deadline where the drive has one,
-    else the master heartbeat period plus the consumer (or life) time."""
+    else the consumer (or life) time plus the background heartbeat's look period."""
     a = amplifier_config(cfg)
     if has_deadline:
         return a.command_timeout_s
-    return a.master_heartbeat_period_s + a.heartbeat_consumer_timeout_s
+    return a.heartbeat_consumer_timeout_s + WATCH_PERIOD_S
 
 
 @pytest.mark.parametrize(
