@@ -24,7 +24,9 @@ logger = logging.getLogger(__name__)
 _NOTIFIER_POLL_S = 0.01
 #: After enable(), the background heartbeat hands over to the cyclic path; if
 #: no cycle comes within this time it stops anyway (the drives then time out).
-HANDOVER_S = 1.0
+#: The loop's start (a collection of the whole heap, stale gyro input dropped)
+#: took over a second on a loaded machine; the drives hold zero torque meanwhile.
+HANDOVER_S = 5.0
 #: How often the background heartbeat looks whether the cycle still runs: after
 #: a stall it sends at most one more heartbeat, within this time.
 WATCH_PERIOD_S = 0.01
