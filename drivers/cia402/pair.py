@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+import time
 from collections.abc import Iterator
 
 import can
@@ -14,13 +15,21 @@ from drivers.cia402.codec import HEARTBEAT_COB_BASE, NMT_OPERATIONAL, SYNC_COB_I
 from drivers.cia402.config import AmplifierConfig
 from drivers.cia402.drive import Cia402Drive
 from drivers.cia402.slcan import SlcanBus
-from drivers.errors import AmplifierError, BusError
+from drivers.errors import AmplifierConfigError, AmplifierError, BusError
 
 logger = logging.getLogger(__name__)
 
 #: How long the notifier thread blocks in one receive, and so how long
 #: stopping it at the start of the cyclic phase may take.
 _NOTIFIER_POLL_S = 0.01
+#: After enable(), the background heartbeat hands over to the cyclic path; if
+#: no cycle comes within this time it stops anyway (the drives then time out).
+#: The loop's start (a collection of the whole heap, stale gyro input dropped)
+#: took over a second on a loaded machine; the drives hold zero torque meanwhile.
+HANDOVER_S = 5.0
+#: How often the background heartbeat looks whether the cycle still runs: after
+#: a stall it sends at most one more heartbeat, within this time.
+WATCH_PERIOD_S = 0.01
 
 
 class CurrentAmplifierPair:
@@ -37,6 +46,22 @@ class CurrentAmplifierPair:
     woken by every TPDO took the GIL, and the bus's receive lock, from the
     real-time loop at random points of its cycle (2 kHz over SLCAN: latency
     p99 230 µs with it, 160 µs without; ``benchmarks/bench_loop.py``).
+
+    Supervision is tied to the cyclic path. In the cyclic phase the master's
+    heartbeat (and the node-guarding requests to drives that have no
+    heartbeat consumer) is one more frame of :meth:`send_currents`, every
+    ``round(master_heartbeat_period_s / cycle_period_s)`` cycles. A
+    background thread looks every :data:`WATCH_PERIOD_S`: outside the cyclic
+    phase (bring-up, shut-down) it produces the heartbeat every period; in
+    it, it sends one when a period has passed without one and cycles ran
+    since its last look (so that a loop slower than its nominal rate, a test
+    stepping by hand or a loaded machine's lockstep run, keeps its drives).
+    When the cycle stalls, at most one more heartbeat goes out, within
+    :data:`WATCH_PERIOD_S`: each drive's consumer (or life
+    guarding) takes the torque away at most ``heartbeat_consumer_timeout_s +
+    WATCH_PERIOD_S`` after the last cycle, and a drive with an
+    RPDO deadline ``command_timeout_s`` after it. If no cycle comes after
+    :meth:`enable`, the thread stops after :data:`HANDOVER_S`.
 
     Parameters
     ----------
@@ -70,12 +95,50 @@ class CurrentAmplifierPair:
             data=bytes([NMT_OPERATIONAL]),
             is_extended_id=False,
         )
-        # A serial-line adapter takes the three cyclic frames in one write:
-        # one system call instead of three on the hot path, order kept.
+        # A serial-line adapter takes the cyclic frames in one write: one
+        # system call instead of three on the hot path, order kept.
         self._send_frames = bus.send_frames if isinstance(bus, SlcanBus) else None
-        self._heartbeat: can.broadcastmanager.CyclicSendTaskABC | None = None
+        self._heartbeat: threading.Thread | None = None
+        self._heartbeat_stop = threading.Event()
+        self._heartbeat_error: str | None = None
+        # the cyclic path's heartbeat: every N cycles (the first cycle sends one)
+        self._hb_every = max(1, round(config.master_heartbeat_period_s / config.cycle_period_s))
+        self._hb_countdown = 1
+        self._cyclic_heartbeats = 0  # heartbeats the cyclic path sent (the thread watches it)
+        self._heartbeats_at_enable = 0
+        self._enabled_at: float | None = None  # set while in the cyclic phase
+        self._frames: tuple[can.Message, ...] = (self.az.rpdo, self.el.rpdo, self._sync)
+        self._frames_hb: tuple[can.Message, ...] = (*self._frames, self._heartbeat_msg)
         self.clamped_az = False
         self.clamped_el = False
+
+    @property
+    def config(self) -> AmplifierConfig:
+        """The configuration the pair was made with."""
+        return self._config
+
+    def probe(self, node_id: int) -> Cia402Drive:
+        """A drive object for another node on the bus (``scan``); :meth:`forget` it after.
+
+        Raises
+        ------
+        AmplifierConfigError
+            The node id is not in 1..127.
+        """
+        from drivers.cia402.config import DriveAxisConfig
+
+        if not 1 <= node_id <= 127:
+            raise AmplifierConfigError(f"node id must be in 1..127, got {node_id}")
+        return Cia402Drive(self.network, DriveAxisConfig(node_id), self._config, self._sdo_in_background)
+
+    def forget(self, drive: Cia402Drive) -> None:
+        """Drop a drive made by :meth:`probe` (never one of the axes)."""
+        if drive is not self.az and drive is not self.el:
+            drive.close()
+
+    def sdo_phase(self) -> contextlib.AbstractContextManager[None]:
+        """A block in which the notifier dispatches what arrives (set-up traffic)."""
+        return self._sdo_in_background()
 
     # --- reception ----------------------------------------------------------
     @contextlib.contextmanager
@@ -118,34 +181,95 @@ class CurrentAmplifierPair:
             notify(msg.arbitration_id, msg.data, msg.timestamp)
             msg = recv(0.0)
 
-    # --- heartbeat ---------------------------------------------------------
+    # --- heartbeat -----------------------------------------------------------
     @property
     def heartbeat_running(self) -> bool:
-        """True while the master's heartbeat is being produced."""
+        """True while the master's heartbeat is produced (background or cyclic)."""
         return self._heartbeat is not None
 
+    def _guard_frames(self) -> tuple[can.Message, ...]:
+        """Node-guarding requests (RTR on 0x700 + id) for the drives that need them."""
+        return tuple(
+            can.Message(
+                arbitration_id=HEARTBEAT_COB_BASE + d.node_id, is_remote_frame=True, dlc=1,
+                is_extended_id=False,
+            )
+            for d in (self.az, self.el)
+            if d.guarded
+        )  # fmt: skip
+
     def start_heartbeat(self) -> None:
-        """Produce the master's heartbeat (0x700 + master id, 0x05) periodically.
+        """Produce the master's heartbeat (0x700 + master id, 0x05) and the guarding
+        requests: in the background now, from the cyclic path once it runs.
 
         Raises
         ------
         BusError
-            The periodic task cannot be started.
+            The first heartbeat cannot be sent or the thread cannot be started.
         """
         if self._heartbeat is not None:
             return
+        self._heartbeat_stop.clear()
+        self._heartbeat_error = None
+        # The first one now, in the caller's thread: a drive whose consumer starts
+        # when it is configured (right after this) hears the master at once.
         try:
-            self._heartbeat = self._bus.send_periodic(
-                self._heartbeat_msg, self._config.master_heartbeat_period_s
-            )
-        except (can.CanError, NotImplementedError) as exc:
+            self._bus.send(self._heartbeat_msg)
+        except can.CanError as exc:
+            raise BusError(f"{self._channel}: master heartbeat not sent: {exc}") from exc
+        thread = threading.Thread(target=self._background_heartbeat, name="master-heartbeat", daemon=True)
+        self._heartbeat = thread
+        try:
+            thread.start()
+        except RuntimeError as exc:
+            self._heartbeat = None
             raise BusError(f"{self._channel}: cannot start the master heartbeat: {exc}") from exc
 
+    def _background_heartbeat(self) -> None:
+        period = self._config.master_heartbeat_period_s
+        watch = min(WATCH_PERIOD_S, period)
+        stop = self._heartbeat_stop
+        clock = time.monotonic
+        seen = (self._hb_countdown, self._cyclic_heartbeats)
+        last_sent = clock()  # start_heartbeat sent the first one
+        while not stop.wait(watch):
+            now = clock()
+            now_seen = (self._hb_countdown, self._cyclic_heartbeats)
+            if now_seen[1] != seen[1]:
+                last_sent = now  # the cyclic path sent one since the last look
+            due = now - last_sent >= period and self._due_from_background(now_seen, seen)
+            seen = now_seen
+            if not due:
+                continue
+            last_sent = now
+            try:
+                send = self._bus.send
+                send(self._heartbeat_msg)
+                for frame in self._guard_frames():
+                    send(frame)
+            except can.CanError as exc:
+                self._heartbeat_error = str(exc)
+                logger.warning("%s: master heartbeat not sent: %s", self._channel, exc)
+
+    def _due_from_background(self, now_seen: tuple[int, int], seen: tuple[int, int]) -> bool:
+        """Whether the background thread may send the heartbeat at this look."""
+        enabled_at = self._enabled_at
+        if enabled_at is None:
+            return True  # bring-up or shut-down: the thread is the producer
+        if now_seen[1] == self._heartbeats_at_enable:
+            # enabled, no cycle yet: keep the drives alive for the hand-over only
+            return time.monotonic() - enabled_at <= HANDOVER_S
+        # cycles ran within the last WATCH_PERIOD_S (none: the cycle stalled)
+        return now_seen != seen
+
     def stop_heartbeat(self) -> None:
-        """Stop the master's heartbeat (the drives' consumers will time out)."""
-        task, self._heartbeat = self._heartbeat, None
-        if task is not None:
-            task.stop()
+        """Stop the master's heartbeat, background and cyclic (the drives' consumers
+        will time out)."""
+        thread, self._heartbeat = self._heartbeat, None
+        self._heartbeat_stop.set()
+        self._frames_hb = self._frames  # no heartbeat from the cyclic path either
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=1.0)
 
     # --- role: CurrentAmplifiers -------------------------------------------
     def configure(self) -> None:
@@ -169,12 +293,20 @@ class CurrentAmplifierPair:
         AmplifierConfigError, BusError
             From the bring-up and the enable sequence of either drive.
         """
+        self._enabled_at = None
         self.start_heartbeat()
+        # every bring-up first, then the enable sequences back to back: a drive
+        # enabled early does not wait through another's configuration
         for drive in (self.az, self.el):
             if drive.scaling is None:
                 drive.configure()
+        for drive in (self.az, self.el):
             drive.start()
             drive.enable()
+        self._frames_hb = (*self._frames, self._heartbeat_msg, *self._guard_frames())
+        self._hb_countdown = 1
+        self._heartbeats_at_enable = self._cyclic_heartbeats
+        self._enabled_at = time.monotonic()
         self._receive_in_cycle()
 
     def send_currents(self, current_az_A: float, current_el_A: float) -> None:
@@ -208,14 +340,27 @@ class CurrentAmplifierPair:
         el.check()
         self.clamped_az = az.pack_current(current_az_A)
         self.clamped_el = el.pack_current(current_el_A)
+        countdown = self._hb_countdown - 1
         try:
-            if self._send_frames is not None:
-                self._send_frames((az.rpdo, el.rpdo, self._sync))
+            if countdown:
+                self._hb_countdown = countdown
+                if self._send_frames is not None:
+                    self._send_frames(self._frames)
+                else:
+                    send = self._bus.send
+                    send(az.rpdo)
+                    send(el.rpdo)
+                    send(self._sync)
             else:
-                send = self._bus.send
-                send(az.rpdo)
-                send(el.rpdo)
-                send(self._sync)
+                # this cycle also carries the master heartbeat (and guarding requests)
+                self._hb_countdown = self._hb_every
+                self._cyclic_heartbeats += 1
+                if self._send_frames is not None:
+                    self._send_frames(self._frames_hb)
+                else:
+                    send = self._bus.send
+                    for frame in self._frames_hb:
+                        send(frame)
         except can.CanError as exc:
             raise BusError(f"{self._channel}: cyclic frames not sent: {exc}") from exc
 
@@ -275,6 +420,7 @@ class CurrentAmplifierPair:
         """
         for drive in (self.az, self.el):
             drive.disarm("disabled")
+        self._enabled_at = None  # the background heartbeat (if running) resumes
         try:
             self._bus.send(self.az.rpdo)
             self._bus.send(self.el.rpdo)
