@@ -146,35 +146,47 @@ def test_a_lockstep_session_runs_its_threads_on_one_cpu_and_gives_the_affinity_b
 
 def test_the_cycles_hand_over_gives_other_threads_their_turn() -> None:
     """A thread that needs the GIL gets it at the cycle's hand-over, not only
-    at the interpreter's switch interval (5 ms): the same busy cycles, with
-    and without the hand-over, back to back (a ratio: the machine's load
-    affects both alike)."""
+    at the interpreter's switch interval. The interval is set far beyond the
+    test's length, so without the hand-over the other thread cannot run at
+    all while the busy cycles hold the GIL; with it, it runs between cycles."""
+    import sys
     import threading
+    import time
 
     from rig.loop.cycle import hand_over_gil
 
     def turns_of_another_thread(hand_over: bool) -> int:
         turns = 0
-        done = threading.Event()
+        started, done = threading.Event(), threading.Event()
 
         def other() -> None:
             nonlocal turns
+            started.set()
             while not done.is_set():
                 turns += 1
-                done.wait(0)  # one turn: gives the GIL back at once
+                time.sleep(0)  # gives the GIL back, then waits for it
 
         t = threading.Thread(target=other)
         t.start()
+        started.wait()
+        before = turns
         busy = 0
         for _ in range(20000):
             for _ in range(50):  # a cycle's pure-Python work, which never releases the GIL
                 busy += 1
             if hand_over:
                 hand_over_gil()
+        during = turns - before
         done.set()
         t.join()
-        return turns
+        return during
 
-    without = turns_of_another_thread(False)
-    with_hand_over = turns_of_another_thread(True)
-    assert with_hand_over > 3 * without + 20, (with_hand_over, without)
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(100.0)
+    try:
+        without = turns_of_another_thread(False)
+        with_hand_over = turns_of_another_thread(True)
+    finally:
+        sys.setswitchinterval(interval)
+    assert without == 0
+    assert with_hand_over > 100, with_hand_over
