@@ -153,7 +153,7 @@ def realtime(seconds: float) -> tuple[np.ndarray, np.ndarray, int, str, str]:
     with tempfile.TemporaryDirectory() as d:
         timing = Path(d) / "writes.npy"
         proc = subprocess.Popen(
-            [sys.executable, "-m", "rig.emulator", "--realtime", "--channel", "bench-realtime",
+            [sys.executable, "-m", "rig.emulator", "--realtime", "--transport", "virtual", "--channel", "bench-realtime",
              "--cpu", str(emu_cpu), "--timing-out", str(timing)],
             cwd=Path(__file__).resolve().parents[1],
             stdout=subprocess.PIPE,

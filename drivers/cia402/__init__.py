@@ -5,7 +5,7 @@ Public API
 codec : pure wire formats (RPDO1, TPDO1, EMCY, statusword, current scaling)
 AmplifierConfig, DriveAxisConfig : frozen configuration
 Cia402Drive : one node; CurrentAmplifierPair : both axes (``drivers.roles.CurrentAmplifiers``)
-open_bus : python-can buses with ``ignore_config=True``
+open_bus : python-can buses with ``ignore_config=True``; socketcan_problem : can SocketCAN be used here
 eds_path : the EDS file of the emulated drive
 """
 
@@ -14,7 +14,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-from drivers.cia402.bus import open_bus
+from drivers.cia402.bus import open_bus, socketcan_problem
 from drivers.cia402.codec import (
     Controlword,
     DriveState,
@@ -63,5 +63,6 @@ __all__ = [
     "encode_rpdo1",
     "encode_tpdo1",
     "open_bus",
+    "socketcan_problem",
     "target_torque_to_current",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 from typing import Any
 
 import can
@@ -54,3 +55,36 @@ def _open_slcan(channel: str, bitrate: int, **kwargs: Any) -> can.BusABC:
     if channel.startswith("/dev/pts/"):
         kwargs.setdefault("sleep_after_open", PTY_SLEEP_AFTER_OPEN_S)
     return SlcanBus(channel, bitrate=bitrate, **kwargs)
+
+
+def socketcan_problem(channel: str) -> str | None:
+    """Why a SocketCAN ``channel`` cannot be used on this machine, or None if it can.
+
+    Checks what python-can's ``socketcan`` interface needs, without opening a
+    bus: the protocol family (a kernel without CAN, a container, macOS) and
+    the network interface (``vcan0`` not created).
+
+    Parameters
+    ----------
+    channel : network interface name (``"vcan0"``, ``"can0"``)
+
+    Returns
+    -------
+    str or None
+        One line naming what is missing and how to get it, or None.
+    """
+    family = getattr(socket, "AF_CAN", None)
+    if family is None:
+        return "this system has no SocketCAN (no AF_CAN)"
+    try:
+        socket.socket(family, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except OSError as exc:
+        return f"the kernel has no SocketCAN: {exc.strerror or exc}"
+    try:
+        socket.if_nametoindex(channel)
+    except OSError:
+        return (
+            f"no network interface {channel!r}; a virtual one: "
+            f"ip link add dev {channel} type vcan && ip link set up {channel}"
+        )
+    return None

@@ -60,8 +60,13 @@ def _emulate(argv: list[str]) -> int:
     from rig.config.emulator import emulator_config
     from rig.config.rigfile import load_config
     from rig.emulator.process import main as emulate_main
+    from rig.errors import RIG_ERRORS
 
-    return emulate_main(argv, lambda path: emulator_config(load_config(path)))
+    try:
+        return emulate_main(argv, lambda path: emulator_config(load_config(path)))
+    except RIG_ERRORS as exc:
+        print(f"gimbal-rig emulate: {exc}", file=sys.stderr)
+        return 2
 
 
 def main(argv: Sequence[str] | None = None) -> int:

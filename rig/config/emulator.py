@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from rig.config.rigfile import EmulatedAxisSection, RigConfig
-from rig.emulator.config import DriveEmulation, EmulatorConfig, GyroEmulation, TimeMode
+from rig.emulator.config import CanEndpoint, DriveEmulation, EmulatorConfig, GyroEmulation, TimeMode
 from rig.emulator.plant import AxisTruth, BaseMotion, GimbalTruth, Resonance
 
 
@@ -37,7 +37,8 @@ def emulator_config(cfg: RigConfig) -> EmulatorConfig:
     """The emulator that stands in for the rig the file describes.
 
     The drives answer on the file's node ids and scale with its nominal
-    K_a, K_t (the wire contract); the gyro maps channels as the file says.
+    K_a, K_t (the wire contract) on its [can] bus; the gyro maps channels as
+    the file says.
     """
     e = cfg.emulator
     truth = GimbalTruth(
@@ -55,6 +56,7 @@ def emulator_config(cfg: RigConfig) -> EmulatorConfig:
         time_mode=TimeMode(e.time_mode),
         az=DriveEmulation(cfg.axes.az.node_id, p.amplifier_gain_A_per_A, p.torque_constant_Nm_per_A),
         el=DriveEmulation(cfg.axes.el.node_id, p.amplifier_gain_A_per_A, p.torque_constant_Nm_per_A),
+        can=CanEndpoint(cfg.can.interface, cfg.can.channel, cfg.can.bitrate),
         master_node_id=cfg.can.master_node_id,
         gyro=GyroEmulation(mapping=cfg.gyro_mapping(), latency_us=e.gyro_latency_us),
         seed=e.seed,

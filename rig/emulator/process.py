@@ -1,8 +1,14 @@
-"""``gimbal-rig emulate``: the emulator as its own process.
+"""``gimbal-rig emulate``: the emulator as its own process, for another process to reach.
 
-When ready it prints one JSON line on stdout with the endpoints, e.g.
+With no ``--transport`` it serves SocketCAN where the kernel has it and the
+channel exists (``vcan0``, or the rig file's ``[can] channel``), else a
+serial-line CAN adapter (SLCAN) on a pseudo-terminal; the gyro is always a
+pseudo-terminal. When ready it prints one JSON line on stdout with the
+endpoints, e.g.
 ``{"can": {"interface": "slcan", "channel": "/dev/pts/5"}, "gyro": "/dev/pts/6"}``,
-then serves until SIGINT or SIGTERM and exits 0.
+and says on stderr which rig-file settings reach them; then it serves until
+SIGINT or SIGTERM and exits 0. A transport it cannot serve is one line on
+stderr and exit status 2.
 """
 
 from __future__ import annotations
@@ -17,25 +23,36 @@ from dataclasses import replace
 from pathlib import Path
 from types import FrameType
 
+import can
 import numpy as np
 
+from drivers.cia402 import socketcan_problem
 from rig.emulator.config import CanEndpoint, EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
 from rig.realtime import apply_realtime, default_cpus
 
-__all__ = ["main", "parse_args"]
+__all__ = ["build_config", "connect_lines", "main", "parse_args"]
 
 #: Builds an EmulatorConfig from a rig file; set by the CLI layer (rig.config.rigfile).
 ConfigLoader = Callable[[Path], EmulatorConfig]
+#: Why a SocketCAN channel cannot be used here, or None (drivers.cia402.socketcan_problem).
+SocketcanProbe = Callable[[str], str | None]
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The command line of ``gimbal-rig emulate``."""
     p = argparse.ArgumentParser(prog="gimbal-rig emulate", description=__doc__)
     p.add_argument("--config", type=Path, help="rig file (TOML); default: the paper's gimbal")
-    p.add_argument("--transport", choices=[t.value for t in Transport], default="virtual")
     p.add_argument(
-        "--channel", help="CAN channel for virtual/socketcan (default vcan0 for socketcan)"
+        "--transport", choices=[t.value for t in Transport], default=None,
+        help="slcan: a serial CAN adapter on a pseudo-terminal; socketcan: a SocketCAN channel; "
+        "virtual: python-can's bus inside this process, unreachable from another; "
+        "default: socketcan where the kernel has it and the channel exists, else slcan",
+    )  # fmt: skip
+    p.add_argument(
+        "--channel",
+        help="socketcan: the network interface (default: the rig file's [can] channel when its "
+        "interface is socketcan, else vcan0); virtual: the bus name",
     )
     mode = p.add_mutually_exclusive_group()
     mode.add_argument("--realtime", action="store_true", help="free-running gyro clock")
@@ -77,33 +94,74 @@ _SPIN_US_RT = 300.0
 _SPIN_US = 450.0
 
 
-def build_config(args: argparse.Namespace, load: ConfigLoader | None = None) -> EmulatorConfig:
-    """The emulator configuration from the command line (and the rig file via ``load``)."""
+def build_config(
+    args: argparse.Namespace,
+    load: ConfigLoader | None = None,
+    probe: SocketcanProbe = socketcan_problem,
+) -> tuple[EmulatorConfig, str]:
+    """The emulator configuration from the command line (and the rig file via ``load``).
+
+    Returns the configuration and, when no transport was asked for and
+    SocketCAN cannot be used, why (``probe``'s answer), else "".
+    """
     if args.config is not None:
         if load is None:
             raise SystemExit("gimbal-rig emulate: --config needs the rig-file loader (rig.config.rigfile)")
         cfg = load(args.config)
     else:
         cfg = EmulatorConfig()
-    transport = Transport(args.transport)
-    can = cfg.can
+    socketcan = args.channel or (cfg.can.channel if cfg.can.interface == "socketcan" else "vcan0")
+    why_not_socketcan = ""
+    if args.transport is not None:
+        transport = Transport(args.transport)
+    else:
+        problem = probe(socketcan)
+        transport = Transport.SLCAN if problem else Transport.SOCKETCAN
+        why_not_socketcan = problem or ""
     if transport is Transport.SOCKETCAN:
-        can = CanEndpoint("socketcan", args.channel or "vcan0", can.bitrate)
-    elif transport is Transport.VIRTUAL and args.channel:
-        can = CanEndpoint("virtual", args.channel, can.bitrate)
+        can_endpoint = CanEndpoint("socketcan", socketcan, cfg.can.bitrate)
+    else:
+        virtual = cfg.can.channel if cfg.can.interface == "virtual" else CanEndpoint().channel
+        can_endpoint = CanEndpoint("virtual", args.channel or virtual, cfg.can.bitrate)
     time_mode = TimeMode.REALTIME if args.realtime else cfg.time_mode
     if args.lockstep:
         time_mode = TimeMode.LOCKSTEP
     spin_us = args.spin_us if args.spin_us is not None else _SPIN_US
-    return replace(
-        cfg, transport=transport, can=can, time_mode=time_mode, realtime_spin_s=spin_us * 1e-6
+    cfg = replace(
+        cfg, transport=transport, can=can_endpoint, time_mode=time_mode, realtime_spin_s=spin_us * 1e-6
     )
+    return cfg, why_not_socketcan
+
+
+def connect_lines(can_endpoint: dict[str, str], gyro_port: str, why_not_socketcan: str = "") -> list[str]:
+    """What to tell a person about the endpoints: one or two lines for stderr."""
+    interface, channel = can_endpoint["interface"], can_endpoint["channel"]
+    if interface == "virtual":
+        return [
+            f"python-can virtual bus {channel!r}, reachable from this process only (another process "
+            f"needs --transport slcan or socketcan); the gyro on {gyro_port}"
+        ]
+    kind = {"slcan": "SLCAN", "socketcan": "SocketCAN"}.get(interface, interface)
+    note = f" ({why_not_socketcan})" if why_not_socketcan else ""
+    return [
+        f"serving the drives on {kind} {channel} and the gyro on {gyro_port}{note}; Ctrl-C stops",
+        f'connect with the rig file\'s [can] interface = "{interface}", channel = "{channel}" '
+        f'and [gyro] port = "{gyro_port}"',
+    ]
 
 
 def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) -> int:
     """Run the emulator until SIGINT/SIGTERM; print the endpoints as one JSON line."""
     args = parse_args(argv)
-    cfg = build_config(args, load)
+    cfg, why_not_socketcan = build_config(args, load)
+    if cfg.transport is Transport.SOCKETCAN:
+        problem = socketcan_problem(cfg.can.channel)
+        if problem is not None:
+            sys.stderr.write(
+                f"gimbal-rig emulate: cannot serve SocketCAN channel {cfg.can.channel!r}: {problem}; "
+                "--transport slcan serves a pseudo-terminal instead\n"
+            )
+            return 2
     if cfg.time_mode is TimeMode.REALTIME:
         # Before the emulator starts its threads: they inherit policy and CPU.
         outcome = apply_realtime(
@@ -115,13 +173,17 @@ def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) ->
         # A bridge thread holding the GIL delays the gyro clock by up to the
         # switch interval (5 ms by default) when it does not block first.
         sys.setswitchinterval(1e-4)
+    try:
+        emu = Emulator(cfg)
+    except (can.CanError, OSError) as exc:
+        sys.stderr.write(f"gimbal-rig emulate: cannot serve the {cfg.transport.value} transport: {exc}\n")
+        return 2
     done = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         done.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    emu = Emulator(cfg)
     if args.timing_out is not None:
         emu.gyro_times_s = []
     try:
@@ -134,6 +196,9 @@ def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) ->
             }
             sys.stdout.write(json.dumps(line) + "\n")
             sys.stdout.flush()
+            for text in connect_lines(emu.can_endpoint, emu.gyro_port, why_not_socketcan):
+                sys.stderr.write(f"gimbal-rig emulate: {text}\n")
+            sys.stderr.flush()
             while not done.wait(0.2):
                 if not emu.running:
                     sys.stderr.write(f"gimbal-rig emulate: loop stopped: {emu.error!r}\n")
