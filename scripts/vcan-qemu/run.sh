@@ -29,10 +29,11 @@ fi
 work="$(cd "$1" && pwd)" || exit 2
 shift
 case "$work" in
-    *[[:space:]]*) echo "vcan-qemu: WORK_DIR must not contain white space: $work" >&2; exit 2 ;;
+    *[[:space:],]*) echo "vcan-qemu: WORK_DIR must not contain white space or commas: $work" >&2; exit 2 ;;
 esac
 
-guest="$("$HERE/setup.sh")" || exit $?
+prepared="$("$HERE/setup.sh")" || exit $?
+mapfile -t guest <<< "$prepared"  # the kernel, the initramfs
 
 {
     echo "cd $(printf %q "$PWD") || exit 126"
@@ -51,7 +52,7 @@ fi
 
 timeout -k 10 "$timeout_s" qemu-system-x86_64 "${accel[@]}" \
     -smp "${GIMBAL_RIG_VCAN_SMP:-2}" -m "${GIMBAL_RIG_VCAN_MEMORY:-2048M}" \
-    -kernel "$guest/vmlinux" -initrd "$guest/initramfs.cpio.gz" \
+    -kernel "${guest[0]}" -initrd "${guest[1]}" \
     -append "console=ttyS0 panic=-1 tsc=reliable quiet gimbal_work=$work" \
     -virtfs local,path=/,mount_tag=hostroot,security_model=none,readonly=on,multidevs=remap \
     -virtfs "local,path=$work,mount_tag=work,security_model=none,multidevs=remap" \

@@ -4,7 +4,7 @@
 # machine). Idempotent: a second call finds everything in the cache and
 # returns at once.
 #
-#   scripts/vcan-qemu/setup.sh            # prints the guest folder on stdout
+#   scripts/vcan-qemu/setup.sh     # prints the kernel's and the initramfs' paths, one a line
 #
 # What it does, from clean (about 30 s and 90 MB of downloads):
 # - installs qemu-system-x86, busybox-static and kmod with apt-get
@@ -25,7 +25,7 @@
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
-CACHE="${GIMBAL_RIG_VCAN_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/gimbal-rig/vcan-qemu}"
+CACHE="${GIMBAL_RIG_VCAN_CACHE:-${XDG_CACHE_HOME:-${HOME:-/root}/.cache}/gimbal-rig/vcan-qemu}"
 PYTHON="${PYTHON:-python3}"
 # The guest's modules, by name; their dependencies come with them.
 MODULES="virtio_pci 9pnet_virtio 9p overlay can can-raw can-bcm can-dev vcan"
@@ -36,6 +36,11 @@ log() { echo "vcan-qemu: $*" >&2; }
 cannot() { log "cannot run here: $*"; exit 77; }
 
 [ "$(uname -s)" = Linux ] && [ "$(uname -m)" = x86_64 ] || cannot "not an x86-64 Linux machine ($(uname -sm))"
+
+# One set-up at a time (a test run and a second one in another clone share the cache).
+mkdir -p "$CACHE"
+exec 9> "$CACHE/.lock"
+flock 9
 
 apt_updated=""
 apt_update() {
@@ -156,8 +161,8 @@ if [ ! -e "$initrd" ]; then
     mv "$initrd.tmp" "$initrd"
     rm -rf "$root"
     trap - EXIT
-    find "$guest" -maxdepth 1 -name 'initramfs-*.cpio.gz' ! -name "$(basename "$initrd")" -delete
 fi
-ln -sfn "$(basename "$kdir")/vmlinux" "$guest/vmlinux"
-ln -sfn "$(basename "$initrd")" "$guest/initramfs.cpio.gz"
-echo "$guest"
+touch "$initrd"
+# Initramfs of other versions of this script (other clones) stay a week.
+find "$guest" -maxdepth 1 -name 'initramfs-*.cpio.gz' -mtime +7 -delete
+printf "%s\n%s\n" "$kdir/vmlinux" "$initrd"
