@@ -178,6 +178,7 @@ class CanSection:
     )
     tpdo_every_n_sync: int = setting(10, "drives report statusword and current every N SYNCs", ge=1, le=240)
     state_timeout_s: float = setting(0.5, "time allowed for each CiA 402 state transition, s", gt=0.0)
+    sdo_timeout_s: float = setting(0.3, "time allowed for each SDO answer during set-up and stop, s", gt=0.0, le=60.0)
 
     def validate(self) -> None:
         if self.consumer_timeout_s <= self.heartbeat_period_s:

@@ -47,6 +47,7 @@ def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
         heartbeat_consumer_timeout_s=c.consumer_timeout_s,
         tpdo_every_n_sync=c.tpdo_every_n_sync,
         state_timeout_s=c.state_timeout_s,
+        sdo_timeout_s=c.sdo_timeout_s,
     )
 
 

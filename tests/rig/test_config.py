@@ -164,6 +164,17 @@ def test_design_spec_carries_file_values(tmp_path: Path) -> None:
     assert spec.weights.uncertainty_el == ELEVATION_UNCERTAINTY
 
 
+def test_the_masters_set_up_timeouts_come_from_the_can_section(tmp_path: Path) -> None:
+    from rig.session.hardware import amplifier_config
+
+    text = default_config_text().replace("sdo_timeout_s = 0.3", "sdo_timeout_s = 2.5")
+    text = text.replace("state_timeout_s = 0.5", "state_timeout_s = 10.0")
+    text = text.replace("consumer_timeout_s = 0.2", "consumer_timeout_s = 10.0")
+    master = amplifier_config(load_config(write(tmp_path, text)))
+    assert (master.sdo_timeout_s, master.state_timeout_s, master.heartbeat_consumer_timeout_s) == (2.5, 10.0, 10.0)
+    assert amplifier_config(DEFAULT).sdo_timeout_s == 0.3
+
+
 def test_design_spec_overrides_design_and_rho() -> None:
     spec = DEFAULT.design_spec(design=1, rho=1e-3)
     assert (spec.design, spec.rho) == (1, 1e-3)
