@@ -39,7 +39,7 @@ GUEST_JOB = Path(__file__).with_name("socketcan_guest_job.sh")
 GIMBAL_RIG = Path(sys.executable).with_name("gimbal-rig")  # the guest runs this machine's .venv
 ACCEPT_FREQUENCIES = ("20", "100", "2")  # F_MIN F_MAX N: a short sweep, 1.8 s of loop time
 SETUP_TIMEOUT_S = 900  # from clean: packages and the kernel, ~30 s with a near registry
-GUEST_TIMEOUT_S = 1200  # boot, run and accept took ~6 min on a shared 2-core machine
+GUEST_TIMEOUT_S = 1800  # boot, run and accept: 6-11 min on a shared 2-core machine, 20 starved
 
 pytestmark = [pytest.mark.slow, pytest.mark.qemu]
 
@@ -63,8 +63,11 @@ def _rig_file(path: Path) -> None:
     # The emulated drive starts its heartbeat watch when the master writes
     # 0x1016; the master's remaining set-up is 100x slower under emulation
     # and outlasts the default 0.2 s (EMCY 0x8130 before the first heartbeat).
-    rig["can"].update(consumer_timeout_s=10.0, state_timeout_s=10.0)
-    rig["rig"]["limits"]["gyro_timeout_s"] = 5.0
+    # Beyond that, a guest that this machine's other work starves stalls for
+    # seconds at a time (a 5 s gyro timeout was seen to expire): lockstep
+    # does not mind a stall, so the timeouts only bound a hang.
+    rig["can"].update(consumer_timeout_s=30.0, state_timeout_s=30.0, sdo_timeout_s=10.0)
+    rig["rig"]["limits"]["gyro_timeout_s"] = 30.0
     path.write_text(tomli_w.dumps(rig))
 
 
