@@ -13,8 +13,13 @@ import logging
 import sys
 from collections.abc import Sequence
 from importlib import metadata
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 from rig.cli import accept, demo, design, identify, init, report, run
+
+if TYPE_CHECKING:
+    from rig.emulator.config import EmulatorConfig
 
 COMMANDS = (init, design, run, identify, accept, demo, report)
 
@@ -56,14 +61,21 @@ def configure_logging(verbosity: int) -> None:
     root.setLevel(min(level, logging.WARNING))
 
 
-def _emulate(argv: list[str]) -> int:
+def _load_emulator_config(path: Path) -> EmulatorConfig:
+    # Only with --config: the rig file's schema imports the design library
+    # (python-control), which the emulator itself never needs.
     from rig.config.emulator import emulator_config
     from rig.config.rigfile import load_config
+
+    return emulator_config(load_config(path))
+
+
+def _emulate(argv: list[str]) -> int:
     from rig.emulator.process import main as emulate_main
     from rig.errors import RIG_ERRORS
 
     try:
-        return emulate_main(argv, lambda path: emulator_config(load_config(path)))
+        return emulate_main(argv, _load_emulator_config)
     except RIG_ERRORS as exc:
         print(f"gimbal-rig emulate: {exc}", file=sys.stderr)
         return 2

@@ -44,7 +44,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="gimbal-rig emulate", description=__doc__)
     p.add_argument("--config", type=Path, help="rig file (TOML); default: the paper's gimbal")
     p.add_argument(
-        "--transport", choices=[t.value for t in Transport], default=None,
+        "--transport", choices=[t.value for t in Transport if t is not Transport.IN_PROCESS], default=None,
         help="slcan: a serial CAN adapter on a pseudo-terminal; socketcan: a SocketCAN channel; "
         "virtual: python-can's bus inside this process, unreachable from another; "
         "default: socketcan where the kernel has it and the channel exists, else slcan",
