@@ -16,12 +16,14 @@ shift 2
 t0=$(date +%s)
 step() { echo "socketcan job, $(( $(date +%s) - t0 )) s: $*"; }
 
+# The built-in gimbal on vcan0, both the defaults of the rig file: without
+# --config the emulator does not load the rig-file schema, whose import of
+# the design library takes minutes under software emulation.
 step "gimbal-rig emulate --transport socketcan --lockstep"
-"$cli" emulate --config "$work/rig.toml" --transport socketcan --lockstep \
-    > "$work/emulate.out" 2> "$work/emulate.err" &
+"$cli" emulate --transport socketcan --lockstep > "$work/emulate.out" 2> "$work/emulate.err" &
 emulator=$!
-# The endpoint line comes once the emulator's imports are done (a minute
-# or so under software emulation).
+# The endpoint line comes once the emulator's imports are done (half a
+# minute or more under software emulation).
 for _ in $(seq 1200); do
     [ -s "$work/emulate.out" ] && break
     kill -0 "$emulator" 2> /dev/null || break
