@@ -1,18 +1,17 @@
 #!/usr/bin/env bash
 # The job test_socketcan_vcan.py runs inside the Linux guest of
 # scripts/vcan-qemu (vcan0 up): the emulator as its own process on SocketCAN
-# vcan0, then `gimbal-rig run` and `gimbal-rig accept` against it, in lockstep.
+# vcan0, then `gimbal-rig run` against it, in lockstep.
 #
-#   socketcan_guest_job.sh WORK GIMBAL_RIG ACCEPT_F_MIN ACCEPT_F_MAX ACCEPT_N
+#   socketcan_guest_job.sh WORK GIMBAL_RIG
 #
 # WORK holds rig.toml ([can] socketcan on vcan0, [gyro] port empty) and
 # controller.json; each step leaves its stdout, stderr and exit status there
-# (emulate.*, run.*, accept.*), the run directories go to WORK/runs. The
+# (emulate.*, run.*), the run directory goes to WORK/runs. The
 # test judges those files; this script only fails when the emulator does
 # not come up.
 set -u
 work="$1" cli="$2"
-shift 2
 t0=$(date +%s)
 step() { echo "socketcan job, $(( $(date +%s) - t0 )) s: $*"; }
 
@@ -41,17 +40,11 @@ gyro="$(sed -n 's/.*"gyro": "\([^"]*\)".*/\1/p' "$work/emulate.out")"
 # only line of the file that says port = "").
 sed "s|^port = \"\"\$|port = \"$gyro\"|" "$work/rig.toml" > "$work/rig-guest.toml"
 
-for cmd in run accept; do
-    case "$cmd" in
-        run) args=(--duration 1) ;;
-        accept) args=(--frequencies "$@") ;;
-    esac
-    step "gimbal-rig $cmd --lockstep ${args[*]}"
-    "$cli" "$cmd" --config "$work/rig-guest.toml" --controller "$work/controller.json" \
-        --lockstep --runs "$work/runs" "${args[@]}" > "$work/$cmd.out" 2> "$work/$cmd.err"
-    echo $? > "$work/$cmd.status"
-    step "gimbal-rig $cmd exited with status $(cat "$work/$cmd.status")"
-done
+step "gimbal-rig run --lockstep --duration 1"
+"$cli" run --config "$work/rig-guest.toml" --controller "$work/controller.json" \
+    --lockstep --duration 1 --runs "$work/runs" > "$work/run.out" 2> "$work/run.err"
+echo $? > "$work/run.status"
+step "gimbal-rig run exited with status $(cat "$work/run.status")"
 
 kill -TERM "$emulator"
 wait "$emulator"

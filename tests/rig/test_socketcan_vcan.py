@@ -4,11 +4,12 @@ This machine's kernel may have no CAN (a container, a CI machine), so
 ``scripts/vcan-qemu`` boots Debian's kernel in qemu (software emulation where
 there is no usable KVM) with this machine's tree shared read-only; inside,
 the emulator serves its drives on vcan0 as its own process
-(``gimbal-rig emulate --transport socketcan``), and ``gimbal-rig run`` and
-``gimbal-rig accept`` reach it through python-can's socketcan interface, in
-lockstep. The acceptance measurement must equal the one of the in-process
-emulator on this machine: lockstep makes the loop one deterministic
-computation, whatever carries the frames.
+(``gimbal-rig emulate --transport socketcan``), and ``gimbal-rig run``
+reaches it through python-can's socketcan interface, in lockstep.
+
+``gimbal-rig accept`` in the guest passed too, with the in-process
+emulator's S_o to 1e-12, but it tripled the test's time on a quiet machine
+(3 more minutes) and took over 25 on a crowded one: it is left out.
 
 Software emulation runs Python 10-250 times slower, hence the rig file's
 generous set-up timeouts, and minutes of a full CPU: run this test alone
@@ -37,9 +38,8 @@ ROOT = Path(__file__).resolve().parents[2]
 VCAN_QEMU = ROOT / "scripts" / "vcan-qemu"
 GUEST_JOB = Path(__file__).with_name("socketcan_guest_job.sh")
 GIMBAL_RIG = Path(sys.executable).with_name("gimbal-rig")  # the guest runs this machine's .venv
-ACCEPT_FREQUENCIES = ("20", "100", "2")  # F_MIN F_MAX N: a short sweep, 1.8 s of loop time
 SETUP_TIMEOUT_S = 900  # from clean: packages and the kernel, ~30 s with a near registry
-GUEST_TIMEOUT_S = 1800  # boot, run and accept: 6-11 min on a shared 2-core machine, 20 starved
+GUEST_TIMEOUT_S = 1200  # boot, emulate and run: ~3 min on a quiet 2-core machine, ~10 on a crowded one
 
 pytestmark = [pytest.mark.slow, pytest.mark.qemu]
 
@@ -81,30 +81,22 @@ def _only(pattern: str, where: Path) -> Path:
     return found[0]
 
 
-def test_emulate_run_and_accept_over_vcan0_in_a_linux_guest(vcan_guest: None, tmp_path: Path) -> None:
+def test_emulate_and_run_over_vcan0_in_a_linux_guest(vcan_guest: None, tmp_path: Path) -> None:
     work = tmp_path
     _rig_file(work / "rig.toml")
-    # The controller is designed here, where Python runs at full speed; the
-    # reference measurement too: the same sweep on the in-process emulator.
+    # The controller is designed here, where Python runs at full speed.
     design = _run([str(GIMBAL_RIG), "design", "--config", str(work / "rig.toml"), "--out", str(work), "--no-plots"], 300)
     assert design.returncode == 0, design.stderr
-    host_runs = tmp_path / "host-runs"
-    host = _run(
-        [str(GIMBAL_RIG), "accept", "--controller", str(work / "controller.json"), "--lockstep",
-         "--frequencies", *ACCEPT_FREQUENCIES, "--runs", str(host_runs)],
-        300,
-    )  # fmt: skip
-    assert host.returncode == 0, host.stdout + host.stderr
 
     started = time.monotonic()
     guest = _run(
         [str(VCAN_QEMU / "run.sh"), "--timeout", str(GUEST_TIMEOUT_S), str(work),
-         "bash", str(GUEST_JOB), str(work), str(GIMBAL_RIG), *ACCEPT_FREQUENCIES],
+         "bash", str(GUEST_JOB), str(work), str(GIMBAL_RIG)],
         GUEST_TIMEOUT_S + 60,
     )  # fmt: skip
     wall_s = time.monotonic() - started
     console = guest.stdout[-6000:] + guest.stderr[-2000:]
-    print(f"guest: boot, emulate, run and accept in {wall_s:.0f} s\n{console}")
+    print(f"guest: boot, emulate and run in {wall_s:.0f} s\n{console}")
     assert guest.returncode == 0, console
 
     # The emulator served SocketCAN vcan0, said so, and stopped cleanly on SIGTERM.
@@ -128,16 +120,3 @@ def test_emulate_run_and_accept_over_vcan0_in_a_linux_guest(vcan_guest: None, tm
     samples = read_samples(run_dir)
     assert len(samples) == 2000
     assert np.all(np.diff(samples["counter"]) % 256 == 1)  # the gyro counter steps by one
-
-    # gimbal-rig accept: passes, with the measurement of the in-process emulator.
-    assert (work / "accept.status").read_text().strip() == "0", (work / "accept.out").read_text()
-    in_guest = json.loads((_only("*-accept/acceptance.json", work / "runs")).read_text())
-    on_host = json.loads((_only("*-accept/acceptance.json", host_runs)).read_text())
-    assert in_guest["passed"] is True
-    assert [c["verdict"] for c in in_guest["checks"]] == ["passed"] * 5
-    assert in_guest["loop"]["lost_samples"] == 0
-    assert in_guest["loop"]["rig"] == summary["rig"]  # the same emulator process
-    m, ref = in_guest["measurement"], on_host["measurement"]
-    assert m["frequencies_hz"] == ref["frequencies_hz"] == [20.0, 100.0]
-    for key in ("S_o_real", "S_o_imag", "sigma_We_So", "sigma_W1_To"):
-        np.testing.assert_allclose(m[key], ref[key], rtol=0, atol=1e-12, err_msg=key)
