@@ -7,7 +7,7 @@ bringup : discovery and configuration of one drive (what it has, then what to wr
 scaling : the basis of 0x6071 and its cross-checks (``build_scaling``)
 AmplifierConfig, DriveAxisConfig, TorqueBasis : frozen configuration
 Cia402Drive : one node; CurrentAmplifierPair : both axes (``drivers.roles.CurrentAmplifiers``)
-open_bus : python-can buses with ``ignore_config=True``
+open_bus : python-can buses with ``ignore_config=True``; socketcan_problem : can SocketCAN be used here
 eds_path : the EDS file of the emulated drive
 """
 
@@ -17,7 +17,7 @@ from importlib import resources
 from pathlib import Path
 
 from drivers.cia402.bringup import DriveDictionary, Identity
-from drivers.cia402.bus import open_bus
+from drivers.cia402.bus import open_bus, socketcan_problem
 from drivers.cia402.codec import (
     Controlword,
     DriveState,
@@ -73,5 +73,6 @@ __all__ = [
     "encode_rpdo1",
     "encode_tpdo1",
     "open_bus",
+    "socketcan_problem",
     "target_torque_to_current",
 ]

@@ -217,6 +217,7 @@ class CanSection:
         ge=0.0,
         le=65.535,
     )
+    sdo_timeout_s: float = setting(0.3, "time allowed for each SDO answer during set-up and stop, s", gt=0.0, le=60.0)
 
     def validate(self) -> None:
         if self.consumer_timeout_s <= self.heartbeat_period_s:

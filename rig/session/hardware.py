@@ -54,6 +54,7 @@ def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
         command_timeout_s=c.command_timeout_s,
         tpdo_every_n_sync=c.tpdo_every_n_sync,
         state_timeout_s=c.state_timeout_s,
+        sdo_timeout_s=c.sdo_timeout_s,
     )
 
 
