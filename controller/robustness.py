@@ -151,8 +151,19 @@ def maximize_on_grid(
 
 
 def response(sys: ct.StateSpace, w: np.ndarray) -> np.ndarray:
-    """Frequency response (p, m, nw) at ``w`` [rad/s]; discrete systems at z = e^{jwT}."""
-    return np.asarray(sys.frequency_response(w).complex).reshape(sys.noutputs, sys.ninputs, -1)
+    """Frequency response (p, m, nw) at ``w`` [rad/s], in the order of ``w``;
+    discrete systems at z = e^{jwT}.
+
+    python-control returns its response on the sorted frequencies; they are
+    put back in the caller's order here, so that a response always lines up
+    with the data it is combined with (a descending or unsorted grid).
+    """
+    w = np.atleast_1d(np.asarray(w, dtype=float))
+    order = np.argsort(w, kind="stable")
+    sorted_resp = np.asarray(sys.frequency_response(w[order]).complex).reshape(sys.noutputs, sys.ninputs, -1)
+    out = np.empty_like(sorted_resp)
+    out[..., order] = sorted_resp
+    return out
 
 
 def robustness_continuous(

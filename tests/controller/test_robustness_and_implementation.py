@@ -137,3 +137,14 @@ def test_balanced_truncation_refuses_discrete_and_unstable_systems(result):
         balanced_truncation(ct.ss([[1.0]], [[1.0]], [[1.0]], [[0.0]]), 1)
     with pytest.raises(DesignError, match="reduced order"):
         balanced_truncation(result.full.controller, 15)
+
+
+def test_a_response_comes_in_the_order_of_the_frequencies_asked_for(result):
+    # python-control answers on sorted frequencies; data measured on a
+    # descending or unsorted grid must still line up with its weights
+    w = np.array([2 * np.pi * 100.0, 2 * np.pi * 1.0, 2 * np.pi * 5.0, 2 * np.pi * 1.0, 2 * np.pi * 400.0])
+    from controller.robustness import response
+
+    for sys in (W_E, result.discrete):
+        got = np.moveaxis(response(sys, w), -1, 0)
+        np.testing.assert_allclose(got, fr(sys, w), rtol=1e-10, atol=1e-12)
