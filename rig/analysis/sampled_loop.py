@@ -23,6 +23,7 @@ import control as ct
 import numpy as np
 import scipy.linalg as la
 
+from controller.plant import AxisParameters
 from controller.robustness import response
 from rig.emulator.plant import AxisTruth
 
@@ -36,14 +37,37 @@ def rational_part(a: AxisTruth) -> ct.StateSpace:
     return ct.ss(g)
 
 
-def sampled_truth_response(a: AxisTruth, sample_time_s: float, f_hz: np.ndarray) -> np.ndarray:
-    """G_d(e^{jwT}) of one axis with its exact delay, input held over T."""
+def nominal_axis(p: AxisParameters) -> AxisTruth:
+    """The nominal model of one axis (eq 11) as a truth with the exact delay.
+
+    The Padé factor of eq 11 is the synthesis' rational stand-in for the
+    gyro delay; sampled, a delay is represented exactly (the modified
+    z-transform below), so the nominal model discretized the way a unit's
+    sampled response is measured keeps the delay exact.
+    """
+    return AxisTruth(
+        K_a=p.amplifier_gain_A_per_A,
+        K_t=p.torque_constant_Nm_per_A,
+        J_kgm2=p.inertia_kgm2,
+        B_v_Nms=p.viscous_friction_Nms_per_rad,
+        w_g_rad_s=p.gyro_natural_frequency_rad_s,
+        xi_g=p.gyro_damping,
+        delay_s=p.gyro_delay_s,
+        gyro_quantization_deg_s=None,
+    )
+
+
+def _held_delayed(
+    a: AxisTruth, sample_time_s: float, extra_delay_samples: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """Phi, Gamma0, Gamma1, C and m of the module docstring (delay + extra samples)."""
     sys = rational_part(a)
     A, B, C = np.asarray(sys.A), np.asarray(sys.B), np.asarray(sys.C)
     n = A.shape[0]
     T = sample_time_s
-    m = math.floor(a.delay_s / T + 1e-9)
-    tau1 = min(max(a.delay_s - m * T, 0.0), T)
+    delay_s = a.delay_s + extra_delay_samples * T
+    m = math.floor(delay_s / T + 1e-9)
+    tau1 = min(max(delay_s - m * T, 0.0), T)
 
     def phi_gamma(h: float) -> tuple[np.ndarray, np.ndarray]:
         M = la.expm(np.block([[A, B], [np.zeros((1, n + 1))]]) * h)
@@ -52,7 +76,35 @@ def sampled_truth_response(a: AxisTruth, sample_time_s: float, f_hz: np.ndarray)
     Phi, _ = phi_gamma(T)
     Phi_a, Gamma0 = phi_gamma(T - tau1)
     _, int_tau = phi_gamma(tau1)
-    Gamma1 = Phi_a @ int_tau
+    return Phi, Gamma0, Phi_a @ int_tau, C, m
+
+
+def sampled_axis_system(a: AxisTruth, sample_time_s: float, extra_delay_samples: int = 0) -> ct.StateSpace:
+    """G_d(z) of one axis as a discrete state-space: the held input, the exact
+    delay plus ``extra_delay_samples`` (a computation delay), and a delay line
+    ``u_{k-1} .. u_{k-m-1}`` in the state."""
+    Phi, Gamma0, Gamma1, C, m = _held_delayed(a, sample_time_s, extra_delay_samples)
+    n, L = Phi.shape[0], m + 1
+    A = np.zeros((n + L, n + L))
+    B = np.zeros((n + L, 1))
+    A[:n, :n] = Phi
+    if m == 0:
+        B[:n] = Gamma0
+    else:
+        A[:n, n + m - 1 : n + m] = Gamma0  # u_{k-m} is the m-th delay state
+    A[:n, n + m : n + m + 1] = Gamma1
+    B[n, 0] = 1.0
+    for i in range(1, L):
+        A[n + i, n + i - 1] = 1.0
+    Cd = np.hstack([C, np.zeros((1, L))])
+    return ct.ss(A, B, Cd, np.zeros((1, 1)), sample_time_s)
+
+
+def sampled_truth_response(a: AxisTruth, sample_time_s: float, f_hz: np.ndarray) -> np.ndarray:
+    """G_d(e^{jwT}) of one axis with its exact delay, input held over T."""
+    Phi, Gamma0, Gamma1, C, m = _held_delayed(a, sample_time_s, 0)
+    n = Phi.shape[0]
+    T = sample_time_s
     z = np.exp(2j * np.pi * np.asarray(f_hz, dtype=float) * T)
     out = np.empty(z.shape, complex)
     for i, zi in enumerate(z.ravel()):

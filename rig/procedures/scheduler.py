@@ -17,6 +17,14 @@ sample clock, not the wall clock: a ``Dwell(n)`` lasts exactly ``n`` samples,
 so a run in lockstep is reproducible sample for sample whatever the machine
 does. The scheduler owns abort, pause and the final safe step (all
 injections back to zero, then the loop's own safe stop), in a ``finally``.
+
+A step's answer is sent back into the generator: a dwell is answered with
+its :class:`SampleWindow`, a :class:`Collect` with the recorded rows it asks
+for (once the loop has passed them), anything else with None. A procedure
+can so adapt to what it measured::
+
+    window = yield Dwell(4000, label="first pass")
+    rows = yield Collect(window.start, window.stop)
 """
 
 from __future__ import annotations
@@ -29,8 +37,11 @@ from collections.abc import Callable, Generator, Hashable
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+
 from rig.loop.cycle import ControlLoop, LoopResult, ScheduledAction
 from rig.loop.injection import Signal, Sine, Zero
+from rig.procedures.tap import SampleTap
 
 Axis = Literal["az", "el"]
 
@@ -77,8 +88,21 @@ class Dwell:
     label: Hashable = None
 
 
-Step = SetDisturbance | SetReference | Retune | Dwell
-Procedure = Generator[Step, None, None]
+@dataclass(frozen=True)
+class Collect:
+    """The recorded rows of samples ``start`` to ``stop`` (exclusive), sent
+    back into the procedure once the loop has passed them (the scheduler
+    needs a :class:`SampleTap`). Steps after it are planned where the
+    procedure was: the loop goes on meanwhile with what is injected, and a
+    step that misses its sample because the procedure thought too long is
+    counted late."""
+
+    start: int
+    stop: int
+
+
+Step = SetDisturbance | SetReference | Retune | Dwell | Collect
+Procedure = Generator[Step, "SampleWindow | np.ndarray | None", None]
 
 
 @dataclass(frozen=True)
@@ -134,13 +158,18 @@ class Scheduler:
     Parameters
     ----------
     loop : the stabilization loop (not yet running)
-    progress : called with one line per dwell (``label``, samples), from the
-        procedure's thread
+    progress : called with one line per dwell (its label and where it
+        begins in loop time), from the procedure's thread
+    tap : the loop's recorded rows, for :class:`Collect` (the loop must
+        record into it)
     """
 
-    def __init__(self, loop: ControlLoop, progress: Callable[[str], None] | None = None) -> None:
+    def __init__(
+        self, loop: ControlLoop, progress: Callable[[str], None] | None = None, tap: SampleTap | None = None
+    ) -> None:
         self.loop = loop
         self._progress = progress
+        self._tap = tap
         self._abort = threading.Event()
         self._running = threading.Event()
         self._running.set()  # cleared while paused
@@ -206,23 +235,34 @@ class Scheduler:
         at = 0
         last_label: Hashable = None
         try:
-            for step in _steps(procedure):
+            reply: SampleWindow | np.ndarray | None = None
+            while True:
+                try:
+                    step = procedure.send(reply)
+                except StopIteration:
+                    break
+                reply = None
                 if not self._running.is_set():
                     self._wait_while_paused()
                     at = max(at, loop.stats.samples + RESUME_MARGIN_SAMPLES)
                 if self._abort.is_set():
                     raise _AbortedError("aborted")
+                if isinstance(step, Collect):
+                    reply = self._collect(step)
+                    continue
                 if not isinstance(step, Dwell):
                     if isinstance(step, Retune):  # refused here, not as an exception in the loop
                         step.sine.check_frequency(step.frequency_hz)
                     queued.append(loop.at_sample(at, _action(loop, step)))
                     continue
                 self._wait_for_sample(at - LOOKAHEAD_SAMPLES)
-                windows.append(SampleWindow(step.label, at, at + int(step.samples)))
+                window = SampleWindow(step.label, at, at + int(step.samples))
+                windows.append(window)
                 last_label = step.label
                 if self._progress is not None:
-                    self._progress(f"{step.label}: samples {at}..{at + int(step.samples)}")
+                    self._progress(f"{step.label} (from {at * loop.settings.sample_time_s:.2f} s)")
                 at += int(step.samples)
+                reply = window
             # The last dwell ends with the final safe step, on its sample.
             self._wait_for(loop.at_sample(at, self._zero_all))
             outcome.completed = True
@@ -249,6 +289,20 @@ class Scheduler:
         for axis in (self.loop.az, self.loop.el):
             axis.set_disturbance(Zero())
             axis.set_reference(Zero())
+
+    def _collect(self, step: Collect) -> np.ndarray:
+        """The rows of ``step``, once the loop has recorded them."""
+        tap = self._tap
+        if tap is None:
+            raise RuntimeError("Collect needs a scheduler with a sample tap")
+        self._wait_for_sample(step.stop)
+        while tap.count < step.stop:  # the row of sample k is recorded within cycle k
+            if self._abort.is_set():
+                raise _AbortedError("aborted")
+            if self.loop.finished.is_set() and tap.count < step.stop:
+                raise _AbortedError(f"the loop stopped before sample {step.stop}")
+            self.loop.finished.wait(_POLL_S / 10)
+        return tap.rows(step.start, step.stop)
 
     def _wait_while_paused(self) -> None:
         while not self._running.wait(_POLL_S):
@@ -287,16 +341,6 @@ def _normal_priority() -> None:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
-def _steps(procedure: Procedure) -> Generator[Step, None, None]:
-    """The procedure's steps (each dwell answered with None: windows are the outcome's)."""
-    while True:
-        try:
-            step = procedure.send(None)
-        except StopIteration:
-            return
-        yield step
-
-
 def _action(loop: ControlLoop, step: Step) -> Callable[[], None]:
     if isinstance(step, SetDisturbance):
         injection = loop.az if step.axis == "az" else loop.el
@@ -310,6 +354,7 @@ def _action(loop: ControlLoop, step: Step) -> Callable[[], None]:
 
 
 __all__ = [
+    "Collect",
     "Dwell",
     "Procedure",
     "ProcedureOutcome",

@@ -45,9 +45,10 @@ from rig.config.schema import to_toml
 from rig.emulator.config import TimeMode
 from rig.loop.cycle import ControlLoop, LoopResult, LoopSettings, StepController, latency_statistics
 from rig.procedures.scheduler import Procedure, ProcedureOutcome, Scheduler
+from rig.procedures.tap import SampleTap
 from rig.realtime import apply_realtime, default_cpus
 from rig.session.hardware import RigHardware, bus_load, open_rig, uses_builtin_emulator
-from rig.session.runlog import SampleRecorder, new_run_directory, read_samples
+from rig.session.runlog import DTYPE, SampleRecorder, new_run_directory, read_samples
 from rig.session.status import StatusLine
 
 __all__ = [
@@ -199,7 +200,10 @@ class Session:
         label : the run directory's suffix
         duration_s : the loop stops after this long (None: on a stop, or at
             the procedure's end)
-        procedure : a generator of steps run beside the loop by the scheduler
+        procedure : a generator of steps run beside the loop by the scheduler;
+            with a ``duration_s`` it may read back what the loop recorded
+            (``Collect``: the rows go through a tap that keeps the run's rows
+            in memory on their way to the sample log)
         artifact_path : the controller artifact, copied into the run directory
         run_dir : a run directory made by :meth:`new_run_directory` (default: a new one)
         summary : entries the job adds to ``summary.json``
@@ -224,9 +228,12 @@ class Session:
         with _session_log(run_dir), self._pinned() as pin_line, open_rig(self.cfg, self.time_mode) as hw:
             log.info("session %s on %s", run_dir.name, hw.description)
             recorder = SampleRecorder(run_dir)
+            tap = None
+            if procedure is not None and duration_s is not None:
+                tap = SampleTap(DTYPE, round(duration_s / settings.sample_time_s) + 1, recorder)
             loop = ControlLoop(
-                hw.gyro, hw.amplifiers, controller, settings, recorder, hw.gyro.discard_input,
-                hw.gyro.wait_for_input,
+                hw.gyro, hw.amplifiers, controller, settings, recorder if tap is None else tap,
+                hw.gyro.discard_input, hw.gyro.wait_for_input,
             )  # fmt: skip
             if prepare is not None:
                 prepare(loop, hw)
@@ -245,7 +252,7 @@ class Session:
                     if procedure is None:
                         result = loop.run(duration_s)
                     else:
-                        outcome = Scheduler(loop, self.progress).run(procedure, duration_s)
+                        outcome = Scheduler(loop, self.progress, tap).run(procedure, duration_s)
                         result = outcome.loop
             finally:
                 recorder.close()

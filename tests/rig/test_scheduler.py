@@ -21,6 +21,7 @@ from rig.jobs.run import open_loop_controller
 from rig.loop.cycle import ControlLoop, StopReason
 from rig.loop.injection import Constant, Sine
 from rig.procedures.scheduler import (
+    Collect,
     Dwell,
     Procedure,
     ProcedureOutcome,
@@ -30,8 +31,9 @@ from rig.procedures.scheduler import (
     SetDisturbance,
     SetReference,
 )
+from rig.procedures.tap import SampleTap
 from rig.session.hardware import open_rig
-from rig.session.runlog import SampleRecorder, read_samples
+from rig.session.runlog import DTYPE, SampleRecorder, read_samples
 from rig.session.session import loop_settings
 
 T_S = DEFAULT.rig.sample_time_s
@@ -42,11 +44,15 @@ def scheduled(
     run_dir: Path,
     duration_s: float | None = 30.0,
     before: Callable[[Scheduler], None] | None = None,
+    tap_rows: int = 0,
 ) -> tuple[ProcedureOutcome, np.ndarray]:
     with open_rig(DEFAULT) as hw:
         rec = SampleRecorder(run_dir)
-        loop = ControlLoop(hw.gyro, hw.amplifiers, open_loop_controller(T_S), loop_settings(DEFAULT), rec)
-        scheduler = Scheduler(loop)
+        tap = SampleTap(DTYPE, tap_rows, rec) if tap_rows else None
+        loop = ControlLoop(
+            hw.gyro, hw.amplifiers, open_loop_controller(T_S), loop_settings(DEFAULT), rec if tap is None else tap
+        )
+        scheduler = Scheduler(loop, tap=tap)
         if before is not None:
             before(scheduler)
         try:
@@ -256,3 +262,37 @@ def test_a_bare_yield_is_no_step(tmp_path: Path) -> None:
 
     outcome, _ = scheduled(procedure(), tmp_path, duration_s=None)
     assert not outcome.completed and outcome.error == "TypeError: not a procedure step: None"
+
+
+def test_a_procedure_reads_back_what_it_measured_and_adapts(tmp_path: Path) -> None:
+    seen: list[np.ndarray] = []
+
+    def procedure() -> Iterator:
+        yield SetDisturbance("az", Constant(1.0))
+        first = yield Dwell(300, "first")
+        assert first == SampleWindow("first", 0, 300)
+        yield SetDisturbance("az", Constant(2.0))
+        yield Dwell(2500, "meanwhile")  # longer than the lookahead: the rows of "first" are in by then
+        rows = yield Collect(first.start, first.stop)
+        seen.append(rows)
+        # what it read decides the next step
+        yield SetDisturbance("az", Constant(float(np.sum(rows["disturbance_az_rad_s"]))))
+        yield Dwell(100, "adapted")
+
+    outcome, data = scheduled(procedure(), tmp_path, tap_rows=20_000)
+    assert outcome.completed and outcome.late_steps == 0, outcome.error
+    (rows,) = seen
+    assert rows.dtype == DTYPE and len(rows) == 300 and np.all(rows["disturbance_az_rad_s"] == 1.0)
+    np.testing.assert_array_equal(rows, data[:300])  # the same rows as the sample log
+    d = data["disturbance_az_rad_s"]
+    assert np.all(d[300:2800] == 2.0) and np.all(d[2800:2900] == 300.0)  # on its sample: nothing late
+
+
+def test_collect_needs_a_tap_and_says_so(tmp_path: Path) -> None:
+    def procedure() -> Iterator:
+        w = yield Dwell(10)
+        yield Collect(w.start, w.stop)
+
+    outcome, _ = scheduled(procedure(), tmp_path, duration_s=None)
+    assert not outcome.completed and "Collect needs a scheduler with a sample tap" in outcome.error
+    assert outcome.loop.safe_stop_ok
