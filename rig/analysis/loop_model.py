@@ -121,7 +121,8 @@ class LoopModel:
         """Samples until the transient of a jump dx is within ``tolerance``.
 
         The jump is ``dx_real + Im(dx_phasor e^{j phi})`` for an unknown
-        phase phi: the bound holds for the worst phase.
+        phase phi: the bound holds for the worst phase. ``dx_phasor`` may be
+        (k, n): k sines of independent phases, each a jump of that form.
 
         Without ``window``: the transient itself, sample by sample, on every
         output r: ``tolerance`` has shape (4,). With ``window = (f_hz, N)``:
@@ -143,7 +144,8 @@ class LoopModel:
         lam, V = np.linalg.eig(A)
         W = np.linalg.inv(V)
         # c_i = w_i dx; Im(z e^{j phi}) = (z e^{j phi} - conj(z) e^{-j phi}) / 2j
-        c = np.abs(W @ dx_real) + 0.5 * (np.abs(W @ dx_phasor) + np.abs(W @ np.conj(dx_phasor)))
+        phasors = np.atleast_2d(np.asarray(dx_phasor))
+        c = np.abs(W @ dx_real) + 0.5 * sum(np.abs(W @ p) + np.abs(W @ np.conj(p)) for p in phasors)
         weight = np.abs(C @ V) * c[None, :]  # (outputs, modes)
         tol = np.asarray(tolerance, dtype=float)
         if window is None:

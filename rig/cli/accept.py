@@ -1,51 +1,92 @@
-"""``gimbal-rig accept``: the acceptance test (swept-sine S_o and the tests of eq 23-25), with a report."""
+"""``gimbal-rig accept``: the acceptance test (S_o measured on the running loop, five checks), with a report."""
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
 from rig.cli import common
 
+METHODS = ("multisine", "stepped")
+POLICIES = ("production", "paper")
+
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sp = sub.add_parser(
-        "accept", help="acceptance test: swept-sine S_o measurement and the tests of eq 23-25 on it, with a report"
+        "accept",
+        help="acceptance test: S_o measured on the running loop (multisine or stepped sine); stability, "
+        "validity, eq 23-25, nominal performance, inside the uncertainty set; a report",
     )
     common.add_config(sp)
     sp.add_argument("--controller", type=Path, default=None, help="controller.json; default: design one now")
     common.add_runs(sp)
     sp.add_argument(
-        "--frequencies", type=float, nargs=3, default=None, metavar=("F_MIN", "F_MAX", "N"),
-        help="N log-spaced frequencies from F_MIN to F_MAX Hz (default 1 Hz to a fifth of the sample rate, 20)",
+        "--method", choices=METHODS, default=None,
+        help="multisine: both axes at once, every DFT bin of the period (default, about 5 s); "
+        "stepped: the paper's stepped sine, d_az then d_el (default: the rig file's [acceptance] method)",
     )  # fmt: skip
-    sp.add_argument("--amplitude", type=float, default=None, help="sine amplitude, rad/s (default 0.05)")
-    sp.add_argument("--rp-limit", type=float, default=1.05, help="robust-performance pass limit (default 1.05)")
+    sp.add_argument(
+        "--policy", choices=POLICIES, default=None,
+        help="which checks decide: production (stable, valid, nominal performance, inside the uncertainty set) "
+        "or paper (stable, valid, eq 23-25); default: the rig file's [acceptance] policy",
+    )  # fmt: skip
+    sp.add_argument(
+        "--frequencies", nargs=3, default=None, metavar=("F_MIN", "F_MAX", "N"),
+        help="stepped: N log-spaced frequencies from F_MIN to F_MAX Hz; multisine: the period is 1/F_MIN, "
+        "bins up to F_MAX, N of them log-spaced (all of them if N is at least their number)",
+    )  # fmt: skip
+    sp.add_argument("--amplitude", type=str, default=None, help="stepped sine: amplitude on d, rad/s (default 0.05)")
+    sp.add_argument("--rp-limit", type=str, default=None, help="robust-performance limit of eq 25 (default 1.05)")
+    sp.add_argument("--serial", default="", help="the unit's serial number, for the records")
+    sp.add_argument("--operator", default="", help="who runs the test (default: the rig file's)")
+    sp.add_argument("--station", default="", help="the test station (default: the rig file's)")
     common.add_loop_options(sp)
     sp.set_defaults(handler=main)
 
 
+def _positive(option: str, text: str | None) -> float | None:
+    """A finite number > 0, or ValueError naming the option."""
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise ValueError(f"{option}: {text!r} is not a number") from None
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"{option}: {text} must be a finite number > 0")
+    return value
+
+
 def main(args: argparse.Namespace) -> int:
-    from rig.jobs.accept import AcceptanceCriteria, default_plan, result_lines, run_acceptance
-    from rig.procedures.swept_sine import SweptSinePlan, log_frequencies
+    from rig.config.acceptance import Method, VerdictPolicy
+    from rig.jobs.accept import AcceptanceOptions, result_lines, run_acceptance
+    from rig.jobs.accept_plan import FrequencyOption
 
     cfg = common.load_config(args)
-    plan = None  # the default, with the design's peak frequencies on the grid
-    if args.frequencies is not None or args.amplitude is not None:
-        plan = default_plan(cfg, args.controller)
-        freqs = plan.frequencies_hz
+    try:
+        # every option checked before anything runs: one line, exit status 2
+        frequencies = None
         if args.frequencies is not None:
-            f_min, f_max, n = args.frequencies
-            freqs = log_frequencies(f_min, f_max, int(n))
-        try:
-            plan = SweptSinePlan(
-                freqs, plan.amplitude_rad_s if args.amplitude is None else args.amplitude, plan.sample_time_s
-            )
-        except ValueError as exc:
-            print(f"gimbal-rig accept: {exc}", file=sys.stderr)
-            return 2
-    result = run_acceptance(common.session(args, cfg), args.controller, plan, AcceptanceCriteria(rp_limit=args.rp_limit))
+            frequencies = FrequencyOption.parse(list(args.frequencies), cfg.rig.sample_rate_hz)
+        options = AcceptanceOptions(
+            method=Method(args.method) if args.method else None,
+            policy=VerdictPolicy(args.policy) if args.policy else None,
+            frequencies=frequencies,
+            amplitude_rad_s=_positive("--amplitude", args.amplitude),
+            rp_limit=_positive("--rp-limit", args.rp_limit),
+            unit_serial=args.serial,
+            operator=args.operator,
+            station=args.station,
+        )
+        session = common.session(args, cfg)
+        result = run_acceptance(session, args.controller, options)
+    except ValueError as exc:
+        print(f"gimbal-rig accept: {exc}", file=sys.stderr)
+        return 2
     for line in result_lines(result):
         print(line)
+    if result.interrupted:
+        return 130
     return 0 if result.passed else 1

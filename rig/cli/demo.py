@@ -15,7 +15,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from rig.jobs.accept import default_plan, result_lines, run_acceptance
+    from rig.jobs.accept import result_lines, run_acceptance
     from rig.jobs.demo import attenuation_lines, demo_attenuation
     from rig.jobs.design import design_to_directory, summary_lines
     from rig.session.session import RealtimePolicy, Session
@@ -29,13 +29,12 @@ def main(args: argparse.Namespace) -> int:
     print("\nstabilization loop on the built-in emulator (lockstep, base motion as the disturbance):")
     for line in attenuation_lines(demo_attenuation(session, out.controller_path)):
         print(line)
-    plan = default_plan(cfg, out.controller_path)
     print(
-        f"\nacceptance test on the {cfg.source} rig: swept sine on d_az then d_el, "
-        f"{len(plan.frequencies_hz)} frequencies {plan.frequencies_hz[0]:g}..{plan.frequencies_hz[-1]:g} Hz, "
-        "the tests of eq 23-25 on the measured S_o:"
+        f"\nacceptance test on the {cfg.source} rig ({cfg.acceptance.method.value}, policy "
+        f"{cfg.acceptance.policy.value}): S_o measured on the running loop, then stability, validity, "
+        "eq 23-25, nominal performance, inside the uncertainty set:"
     )
-    accepted = run_acceptance(session, out.controller_path, plan)
+    accepted = run_acceptance(session, out.controller_path)
     for line in result_lines(accepted):
         print(line)
     print(f"\nartifacts, run directories and plots in {args.runs.resolve()}")

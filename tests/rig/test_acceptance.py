@@ -1,42 +1,37 @@
-"""Acceptance: the swept-sine S_o measurement (eq 27) on the emulator and the tests of eq 23-25 on it."""
+"""Acceptance on the built-in emulator, in lockstep: what a verdict means.
+
+The measured S_o is checked against an independent analytic one (each axis'
+rational part ZOH-sampled by python-control, its delay a whole number of
+samples z^-m, the loop closed by ct.feedback), not against the project's own
+sampled-loop code. Perturbed gimbals that a grid steps over fail on
+stability, naming the frequency; a unit inside the uncertainty set passes
+under ``production`` and fails under ``paper``.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import subprocess
-import sys
+import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+import control as ct
 import numpy as np
 import pytest
 
-from controller.design import run_design
-from controller.weights import performance_weight, uncertainty_weight
-from rig.analysis.sampled_loop import emulated_sensitivity
-from rig.config.emulator import emulator_config
-from rig.config.rigfile import DEFAULT, RigConfig, default_config_text
-from rig.jobs.accept import run_acceptance
+from controller.robustness import response
+from rig.config.acceptance import CheckId, Method, Verdict, VerdictPolicy
+from rig.config.rigfile import DEFAULT, RigConfig
+from rig.jobs.accept import AcceptanceOptions, AcceptanceResult, run_acceptance
+from rig.jobs.accept_plan import FrequencyOption
 from rig.jobs.design import design_to_directory
-from rig.loop.cycle import ControlLoop, StopReason
-from rig.procedures.scheduler import Scheduler
-from rig.procedures.swept_sine import (
-    SweptSinePlan,
-    log_frequencies,
-    measure_sensitivity,
-    swept_sine,
-    weighted_tests,
-)
-from rig.session.hardware import open_rig
-from rig.session.runlog import SampleRecorder, read_samples
-from rig.session.session import Session, loop_settings
-from tests.rig.loop_helpers import controller_from
+from rig.reports.frd_file import read_frd
+from rig.session.session import Session
 
-ROOT = Path(__file__).resolve().parents[1]
 T_S = DEFAULT.rig.sample_time_s
-# short dwells: the emulator is noiseless, a few periods suffice
-QUICK = dict(settle_periods=2.0, settle_min_s=0.1, measure_periods=3.0, measure_min_s=0.1)
+#: The STIM300's angle random walk; the 0x90 datagram's 2^-14 deg/s quantization is on by default.
+REALISTIC_NOISE = dict(gyro_arw_deg_sqrt_h=0.15)
 
 
 @pytest.fixture(scope="module")
@@ -44,243 +39,232 @@ def designed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return design_to_directory(DEFAULT, tmp_path_factory.mktemp("design"), plots=False).controller_path
 
 
-def with_truth(cfg: RigConfig, **scale: float) -> RigConfig:
-    """The emulator's truth with some parameters of both axes scaled."""
+def with_truth(cfg: RigConfig = DEFAULT, az: dict | None = None, el: dict | None = None, **both: object) -> RigConfig:
+    """The emulator's truth with some keys set (``both``: on both axes)."""
     e = cfg.emulator
-    axes = {
-        name: dataclasses.replace(getattr(e, name), **{k: getattr(getattr(e, name), k) * v for k, v in scale.items()})
-        for name in ("az", "el")
-    }
-    return dataclasses.replace(cfg, emulator=dataclasses.replace(e, **axes))
+    new_az = dataclasses.replace(e.az, **{**both, **(az or {})})
+    new_el = dataclasses.replace(e.el, **{**both, **(el or {})})
+    return dataclasses.replace(cfg, emulator=dataclasses.replace(e, az=new_az, el=new_el))
 
 
-def test_the_measured_sensitivity_is_the_sampled_loops_within_a_tenth_of_a_db(tmp_path: Path) -> None:
-    discrete = run_design(DEFAULT.design_spec()).discrete
-    plan = SweptSinePlan(log_frequencies(2.0, 400.0, 9), 0.05, T_S, **QUICK)
-    with open_rig(DEFAULT) as hw:
-        rec = SampleRecorder(tmp_path)
-        loop = ControlLoop(hw.gyro, hw.amplifiers, controller_from(discrete), loop_settings(DEFAULT), rec)
-        outcome = Scheduler(loop).run(swept_sine(plan), plan.duration_s + 5.0)
-        rec.close()
-    assert outcome.completed and outcome.late_steps == 0 and outcome.loop.reason is StopReason.REQUESTED
-    assert [w.label for w in outcome.windows] == [(a, f) for a in ("az", "el") for f in plan.frequencies_hz]
-    m = measure_sensitivity(read_samples(tmp_path), outcome.windows, plan)
-    truth = emulator_config(DEFAULT).truth
-    analytic = emulated_sensitivity(truth.az, truth.el, discrete, m.frequencies_hz)
+def accept(cfg: RigConfig, tmp_path: Path, designed: Path, **options: object) -> AcceptanceResult:
+    return run_acceptance(Session(cfg, tmp_path), designed, AcceptanceOptions(**options))  # type: ignore[arg-type]
+
+
+def independent_sensitivity(cfg: RigConfig, controller: ct.StateSpace, f_hz: np.ndarray) -> np.ndarray:
+    """S_o of the emulated loop with python-control alone (module docstring)."""
+    axes = []
+    for a in (cfg.emulator.az, cfg.emulator.el):
+        s = ct.tf("s")
+        wg, xi = a.gyro_natural_frequency_rad_s, a.gyro_damping
+        g = a.amplifier_gain_A_per_A * a.torque_constant_Nm_per_A / (a.inertia_kgm2 * s + a.viscous_friction_Nms_per_rad)
+        g = g * wg**2 / (s**2 + 2 * xi * wg * s + wg**2)
+        m = round(a.delay_s / T_S)
+        assert math.isclose(m * T_S, a.delay_s)  # a whole number of samples: z^-m is exact
+        axes.append(ct.ss(ct.sample_system(g, T_S, "zoh") * ct.tf([1], [1] + [0] * m, T_S)))
+    plant = ct.append(*axes)
+    S = ct.feedback(ct.ss([], [], [], np.eye(2), T_S), plant * controller)
+    return np.moveaxis(response(S, 2 * np.pi * f_hz), -1, 0)
+
+
+def assert_within_the_accuracy(result: AcceptanceResult, cfg: RigConfig) -> tuple[float, float]:
+    """0.3 dB and 2 degrees of the analytic S_o wherever |S_o| > -30 dB; the worst (dB, deg)."""
+    from controller.artifact import load_artifact
+
+    m = result.measurement
+    assert m is not None
+    controller = load_artifact(result.run.run_dir / "controller.json").discrete
+    exact = independent_sensitivity(cfg, controller, m.frequencies_hz)
+    worst_db = worst_deg = 0.0
     for i in range(2):
-        ratio = m.S_o[:, i, i] / analytic[:, i, i]
-        assert np.max(np.abs(20 * np.log10(np.abs(ratio)))) < 0.1, (i, 20 * np.log10(np.abs(ratio)))
-        assert np.max(np.abs(np.degrees(np.angle(ratio)))) < 1.0
-    # The axes are not coupled in the default truth. What the off-diagonal
-    # terms show is the floor of the measurement: after its sweep the az loop
-    # sits in a limit cycle of one step of the drive's torque quantization
-    # (1/1000 of rated torque, 2.5 mA; 0.25 mrad/s of rate), below -40 dB here.
-    assert np.max(np.abs(m.S_o[:, 0, 1])) < 0.01 and np.max(np.abs(m.S_o[:, 1, 0])) < 0.01
-    assert not m.saturated.any()
-    assert m.frd().frdata.shape == (2, 2, 9)
-    # the tests on the measured S_o are those of the analytic S_o at the same frequencies
-    spec = DEFAULT.design_spec()
-    We, W1 = performance_weight(spec.weights.performance), uncertainty_weight(spec.weights)
-    measured = weighted_tests(m, We, W1)
-    exact = weighted_tests(dataclasses.replace(m, S_o=analytic), We, W1)
-    np.testing.assert_allclose(measured.ws, exact.ws, rtol=0.01)
-    np.testing.assert_allclose(measured.wt, exact.wt, rtol=0.01)
+        keep = np.abs(exact[:, i, i]) > 10 ** (-30 / 20)
+        ratio = m.S_o[keep, i, i] / exact[keep, i, i]
+        db, deg = np.abs(20 * np.log10(np.abs(ratio))), np.abs(np.degrees(np.angle(ratio)))
+        assert db.max() < 0.3 and deg.max() < 2.0, (i, db.max(), deg.max())
+        worst_db, worst_deg = max(worst_db, float(db.max())), max(worst_deg, float(deg.max()))
+    return worst_db, worst_deg
 
 
-def test_acceptance_passes_on_the_default_emulator_and_reports(tmp_path: Path, designed: Path) -> None:
-    plan = SweptSinePlan(log_frequencies(1.0, 400.0, 12), 0.05, T_S, **QUICK)
-    result = run_acceptance(Session(DEFAULT, tmp_path), designed, plan)
-    assert result.passed, [c for c in result.checks if not c.passed]
-    assert [c.name for c in result.checks] == [
-        "the loop ran the whole sweep",
-        "measurement valid: no current saturation, no lost gyro sample",
-        "nominal performance: max sigma(W_e S_o) < 1",
-        "robust stability: max sigma(W_1 T_o) < 1",
-        "robust performance: max sigma(W_e S_o) + sigma(W_1 T_o) <= 1.05",
-    ]
-    assert result.tests is not None
-    np_peak, _ = result.tests.peak(result.tests.ws)
-    rp_peak, _ = result.tests.peak(result.tests.rp)
-    assert 0.75 < np_peak < 0.83  # the design's sampled-data NP is 0.828, at 1.7 Hz
-    assert 0.95 < rp_peak < 1.0015  # design: 1.0014 at 7.75 Hz, between grid points here
+def verdicts(result: AcceptanceResult) -> list[Verdict]:
+    return [c.verdict for c in result.checks]
+
+
+# --- the default gimbal ------------------------------------------------------------
+def test_the_default_gimbal_passes_both_policies_and_the_multisine_meets_the_accuracy_in_realistic_noise(
+    tmp_path: Path, designed: Path
+) -> None:
+    cfg = with_truth(**REALISTIC_NOISE)
+    result = accept(cfg, tmp_path, designed, unit_serial="SN-0042", operator="A. Tester", station="bench 3")
+    assert result.plan.method is Method.MULTISINE  # the default
+    assert verdicts(result) == [Verdict.PASSED] * 5, result.checks
+    assert result.verdicts == {"paper": True, "production": True} and result.passed
+    assert [c.id for c in result.checks] == list(CheckId)
+    assert result.run.result.samples * T_S <= 5.0  # the multisine's rig time
+    m = result.measurement
+    assert m is not None and m.frequencies_hz.size == 200 and m.frequencies_hz[0] == 2.0
+    assert np.all(np.diff(m.frequencies_hz) > 0)
+    assert_within_the_accuracy(result, cfg)
+    # the figures carry their uncertainty, and the default is far from every limit
+    figures = result.evaluation.figures
+    assert 0.80 < figures["NP"].value < 0.85 and 0 < figures["NP"].std < 0.01  # design: 0.828 at 1.7 Hz
+    assert 0.97 < figures["RP"].value < 1.02 and figures["RP"].verdict is Verdict.PASSED
+    assert 0.7 < figures["in set"].value < 0.9  # the design's computation delay the emulator has not
+
+
+def test_the_stepped_sine_meets_the_accuracy_in_realistic_noise_and_passes(tmp_path: Path, designed: Path) -> None:
+    cfg = with_truth(**REALISTIC_NOISE)
+    grid = FrequencyOption(0.5, 400.0, 24)
+    result = accept(cfg, tmp_path, designed, method=Method.STEPPED, frequencies=grid)
+    assert verdicts(result) == [Verdict.PASSED] * 5, result.checks
+    m = result.measurement
+    assert m is not None and m.frequencies_hz.size >= 24  # the refinement adds points, on both axes
+    assert np.all(np.isfinite(m.S_o))
+    assert_within_the_accuracy(result, cfg)
+    # whole periods, snapped to samples: every dwell's frequency is c / (N T)
+    for w in result.run.procedure.windows:  # type: ignore[union-attr]
+        seg = w.label
+        if seg.kind.name == "TONE":
+            n = w.stop - w.start - seg.settle_samples
+            assert math.isclose(seg.frequency_hz * n * T_S, seg.cycles, rel_tol=1e-9)
+
+
+# --- what a grid steps over -------------------------------------------------------
+@pytest.mark.parametrize("damping", [0.01, 0.005])
+def test_a_light_50_hz_mode_fails_stability_naming_its_frequency(tmp_path: Path, designed: Path, damping: float) -> None:
+    cfg = with_truth(az=dict(resonance_hz=50.0, resonance_damping=damping, resonance_peak_gain=3.0))
+    result = accept(cfg, tmp_path, designed)
+    stable = result.checks[0]
+    assert stable.verdict is Verdict.FAILED and stable.decides
+    assert result.evidence is not None and 49.0 < (result.evidence.frequency_hz or 0) < 51.0
+    assert "NOT STABLE at 49." in stable.detail or "NOT STABLE at 50." in stable.detail
+    assert result.verdicts == {"paper": False, "production": False}
+    assert [c.verdict for c in result.checks[2:]] == [Verdict.SKIPPED] * 3
+
+
+def test_the_stepped_sine_steps_over_the_50_hz_mode_and_still_fails_stability(tmp_path: Path, designed: Path) -> None:
+    cfg = with_truth(az=dict(resonance_hz=50.0, resonance_damping=0.005, resonance_peak_gain=3.0))
+    result = accept(cfg, tmp_path, designed, method=Method.STEPPED)
+    grid = result.plan.frequencies_hz
+    assert not any(abs(f - 50.0) < 2.0 for f in grid)  # no point within 2 Hz of the mode
+    assert result.checks[0].verdict is Verdict.FAILED
+    assert result.evidence is not None and 49.0 < (result.evidence.frequency_hz or 0) < 51.0
+    assert not result.passed
+
+
+def test_three_times_the_delay_limit_cycles_against_the_clamp_and_fails_stability(tmp_path: Path, designed: Path) -> None:
+    cfg = with_truth(delay_s=3 * 4.5e-3)
+    result = accept(cfg, tmp_path, designed)
+    stable = result.checks[0]
+    assert stable.verdict is Verdict.FAILED
+    assert result.evidence is not None and 10.0 < (result.evidence.frequency_hz or 0) < 20.0
+    assert "clamped" in stable.detail and result.evidence.unexpected_saturated_fraction > 0.2
+    assert not result.verdicts["paper"] and not result.verdicts["production"]
+
+
+# --- the two policies ---------------------------------------------------------------
+def test_ten_percent_more_inertia_passes_production_and_fails_paper(tmp_path: Path, designed: Path) -> None:
+    cfg = with_truth(az=dict(inertia_kgm2=1.1 * 0.1736), el=dict(inertia_kgm2=1.1 * 0.063), **REALISTIC_NOISE)
+    result = accept(cfg, tmp_path, designed)
+    assert result.policy is VerdictPolicy.PRODUCTION and result.passed
+    assert result.verdicts == {"paper": False, "production": True}
+    by_id = {c.id: c for c in result.checks}
+    assert by_id[CheckId.PAPER].verdict is Verdict.FAILED and not by_id[CheckId.PAPER].decides
+    rp = result.evaluation.figures["RP"]
+    assert 1.08 < rp.value < 1.13  # 1.105 on its S_o
+    assert by_id[CheckId.NOMINAL_PERFORMANCE].passed and 0.88 < result.evaluation.figures["NP"].value < 0.92
+    assert by_id[CheckId.IN_SET].passed and result.evaluation.figures["in set"].value < 0.9
+    text = (result.run.run_dir / "report.md").read_text()
+    assert text.startswith("# Acceptance: PASSED") and "under `paper`: FAIL, under `production`: PASS" in text
+    # the same unit under the paper's policy
+    paper = accept(cfg, tmp_path, designed, policy=VerdictPolicy.PAPER)
+    assert not paper.passed and paper.verdicts == {"paper": False, "production": True}
+    assert (paper.run.run_dir / "report.md").read_text().startswith("# Acceptance: FAILED")
+
+
+# --- the records and files ----------------------------------------------------------
+def test_the_report_carries_the_records_the_frd_file_and_junit_cases_with_their_times(
+    tmp_path: Path, designed: Path
+) -> None:
+    result = accept(DEFAULT, tmp_path, designed, unit_serial="SN-7", operator="op", station="st-1")
     run_dir = result.run.run_dir
-    report = json.loads((run_dir / "acceptance.json").read_text())
-    assert report["passed"] is True and len(report["checks"]) == 5
-    assert report["deviation_from_prediction_db"]["emulator truth (analytic)"] < 0.2
-    assert np.asarray(report["measurement"]["S_o_real"]).shape == (12, 2, 2)
+    doc = json.loads((run_dir / "acceptance.json").read_text())
+    rec = doc["records"]
+    assert (rec["unit_serial"], rec["operator"], rec["station"]) == ("SN-7", "op", "st-1")
+    assert rec["software_version"] and rec["git_commit"] and len(rec["rig_file_sha256"]) == 64
+    assert rec["started"] and rec["duration_s"] > 0
+    assert len(doc["checks"]) == 5 and doc["verdicts"] == {"paper": True, "production": True}
+    # S_o.npz, read back by python-control
+    frd_file = read_frd(run_dir / "S_o.npz")
+    m = result.measurement
+    assert m is not None and isinstance(frd_file.frd, ct.FrequencyResponseData)
+    assert frd_file.frd.ninputs == 2 and frd_file.frd.noutputs == 2 and frd_file.complete
+    np.testing.assert_allclose(frd_file.frd.omega, 2 * np.pi * m.frequencies_hz)
+    k = 17
+    np.testing.assert_allclose(frd_file.frd.eval(2 * np.pi * m.frequencies_hz[k]), m.S_o[k], rtol=1e-12)
+    np.testing.assert_allclose(np.moveaxis(frd_file.std, -1, 0), m.std)
+    # JUnit: five cases with their times, the records as properties
     suite = ET.parse(run_dir / "junit.xml").getroot().find("testsuite")
     assert suite is not None and suite.get("tests") == "5" and suite.get("failures") == "0"
-    assert suite.get("errors") == "0" and suite.get("skipped") == "0"
-    assert (run_dir / "figure9.png").stat().st_size > 10_000
+    assert suite.get("timestamp") == rec["started"] and suite.get("hostname") == "st-1"
+    props = {p.get("name"): p.get("value") for p in suite.iter("property")}
+    assert props["unit_serial"] == "SN-7" and props["git_commit"] == rec["git_commit"] and props["method"] == "multisine"
+    cases = list(suite.iter("testcase"))
+    assert len(cases) == 5 and all(float(c.get("time") or "-1") >= 0 for c in cases)
+    assert sum(float(c.get("time") or 0) for c in cases) > 0
+    assert [c.get("classname") for c in cases].count("gimbal-rig.acceptance.informational") == 1  # eq 23-25 under production
     text = (run_dir / "report.md").read_text()
-    assert text.startswith("# Acceptance: PASSED") and text.count("| pass |") == 5
-    assert "| 1 | -4" in text  # |S_o11| at 1 Hz, about -42 dB
-    assert len(read_samples(run_dir)) == result.run.result.samples
+    assert "S_o11 deg" in text and "unit serial number: SN-7" in text and "figure9.png" in text
+    assert (run_dir / "figure9.png").stat().st_size > 10_000
 
 
-def test_a_gimbal_outside_the_uncertainty_set_fails_acceptance(tmp_path: Path, designed: Path) -> None:
-    # twice the transport delay: more phase lag than eq 20-21 allow
-    plan = SweptSinePlan(log_frequencies(2.0, 300.0, 10), 0.05, T_S, **QUICK)
-    result = run_acceptance(Session(with_truth(DEFAULT, delay_s=2.0), tmp_path), designed, plan)
-    assert not result.passed
-    failed = {c.name.split(":")[0] for c in result.checks if not c.passed}
-    assert failed == {"nominal performance", "robust performance"}
-    suite = ET.parse(result.run.run_dir / "junit.xml").getroot().find("testsuite")
-    assert suite is not None and suite.get("failures") == "2"
-    failures = [case.find("failure") for case in suite.iter("testcase")]
-    messages = [f.get("message") for f in failures if f is not None]
-    assert len(messages) == 2 and all(m is not None and " at " in m and "Hz" in m for m in messages)
-    assert json.loads((result.run.run_dir / "acceptance.json").read_text())["passed"] is False
+def test_a_descending_frequency_list_gives_the_measurement_and_verdict_of_the_ascending_one(
+    tmp_path: Path, designed: Path
+) -> None:
+    up = accept(DEFAULT, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["1", "100", "5"], 2000.0))
+    down = accept(DEFAULT, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["100", "1", "5"], 2000.0))
+    assert up.measurement is not None and down.measurement is not None
+    np.testing.assert_array_equal(up.measurement.frequencies_hz, down.measurement.frequencies_hz)
+    np.testing.assert_allclose(down.measurement.S_o, up.measurement.S_o, rtol=1e-9, atol=1e-12)
+    assert verdicts(up) == verdicts(down) and up.verdicts == down.verdicts
+    for name in ("NP", "RS", "RP", "in set"):
+        assert down.evaluation.figures[name].value == pytest.approx(up.evaluation.figures[name].value, rel=1e-9)
 
 
-def junit_cases(run_dir: Path) -> list[tuple[str, str]]:
-    """(name, outcome) of each test case: passed, failure, error or skipped."""
+# --- measurements that are not valid --------------------------------------------------
+def junit_kinds(run_dir: Path) -> list[str]:
     suite = ET.parse(run_dir / "junit.xml").getroot().find("testsuite")
     assert suite is not None
     out = []
     for case in suite.iter("testcase"):
         kinds = [child.tag for child in case if child.tag in ("failure", "error", "skipped")]
-        out.append((case.get("name") or "", kinds[0] if kinds else "passed"))
+        out.append(kinds[0] if kinds else "passed")
     return out
 
 
-def test_a_sweep_that_saturates_the_current_is_not_taken_as_s_o(tmp_path: Path, designed: Path) -> None:
-    # 1 rad/s at 20-40 Hz asks for about 6.6 A; the limit is 4 A
-    plan = SweptSinePlan((20.0, 40.0), 1.0, T_S, **QUICK)
-    result = run_acceptance(Session(DEFAULT, tmp_path), designed, plan)
-    validity = result.checks[1]
-    assert validity.name.startswith("measurement valid") and not validity.passed
-    assert "az at 20 Hz: saturated" in validity.detail and "el at 40 Hz" not in validity.detail  # el: 2.3 A
-    assert not result.passed
-    # the tests on an invalid S_o are not taken as passed or failed: skipped
-    assert [kind for _, kind in junit_cases(result.run.run_dir)] == [
-        "passed", "failure", "skipped", "skipped", "skipped",
-    ]  # fmt: skip
+def test_an_excitation_that_saturates_the_current_is_no_valid_measurement_but_no_instability(
+    tmp_path: Path, designed: Path
+) -> None:
+    # 1 rad/s at 20-40 Hz asks for about 6.6 A on az; the limit is 4 A (el: 2.3 A)
+    result = accept(DEFAULT, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption(20.0, 40.0, 2),
+                    amplitude_rad_s=1.0)  # fmt: skip
+    stable, valid = result.checks[:2]
+    assert stable.verdict is Verdict.PASSED, stable.detail  # predicted at the limit: its residual is no evidence
+    assert valid.verdict is Verdict.FAILED and "az at 20 Hz: saturated" in valid.detail
+    # under production eq 23-25 only informs: its case passes with the outcome in system-out
+    assert junit_kinds(result.run.run_dir) == ["passed", "failure", "passed", "skipped", "skipped"]
 
 
-def test_a_safety_stop_fails_the_sweep_and_the_report_still_has_every_check(tmp_path: Path, designed: Path) -> None:
-    # saturation allowed for 2 ms only, and a sweep that saturates: the loop stops itself
+def test_a_safety_stop_is_an_incomplete_measurement_and_the_report_has_every_check(
+    tmp_path: Path, designed: Path
+) -> None:
     limits = dataclasses.replace(DEFAULT.rig.limits, max_saturation_s=0.002)
     cfg = dataclasses.replace(DEFAULT, rig=dataclasses.replace(DEFAULT.rig, limits=limits))
-    plan = SweptSinePlan((20.0,), 3.0, T_S, **QUICK)
-    result = run_acceptance(Session(cfg, tmp_path), designed, plan)
-    ran = result.checks[0]
-    assert not ran.passed and "current saturated too long" in ran.detail
-    cases = junit_cases(result.run.run_dir)
-    assert len(cases) == 5 and [kind for _, kind in cases] == ["failure"] + ["skipped"] * 4
-    report = json.loads((result.run.run_dir / "acceptance.json").read_text())
-    assert report["passed"] is False and [c["verdict"] for c in report["checks"]] == ["failed"] + ["skipped"] * 4
-    assert "# Acceptance: FAILED" in (result.run.run_dir / "report.md").read_text()
-
-
-def test_a_dwell_with_a_lost_gyro_sample_is_not_a_valid_measurement() -> None:
-    # a synthetic log: S_o = 0.5 on the diagonal, and one lost sample in el's dwell
-    from rig.procedures.scheduler import SampleWindow
-    from rig.session.runlog import DTYPE
-
-    plan = SweptSinePlan((50.0,), 0.1, T_S, **QUICK)
-    n = plan.settle_samples(50.0) + plan.measure_samples(50.0)
-    log = np.zeros(2 * n, dtype=DTYPE)
-    k = np.arange(n)
-    d = 0.1 * np.sin(2 * np.pi * 50.0 * k * T_S)
-    log["disturbance_az_rad_s"][:n], log["error_az_rad_s"][:n] = d, -0.5 * d
-    log["disturbance_el_rad_s"][n:], log["error_el_rad_s"][n:] = d, -0.5 * d
-    log["lost_samples"][n + n // 2] = 1
-    windows = [SampleWindow(("az", 50.0), 0, n), SampleWindow(("el", 50.0), n, 2 * n)]
-    m = measure_sensitivity(log, windows, plan)
-    np.testing.assert_allclose(m.S_o[0], [[0.5, 0.0], [0.0, 0.5]], atol=1e-12)
-    assert m.lost_samples.tolist() == [[0, 1]]
-    assert m.valid.tolist() == [[True, False]]
-
-
-def test_the_default_sweep_measures_where_the_design_puts_its_peaks(designed: Path) -> None:
-    from controller.artifact import load_artifact
-    from rig.jobs.accept import default_plan
-
-    grid = default_plan(DEFAULT).frequencies_hz
-    assert len(grid) == 20 and grid[0] == 1.0 and grid[-1] == 400.0
-    peaks = load_artifact(designed).robustness["discrete"]
-    with_peaks = default_plan(DEFAULT, designed).frequencies_hz
-    for key in ("nominal_performance", "robust_stability", "robust_performance"):
-        f = peaks[f"{key}_peak_hz"]
-        assert any(abs(g - f) <= 0.02 * f for g in with_peaks), (key, f)
-    assert set(grid) <= set(with_peaks) and list(with_peaks) == sorted(with_peaks)
-
-
-@pytest.mark.parametrize(
-    ("kwargs", "message"),
-    [
-        (dict(frequencies_hz=(10.0, 1000.0)), r"1000\.0 Hz must be in \(0, 1000\) Hz \(Nyquist\)"),
-        (dict(frequencies_hz=()), "at least one frequency"),
-        (dict(amplitude_rad_s=0.0), "amplitude must be > 0 rad/s"),
-    ],
-)
-def test_a_plan_out_of_range_is_refused_with_its_reason(kwargs: dict, message: str) -> None:
-    args = dict(frequencies_hz=(10.0,), amplitude_rad_s=0.05, sample_time_s=T_S) | kwargs
-    with pytest.raises(ValueError, match=message):
-        SweptSinePlan(**args)
-
-
-def test_gimbal_rig_accept_exit_codes(tmp_path: Path) -> None:
-    cli = [sys.executable, "-m", "rig.cli.main", "accept", "--runs", str(tmp_path)]
-    ok = subprocess.run([*cli, "--frequencies", "2", "300", "5"], cwd=ROOT, capture_output=True, text=True)
-    assert ok.returncode == 0, ok.stderr
-    assert ok.stdout.count("PASS  ") == 5 and "acceptance PASSED" in ok.stdout, ok.stdout
-    bad = subprocess.run([*cli, "--frequencies", "2", "1500", "3"], cwd=ROOT, capture_output=True, text=True)
-    assert bad.returncode == 2 and "(Nyquist)" in bad.stderr
-
-
-def rig_file_at_1_khz_with_one_sample_of_delay(tmp_path: Path) -> Path:
-    """A 1 kHz rig with the delay-aware design, on the built-in emulator.
-
-    In lockstep the emulator applies each command at the SYNC right after the
-    sample it was computed from: no computation delay. A rig whose command
-    lands one sample later (what the design assumes, computation_delay_samples
-    = 1) is emulated by adding that sample to the truth's transport delay of
-    the current reference, 4.5 -> 5.5 ms: the two delays are in series.
-    """
-    import re
-
-    text = default_config_text().replace("sample_rate_hz = 2000.0", "sample_rate_hz = 1000.0")
-    text = text.replace('method = "paper"', 'method = "delay-aware"')
-    text, n = re.subn(r"^delay_s = 0\.0045$", "delay_s = 0.0055", text, flags=re.MULTILINE)
-    assert n == 2  # [emulator.az] and [emulator.el]
-    path = tmp_path / "rig-1khz.toml"
-    path.write_text(text)
-    return path
-
-
-def test_at_1_khz_the_delay_aware_controller_passes_the_papers_criteria_on_the_emulator(tmp_path: Path) -> None:
-    """NP < 1, RS < 1 and RP <= 1 (not the default 1.05) on the measured S_o,
-    on 8 grid frequencies plus the design's NP, RS and RP peak frequencies;
-    the paper's controller on the same rig misses RP <= 1."""
-    from controller.artifact import load_artifact
-    from controller.delay_aware import DesignMethod
-    from rig.config.rigfile import load_config
-    from rig.jobs.accept import AcceptanceCriteria, default_plan
-
-    cfg = load_config(rig_file_at_1_khz_with_one_sample_of_delay(tmp_path))
-    assert emulator_config(cfg).truth.az.delay_s == 0.0055
-    criteria = AcceptanceCriteria(rp_limit=1.0)
-    outcomes = {}
-    for method in (DesignMethod.DELAY_AWARE, DesignMethod.PAPER):
-        path = design_to_directory(cfg, tmp_path / method.value, plots=False, method=method).controller_path
-        art = load_artifact(path)
-        assert (art.design_method, art.sample_time_s, art.computation_delay_samples) == (method.value, 1e-3, 1)
-        plan = dataclasses.replace(default_plan(cfg, path, points=8), **QUICK)
-        peaks = art.robustness["discrete"]
-        for key in ("nominal_performance", "robust_stability", "robust_performance"):
-            f = peaks[f"{key}_peak_hz"]
-            assert any(abs(g - f) <= 0.02 * f for g in plan.frequencies_hz), (key, f)
-        outcomes[method] = run_acceptance(Session(cfg, tmp_path / "runs"), path, plan, criteria)
-    da = outcomes[DesignMethod.DELAY_AWARE]
-    assert da.passed, [c for c in da.checks if not c.passed]
-    assert da.tests is not None
-    (np_peak, _), (rs_peak, _), (rp_peak, _) = (da.tests.peak(v) for v in (da.tests.ws, da.tests.wt, da.tests.rp))
-    assert 0.6 < np_peak < 0.7 and 0.5 < rs_peak < 0.7 and 0.85 < rp_peak < 0.95  # design: 0.676, 0.633, 0.877
-    report = json.loads((da.run.run_dir / "acceptance.json").read_text())
-    assert report["design"] == {"method": "delay-aware", "computation_delay_samples": 1, "computation_delay_fraction": 0.0}
-    assert "delay-aware method, designed for 1 sample(s) of computation delay" in (da.run.run_dir / "report.md").read_text()
-    paper = outcomes[DesignMethod.PAPER]
-    assert [c.name.split(":")[0] for c in paper.checks if not c.passed] == ["robust performance"]
-    assert paper.tests is not None and 1.0 < paper.tests.peak(paper.tests.rp)[0] < 1.05  # design: 1.033
+    result = accept(cfg, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption(20.0, 20.0, 1),
+                    amplitude_rad_s=3.0)  # fmt: skip
+    assert result.incomplete.startswith("the loop stopped: current saturated too long")
+    stable, valid = result.checks[:2]
+    assert stable.verdict is Verdict.SKIPPED and stable.detail.startswith("not shown")
+    assert valid.verdict is Verdict.FAILED and "incomplete" in valid.detail
+    doc = json.loads((result.run.run_dir / "acceptance.json").read_text())
+    assert doc["passed"] is False and doc["complete"] is False and len(doc["checks"]) == 5
+    assert "# Acceptance: FAILED (incomplete measurement)" in (result.run.run_dir / "report.md").read_text()
