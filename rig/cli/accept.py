@@ -67,11 +67,13 @@ def main(args: argparse.Namespace) -> int:
     cfg = common.load_config(args)
     try:
         # every option checked before anything runs: one line, exit status 2
+        method = Method(args.method) if args.method else cfg.acceptance.method
         frequencies = None
         if args.frequencies is not None:
             frequencies = FrequencyOption.parse(list(args.frequencies), cfg.rig.sample_rate_hz)
+            frequencies.check(method, cfg.rig.sample_time_s)
         options = AcceptanceOptions(
-            method=Method(args.method) if args.method else None,
+            method=method,
             policy=VerdictPolicy(args.policy) if args.policy else None,
             frequencies=frequencies,
             amplitude_rad_s=_positive("--amplitude", args.amplitude),

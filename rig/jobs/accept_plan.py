@@ -18,7 +18,7 @@ from rig.analysis.measurement import Accuracy, Segment, SegmentKind
 from rig.analysis.refine import peak_figures
 from rig.config.acceptance import Method
 from rig.config.rigfile import RigConfig
-from rig.procedures.multisine import MultisinePlan, design_multisine, multisine
+from rig.procedures.multisine import MultisinePlan, design_multisine, grid_bins, multisine
 from rig.procedures.scheduler import Procedure
 from rig.procedures.stepped_sine import (
     SteppedSinePlan,
@@ -59,6 +59,17 @@ class FrequencyOption:
             raise ValueError(f"--frequencies: N = {n} must be >= 1")
         lo, hi = sorted(ends)
         return cls(lo, hi, n)
+
+    def check(self, method: Method, sample_time_s: float) -> None:
+        """What else the method needs of them (a multisine: a period of at least 8 samples).
+
+        Raises
+        ------
+        ValueError
+            Naming the value and what is allowed.
+        """
+        if method is Method.MULTISINE:
+            grid_bins(self.f_min_hz, self.f_max_hz, self.points, sample_time_s)
 
 
 def accuracy_of(cfg: RigConfig) -> Accuracy:

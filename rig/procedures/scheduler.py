@@ -29,6 +29,7 @@ can so adapt to what it measured::
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import os
 import threading
@@ -159,7 +160,8 @@ class Scheduler:
     ----------
     loop : the stabilization loop (not yet running)
     progress : called with one line per dwell (its label and where it
-        begins in loop time), from the procedure's thread
+        begins in loop time) when the loop reaches it, from a thread of its
+        own (the procedure plans ahead of the loop)
     tap : the loop's recorded rows, for :class:`Collect` (the loop must
         record into it)
     """
@@ -173,6 +175,7 @@ class Scheduler:
         self._abort = threading.Event()
         self._running = threading.Event()
         self._running.set()  # cleared while paused
+        self._announcements: collections.deque[tuple[int, str]] = collections.deque()
 
     def abort(self) -> None:
         """End the procedure at its next step; the final safe step follows (thread-safe)."""
@@ -206,12 +209,18 @@ class Scheduler:
             target=self._drive, args=(procedure, progress), name="procedure", daemon=True
         )
         worker.start()
+        announcer = None
+        if self._progress is not None:
+            announcer = threading.Thread(target=self._announce, name="procedure-progress", daemon=True)
+            announcer.start()
         try:
             result = self.loop.run(duration_s)
         finally:
             # The loop's end releases every wait of the procedure's thread
             # (pending actions end undone, a pause sees it).
             worker.join(timeout=5.0)
+            if announcer is not None:
+                announcer.join(timeout=1.0)
         p = progress
         return ProcedureOutcome(result, p.windows, p.completed, p.error, p.late_steps)
 
@@ -260,7 +269,7 @@ class Scheduler:
                 windows.append(window)
                 last_label = step.label
                 if self._progress is not None:
-                    self._progress(f"{step.label} (from {at * loop.settings.sample_time_s:.2f} s)")
+                    self._announcements.append((at, f"{step.label} (from {at * loop.settings.sample_time_s:.2f} s)"))
                 at += int(step.samples)
                 reply = window
             # The last dwell ends with the final safe step, on its sample.
@@ -284,6 +293,19 @@ class Scheduler:
             if final is not None and final.wait(FINAL_STEP_TIMEOUT_S) is None:
                 self._zero_all()
             loop.stop()
+
+    def _announce(self) -> None:
+        """One progress line per dwell once the loop has reached it (until the loop ends)."""
+        _normal_priority()
+        loop, pending = self.loop, self._announcements
+        assert self._progress is not None
+        while True:
+            finished = loop.finished.is_set()
+            while pending and pending[0][0] <= loop.stats.samples:
+                self._progress(pending.popleft()[1])
+            if finished:
+                return
+            loop.finished.wait(_POLL_S)
 
     def _zero_all(self) -> None:
         for axis in (self.loop.az, self.loop.el):

@@ -204,4 +204,6 @@ def test_demo_prints_the_attenuation_next_to_the_analytic_sensitivity(
     assert (closed_dir / "demo-base-motion.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert out.count("PASS  ") == 5 and "acceptance PASSED" in out  # then the acceptance test
     (accept_dir,) = tmp_path.glob("*-accept")
-    assert {"acceptance.json", "figure9.png", "junit.xml"} <= {p.name for p in accept_dir.iterdir()}
+    assert {"acceptance.json", "figure9.png", "junit.xml", "S_o.npz"} <= {p.name for p in accept_dir.iterdir()}
+    report = json.loads((accept_dir / "acceptance.json").read_text())
+    assert report["method"] == "multisine" and report["rig_time_s"] <= 5.0  # the fast acceptance

@@ -296,3 +296,24 @@ def test_collect_needs_a_tap_and_says_so(tmp_path: Path) -> None:
     outcome, _ = scheduled(procedure(), tmp_path, duration_s=None)
     assert not outcome.completed and "Collect needs a scheduler with a sample tap" in outcome.error
     assert outcome.loop.safe_stop_ok
+
+
+def test_progress_comes_when_the_loop_reaches_a_dwell_not_when_it_is_planned(tmp_path: Path) -> None:
+    lines: list[tuple[str, int]] = []
+
+    def procedure() -> Iterator:
+        yield SetDisturbance("az", Constant(1.0))
+        for k in range(5):
+            yield Dwell(400, f"dwell {k}")
+        yield Dwell(1_000_000, "never reached")
+
+    with open_rig(DEFAULT) as hw:
+        loop = ControlLoop(hw.gyro, hw.amplifiers, open_loop_controller(T_S), loop_settings(DEFAULT))
+        scheduler = Scheduler(loop, progress=lambda line: lines.append((line, loop.stats.samples)))
+        in_thread_when(scheduler, 2100, scheduler.abort)
+        scheduler.run(procedure(), None)
+    assert [text for text, _ in lines] == [f"dwell {k} (from {0.2 * k:.2f} s)" for k in range(5)] + [
+        "never reached (from 1.00 s)"
+    ]
+    # each line once the loop was at its dwell (the procedure planned up to a second ahead)
+    assert all(at >= 400 * k for k, (_, at) in enumerate(lines))

@@ -1,0 +1,93 @@
+"""``gimbal-rig accept`` as a command: exit status, one-line errors before anything runs, Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rig.reports.frd_file import read_frd
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = [sys.executable, "-m", "rig.cli.main", "accept"]
+
+
+def test_accept_passes_the_default_rig_with_exit_status_0(tmp_path: Path) -> None:
+    ok = subprocess.run([*CLI, "--runs", str(tmp_path), "--serial", "SN-1"], cwd=ROOT, capture_output=True, text=True)
+    assert ok.returncode == 0, ok.stderr
+    assert ok.stdout.count("PASS  ") == 5 and "acceptance PASSED under policy production" in ok.stdout, ok.stdout
+    assert "period 3" in ok.stderr  # progress per period on the terminal
+    (run_dir,) = tmp_path.glob("*-accept")
+    assert {"junit.xml", "S_o.npz", "acceptance.json", "report.md", "figure9.png"} <= {p.name for p in run_dir.iterdir()}
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--frequencies", "0", "400", "5"], "--frequencies: 0 Hz must be in (0, 1000) Hz (Nyquist)"),
+        (["--frequencies", "-1", "400", "5"], "--frequencies: -1 Hz must be in (0, 1000) Hz (Nyquist)"),
+        (["--frequencies", "2", "1500", "3"], "--frequencies: 1500 Hz must be in (0, 1000) Hz (Nyquist)"),
+        (["--frequencies", "nan", "400", "5"], "--frequencies: nan Hz must be in (0, 1000) Hz (Nyquist)"),
+        (["--frequencies", "1", "400", "2.5"], "--frequencies: N = '2.5' must be a whole number of frequencies >= 1"),
+        (["--frequencies", "1", "400", "0"], "--frequencies: N = 0 must be >= 1"),
+        (["--frequencies", "one", "400", "5"], "--frequencies: 'one' is not a frequency in Hz"),
+        (["--frequencies", "300", "900", "5"], "multisine: f_min 300 Hz gives a period of 7 samples (at least 8)"),
+        (["--amplitude", "-1"], "--amplitude: -1 must be a finite number > 0"),
+        (["--amplitude", "inf", "--method", "stepped"], "--amplitude: inf must be a finite number > 0"),
+        (["--rp-limit", "0"], "--rp-limit: 0 must be a finite number > 0"),
+    ],
+)
+def test_bad_input_is_one_line_before_anything_runs(tmp_path: Path, args: list[str], message: str) -> None:
+    bad = subprocess.run([*CLI, "--runs", str(tmp_path), *args], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == f"gimbal-rig accept: {message}", bad.stderr
+    assert not any(tmp_path.iterdir())  # no run directory, no design, no loop
+
+
+def _sigint_as_at_a_terminal() -> None:
+    # a background shell starts children with SIGINT ignored (no KeyboardInterrupt then)
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def test_ctrl_c_mid_sweep_stops_safely_and_keeps_the_partial_measurement_marked_incomplete(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        [*CLI, "--runs", str(tmp_path), "--method", "stepped"], cwd=ROOT, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_as_at_a_terminal,
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        deadline = time.monotonic() + 120
+        seen = []
+        while time.monotonic() < deadline:
+            line = proc.stderr.readline()
+            seen.append(line)
+            if "[8/" in line:  # the 7th stepped-sine dwell has begun: some columns are in
+                break
+        else:
+            raise AssertionError("".join(seen))
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "acceptance FAILED (incomplete: the loop stopped: interrupted" in out
+    (run_dir,) = tmp_path.glob("*-accept")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "interrupted" and summary["safe_stop_ok"] is True
+    for axis in ("az", "el"):
+        assert summary["emulated_drives_after_stop"][axis]["current_ref_A"] == 0.0
+    doc = json.loads((run_dir / "acceptance.json").read_text())
+    assert doc["complete"] is False and doc["interrupted"] is True and doc["passed"] is False
+    assert [c["verdict"] for c in doc["checks"]][:2] == ["skipped", "failed"]
+    frd = read_frd(run_dir / "S_o.npz")
+    assert not frd.complete
+    measured = np.isfinite(frd.frd.frdata[0, 0, :])
+    assert 3 <= measured.sum() < 30 and np.all(np.isnan(frd.frd.frdata[:, 1, :]))  # az's column only, in part
+    assert "# Acceptance: FAILED (incomplete measurement)" in (run_dir / "report.md").read_text()
+    assert (run_dir / "junit.xml").exists()
