@@ -8,10 +8,16 @@ measures whole periods, so the DFT at the sine's bin is exact::
 
     S_o,ij(f) = Y_i / D_j,   Y = (2/N) sum_n y_n e^{-j 2 pi c n / N}   (c periods in N samples)
 
-and its uncertainty is the noise level around f: the mean |Y|^2 of the
-neighbouring bins of the same window that are not harmonics of f (with one
-period every bin is a harmonic: the figure then includes the distortion,
-conservatively).
+and its uncertainty is the noise level around f, from the neighbouring
+bins of the same window that are not harmonics of f. The rate noise enters
+where d does (y_fb = S_o (d + n)), so that y_fb's noise follows |S_o|,
+steeply at low frequencies: each bin is referred to the input by the
+expected |S_o,ii| there (``noise_shape``, the design's prediction) and
+the mean level brought back to f. With one period every bin is a harmonic;
+the even ones are read then: the loop's nonlinearities (the drives'
+quantization, the current clamp) are odd-symmetric, and a tone through an
+odd-symmetric nonlinearity makes odd harmonics only, so that 2f, 4f, ...
+hold the noise.
 
 Multisine: both axes at once in two experiments, A with (m_az, m_el) and B
 with (m_az, -m_el), P whole periods each. Per period p and bin k::
@@ -28,7 +34,8 @@ nonlinear distortion, their spread the noise.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import control as ct
@@ -99,9 +106,11 @@ class FrequencyResponse:
         return finite & ~self.saturated & (self.lost_samples == 0)
 
     def relative_noise(self, accuracy: Accuracy) -> np.ndarray:
-        """(nf, 2): the largest std of column j over its size (at least the floor)."""
-        size = np.maximum(np.nanmax(np.abs(self.S_o), axis=1), accuracy.floor)
-        return np.asarray(np.nanmax(self.std, axis=1) / size)
+        """(nf, 2): the largest std of column j over its size (at least the floor); NaN where not measured."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a column not measured is all NaN
+            size = np.maximum(np.nanmax(np.abs(self.S_o), axis=1), accuracy.floor)
+            return np.asarray(np.nanmax(self.std, axis=1) / size)
 
     def complete_points(self) -> FrequencyResponse:
         """The frequencies where the whole matrix was measured."""
@@ -139,19 +148,37 @@ def tone_dft(x: np.ndarray, cycles: int) -> complex:
     return complex(2.0 / x.size * np.sum(x * np.exp(-2j * math.pi * cycles * n / x.size)))
 
 
-def _noise_level(x: np.ndarray, cycles: int) -> float:
-    """RMS of the (2/N)-scaled DFT over the bins around ``cycles`` that are not
-    its harmonics (all but the tone's own when it has one period), not DC."""
+#: The expected |S_o,ii| at some frequencies (f_hz, output i): the shape of y_fb's noise.
+NoiseShape = Callable[[np.ndarray, int], np.ndarray]
+
+
+def _noise_level(x: np.ndarray, cycles: int, f_tone_hz: float, shape: NoiseShape | None, output: int) -> float:
+    """The (2/N)-scaled DFT's noise at the tone's bin, from the bins around it
+    that are not its harmonics (with one period: the even harmonics), not DC,
+    referred through ``shape`` (module docstring)."""
     X = 2.0 / x.size * np.fft.rfft(x - x.mean())
-    near = [b for b in range(cycles - NOISE_BINS, cycles + NOISE_BINS + 1) if b != cycles and 1 <= b < X.size]
-    bins = [b for b in near if b % cycles] if cycles > 1 else near
+    if cycles == 1:
+        bins = [b for b in range(2, 2 * NOISE_BINS + 1, 2) if b < X.size]
+    else:
+        near = range(cycles - NOISE_BINS, cycles + NOISE_BINS + 1)
+        bins = [b for b in near if b % cycles and 1 <= b < X.size]
     if not bins:
         return math.nan
-    return float(np.sqrt(np.mean(np.abs(X[bins]) ** 2)))
+    power = np.abs(X[bins]) ** 2
+    if shape is None:
+        return float(np.sqrt(np.mean(power)))
+    f_bins = np.asarray(bins, dtype=float) * f_tone_hz / cycles
+    expected = shape(np.r_[f_tone_hz, f_bins], output)
+    return float(np.sqrt(np.mean(power / np.maximum(expected[1:], 1e-12) ** 2)) * expected[0])
 
 
-def estimate_tone(rows: np.ndarray, segment: Segment, start: int, stop: int) -> ToneEstimate:
+def estimate_tone(
+    rows: np.ndarray, segment: Segment, start: int, stop: int, noise_shape: NoiseShape | None = None
+) -> ToneEstimate:
     """The column of one stepped-sine dwell (rows of the whole run, window start..stop).
+
+    ``noise_shape``: the expected |S_o,ii| (module docstring); None: the
+    noise taken as flat around f.
 
     Raises
     ------
@@ -170,7 +197,7 @@ def estimate_tone(rows: np.ndarray, segment: Segment, start: int, stop: int) -> 
     for i in range(2):
         y = feedback_signal(part, i)
         col[i] = tone_dft(y, segment.cycles) / D
-        std[i] = _noise_level(y, segment.cycles) / abs(D)
+        std[i] = _noise_level(y, segment.cycles, segment.frequency_hz, noise_shape, i) / abs(D)
     window = rows[start:stop]
     saturated = bool(np.any(window["saturated_az"]) or np.any(window["saturated_el"]))
     return ToneEstimate(segment.axis, segment.frequency_hz, col, std, saturated, int(np.sum(window["lost_samples"])))
@@ -286,6 +313,7 @@ def _distortion(rows: np.ndarray, by: dict[tuple[int, int], tuple[int, int]], bi
 
 __all__ = [
     "FrequencyResponse",
+    "NoiseShape",
     "ToneEstimate",
     "assemble_tones",
     "disturbance",

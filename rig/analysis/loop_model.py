@@ -116,7 +116,7 @@ class LoopModel:
         dx_phasor: np.ndarray,
         dx_real: np.ndarray,
         tolerance: np.ndarray,
-        window: tuple[np.ndarray, int] | None = None,
+        window: tuple[np.ndarray | None, int] | None = None,
     ) -> int:
         """Samples until the transient of a jump dx is within ``tolerance``.
 
@@ -131,7 +131,9 @@ class LoopModel:
         at each frequency f: ``tolerance`` has shape (4, len(f_hz)). A mode
         of pole lambda adds at most
         ``(2/N) |lambda|^n |1 - (lambda e^{-jwT})^N| / |1 - lambda e^{-jwT}|``
-        times its size, so a long window needs a shorter settle. ``inf``
+        times its size, so a long window needs a shorter settle. With
+        ``f_hz`` None, at any frequency (``tolerance`` (4, 1)): a mode adds at
+        most ``(2/N) |lambda|^n (1 - |lambda|^N) / (1 - |lambda|)``. ``inf``
         marks a tolerance that does not matter.
 
         Raises
@@ -153,8 +155,12 @@ class LoopModel:
             tol = tol.reshape(-1, 1)
         else:
             f_hz, N = window
-            q = lam[None, :] * np.exp(-2j * math.pi * np.asarray(f_hz, dtype=float)[:, None] * self.sample_time_s)
-            gain = (2.0 / N) * np.abs(1.0 - q**N) / np.maximum(np.abs(1.0 - q), 1e-300)  # (bins, modes)
+            if f_hz is None:
+                r = np.abs(lam)[None, :]
+                gain = (2.0 / N) * (1.0 - r**N) / np.maximum(1.0 - r, 1e-300)
+            else:
+                q = lam[None, :] * np.exp(-2j * math.pi * np.asarray(f_hz, dtype=float)[:, None] * self.sample_time_s)
+                gain = (2.0 / N) * np.abs(1.0 - q**N) / np.maximum(np.abs(1.0 - q), 1e-300)  # (bins, modes)
         mag = np.abs(lam)
         limit = round(MAX_SETTLE_S / self.sample_time_s)
 

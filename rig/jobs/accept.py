@@ -76,6 +76,9 @@ class AcceptanceResult:
     measurement: FrequencyResponse | None = None
     evidence: StabilityEvidence | None = None
     incomplete: str = ""
+    #: loop time from the first sample to the end of the procedure's last dwell
+    #: (the rig time a unit costs; the loop runs on until it sees the stop)
+    measurement_time_s: float = 0.0
 
     @property
     def passed(self) -> bool:
@@ -154,7 +157,8 @@ def run_acceptance(
     checks = evaluation.checks
     verdicts = {p.value: policy_passes(with_policy(checks, p), p) for p in VerdictPolicy}
     record = collect_record(cfg, options.unit_serial, options.operator, options.station, started, time.time() - started)
-    result = AcceptanceResult(run, plan, policy, checks, verdicts, record, evaluation, m, ev, incomplete)
+    measured_s = (procedure.windows[-1].stop if procedure.windows else 0) * T
+    result = AcceptanceResult(run, plan, policy, checks, verdicts, record, evaluation, m, ev, incomplete, measured_s)
     write_report(cfg, artifact, model, result, limits, step_A)
     return result
 

@@ -197,8 +197,13 @@ def method_plan(
     def refine_on(f: np.ndarray, S: np.ndarray) -> np.ndarray:
         return peak_figures(f, S, We, W1)
 
+    def noise_shape(f: np.ndarray, output: int) -> np.ndarray:
+        return np.abs(model.sensitivity(f)[:, output, output])
+
     def estimate_st(rows: np.ndarray, segs: Segments, complete: bool) -> FrequencyResponse:
-        tones = [estimate_tone(rows, s, start, stop) for s, start, stop in segs if s.kind is SegmentKind.TONE]
+        tones = [
+            estimate_tone(rows, s, start, stop, noise_shape) for s, start, stop in segs if s.kind is SegmentKind.TONE
+        ]
         if not tones:
             raise ValueError("stepped sine: no complete dwell in the run")
         return assemble_tones(tones, complete)

@@ -66,7 +66,7 @@ def write_report(
     """Every file of the run (module docstring)."""
     run_dir = result.run.run_dir
     r = result.run.result
-    rig_time_s = r.samples * cfg.rig.sample_time_s
+    rig_time_s = result.measurement_time_s
     complete = not result.incomplete
     write_junit(
         run_dir / "junit.xml", result.checks, result.record, r.wall_time_s,
@@ -89,6 +89,7 @@ def write_report(
         "records": result.record.to_json(),
         "record_lines": result.record.lines(),
         "rig_time_s": rig_time_s,
+        "loop_time_s": r.samples * cfg.rig.sample_time_s,
         "wall_time_s": r.wall_time_s,
         "coverage": coverage,
         "criteria": {

@@ -34,6 +34,7 @@ from rig.analysis.frf import assemble_tones, estimate_tone
 from rig.analysis.loop_model import LoopModel
 from rig.analysis.measurement import AXES, Accuracy, Segment, SegmentKind
 from rig.analysis.refine import refinement_frequencies
+from rig.analysis.stability import BLOCK_S as RESIDUAL_BLOCK_S
 from rig.loop.injection import Sine, Zero
 from rig.procedures.scheduler import (
     Collect,
@@ -141,8 +142,9 @@ def settle_samples(
     """The settle of a step to ``tone`` from the steady state at ``previous``
     (None: from rest), with the sine of axis ``stopped`` stopped at the same
     sample if given: until the estimate is within its transient tolerance and
-    the currents' transient within ``current_tolerance_A`` (the residual the
-    stability evidence reads)."""
+    the currents' transient adds less than ``current_tolerance_A`` to the
+    amplitude spectrum of a residual block (what the stability evidence
+    reads)."""
     a = plan.amplitude(model, axis, tone.frequency_hz)
     X = model.state_response(tone.frequency_hz, axis) * a
     X0 = np.zeros_like(X)
@@ -158,8 +160,10 @@ def settle_samples(
         tol[i, 0] = plan.accuracy.transient_tolerance(a, float(abs(S[i, axis])))
     dx = np.zeros(X.shape[0])
     estimate = model.settle_samples(np.stack(jumps), dx, tol, (np.array([tone.frequency_hz]), tone.samples))
-    current = np.array([np.inf, np.inf, current_tolerance_A, current_tolerance_A])
-    return max(estimate, model.settle_samples(np.stack(jumps), dx, current))
+    # the currents' transient as the stability evidence reads it: in the amplitude spectrum of a residual block
+    current = np.array([[np.inf], [np.inf], [current_tolerance_A], [current_tolerance_A]])
+    block = round(RESIDUAL_BLOCK_S / plan.sample_time_s)
+    return max(estimate, model.settle_samples(np.stack(jumps), dx, current, (None, block)))
 
 
 def quiet_end_settle(
@@ -223,7 +227,7 @@ def stepped_sine(
         rows = yield Collect(windows[0].start, windows[-2].stop)
         assert isinstance(rows, np.ndarray)
         assert refine_on is not None
-        extra = _refinement(plan, rows, windows[:-1], windows[0].start, refine_on, grid)
+        extra = _refinement(plan, model, rows, windows[:-1], windows[0].start, refine_on, grid)
         count.total += 2 * len(extra)
     if extra:
         yield from _sweep(plan, model, 1, sine, extra, grid[-1], count, current_tolerance_A, refined=True)
@@ -288,6 +292,7 @@ def _sweep(
 
 def _refinement(
     plan: SteppedSinePlan,
+    model: LoopModel,
     rows: np.ndarray,
     windows: list[SampleWindow],
     offset: int,
@@ -295,10 +300,13 @@ def _refinement(
     grid: list[Tone],
 ) -> list[Tone]:
     """New tones next to unresolved peaks, from the dwells measured so far (ascending)."""
+    def shape(f: np.ndarray, output: int) -> np.ndarray:
+        return np.abs(model.sensitivity(f)[:, output, output])
+
     estimates = []
     for w in windows:
         if isinstance(w.label, Segment):
-            estimates.append(estimate_tone(rows, w.label, w.start - offset, w.stop - offset))
+            estimates.append(estimate_tone(rows, w.label, w.start - offset, w.stop - offset, shape))
     m = assemble_tones(estimates).complete_points()
     if m.frequencies_hz.size < 3:
         return []

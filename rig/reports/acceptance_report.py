@@ -6,6 +6,7 @@ job); the per-frequency table comes from the measured arrays.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 from typing import Any, cast
 
@@ -26,7 +27,8 @@ def frequency_table(
 ) -> list[str]:
     """One row per frequency: gain and phase of the diagonal, the cross terms, the tests."""
     db, deg = _db(S_o), np.degrees(np.angle(S_o))
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a point not measured is all NaN
         rel = coverage * np.nanmax(std.reshape(len(f_hz), -1), axis=1) / np.nanmax(np.abs(S_o).reshape(len(f_hz), -1), axis=1)
     names = [n for n in ("NP", "RS", "RP", "in set") if n in curves]
     head = "| f, Hz | S_o11 dB | S_o11 deg | S_o22 dB | S_o22 deg | S_o12 dB | S_o21 dB | ± % | " + " | ".join(names) + " |"

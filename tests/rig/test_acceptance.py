@@ -32,6 +32,10 @@ from rig.session.session import Session
 T_S = DEFAULT.rig.sample_time_s
 #: The STIM300's angle random walk; the 0x90 datagram's 2^-14 deg/s quantization is on by default.
 REALISTIC_NOISE = dict(gyro_arw_deg_sqrt_h=0.15)
+#: The built-in rig with the emulated drives' heartbeat consumer at 5 s instead of 0.2 s: in lockstep
+#: the loop outruns the wall clock, and on a loaded machine a process paused for 0.2 s would end a
+#: 30-s sweep in the drives' heartbeat EMCY; that supervision is tested elsewhere, not here.
+RIG = dataclasses.replace(DEFAULT, can=dataclasses.replace(DEFAULT.can, consumer_timeout_s=5.0))
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +43,7 @@ def designed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return design_to_directory(DEFAULT, tmp_path_factory.mktemp("design"), plots=False).controller_path
 
 
-def with_truth(cfg: RigConfig = DEFAULT, az: dict | None = None, el: dict | None = None, **both: object) -> RigConfig:
+def with_truth(cfg: RigConfig = RIG, az: dict | None = None, el: dict | None = None, **both: object) -> RigConfig:
     """The emulator's truth with some keys set (``both``: on both axes)."""
     e = cfg.emulator
     new_az = dataclasses.replace(e.az, **{**both, **(az or {})})
@@ -99,7 +103,7 @@ def test_the_default_gimbal_passes_both_policies_and_the_multisine_meets_the_acc
     assert verdicts(result) == [Verdict.PASSED] * 5, result.checks
     assert result.verdicts == {"paper": True, "production": True} and result.passed
     assert [c.id for c in result.checks] == list(CheckId)
-    assert result.run.result.samples * T_S <= 5.0  # the multisine's rig time
+    assert result.measurement_time_s <= 5.0  # the multisine's rig time
     m = result.measurement
     assert m is not None and m.frequencies_hz.size == 200 and m.frequencies_hz[0] == 2.0
     assert np.all(np.diff(m.frequencies_hz) > 0)
@@ -185,7 +189,7 @@ def test_ten_percent_more_inertia_passes_production_and_fails_paper(tmp_path: Pa
 def test_the_report_carries_the_records_the_frd_file_and_junit_cases_with_their_times(
     tmp_path: Path, designed: Path
 ) -> None:
-    result = accept(DEFAULT, tmp_path, designed, unit_serial="SN-7", operator="op", station="st-1")
+    result = accept(RIG, tmp_path, designed, unit_serial="SN-7", operator="op", station="st-1")
     run_dir = result.run.run_dir
     doc = json.loads((run_dir / "acceptance.json").read_text())
     rec = doc["records"]
@@ -220,8 +224,8 @@ def test_the_report_carries_the_records_the_frd_file_and_junit_cases_with_their_
 def test_a_descending_frequency_list_gives_the_measurement_and_verdict_of_the_ascending_one(
     tmp_path: Path, designed: Path
 ) -> None:
-    up = accept(DEFAULT, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["1", "100", "5"], 2000.0))
-    down = accept(DEFAULT, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["100", "1", "5"], 2000.0))
+    up = accept(RIG, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["1", "100", "5"], 2000.0))
+    down = accept(RIG, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["100", "1", "5"], 2000.0))
     assert up.measurement is not None and down.measurement is not None
     np.testing.assert_array_equal(up.measurement.frequencies_hz, down.measurement.frequencies_hz)
     np.testing.assert_allclose(down.measurement.S_o, up.measurement.S_o, rtol=1e-9, atol=1e-12)
@@ -245,7 +249,7 @@ def test_an_excitation_that_saturates_the_current_is_no_valid_measurement_but_no
     tmp_path: Path, designed: Path
 ) -> None:
     # 1 rad/s at 20-40 Hz asks for about 6.6 A on az; the limit is 4 A (el: 2.3 A)
-    result = accept(DEFAULT, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption(20.0, 40.0, 2),
+    result = accept(RIG, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption(20.0, 40.0, 2),
                     amplitude_rad_s=1.0)  # fmt: skip
     stable, valid = result.checks[:2]
     assert stable.verdict is Verdict.PASSED, stable.detail  # predicted at the limit: its residual is no evidence
@@ -257,8 +261,8 @@ def test_an_excitation_that_saturates_the_current_is_no_valid_measurement_but_no
 def test_a_safety_stop_is_an_incomplete_measurement_and_the_report_has_every_check(
     tmp_path: Path, designed: Path
 ) -> None:
-    limits = dataclasses.replace(DEFAULT.rig.limits, max_saturation_s=0.002)
-    cfg = dataclasses.replace(DEFAULT, rig=dataclasses.replace(DEFAULT.rig, limits=limits))
+    limits = dataclasses.replace(RIG.rig.limits, max_saturation_s=0.002)
+    cfg = dataclasses.replace(RIG, rig=dataclasses.replace(RIG.rig, limits=limits))
     result = accept(cfg, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption(20.0, 20.0, 1),
                     amplitude_rad_s=3.0)  # fmt: skip
     assert result.incomplete.startswith("the loop stopped: current saturated too long")
