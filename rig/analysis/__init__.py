@@ -1,1 +1,1 @@
-"""Pure functions of measurements and models: sampled-loop predictions, tone fits, S_o estimation."""
+"""Pure functions of measurements and models: sampled-loop predictions, S_o estimates, stability evidence, criteria."""

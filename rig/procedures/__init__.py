@@ -1,1 +1,1 @@
-"""Procedures as generators of typed steps, the scheduler that runs them, and the excitation signals they use."""
+"""Procedures as generators of typed steps (stepped sine, multisine, excitation), the scheduler that runs them."""

@@ -1,6 +1,6 @@
 """Procedures as generators of typed steps, and the one scheduler that runs them.
 
-A procedure (the swept sine of an acceptance test, an excitation) is a
+A procedure (an acceptance test's stepped sine or multisine, an excitation) is a
 generator that yields steps::
 
     def procedure():
@@ -74,7 +74,7 @@ class SetReference:
 
 @dataclass(frozen=True)
 class Retune:
-    """A new frequency (and amplitude) of a running sine, phase kept (a swept sine's step)."""
+    """A new frequency (and amplitude) of a running sine, phase kept (a stepped sine's step)."""
 
     sine: Sine
     frequency_hz: float
