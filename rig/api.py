@@ -13,27 +13,35 @@ Everything a script needs, from one place::
 
 A procedure of your own is a generator of steps (``rig.procedures.scheduler``)
 run beside the loop: ``session.run(controller, procedure=my_steps(), ...)``.
-See docs/scripting.md for a worked example.
+See docs/scripting.md for a worked example. An acceptance run:
+``run_acceptance(session, options=AcceptanceOptions(method=Method.STEPPED))``;
+its ``S_o.npz`` reads back as python-control's FRD with ``load_frd``.
 """
 
 from __future__ import annotations
 
+from rig.config.acceptance import Method, VerdictPolicy
 from rig.config.rigfile import DEFAULT, RigConfig, load_config
-from rig.jobs.accept import AcceptanceCriteria, default_plan, run_acceptance
+from rig.jobs.accept import AcceptanceOptions, run_acceptance
+from rig.jobs.accept_plan import FrequencyOption
 from rig.jobs.design import design_to_directory
 from rig.jobs.identify import identify_session
 from rig.jobs.report import report_run
 from rig.jobs.run import open_loop_controller, run_controller, runtime_controller
 from rig.loop.injection import Constant, Multisine, Sine
-from rig.procedures.scheduler import Dwell, Procedure, Retune, SetDisturbance, SetReference
+from rig.procedures.scheduler import Collect, Dwell, Procedure, Retune, SetDisturbance, SetReference
+from rig.reports.frd_file import load_frd
 from rig.session.runs import Run, open_run
 from rig.session.session import RealtimePolicy, RunOutcome, Session
 
 __all__ = [
     "DEFAULT",
-    "AcceptanceCriteria",
+    "AcceptanceOptions",
+    "Collect",
     "Constant",
     "Dwell",
+    "FrequencyOption",
+    "Method",
     "Multisine",
     "Procedure",
     "RealtimePolicy",
@@ -45,10 +53,11 @@ __all__ = [
     "SetDisturbance",
     "SetReference",
     "Sine",
-    "default_plan",
+    "VerdictPolicy",
     "design_to_directory",
     "identify_session",
     "load_config",
+    "load_frd",
     "open_loop_controller",
     "open_run",
     "report_run",
