@@ -33,6 +33,11 @@ Thresholds, and why:
 - The quiet dwells' variance ratio is tested against the F distribution at
   the same false-alarm probability, with the equivalent degrees of freedom
   of each periodogram, and must also exceed the allowance's RMS.
+- A component that dies out (its envelope falling below ``DECAYED`` of
+  itself within the block or the closing dwell: a time constant under about
+  0.27 s over the 0.25 s dwell) is a transient of a lightly damped but
+  stable mode, ringing longer than the design's loop said: it is noted, not
+  failed. An unstable mode grows, a limit cycle keeps its amplitude.
 - Growth counts when the component ends more than ``growth_factor`` larger
   than it started, significant, and above q (half the allowance): the
   quantizer's limit cycle, once there, keeps its amplitude, at most q.
@@ -112,6 +117,7 @@ class StabilityEvidence:
     allowance_A: float = 0.0
     notes: list[str] = field(default_factory=list)
     conclusive: bool = False  # the closing quiet dwell was measured
+    ringing: list[int] = field(default_factory=list)  # axes whose closing dwell holds a dying transient
 
     @property
     def stable(self) -> bool:
@@ -156,6 +162,23 @@ class _Spectrum:
     keep: np.ndarray  # the residual lines
     where: str
     time_s: float
+    residual: np.ndarray  # the block's residual samples (0 where not measured)
+    measured: np.ndarray  # which of them are measured
+
+    def dying(self, f_hz: float, T: float) -> bool:
+        """The component at ``f_hz`` dies out within the block: its envelope over the
+        last quarter is below ``DECAYED`` of that over the first (a transient
+        ringing, not a sustained oscillation); False when a quarter is not measured."""
+        n = self.residual.size // 4
+        phasor = np.exp(-2j * math.pi * f_hz * np.arange(self.residual.size) * T)
+        z = self.residual * phasor
+        quarters = []
+        for part in (slice(0, n), slice(self.residual.size - n, self.residual.size)):
+            m = self.measured[part]
+            if np.sum(m) < 0.25 * n:
+                return False
+            quarters.append(abs(np.sum(z[part][m])) / np.sum(m))
+        return quarters[0] > 0 and quarters[1] / quarters[0] < DECAYED
 
 
 def _hann_amplitude(x: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
@@ -265,7 +288,8 @@ def _spectra(
             amp = 2.0 * np.abs(X) / np.sum(weight)
             keep = np.ones(f.size, bool)
             keep[:2] = False  # the mean's and the window's own lines
-            out.append((axis, _Spectrum(f, amp, _floor(amp, keep), keep, f"{a * T:.2f}-{b * T:.2f} s, {where}", a * T)))
+            text = f"{a * T:.2f}-{b * T:.2f} s, {where}"
+            out.append((axis, _Spectrum(f, amp, _floor(amp, keep), keep, text, a * T, r[axis, a:b] * m, m)))
     return out
 
 
@@ -304,11 +328,19 @@ def stability_evidence(
     def analysed(seg: Segment) -> bool:
         return predicted_peak_A(seg) < thresholds.saturation_margin * current_limit_A
 
-    spectra = _spectra(rows, segments, T, analysed)
+    # the closing quiet dwell first: a mode still dying out there is no residual of its own
+    _quiet(rows, segments, T, thresholds, ev)
+    end_start = min((a for s, a, _ in segments if s.kind is SegmentKind.QUIET_END), default=None)
+    spectra = [
+        (axis, sp)
+        for axis, sp in _spectra(rows, segments, T, analysed)
+        if not (axis in ev.ringing and end_start is not None and sp.time_s + BLOCK_S > end_start * T)
+    ]
     lines = sum(int(np.sum(s.keep)) for _, s in spectra)
     gamma = math.log(max(lines, 1) / thresholds.false_alarm)
     # 1. residual
     detections: list[Component] = []
+    dying: list[Component] = []
     best: Component | None = None
     for axis, s in spectra:
         if not np.any(s.keep):
@@ -321,13 +353,17 @@ def stability_evidence(
         if best is None or comp.amplitude_A > best.amplitude_A:
             best = comp
         if significant and comp.amplitude_A > thresholds.allowance_A:
-            detections.append(comp)
+            if s.dying(comp.frequency_hz, T):
+                dying.append(comp)
+            else:
+                detections.append(comp)
     ev.strongest = best
+    if dying and not detections:
+        loudest = max(dying, key=lambda c: c.amplitude_A)
+        ev.notes.append(f"a transient rings and dies out: {loudest.text()} (a lightly damped mode, stable)")
     if detections:
         worst = max(detections, key=lambda c: c.amplitude_A)
         ev.fail(f"narrowband residual {worst.text()}, above the allowance of {thresholds.allowance_A * 1e3:.3g} mA", worst.frequency_hz)
-    # 2. quiet dwells
-    _quiet(rows, segments, T, thresholds, ev)
     # 3. growth
     if best is not None:
         _growth(spectra, best, thresholds, gamma, ev)
@@ -367,15 +403,36 @@ def _quiet(
         thresholds.append(crit)
         if ve > vs * crit and math.sqrt(ve) > th.allowance_A / math.sqrt(2.0):
             f, amp = _hann_amplitude(xe, T)
-            i = int(np.argmax(amp[2:])) + 2
-            ev.fail(
-                f"the current's RMS on {a_name} without injection grew from {math.sqrt(vs) * 1e3:.3g} mA at the start "
-                f"to {math.sqrt(ve) * 1e3:.3g} mA at the end (mostly at {_peak_frequency(f, amp, i):.4g} Hz)",
-                _peak_frequency(f, amp, i),
-            )
+            f_end = _peak_frequency(f, amp, int(np.argmax(amp[2:])) + 2)
+            ratio = _envelope_ratio(xe, f_end, T)
+            grew = f"the current's RMS on {a_name} without injection grew from {math.sqrt(vs) * 1e3:.3g} mA at the start to {math.sqrt(ve) * 1e3:.3g} mA at the end (mostly at {f_end:.4g} Hz"
+            if ratio < DECAYED:
+                # a stable, lightly damped mode still ringing after the injection: it dies out
+                tau = -(e1 - e0) * T / math.log(ratio) if ratio > 0 else 0.0
+                ev.ringing.append(AXES.index(a_name))
+                ev.notes.append(f"{grew}, decaying: time constant {tau:.3g} s): a lightly damped mode, stable")
+            else:
+                ev.fail(f"{grew}, not decaying)", f_end)
     ev.quiet_rms_A = ((rms[0][0], rms[0][1]), (rms[1][0], rms[1][1]))
     ev.quiet_threshold = (thresholds[0], thresholds[1])
     ev.conclusive = True
+
+
+#: The closing quiet dwell's dominant component counts as dying out when its
+#: envelope over the last quarter of the dwell is below this fraction of that
+#: over the first quarter (a sustained or growing one stays near 1 or above).
+DECAYED = 0.5
+
+
+def _envelope_ratio(x: np.ndarray, f_hz: float, T: float) -> float:
+    """|amplitude at f| over the last quarter of x over that over the first quarter."""
+    n = x.size // 4
+    if n < 2:
+        return 1.0
+    phasor = np.exp(-2j * math.pi * f_hz * np.arange(x.size) * T)
+    z = (x - x.mean()) * phasor
+    first, last = abs(np.mean(z[:n])), abs(np.mean(z[-n:]))
+    return last / first if first > 0 else math.inf
 
 
 def _dof(x: np.ndarray) -> float:

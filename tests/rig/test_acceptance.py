@@ -121,8 +121,12 @@ def test_the_stepped_sine_meets_the_accuracy_in_realistic_noise_and_passes(tmp_p
     result = accept(cfg, tmp_path, designed, method=Method.STEPPED, frequencies=grid)
     assert verdicts(result) == [Verdict.PASSED] * 5, result.checks
     m = result.measurement
-    assert m is not None and m.frequencies_hz.size >= 24  # the refinement adds points, on both axes
-    assert np.all(np.isfinite(m.S_o))
+    assert m is not None and m.frequencies_hz.size > 24 and np.all(np.isfinite(m.S_o))
+    # the refinement added points near an unresolved peak, measured on both axes
+    refined = {(w.label.axis, w.label.frequency_hz) for w in result.run.procedure.windows  # type: ignore[union-attr]
+               if w.label.kind.name == "TONE" and w.label.refined}  # fmt: skip
+    on_az, on_el = ({f for a, f in refined if a == axis} for axis in (0, 1))
+    assert on_az and on_az == on_el
     assert_within_the_accuracy(result, cfg)
     # whole periods, snapped to samples: every dwell's frequency is c / (N T)
     for w in result.run.procedure.windows:  # type: ignore[union-attr]
@@ -183,6 +187,18 @@ def test_ten_percent_more_inertia_passes_production_and_fails_paper(tmp_path: Pa
     paper = accept(cfg, tmp_path, designed, policy=VerdictPolicy.PAPER)
     assert not paper.passed and paper.verdicts == {"paper": False, "production": True}
     assert (paper.run.run_dir / "report.md").read_text().startswith("# Acceptance: FAILED")
+
+
+def test_twice_the_delay_is_stable_but_outside_the_set_and_fails_both_policies(tmp_path: Path, designed: Path) -> None:
+    result = accept(with_truth(delay_s=2 * 4.5e-3), tmp_path, designed)
+    by_id = {c.id: c for c in result.checks}
+    assert by_id[CheckId.STABLE].passed and by_id[CheckId.VALID].passed
+    assert by_id[CheckId.NOMINAL_PERFORMANCE].verdict is Verdict.FAILED  # NP 1.75
+    assert by_id[CheckId.IN_SET].verdict is Verdict.FAILED and result.evaluation.figures["in set"].value > 2.0
+    assert by_id[CheckId.PAPER].verdict is Verdict.FAILED
+    assert result.verdicts == {"paper": False, "production": False}
+    for check in (by_id[CheckId.NOMINAL_PERFORMANCE], by_id[CheckId.IN_SET]):
+        assert " at " in check.detail and "Hz" in check.detail  # where it failed
 
 
 # --- the records and files ----------------------------------------------------------

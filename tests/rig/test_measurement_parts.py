@@ -277,3 +277,14 @@ def test_the_accuracy_budget() -> None:
     assert a.floor == pytest.approx(10 ** (-1.5))
     with pytest.raises(ValueError, match="magnitude_db must be > 0"):
         Accuracy(magnitude_db=0.0)
+
+
+def test_a_ringing_transient_that_dies_out_is_a_stable_mode_not_an_instability() -> None:
+    # 50 mA at 17 Hz from 2.1 s on, dying with a 0.08 s time constant (a lightly damped, stable loop)
+    log, segs = quiet_run(6.0, 0)
+    t = np.arange(len(log)) * T_S
+    after = t >= 2.1
+    log["applied_az_A"][after] += 50e-3 * np.exp(-(t[after] - 2.1) / 0.08) * np.sin(2 * np.pi * 17.0 * (t[after] - 2.1))
+    ev = stability_evidence(log, segs, T_S, StabilityThresholds(2.5e-3), 4.0, lambda s: 0.0)
+    assert ev.stable, ev.detail()
+    assert any("dies out" in n and " Hz on az" in n for n in ev.notes)
