@@ -72,11 +72,14 @@ def main(args: argparse.Namespace) -> int:
         if args.frequencies is not None:
             frequencies = FrequencyOption.parse(list(args.frequencies), cfg.rig.sample_rate_hz)
             frequencies.check(method, cfg.rig.sample_time_s)
+        amplitude = _positive("--amplitude", args.amplitude)
+        if amplitude is not None and method is not Method.STEPPED:
+            raise ValueError("--amplitude sets the stepped sine's amplitude: use it with --method stepped")
         options = AcceptanceOptions(
             method=method,
             policy=VerdictPolicy(args.policy) if args.policy else None,
             frequencies=frequencies,
-            amplitude_rad_s=_positive("--amplitude", args.amplitude),
+            amplitude_rad_s=amplitude,
             rp_limit=_positive("--rp-limit", args.rp_limit),
             unit_serial=args.serial,
             operator=args.operator,

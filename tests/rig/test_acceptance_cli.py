@@ -41,6 +41,7 @@ def test_accept_passes_the_default_rig_with_exit_status_0(tmp_path: Path) -> Non
         (["--amplitude", "-1"], "--amplitude: -1 must be a finite number > 0"),
         (["--amplitude", "inf", "--method", "stepped"], "--amplitude: inf must be a finite number > 0"),
         (["--rp-limit", "0"], "--rp-limit: 0 must be a finite number > 0"),
+        (["--amplitude", "0.1"], "--amplitude sets the stepped sine's amplitude: use it with --method stepped"),
     ],
 )
 def test_bad_input_is_one_line_before_anything_runs(tmp_path: Path, args: list[str], message: str) -> None:
