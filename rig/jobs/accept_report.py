@@ -69,7 +69,7 @@ def write_report(
     rig_time_s = result.measurement_time_s
     complete = not result.incomplete
     write_junit(
-        run_dir / "junit.xml", result.checks, result.record, r.wall_time_s,
+        run_dir / "junit.xml", result.checks, result.record, result.record.duration_s,
         {"policy": result.policy.value, "method": result.plan.method.value, "complete": complete,
          "rig_time_s": f"{rig_time_s:.3f}", **{f"verdict_{p}": ok for p, ok in result.verdicts.items()}},
     )  # fmt: skip
