@@ -43,16 +43,17 @@ U = slice(2, 4)
 MAX_SETTLE_S = 10.0
 
 
-def sampled_plant(axes: tuple[AxisTruth, AxisTruth], sample_time_s: float, extra_delay_samples: int) -> ct.StateSpace:
-    """diag(G_az(z), G_el(z)) with the exact delays and the computation delay."""
+def sampled_plant(axes: tuple[AxisTruth, AxisTruth], sample_time_s: float, extra_delay_samples: float) -> ct.StateSpace:
+    """diag(G_az(z), G_el(z)) with the exact delays and the computation delay (in sample periods)."""
     return ct.append(*(sampled_axis_system(a, sample_time_s, extra_delay_samples) for a in axes))
 
 
 def nominal_sampled_plant(
-    axes: tuple[AxisParameters, AxisParameters], sample_time_s: float, computation_delay_samples: int
+    axes: tuple[AxisParameters, AxisParameters], sample_time_s: float, computation_delay_samples: float
 ) -> ct.StateSpace:
     """The nominal model (eq 16, no coupling) sampled as the rig runs it:
-    held input, exact gyro delay, the design's computation delay."""
+    held input, exact gyro delay, the design's computation delay (whole
+    samples plus a fraction, in sample periods)."""
     return sampled_plant((nominal_axis(axes[0]), nominal_axis(axes[1])), sample_time_s, computation_delay_samples)
 
 

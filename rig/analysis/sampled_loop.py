@@ -58,7 +58,7 @@ def nominal_axis(p: AxisParameters) -> AxisTruth:
 
 
 def _held_delayed(
-    a: AxisTruth, sample_time_s: float, extra_delay_samples: int
+    a: AxisTruth, sample_time_s: float, extra_delay_samples: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
     """Phi, Gamma0, Gamma1, C and m of the module docstring (delay + extra samples)."""
     sys = rational_part(a)
@@ -79,10 +79,11 @@ def _held_delayed(
     return Phi, Gamma0, Phi_a @ int_tau, C, m
 
 
-def sampled_axis_system(a: AxisTruth, sample_time_s: float, extra_delay_samples: int = 0) -> ct.StateSpace:
+def sampled_axis_system(a: AxisTruth, sample_time_s: float, extra_delay_samples: float = 0.0) -> ct.StateSpace:
     """G_d(z) of one axis as a discrete state-space: the held input, the exact
-    delay plus ``extra_delay_samples`` (a computation delay), and a delay line
-    ``u_{k-1} .. u_{k-m-1}`` in the state."""
+    delay plus ``extra_delay_samples`` sample periods (a computation delay,
+    whole samples and a fraction), and a delay line ``u_{k-1} .. u_{k-m-1}``
+    in the state."""
     Phi, Gamma0, Gamma1, C, m = _held_delayed(a, sample_time_s, extra_delay_samples)
     n, L = Phi.shape[0], m + 1
     A = np.zeros((n + L, n + L))

@@ -77,11 +77,16 @@ def accuracy_of(cfg: RigConfig) -> Accuracy:
     return Accuracy(a.accuracy_db, a.accuracy_deg, a.accuracy_floor_db)
 
 
+def computation_delay(artifact: ControllerArtifact) -> float:
+    """The computation delay the design assumed, in sample periods (whole samples and a fraction)."""
+    return artifact.computation_delay_samples + artifact.computation_delay_fraction
+
+
 def nominal_plant(cfg: RigConfig, artifact: ControllerArtifact) -> ct.StateSpace:
     """The nominal plant sampled as the rig runs it: held input, exact delay, the
     artifact's computation delay."""
     spec = cfg.design_spec()
-    return nominal_sampled_plant((spec.azimuth, spec.elevation), artifact.sample_time_s, artifact.computation_delay_samples)
+    return nominal_sampled_plant((spec.azimuth, spec.elevation), artifact.sample_time_s, computation_delay(artifact))
 
 
 def predicted_loop(cfg: RigConfig, artifact: ControllerArtifact) -> LoopModel:
@@ -237,6 +242,7 @@ __all__ = [
     "FrequencyOption",
     "MethodPlan",
     "accuracy_of",
+    "computation_delay",
     "default_stepped_frequencies",
     "method_plan",
     "nominal_plant",

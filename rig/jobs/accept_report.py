@@ -20,7 +20,7 @@ from rig.analysis.sampled_loop import emulated_sensitivity
 from rig.config.emulator import emulator_config
 from rig.config.files import write_json
 from rig.config.rigfile import RigConfig
-from rig.jobs.accept_plan import accuracy_of
+from rig.jobs.accept_plan import accuracy_of, computation_delay
 from rig.reports.acceptance_figure import acceptance_figure
 from rig.reports.acceptance_report import frequency_table, report_markdown
 from rig.reports.frd_file import save_frd
@@ -103,7 +103,12 @@ def write_report(
             for c in result.checks
         ],
         "figures": {name: f.to_json() for name, f in result.evaluation.figures.items()},
-        "computation_delay_samples": artifact.computation_delay_samples,
+        "computation_delay_samples": computation_delay(artifact),
+        "design": {
+            "method": artifact.design_method,
+            "computation_delay_samples": artifact.computation_delay_samples,
+            "computation_delay_fraction": artifact.computation_delay_fraction,
+        },
         "loop": result.run.summary,
         "windows": [
             {"label": str(w.label), "start": w.start, "stop": w.stop} for w in (result.run.procedure.windows if result.run.procedure else [])

@@ -69,12 +69,17 @@ def report_markdown(doc: Mapping[str, Any], table: Sequence[str], figure: str | 
     notes = cast(list[str], doc.get("notes", []))
     if notes:
         lines += ["", "Notes:", *[f"- {n}" for n in notes]]
+    design = doc.get("design")
+    if isinstance(design, dict):
+        delay = design["computation_delay_samples"] + design["computation_delay_fraction"]
+        made = "verified with" if design["method"] == "paper" else "designed for"
+        lines += ["", f"Controller: {design['method']} method, {made} {delay:g} sample(s) of computation delay."]
     cert = doc.get("certificate")
     if isinstance(cert, dict):
         lines += [
             "",
             f"Design certificate (the nominal model sampled as the rig runs it, held input, exact delay, "
-            f"{doc.get('computation_delay_samples')} sample(s) of computation delay): NP {cert['np_peak']:.4f}, "
+            f"{doc.get('computation_delay_samples'):g} sample(s) of computation delay): NP {cert['np_peak']:.4f}, "
             f"RP {cert['rp_peak']:.4f} at {cert['rp_peak_hz']:.3g} Hz.",
         ]
     deviations = cast(dict[str, float], doc.get("deviation_from_prediction_db", {}))

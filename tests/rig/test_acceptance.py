@@ -288,3 +288,60 @@ def test_a_safety_stop_is_an_incomplete_measurement_and_the_report_has_every_che
     doc = json.loads((result.run.run_dir / "acceptance.json").read_text())
     assert doc["passed"] is False and doc["complete"] is False and len(doc["checks"]) == 5
     assert "# Acceptance: FAILED (incomplete measurement)" in (result.run.run_dir / "report.md").read_text()
+
+
+# --- a 1 kHz rig with one sample of computation delay ---------------------------------
+def rig_file_at_1_khz_with_one_sample_of_delay(tmp_path: Path) -> Path:
+    """A 1 kHz rig with the delay-aware design, on the built-in emulator.
+
+    In lockstep the emulator applies each command at the SYNC right after the
+    sample it was computed from: no computation delay. A rig whose command
+    lands one sample later (what the design assumes, computation_delay_samples
+    = 1) is emulated by adding that sample to the truth's transport delay of
+    the current reference, 4.5 -> 5.5 ms: the two delays are in series.
+    """
+    import re
+
+    from rig.config.rigfile import default_config_text
+
+    text = default_config_text().replace("sample_rate_hz = 2000.0", "sample_rate_hz = 1000.0")
+    text = text.replace('method = "paper"', 'method = "delay-aware"')
+    text = text.replace("consumer_timeout_s = 0.2", "consumer_timeout_s = 5.0")  # as RIG: lockstep on a loaded machine
+    text, n = re.subn(r"^delay_s = 0\.0045$", "delay_s = 0.0055", text, flags=re.MULTILINE)
+    assert n == 2  # [emulator.az] and [emulator.el]
+    path = tmp_path / "rig-1khz.toml"
+    path.write_text(text)
+    return path
+
+
+def test_at_1_khz_the_delay_aware_controller_passes_with_rp_at_most_1_and_the_papers_does_not(tmp_path: Path) -> None:
+    """NP < 1, RS < 1 and RP <= 1 (not the default 1.05) on the measured S_o;
+    the paper's controller on the same rig misses RP <= 1, and its own
+    certificate (1.033) no longer covers the set."""
+    from controller.artifact import load_artifact
+    from controller.delay_aware import DesignMethod
+    from rig.config.emulator import emulator_config
+    from rig.config.rigfile import load_config
+
+    cfg = load_config(rig_file_at_1_khz_with_one_sample_of_delay(tmp_path))
+    assert emulator_config(cfg).truth.az.delay_s == 0.0055
+    outcomes = {}
+    for method in (DesignMethod.DELAY_AWARE, DesignMethod.PAPER):
+        path = design_to_directory(cfg, tmp_path / method.value, plots=False, method=method).controller_path
+        art = load_artifact(path)
+        assert (art.design_method, art.sample_time_s, art.computation_delay_samples) == (method.value, 1e-3, 1)
+        outcomes[method] = run_acceptance(Session(cfg, tmp_path / "runs"), path, AcceptanceOptions(rp_limit=1.0))
+    da = outcomes[DesignMethod.DELAY_AWARE]
+    assert da.verdicts == {"paper": True, "production": True}, da.checks
+    figures = da.evaluation.figures
+    assert 0.6 < figures["NP"].value < 0.7 and 0.5 < figures["RS"].value < 0.7 and 0.85 < figures["RP"].value < 0.95
+    report = json.loads((da.run.run_dir / "acceptance.json").read_text())
+    assert report["design"] == {"method": "delay-aware", "computation_delay_samples": 1, "computation_delay_fraction": 0.0}
+    assert "delay-aware method, designed for 1 sample(s) of computation delay" in (da.run.run_dir / "report.md").read_text()
+    paper = outcomes[DesignMethod.PAPER]
+    by_id = {c.id: c for c in paper.checks}
+    assert by_id[CheckId.PAPER].verdict is Verdict.FAILED
+    assert [f.name for f in paper.evaluation.figures.values() if f.verdict is not Verdict.PASSED] == ["RP"]
+    assert 1.0 < paper.evaluation.figures["RP"].value < 1.05  # design: 1.033
+    assert by_id[CheckId.IN_SET].verdict is Verdict.FAILED and "certificate RP 1.03" in by_id[CheckId.IN_SET].detail
+    assert paper.verdicts == {"paper": False, "production": False}
