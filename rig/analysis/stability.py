@@ -4,10 +4,10 @@ A measurement at chosen frequencies says nothing about a lightly damped
 mode between them; an unstable or limit-cycling loop shows itself in the
 current instead, whatever is injected:
 
-1. residual: the current's spectrum at the frequencies that were not
-   excited (a stepped sine's dwell without its tone and first harmonics; a
-   multisine record's lines between the period's bins; the quiet dwells)
-   holds noise and nothing narrowband;
+1. residual: the current with what was injected taken out (a stepped
+   sine's tone and its harmonics, fitted exactly on whole periods; a
+   multisine's periodic part, the mean period; the quiet dwells' mean),
+   analysed in blocks of ``BLOCK_S``, holds noise and nothing narrowband;
 2. quiet dwells: without injection, the current's energy at the end is that
    at the start (a stable loop returns to rest; an unstable one keeps what
    the sweep excited, and grows);
@@ -46,7 +46,8 @@ Thresholds, and why:
   ``saturation_margin`` of the limit: a clamp-limited oscillation clamps a
   sizeable part of every cycle, an excitation that grazes the limit a few
   samples (that, with an excitation predicted near the limit, only spoils
-  the measurement: rig.analysis.criteria).
+  the measurement, a check of its own). A segment predicted at the limit is
+  no evidence either way: its residual is not analysed.
 """
 
 from __future__ import annotations
