@@ -6,8 +6,30 @@ a test double can stand behind them (the Bluesky protocol style).
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 from typing import Protocol
+
+
+class Arrival(enum.IntEnum):
+    """How well ``RateSample.time_s`` knows when the sample arrived.
+
+    A reader stamps a sample when it decodes it. A backlog (the reader was
+    busy while samples queued up, then read them in one go) gets one stamp
+    for all of them, long after most arrived: only the counter and the
+    sample period tell their real age.
+    """
+
+    #: the reader was waiting for input when the sample's last byte came:
+    #: ``time_s`` is its arrival time
+    WAITED = 0
+    #: the sample was waiting, alone (nothing before or after it): it
+    #: arrived before ``time_s``, by at most a sample period unless the
+    #: source paused meanwhile
+    WAITING = 1
+    #: read together with other samples, or more input was waiting behind
+    #: it: ``time_s`` is only an upper bound of its arrival
+    BACKLOG = 2
 
 
 @dataclass(frozen=True, slots=True)
@@ -22,6 +44,10 @@ class RateSample:
     status : the gyro status byte (0 = OK)
     latency_s : the gyro's own latency field
     lost_before : samples lost (counter gap) since the previous valid one
+    arrival : how ``time_s`` relates to the arrival (an :class:`Arrival` value)
+    behind : samples read in the same go after this one (a backlog): the
+        source sends one a period, so this one arrived at least ``behind``
+        periods before ``time_s``
     """
 
     time_s: float
@@ -31,6 +57,8 @@ class RateSample:
     status: int
     latency_s: float
     lost_before: int
+    arrival: int = Arrival.WAITED
+    behind: int = 0
 
 
 class RateGyro(Protocol):

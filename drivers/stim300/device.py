@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from drivers.errors import GyroConfigError, GyroPortError, GyroTimeoutError
-from drivers.roles import RateGyro, RateSample
+from drivers.roles import Arrival, RateGyro, RateSample
 from drivers.stim300.codec import _RAD_S_PER_RAW, RATE_DATAGRAM_ID
 from drivers.stim300.parser import ParsedSample, Stim300Parser, Stim300Stats
 
@@ -219,6 +219,7 @@ class Stim300Gyro:
         self._clock = clock
         self._parser = Stim300Parser(sample_identifiers)
         self._queue: deque[RateSample] = deque()
+        self._waited = False  # input seen empty since the last sample returned
         self._port_timeout_s: float | None = port.timeout
         m = self.mapping
         # index into RateDatagram (field 0 is the identifier) and signed scale
@@ -245,7 +246,12 @@ class Stim300Gyro:
         -------
         RateSample : rates in rad/s, ``time_s`` = monotonic time of decoding,
             counter, status (nonzero is passed on, not raised), latency,
-            samples lost before this one
+            samples lost before this one, and ``arrival``: whether this
+            reader (or :meth:`wait_for_input`) was waiting when the sample
+            came (``time_s`` is its arrival), it was waiting alone, or it
+            was read with others or more bytes were waiting behind it (a
+            backlog: ``time_s`` is only an upper bound; see
+            :class:`~drivers.roles.Arrival`)
 
         Raises
         ------
@@ -267,28 +273,37 @@ class Stim300Gyro:
             )
         port = self._port
         parser = self._parser
+        waited = self._waited  # wait_for_input saw no input since the last sample
         data: bytes | None
         while True:
+            blocking = False
             try:
                 waiting = port.in_waiting
                 if waiting:
                     data = port.read(waiting)
                 else:
+                    waited = True
                     remaining = deadline - clock()
                     if remaining > 0.0:
                         self._set_port_timeout(remaining)
+                        blocking = True
                         data = port.read(parser.bytes_needed())
                     else:
                         data = None
             except OSError as exc:  # serial.SerialException is an OSError
-                raise GyroPortError(
-                    f"gyro {self.port_name}: read failed ({exc}); an open serial port expected"
-                ) from exc
+                raise self._read_error(exc) from exc
             if data is None:  # outside the try: GyroTimeoutError is an OSError too
                 raise self._timeout_error(timeout_s)
             if data:
                 one = parser.feed_rate(data)
                 if one is not None:  # the usual case: one datagram, no intermediate objects
+                    # A blocking read took the bytes it asked for: more may be
+                    # waiting behind them (a backlog the kernel hands over in chunks).
+                    if blocking and self._more_waiting():
+                        arrival = Arrival.BACKLOG
+                    else:
+                        arrival = Arrival.WAITED if waited else Arrival.WAITING
+                    self._waited = False
                     return RateSample(
                         clock(),
                         one[self._az_index] * self._az_scale,
@@ -297,14 +312,18 @@ class Stim300Gyro:
                         one[4],
                         one[6] * 1e-6,
                         one[7],
+                        arrival,
                     )
                 parsed = parser.feed(data)
                 if parsed:
                     now = clock()
-                    if len(parsed) == 1:  # the usual case: no detour through the queue
-                        return self._to_sample(parsed[0], now)
-                    for item in parsed:
-                        queue.append(self._to_sample(item, now))
+                    self._waited = False
+                    if len(parsed) == 1 and not parser.pending_bytes and not (blocking and self._more_waiting()):
+                        # the usual case of a datagram split across reads: no detour through the queue
+                        return self._to_sample(parsed[0], now, Arrival.WAITED if waited else Arrival.WAITING)
+                    last = len(parsed) - 1
+                    for i, item in enumerate(parsed):
+                        queue.append(self._to_sample(item, now, Arrival.BACKLOG, last - i))
                     return queue.popleft()
 
     def wait_for_input(self, block_until_s: float, spin_until_s: float) -> bool:
@@ -338,6 +357,7 @@ class Stim300Gyro:
         try:
             if port.in_waiting:
                 return True
+            self._waited = True  # the next sample arrives while the reader waits
             remaining = block_until_s - clock()
             fileno = getattr(port, "fileno", None)
             if remaining > 0.0 and fileno is not None:
@@ -407,9 +427,10 @@ class Stim300Gyro:
             ) from exc
         self._queue.clear()
         self._parser.clear()
+        self._waited = False
 
     # --- internals -------------------------------------------------------------
-    def _to_sample(self, item: ParsedSample, now: float) -> RateSample:
+    def _to_sample(self, item: ParsedSample, now: float, arrival: Arrival, behind: int = 0) -> RateSample:
         dg = item.datagram
         return RateSample(
             now,
@@ -419,7 +440,18 @@ class Stim300Gyro:
             dg.status,
             dg.latency_us * 1e-6,
             item.lost_before,
+            arrival,
+            behind,
         )
+
+    def _more_waiting(self) -> bool:
+        try:
+            return bool(self._port.in_waiting)
+        except OSError as exc:
+            raise self._read_error(exc) from exc
+
+    def _read_error(self, exc: OSError) -> GyroPortError:
+        return GyroPortError(f"gyro {self.port_name}: read failed ({exc}); an open serial port expected")
 
     def _set_port_timeout(self, remaining_s: float) -> None:
         # Setting a pyserial timeout reconfigures the port (tcsetattr): do it

@@ -12,7 +12,7 @@ import pytest
 import serial
 
 from drivers.errors import GyroConfigError, GyroError, GyroPortError, GyroTimeoutError
-from drivers.roles import RateSample
+from drivers.roles import Arrival, RateSample
 from drivers.stim300 import (
     AxisMapping,
     GyroChannel,
@@ -292,3 +292,56 @@ def test_enable_low_latency_on_objects_without_support() -> None:
     accepts = Accepts()
     assert enable_low_latency(accepts) is True
     assert accepts.on is True
+
+
+def test_arrival_tells_a_waited_sample_from_a_backlog(pty_gyro: tuple[Stim300Gyro, int]) -> None:
+    """A backlog read in one go gets one stamp: ``arrival`` says so, so the loop can tell its age."""
+    gyro, master = pty_gyro
+
+    def later() -> None:
+        time.sleep(0.02)
+        os.write(master, rate(1))
+
+    # the reader blocks, then the datagram comes: its stamp is its arrival
+    writer = threading.Thread(target=later)
+    writer.start()
+    s = gyro.read(1.0)
+    writer.join()
+    assert (s.counter, s.arrival) == (1, Arrival.WAITED)
+    # one datagram already waiting, alone
+    os.write(master, rate(2))
+    time.sleep(0.01)
+    assert gyro.read(1.0).arrival == Arrival.WAITING
+    # wait_for_input saw nothing waiting, then the datagram came
+    writer = threading.Thread(target=later)
+    writer.start()
+    assert gyro.wait_for_input(time.monotonic() + 1.0, time.monotonic() + 1.0)
+    writer.join()
+    assert gyro.read(1.0).arrival == Arrival.WAITED
+    # ten datagrams queued while nobody read: all BACKLOG, one stamp
+    os.write(master, b"".join(rate(c) for c in range(10, 20)))
+    time.sleep(0.01)
+    got = [gyro.read(1.0) for _ in range(10)]
+    assert [g.counter for g in got] == list(range(10, 20))
+    assert {g.arrival for g in got} == {Arrival.BACKLOG}
+    assert len({g.time_s for g in got}) == 1
+    assert [g.behind for g in got] == list(range(9, -1, -1))  # the age the counter tells
+
+
+def test_a_blocking_read_with_more_input_behind_it_is_a_backlog() -> None:
+    """A kernel hands a large backlog over in chunks: nothing is waiting when
+    the read starts, but the chunk is there behind the datagram it blocked for."""
+
+    class Chunked(ScriptedPort):
+        polls = 0
+
+        @property
+        def in_waiting(self) -> int:
+            self.polls += 1
+            return 0 if self.polls % 2 else len(self._data)
+
+    gyro = Stim300Gyro(Chunked([rate(5) + rate(6)]))  # type: ignore[arg-type]
+    assert gyro.read(0.5).arrival == Arrival.BACKLOG
+    # and the scripted port with nothing behind: a blocking read is an arrival
+    gyro = Stim300Gyro(ScriptedPort([rate(7)]))  # type: ignore[arg-type]
+    assert gyro.read(0.5).arrival == Arrival.WAITED
