@@ -20,6 +20,10 @@ class ConfigError(RigError, ValueError):
     """A rig file that cannot be used; the message names key, value and what is allowed."""
 
 
+class RecordError(RigError, OSError):
+    """A run's record (sample log, summary) could not be written; the message says where."""
+
+
 class SafetyStopError(RigError, RuntimeError):
     """The loop stopped for a safety reason (the reason is in the message)."""
 

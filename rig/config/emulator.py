@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from rig.config.rigfile import EmulatedAxisSection, RigConfig
 from rig.emulator.config import CanEndpoint, DriveEmulation, EmulatorConfig, GyroEmulation, TimeMode
+from rig.emulator.faults import parse_faults
 from rig.emulator.plant import AxisTruth, BaseMotion, GimbalTruth, Resonance
 
 
@@ -61,4 +64,15 @@ def emulator_config(cfg: RigConfig) -> EmulatorConfig:
         gyro=GyroEmulation(mapping=cfg.gyro_mapping(), latency_us=e.gyro_latency_us),
         seed=e.seed,
         drive_profile=e.drive_profile,
+        faults=parse_faults(e.faults),
+    )
+
+
+def on_separate_emulator(cfg: RigConfig, can_interface: str, can_channel: str, gyro_port: str) -> RigConfig:
+    """``cfg`` with its bus and gyro on a separate emulator's endpoints (``gimbal-rig emulate`` prints them)."""
+    return replace(
+        cfg,
+        can=replace(cfg.can, interface=can_interface, channel=can_channel),
+        gyro=replace(cfg.gyro, port=gyro_port),
+        source=f"{cfg.source} on the emulator at {can_interface}:{can_channel}, gyro {gyro_port}",
     )

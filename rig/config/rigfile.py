@@ -7,10 +7,12 @@ emulator. ``gimbal-rig init`` writes this file out, commented.
 
 from __future__ import annotations
 
+import enum
 import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -27,26 +29,85 @@ from controller.weights import (
     Weights,
 )
 from drivers.cia402.codec import TorqueBasis
-from drivers.stim300 import AxisMapping
+from drivers.stim300 import RATE_DATAGRAM_LENGTH, AxisMapping
 from rig.config.acceptance import AcceptanceSection
+from rig.config.busload import MAX_BUS_LOAD, bus_load
 from rig.config.schema import build, section, setting, to_toml
+from rig.emulator.faults import parse_faults
 from rig.emulator.profiles import PROFILES, profile_named
 from rig.errors import ConfigError
 
 
 @dataclass(frozen=True)
 class LoopLimits:
+    """The loop's limits, every watchdog in seconds (converted at the rig's sample rate)."""
+
+    #: keys of earlier rig files and what replaced them (a clear error, not "unknown key")
+    RENAMED: ClassVar[dict[str, str]] = {"max_lost_samples": "max_lost_s (the same limit in seconds: samples / sample_rate_hz)"}
+
     current_limit_A: float = setting(4.0, "clamp of each axis' current reference, A", gt=0.0, le=100.0)
     slew_limit_A_per_s: float = setting(
-        20000.0, "slew-rate limit of each current reference, A/s", gt=0.0
+        20000.0, "slew-rate limit of each current reference, A/s", gt=0.0, le=1e7
     )
     max_saturation_s: float = setting(
-        1.0, "safe stop when a current stays saturated longer than this, s", gt=0.0
+        1.0, "safe stop when a current stays saturated longer than this, s", gt=0.0, le=3600.0
     )
-    max_lost_samples: int = setting(
-        4, "safe stop when this many consecutive gyro samples are lost", ge=0, le=255
+    max_lost_s: float = setting(
+        0.002,
+        "safe stop when the gyro samples lost in a row span more than this, s (0: stop at the first lost sample)",
+        ge=0.0,
+        le=1.0,
     )
-    gyro_timeout_s: float = setting(0.05, "safe stop when no gyro sample arrives for this long, s", gt=0.0)
+    gyro_timeout_s: float = setting(
+        0.05,
+        "safe stop when no gyro sample arrives for this long, s (at least 4 and at most 255 sample periods)",
+        gt=0.0,
+        le=10.0,
+    )
+    max_sample_age_s: float = setting(
+        0.002,
+        "a gyro sample older than this when the loop takes it is dropped, never acted on, s "
+        "(the loop uses at least 2 sample periods)",
+        gt=0.0,
+        le=1.0,
+    )
+    max_stall_s: float = setting(
+        0.1,
+        "safe stop ('loop stalled') when the loop falls behind the gyro by more than this; "
+        "shorter stalls drop the stale samples and resynchronize, s",
+        gt=0.0,
+        le=10.0,
+    )
+
+    def validate(self) -> None:
+        if self.max_stall_s <= self.max_sample_age_s:
+            raise ValueError(
+                f"max_stall_s = {self.max_stall_s} must exceed max_sample_age_s = {self.max_sample_age_s}"
+            )
+
+
+class StatusReaction(enum.Enum):
+    """What the loop does with a gyro sample whose status byte has a flag set."""
+
+    STOP = "stop"  # safe stop at once; the flagged sample is not acted on
+    WARN = "warn"  # act on it, count it (summary) and record it (every row has the status byte)
+
+
+@dataclass(frozen=True)
+class GyroStatusSection:
+    """The reaction to each flag of the STIM300 status byte (recorded in every row either way).
+
+    An overload or channel error whose channel bits (0-2) name only gyro
+    channels that measure neither axis is counted, not stopped on.
+    """
+
+    system_integrity: StatusReaction = setting(StatusReaction.STOP, "bit 7, system integrity error")
+    startup: StatusReaction = setting(StatusReaction.STOP, "bit 6, start-up: the data are not valid yet")
+    outside_operating_conditions: StatusReaction = setting(
+        StatusReaction.WARN, "bit 5, outside operating conditions (temperature, supply)"
+    )
+    overload: StatusReaction = setting(StatusReaction.STOP, "bit 4, a rate beyond the measurement range")
+    channel_error: StatusReaction = setting(StatusReaction.STOP, "bit 3 (and bits 0-2), error in a measurement channel")
 
 
 @dataclass(frozen=True)
@@ -210,7 +271,13 @@ class CanSection:
         0.2, "drives disable themselves when the master's heartbeat is silent this long, s", gt=0.0, le=60.0
     )
     tpdo_every_n_sync: int = setting(10, "drives report statusword and current every N SYNCs", ge=1, le=240)
-    state_timeout_s: float = setting(0.5, "time allowed for each CiA 402 state transition, s", gt=0.0)
+    tpdo_timeout_s: float = setting(
+        0.05,
+        "safe stop when a drive's TPDO1 is missing this long, s (at least two TPDO periods are allowed)",
+        gt=0.0,
+        le=10.0,
+    )
+    state_timeout_s: float = setting(0.5, "time allowed for each CiA 402 state transition, s", gt=0.0, le=60.0)
     command_timeout_s: float = setting(
         0.05,
         "drives with an RPDO deadline (0x1400:5) take the torque away when no command arrives for this long, s "
@@ -230,10 +297,11 @@ class CanSection:
 @dataclass(frozen=True)
 class GyroSection:
     port: str = setting("", "serial device or pyserial URL of the gyro; empty = the built-in emulator")
-    baudrate: int = setting(921600, "baud rate (2000 Hz needs 460800 or more)", ge=9600)
+    baudrate: int = setting(921600, "baud rate (2000 Hz needs 460800 or more)", ge=9600, le=16_000_000)
     azimuth_channel: str = setting("+Z", "gyro channel and sign that measure azimuth rate: +X, -X, +Y, -Y, +Z, -Z")
     elevation_channel: str = setting("+Y", "gyro channel and sign that measure elevation rate")
     low_latency: bool = setting(True, "ask the serial adapter for low-latency mode")
+    status: GyroStatusSection = section(GyroStatusSection, "the loop's reaction to each flag of the gyro's status byte")
 
     def validate(self) -> None:
         allowed = {f"{s}{c}" for s in "+-" for c in "XYZ"}
@@ -287,6 +355,11 @@ class EmulatorSection:
     gyro_latency_us: int = setting(0, "value of the datagrams' latency field, us", ge=0, le=65535)
     coupling_az_from_el: float = setting(0.0, "fraction of the elevation torque acting on azimuth", ge=-0.5, le=0.5)
     coupling_el_from_az: float = setting(0.0, "fraction of the azimuth torque acting on elevation", ge=-0.5, le=0.5)
+    faults: tuple[str, ...] = setting(
+        (),
+        "faults to inject, KIND[=VALUE]@SAMPLE or @SECONDSs after the first SYNC, e.g. 'gyro-status=0x80@1s'; "
+        "kinds: gyro-corrupt, gyro-drop, gyro-stop, gyro-status, bus-silence, adapter-loss, stall, drive-fault, emcy",
+    )
     az: EmulatedAxisSection = section(EmulatedAxisSection, "truth of the azimuth axis")
     el: EmulatedAxisSection = section(
         lambda: EmulatedAxisSection(inertia_kgm2=0.063, viscous_friction_Nms_per_rad=0.61),  # type: ignore[arg-type]
@@ -303,6 +376,7 @@ class EmulatorSection:
         if self.time_mode not in ("lockstep", "realtime"):
             raise ValueError(f"time_mode = {self.time_mode!r} must be 'lockstep' or 'realtime'")
         profile_named(self.drive_profile)  # ValueError naming the known profiles
+        parse_faults(self.faults)  # ValueError names the fault and what is allowed
 
 
 @dataclass(frozen=True)
@@ -387,6 +461,45 @@ class RigConfig:
             )
         if not math.isfinite(self.rig.sample_time_s):
             raise ValueError("[rig] sample_rate_hz must be finite")
+        T = self.rig.sample_time_s
+        lim = self.rig.limits
+        rate = self.rig.sample_rate_hz
+        if not 4 * T <= lim.gyro_timeout_s <= 255 * T:
+            # below: a sample a little late would stop the loop; above: a
+            # silence of 256 samples or more aliases in the u8 counter
+            raise ValueError(
+                f"[rig.limits] gyro_timeout_s = {lim.gyro_timeout_s} must be 4 to 255 sample periods "
+                f"at {rate:g} Hz: {4 * T:.6g}..{255 * T:.6g} s"
+            )
+        if lim.max_stall_s <= 2 * T:
+            raise ValueError(
+                f"[rig.limits] max_stall_s = {lim.max_stall_s} must exceed two sample periods ({2 * T:.6g} s at {rate:g} Hz)"
+            )
+        ids = {"[axes.az] node_id": self.axes.az.node_id, "[axes.el] node_id": self.axes.el.node_id}
+        for key, node_id in ids.items():
+            if node_id == self.can.master_node_id:
+                raise ValueError(
+                    f"[can] master_node_id = {self.can.master_node_id} is also {key}: the master needs its own node id"
+                )
+        line_bits_per_s = 10 * RATE_DATAGRAM_LENGTH * rate  # 8N1: ten bits a byte
+        if line_bits_per_s > self.gyro.baudrate:
+            raise ValueError(
+                f"[gyro] baudrate = {self.gyro.baudrate} cannot carry {rate:g} datagrams/s of {RATE_DATAGRAM_LENGTH} "
+                f"bytes ({line_bits_per_s:.0f} bit/s needed)"
+            )
+        load = self.bus_load()
+        if load > MAX_BUS_LOAD:
+            c = self.can
+            raise ValueError(
+                f"[can] bitrate = {c.bitrate} is too low for the cycle: SYNC, two RPDO1 and a TPDO1 every "
+                f"{c.tpdo_every_n_sync} SYNCs at {rate:g} Hz take {load:.0%} of the bus at worst-case stuffing "
+                f"(at most {MAX_BUS_LOAD:.0%}); raise the bitrate, lower the sample rate or raise tpdo_every_n_sync"
+            )
+
+    def bus_load(self) -> float:
+        """Fraction of the CAN bus the cyclic traffic takes at worst (see :mod:`rig.config.busload`)."""
+        c = self.can
+        return bus_load(self.rig.sample_rate_hz, c.bitrate, c.tpdo_every_n_sync, c.heartbeat_period_s)
 
 
 DEFAULT = RigConfig()

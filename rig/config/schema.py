@@ -156,6 +156,10 @@ def build(cls: type[T], table: Any, where: str, prefix: str = "", default: T | N
         if not f.metadata.get("internal")
     }
     unknown = sorted(set(table) - set(fields))
+    renamed: Mapping[str, str] = getattr(cls, "RENAMED", {})
+    for key in unknown:
+        if key in renamed:
+            raise ConfigError(f"{where}: {key!r} in {label} is no longer used: write {renamed[key]}")
     if unknown:
         raise ConfigError(
             f"{where}: unknown key {unknown[0]!r} in {label}; allowed: {', '.join(sorted(fields))}"
@@ -212,6 +216,8 @@ def to_toml(obj: Any, prefix: str = "") -> str:
             nested.append((f, value))
             continue
         allowed = _allowed(f.metadata)
+        if isinstance(value, enum.Enum):
+            allowed = _type_name(type(value))
         comment = f.metadata.get("doc", "")
         if allowed:
             comment += f" ({allowed})"

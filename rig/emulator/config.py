@@ -10,6 +10,7 @@ import enum
 from dataclasses import dataclass, field
 
 from drivers.stim300 import AxisMapping
+from rig.emulator.faults import FaultKind, FaultSpec
 from rig.emulator.plant import GimbalTruth
 from rig.emulator.profiles import profile_named
 
@@ -102,6 +103,8 @@ class EmulatorConfig:
     realtime_spin_s : real time only: busy-wait this long before each deadline
         (precise, but it holds the GIL and a core: use it when the emulator is
         its own process; 0 = sleep only, the right choice in-process)
+    faults : faults to inject, each at a sample after the master's first SYNC
+        (see :mod:`rig.emulator.faults`)
     """
 
     truth: GimbalTruth = field(default_factory=GimbalTruth)
@@ -117,6 +120,7 @@ class EmulatorConfig:
     seed: int = 0
     drive_profile: str = "lenient"
     realtime_spin_s: float = 0.0
+    faults: tuple[FaultSpec, ...] = ()
 
     def __post_init__(self) -> None:
         if not 125.0 <= self.sample_rate_Hz <= 2000.0:
@@ -132,3 +136,12 @@ class EmulatorConfig:
     def sample_period_s(self) -> float:
         """The gyro sample period T."""
         return 1.0 / self.sample_rate_Hz
+
+    def check_faults(self) -> None:
+        """Raise ValueError for a fault this transport cannot inject (an adapter loss needs SLCAN)."""
+        lost = [f.text for f in self.faults if f.kind is FaultKind.ADAPTER_LOSS]
+        if lost and self.transport is not Transport.SLCAN:
+            raise ValueError(
+                f"fault {lost[0]!r} needs the emulator as its own process on the SLCAN transport "
+                f"(gimbal-rig emulate --transport slcan), not the {self.transport.value} transport"
+            )

@@ -15,6 +15,7 @@ model, drive and wire code run in both.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import select
 import threading
@@ -30,6 +31,7 @@ import numpy as np
 from drivers.cia402.codec import HEARTBEAT_COB_BASE, SYNC_COB_ID
 from rig.emulator.config import DriveEmulation, EmulatorConfig, TimeMode, Transport
 from rig.emulator.drive import EmulatedDrive
+from rig.emulator.faults import FaultKind, FaultSpec
 from rig.emulator.gyro import GyroLine
 from rig.emulator.inproc import InProcessLink
 from rig.emulator.plant import DiscreteTruth, PlantState
@@ -74,6 +76,11 @@ class Emulator:
     bus : an open python-can bus to serve on (overrides ``config.transport``;
         the emulator does not shut it down)
 
+    Raises
+    ------
+    ValueError
+        A fault the transport cannot inject (see :meth:`EmulatorConfig.check_faults`).
+
     Use as a context manager, or :meth:`start` / :meth:`stop`. The endpoints
     the master opens are :attr:`can_endpoint` and :attr:`gyro_port`; on the
     in-process transport they are the objects of :attr:`link`
@@ -82,6 +89,7 @@ class Emulator:
 
     def __init__(self, config: EmulatorConfig | None = None, bus: can.BusABC | None = None) -> None:
         self.config = cfg = config if config is not None else EmulatorConfig()
+        cfg.check_faults()
         self._own_bus = bus is None
         self._slcan: SlcanAdapter | None = None
         self.link: InProcessLink | None = None
@@ -134,6 +142,20 @@ class Emulator:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.gyro_times_s: list[float] | None = None  # set to [] to record emission times
+        self.heartbeat_times_s: list[float] | None = None  # set to [] to record the master's heartbeats
+        # Fault injection on the sample clock: sample n counts from the master's first SYNC.
+        period = cfg.sample_period_s
+        self._faults: list[tuple[int, FaultSpec]] = sorted(
+            ((f.sample_index(period), f) for f in cfg.faults), key=lambda item: item[0]
+        )
+        self._next_fault: float = self._faults[0][0] if self._faults else math.inf
+        self._clock_k = 0  # the emulator's sample clock (lockstep: samples advanced; real time: deadlines)
+        self._first_sync_k: int | None = None
+        #: what the injected faults did: one entry per fault (text, sample, monotonic time)
+        self.fault_log: list[dict[str, object]] = []
+        #: monotonic time at which both drives' currents were zero after the first fault (None: not yet)
+        self.torque_zero_at_s: float | None = None
+        self._heartbeat_grace_until = 0.0
 
     def _make_drive(self, axis: DriveEmulation, truth_K_a: float) -> Drive:
         profile = profile_named(self.config.drive_profile)
@@ -259,16 +281,15 @@ class Emulator:
 
     def set_bus_silent(self, silent: bool) -> None:
         """The drives stop (or resume) transmitting anything: TPDO, SDO, EMCY, heartbeat."""
+        self._calls.put(lambda: self._set_silent(silent))
 
-        def apply() -> None:
-            self.network.silent = silent
-            for d in (self.az, self.el):
-                if silent:
-                    d.stop_heartbeat()
-                else:
-                    d.restart_heartbeat()
-
-        self._calls.put(apply)
+    def _set_silent(self, silent: bool) -> None:
+        self.network.silent = silent
+        for d in (self.az, self.el):
+            if silent:
+                d.stop_heartbeat()
+            else:
+                d.restart_heartbeat()
 
     def inject_reboot(self, axis: Axis) -> None:
         """The drive reboots (a power glitch): defaults back, boot-up frame, pre-operational."""
@@ -308,6 +329,8 @@ class Emulator:
                 if answer is not None and not self.network.silent:
                     self.bus.send(can.Message(arbitration_id=can_id, data=answer, is_extended_id=False))
                 return
+            if self.heartbeat_times_s is not None and node == self.config.master_node_id:
+                self.heartbeat_times_s.append(time.monotonic())  # the master's clock, for --events-out
             for d in (self.az, self.el):
                 if d.heartbeat_master == node:
                     d.on_master_heartbeat(now)
@@ -317,6 +340,8 @@ class Emulator:
             self._route_strict()  # an SDO may have changed a COB-ID
 
     def _on_sync(self, t: float) -> None:
+        if self._first_sync_k is None:
+            self._first_sync_k = self._clock_k  # sample 0 of the fault schedule is the next one
         for d in (self.az, self.el):
             tpdo = d.on_sync(t)
             if tpdo is not None and not self.network.silent:
@@ -325,11 +350,70 @@ class Emulator:
                 )
 
     def advance(self) -> None:
-        """Advance the plant by one gyro sample and write its datagram."""
-        rate_az, rate_el = self._step_plant()
-        self.gyro.emit(rate_az, rate_el)
-        if self.gyro_times_s is not None:
-            self.gyro_times_s.append(time.monotonic())
+        """Advance the plant by one gyro sample and write its datagram (lockstep).
+
+        A datagram dropped or corrupted on the line is followed at once by the
+        next sample's (up to 256): the master sees the counter gap or the CRC
+        errors, not a silence it would wait out for a SYNC nobody sends.
+        """
+        gyro = self.gyro
+        for _ in range(256):
+            self._sample_due()
+            rate_az, rate_el = self._step_plant()
+            gyro.emit(rate_az, rate_el)
+            if self.gyro_times_s is not None:
+                self.gyro_times_s.append(time.monotonic())
+            self._clock_k += 1
+            if gyro.last_valid or gyro.stopped:
+                break
+
+    # --- injected faults (the loop thread) -------------------------------------
+    def _sample_due(self) -> None:
+        """Before sample ``_clock_k``: the faults due at it, and the zero-torque watch."""
+        first = self._first_sync_k
+        if first is None:
+            return
+        if self._clock_k - first >= self._next_fault:
+            self._apply_faults(self._clock_k - first)
+        if self.fault_log and self.torque_zero_at_s is None:
+            self._watch_torque()
+
+    def _watch_torque(self) -> None:
+        if self.az.current_ref_A == 0.0 and self.el.current_ref_A == 0.0:
+            self.torque_zero_at_s = time.monotonic()
+
+    def _apply_faults(self, n: int) -> None:
+        while self._faults and self._faults[0][0] <= n:
+            _, fault = self._faults.pop(0)
+            self.fault_log.append({"fault": fault.text, "sample": n, "time_s": time.monotonic()})
+            logger.info("injecting fault %s at sample %d", fault.text, n)
+            self._inject(fault)
+        self._next_fault = self._faults[0][0] if self._faults else math.inf
+
+    def _inject(self, fault: FaultSpec) -> None:
+        kind, value = fault.kind, fault.value
+        if kind is FaultKind.GYRO_CORRUPT:
+            self.gyro.corrupt(int(value or 1))
+        elif kind is FaultKind.GYRO_DROP:
+            self.gyro.drop(int(value or 1))
+        elif kind is FaultKind.GYRO_STOP:
+            self.gyro.stopped = True
+        elif kind is FaultKind.GYRO_STATUS:
+            self.gyro.status = int(value or 0)
+        elif kind is FaultKind.BUS_SILENCE:
+            self._set_silent(True)
+        elif kind is FaultKind.ADAPTER_LOSS:
+            if self._slcan is not None:
+                self._slcan.lose()
+        elif kind is FaultKind.STALL:
+            time.sleep(float(value or 0.0))  # everything waits: frames, gyro, heartbeat consumer
+            # the master's heartbeats that queued up meanwhile are taken in
+            # before the consumer looks again: the drive stalled, not the master
+            self._heartbeat_grace_until = time.monotonic() + 4 * _HOUSEKEEPING_PERIOD_S
+        elif kind is FaultKind.DRIVE_FAULT:
+            self._axis(str(value)).fault(0x5000, emcy=True)
+        elif kind is FaultKind.EMCY:
+            self._axis(str(value)).send_emcy(fault.code)
 
     def _step_plant(self) -> tuple[float, float]:
         """One gyro sample of the plant at the latched currents; the rates (az, el) [rad/s]."""
@@ -343,6 +427,8 @@ class Emulator:
     def _housekeeping(self) -> None:
         self._run_calls()
         self._check_heartbeats()
+        if self.fault_log and self.torque_zero_at_s is None:
+            self._watch_torque()
 
     def _run_calls(self) -> None:
         calls = self._calls
@@ -350,6 +436,8 @@ class Emulator:
             calls.get_nowait()()
 
     def _check_heartbeats(self) -> None:
+        if time.monotonic() < self._heartbeat_grace_until:
+            return
         now = time.time()  # the frames' timestamps are on this clock
         for d in (self.az, self.el):
             d.check_heartbeat(now)
@@ -418,6 +506,8 @@ class Emulator:
                     self._run_calls()
                     if not stalled:
                         self._check_heartbeats()
+                    if self.fault_log and self.torque_zero_at_s is None:
+                        self._watch_torque()
 
     def _run_lockstep(self) -> None:
         recv = self.bus.recv
@@ -460,6 +550,7 @@ class Emulator:
         k = 1
         while not self._stop.is_set():
             deadline = start + k * T
+            self._clock_k = k  # the next datagram's sample (a SYNC meanwhile makes it sample 0)
             while True:
                 remaining = deadline - clock() - spin_s
                 if remaining <= 0.0:
@@ -474,6 +565,9 @@ class Emulator:
             prepare_at = deadline - _PREPARE_LEAD_S
             while clock() < prepare_at:
                 poll()
+            self._sample_due()
+            if slcan is not None and slcan.lost:  # unplugged: nothing to serve any more
+                slcan, fds = None, []
             rate = self._step_plant()
             data = gyro.encode(rate[0], rate[1])
             while clock() < deadline:

@@ -71,6 +71,8 @@ class GyroLine:
         self.status = 0
         self.sent = 0
         self.dropped_overflow = 0
+        #: the last datagram encoded is a valid one (not dropped, corrupted or silenced)
+        self.last_valid = False
 
     # --- fault injection (any thread) ---------------------------------------
     def drop(self, n: int) -> None:
@@ -97,6 +99,7 @@ class GyroLine:
         """
         counter = self._counter
         self._counter = (counter + 1) & 0xFF
+        self.last_valid = False
         if self.stopped:
             return None
         if self._drop:
@@ -120,7 +123,8 @@ class GyroLine:
                 self._corrupt -= 1
             buf = bytearray(data)
             buf[5] ^= 0x5A
-            data = bytes(buf)
+            return bytes(buf)
+        self.last_valid = True
         return data
 
     def write(self, data: bytes) -> bool:

@@ -14,12 +14,14 @@ stderr and exit status 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
+import subprocess
 import sys
 import threading
-from collections.abc import Callable, Sequence
-from dataclasses import replace
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import FrameType
 
@@ -29,9 +31,10 @@ import numpy as np
 from drivers.cia402 import socketcan_problem
 from rig.emulator.config import CanEndpoint, EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
+from rig.emulator.faults import parse_faults
 from rig.realtime import apply_realtime, default_cpus
 
-__all__ = ["build_config", "connect_lines", "main", "parse_args"]
+__all__ = ["EmulatorProcess", "build_config", "connect_lines", "main", "parse_args", "separate_emulator"]
 
 #: Builds an EmulatorConfig from a rig file; set by the CLI layer (rig.config.rigfile).
 ConfigLoader = Callable[[Path], EmulatorConfig]
@@ -82,6 +85,22 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         default=None,
         help="real time: on exit, save the monotonic time of every datagram written (.npy)",
     )
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        metavar="KIND[=VALUE]@WHEN",
+        help="inject a fault (repeatable; added to the rig file's [emulator] faults), WHEN a gyro sample "
+        "after the first SYNC or seconds with 's': gyro-corrupt=N, gyro-drop=N, gyro-stop, gyro-status=BYTE, "
+        "bus-silence, adapter-loss, stall=SECONDS, drive-fault=az|el, emcy=az|el[:CODE]; e.g. gyro-stop@1.5s",
+    )
+    p.add_argument(
+        "--events-out",
+        type=Path,
+        default=None,
+        help="on exit, write what happened as JSON: the faults injected (sample, time), when both drives' "
+        "currents were zero after the first, and the master heartbeats' times",
+    )
     return p.parse_args(argv)
 
 
@@ -127,9 +146,16 @@ def build_config(
     if args.lockstep:
         time_mode = TimeMode.LOCKSTEP
     spin_us = args.spin_us if args.spin_us is not None else _SPIN_US
+    faults = cfg.faults + parse_faults(args.fault)
     cfg = replace(
-        cfg, transport=transport, can=can_endpoint, time_mode=time_mode, realtime_spin_s=spin_us * 1e-6
+        cfg,
+        transport=transport,
+        can=can_endpoint,
+        time_mode=time_mode,
+        realtime_spin_s=spin_us * 1e-6,
+        faults=faults,
     )
+    cfg.check_faults()
     return cfg, why_not_socketcan
 
 
@@ -153,7 +179,11 @@ def connect_lines(can_endpoint: dict[str, str], gyro_port: str, why_not_socketca
 def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) -> int:
     """Run the emulator until SIGINT/SIGTERM; print the endpoints as one JSON line."""
     args = parse_args(argv)
-    cfg, why_not_socketcan = build_config(args, load)
+    try:
+        cfg, why_not_socketcan = build_config(args, load)
+    except ValueError as exc:  # a bad rig file or --fault (ConfigError is a ValueError): one line
+        sys.stderr.write(f"gimbal-rig emulate: {exc}\n")
+        return 2
     if cfg.transport is Transport.SOCKETCAN:
         problem = socketcan_problem(cfg.can.channel)
         if problem is not None:
@@ -175,7 +205,7 @@ def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) ->
         sys.setswitchinterval(1e-4)
     try:
         emu = Emulator(cfg)
-    except (can.CanError, OSError) as exc:
+    except (can.CanError, OSError, ValueError) as exc:
         sys.stderr.write(f"gimbal-rig emulate: cannot serve the {cfg.transport.value} transport: {exc}\n")
         return 2
     done = threading.Event()
@@ -186,6 +216,8 @@ def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) ->
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     if args.timing_out is not None:
         emu.gyro_times_s = []
+    if args.events_out is not None:
+        emu.heartbeat_times_s = []
     try:
         with emu:
             line = {
@@ -208,4 +240,88 @@ def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) ->
             signal.signal(s, h)
         if args.timing_out is not None and emu.gyro_times_s is not None:
             np.save(args.timing_out, np.asarray(emu.gyro_times_s))
+        if args.events_out is not None:
+            _write_events(args.events_out, emu)
     return 0
+
+
+def _write_events(path: Path, emu: Emulator) -> None:
+    """What happened, as JSON (``--events-out``): monotonic times, comparable with the master's on one machine."""
+    first = emu.fault_log[0]["time_s"] if emu.fault_log else None
+    zero = emu.torque_zero_at_s
+    doc = {
+        "faults": emu.fault_log,
+        "torque_zero_at_s": zero,
+        "torque_zero_after_fault_s": zero - first if zero is not None and isinstance(first, float) else None,
+        "heartbeat_times_s": emu.heartbeat_times_s or [],
+        "overruns": emu.overruns,
+        "error": repr(emu.error) if emu.error is not None else None,
+    }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(doc) + "\n")
+    tmp.replace(path)
+
+
+@dataclass
+class EmulatorProcess:
+    """A ``gimbal-rig emulate`` process and its endpoints (see :func:`separate_emulator`).
+
+    Attributes
+    ----------
+    process : the child
+    can : the CAN endpoint it printed (``{"interface": "slcan", "channel": "/dev/pts/N"}``)
+    gyro_port : the gyro's pty
+    realtime : the real-time line it wrote on stderr (policy, CPU), if any
+    """
+
+    process: subprocess.Popen[str]
+    can: dict[str, str]
+    gyro_port: str
+    realtime: str = ""
+    #: what it wrote on stderr since (read by a thread: a full pipe would stall the emulator)
+    stderr_lines: list[str] = field(default_factory=list)
+
+    def stop(self, timeout_s: float = 10.0) -> int:
+        """SIGINT, wait for the exit (kill after ``timeout_s``); the exit status."""
+        if self.process.poll() is None:
+            self.process.send_signal(signal.SIGINT)
+            try:
+                self.process.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(timeout_s)
+        return self.process.returncode
+
+
+@contextlib.contextmanager
+def separate_emulator(args: Sequence[str], cwd: Path | None = None) -> Iterator[EmulatorProcess]:
+    """Start ``gimbal-rig emulate ARGS`` with this interpreter, wait for its endpoints, stop it at the end.
+
+    Raises
+    ------
+    RuntimeError
+        The emulator exited before it printed its endpoints (its stderr in the message).
+    """
+    cmd = [sys.executable, "-m", "rig.cli.main", "emulate", *args]
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    emu: EmulatorProcess | None = None
+    try:
+        assert proc.stdout is not None and proc.stderr is not None
+        line = proc.stdout.readline()
+        if not line:
+            proc.wait(10)
+            raise RuntimeError(f"gimbal-rig emulate exited with {proc.returncode}: {proc.stderr.read().strip()}")
+        info = json.loads(line)
+        realtime = proc.stderr.readline().strip() if "--realtime" in args else ""
+        emu = EmulatorProcess(proc, info["can"], info["gyro"], realtime.removeprefix("gimbal-rig emulate: "))
+        stderr, lines = proc.stderr, emu.stderr_lines
+        threading.Thread(target=lambda: lines.extend(stderr), name="emulator-stderr", daemon=True).start()
+        yield emu
+    finally:
+        if emu is not None:
+            emu.stop()
+        elif proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+        if proc.stdout is not None:
+            proc.stdout.close()

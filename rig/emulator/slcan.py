@@ -82,6 +82,7 @@ class SlcanAdapter:
         self._threads: list[threading.Thread] = []
         self.is_open = False
         self.listen_only = False
+        self.lost = False  # unplugged (fault injection): the pty is closed
         self._buf = bytearray()  # service mode's partial command line
 
     def start(self, threads: bool = True) -> None:
@@ -109,6 +110,8 @@ class SlcanAdapter:
         Never blocks. Frames from the master reach the ``virtual`` channel
         before this returns; the replies of one read go out in one write.
         """
+        if self.lost:
+            return
         try:
             chunk = os.read(self._master, 4096)
         except BlockingIOError:
@@ -135,15 +138,27 @@ class SlcanAdapter:
             del buf[: end + 1]
             replies.append(self.handle(line))
 
+    def lose(self) -> None:
+        """The adapter is unplugged: its pty closes (the master's reads fail), frames stop."""
+        self.lost = True
+        self._stop.set()
+        for t in self._threads:  # before the close: a bridge thread must not touch a reused fd number
+            t.join(timeout=1.0)
+        self._threads.clear()
+        for fd in (self._master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+
     def stop(self) -> None:
         """Stop the threads, close the pty and the bridge bus."""
         self._stop.set()
         for t in self._threads:
             t.join(timeout=1.0)
         self._threads.clear()
-        for fd in (self._master, self._slave):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+        if not self.lost:  # closed already (and the numbers may be reused)
+            for fd in (self._master, self._slave):
+                with contextlib.suppress(OSError):
+                    os.close(fd)
         self._bus.shutdown()
 
     def _write(self, data: bytes) -> None:

@@ -10,9 +10,24 @@ Each cycle::
 
 The command leaves as soon as the datagram is decoded: no logging I/O, no
 allocation beyond the frames' bytes and Python floats, and the garbage
-collector frozen for the run. Every exit path (end of the run, a safety
-condition, Ctrl-C, any exception) ends in the safe stop: zero current,
-drives disabled, the master heartbeat stopped, the reason recorded.
+collector collected before the drives are enabled and frozen for the run.
+Every exit path (end of the run, a safety condition, Ctrl-C, any exception)
+ends in the safe stop: zero current, drives disabled, the master heartbeat
+stopped, the reason recorded.
+
+Time. The watchdogs on lost samples and saturation count time on the gyro's
+own sample clock (sample periods, lost and dropped samples included): real
+time on hardware, the emulated time in lockstep. A gyro silence is wall time
+(the read's timeout).
+
+Stalls. A sample's arrival is its decoding time when the reader waited for
+it; a backlog read in one go (the loop was held up while samples queued) has
+one decoding time for all, so their arrivals are estimated from the previous
+sample's, one sample period per counter step, never later than the decoding.
+A sample older than ``max_sample_age_s`` when the loop takes it is stale: it
+is recorded (``stale`` = 1) but not acted on, nothing is sent for it, and the
+loop resynchronizes on the first fresh one; each such stall is in the result.
+A stall longer than ``max_stall_s`` is a safe stop ("loop stalled").
 """
 
 from __future__ import annotations
@@ -37,7 +52,8 @@ from drivers.errors import (
     GyroError,
     GyroTimeoutError,
 )
-from drivers.roles import RateGyro
+from drivers.roles import Arrival, RateGyro
+from rig.loop.gyro_status import GyroStatusPolicy
 from rig.loop.injection import AxisInjection
 
 _GIL_A, _GIL_B, _GIL_OUT = np.ones((1, 1)), np.ones(1), np.zeros(1)
@@ -93,6 +109,9 @@ class StopReason(enum.Enum):
     EMERGENCY = "drive emergency (EMCY)"
     BUS_ERROR = "CAN bus error"
     SATURATION = "current saturated too long"
+    GYRO_STATUS = "gyro status flag"
+    STALLED = "loop stalled"
+    RECORD_FAILED = "sample log could not be written"
     ENABLE_FAILED = "drives could not be enabled"
     EXCEPTION = "exception in the loop"
 
@@ -139,17 +158,72 @@ class _SafetyTripError(Exception):
 
 @dataclass(frozen=True)
 class LoopSettings:
-    """Limits the loop enforces (the controller clamps and slew-limits itself)."""
+    """Limits the loop enforces (the controller clamps and slew-limits itself).
+
+    Attributes
+    ----------
+    sample_time_s : the gyro's sample period T
+    gyro_timeout_s : safe stop when no sample arrives for this long (wall time)
+    max_lost_s : safe stop when the samples lost in a row span more than this
+        (gyro time: lost samples x T)
+    max_saturation_s : safe stop when a current stays limited longer than this (gyro time)
+    max_sample_age_s : a sample older than this (at least 2 T) is dropped, not acted on
+    max_stall_s : safe stop when a sample is older than this (the loop stalled)
+    first_sample_timeout_s : the gyro timeout of the first sample
+    spin_before_sample_s : real time: busy-poll the gyro from this long
+        before the next sample is due until as long after (0: just block in
+        the read). See ``Stim300Gyro.wait_for_input``; the loop needs
+        ``wait_for_input`` then.
+    status_stop : the gyro status flags that stop the loop (see
+        :class:`rig.loop.gyro_status.GyroStatusPolicy`); the others are counted
+    used_channels : the gyro channels (0 = X, 1 = Y, 2 = Z) that measure an axis
+    """
 
     sample_time_s: float
     gyro_timeout_s: float = 0.05
-    max_lost_samples: int = 4
+    max_lost_s: float = 0.002
     max_saturation_s: float = 1.0
+    max_sample_age_s: float = 0.002
+    max_stall_s: float = 0.1
     first_sample_timeout_s: float = 2.0
-    #: Real time: busy-poll the gyro from this long before the next sample is
-    #: due until as long after (0: just block in the read). See
-    #: ``Stim300Gyro.wait_for_input``; the loop needs ``wait_for_input`` then.
     spin_before_sample_s: float = 0.0
+    status_stop: frozenset[str] = frozenset(("system_integrity", "startup", "overload", "channel_error"))
+    used_channels: tuple[int, ...] = (0, 1, 2)
+
+    @property
+    def max_lost_samples(self) -> int:
+        """The longest run of lost samples allowed."""
+        return math.floor(self.max_lost_s / self.sample_time_s + 1e-9)
+
+    @property
+    def stale_after_s(self) -> float:
+        """The age beyond which a sample is stale: ``max_sample_age_s``, at least two periods."""
+        return max(self.max_sample_age_s, 2.0 * self.sample_time_s)
+
+
+@dataclass(frozen=True)
+class Stall:
+    """One stall: the loop fell behind the gyro and dropped the stale samples.
+
+    Attributes
+    ----------
+    sample : the index of the first stale sample
+    counter : its gyro counter
+    behind_s : how old that sample was when the loop took it (the stall's length)
+    dropped : the stale samples dropped before the loop was back in step
+    """
+
+    sample: int
+    counter: int
+    behind_s: float
+    dropped: int
+
+    def summary(self) -> dict[str, object]:
+        return {"sample": self.sample, "counter": self.counter, "behind_s": self.behind_s, "dropped": self.dropped}
+
+
+#: Stalls kept in the result (all are counted; the sample log has every stale row).
+MAX_STALLS_KEPT = 100
 
 
 @dataclass
@@ -159,15 +233,19 @@ class LoopStats:
     samples: int = 0
     lost_samples: int = 0
     saturated_samples: int = 0
+    stale_samples: int = 0
+    stall_count: int = 0
+    longest_stall_s: float = 0.0
+    stalls: list[Stall] = field(default_factory=list)  # the first MAX_STALLS_KEPT
     sum_sq_error_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
     last_rate_rad_s: np.ndarray = field(default_factory=lambda: np.zeros(2))
     last_latency_s: float = 0.0
     #: the latest latencies, sample k at ``k % latencies_s.size`` (a ring:
-    #: the whole run's are in the sample log)
+    #: the whole run's are in the sample log); NaN for a stale sample
     latencies_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     def rms_error_rad_s(self) -> np.ndarray:
-        return np.sqrt(self.sum_sq_error_rad_s / max(self.samples, 1))
+        return np.sqrt(self.sum_sq_error_rad_s / max(self.samples - self.stale_samples, 1))
 
 
 @dataclass(frozen=True)
@@ -181,6 +259,11 @@ class LoopResult:
     latency_s: dict[str, float]
     safe_stop_ok: bool
     wall_time_s: float
+    stale_samples: int = 0
+    stall_count: int = 0
+    longest_stall_s: float = 0.0
+    stalls: tuple[Stall, ...] = ()  # the first MAX_STALLS_KEPT
+    gyro_status: dict[str, object] = field(default_factory=dict)
 
     @property
     def fault(self) -> bool:
@@ -192,6 +275,13 @@ class LoopResult:
             "stop_detail": self.detail,
             "samples": self.samples,
             "lost_samples": self.lost_samples,
+            "stale_samples": self.stale_samples,
+            "stalls": {
+                "count": self.stall_count,
+                "longest_s": self.longest_stall_s,
+                "first": [s.summary() for s in self.stalls],
+            },
+            "gyro_status": self.gyro_status,
             "saturated_time_s": self.saturated_time_s,
             "rms_error_az_rad_s": self.rms_error_rad_s[0],
             "rms_error_el_rad_s": self.rms_error_rad_s[1],
@@ -207,6 +297,8 @@ LATENCY_WINDOW = 1 << 20
 
 
 def latency_statistics(latencies_s: np.ndarray) -> dict[str, float]:
+    """p50, p99, p99.9 and max of the latencies of the samples acted on (stale ones are NaN)."""
+    latencies_s = latencies_s[np.isfinite(latencies_s)]
     if latencies_s.size == 0:
         return {}
     p50, p99, p999 = np.percentile(latencies_s, [50.0, 99.0, 99.9])
@@ -228,7 +320,8 @@ class ControlLoop:
         ``Stim300Gyro.discard_input``): a free-running gyro keeps sending during
         the bring-up, and those samples are stale, not latency to act on
     wait_for_input : ``Stim300Gyro.wait_for_input``, used when
-        ``settings.spin_before_sample_s`` > 0
+        ``settings.spin_before_sample_s`` > 0, and after scheduled calls to
+        see whether newer samples came in meanwhile
     """
 
     def __init__(
@@ -248,6 +341,7 @@ class ControlLoop:
         self.recorder = recorder
         self._discard_stale = discard_stale
         self._wait_for_input = wait_for_input if settings.spin_before_sample_s > 0.0 else None
+        self._input_waiting = wait_for_input  # with times past: "is a newer sample in?"
         self.az = AxisInjection()
         self.el = AxisInjection()
         self.stats = LoopStats()
@@ -256,6 +350,18 @@ class ControlLoop:
         self._actions_lock = threading.Lock()
         self._next_action_sample: float = math.inf  # read by the cycle, once a sample
         self.finished = threading.Event()  # set when run() has returned or will at once
+        self._trip: tuple[StopReason, str] | None = None
+        self._stall_start = (0, 0, 0.0)  # (sample, counter, age) of the stall under way
+        self._in_stall = False
+        self.status_policy = GyroStatusPolicy(settings.status_stop, settings.used_channels)
+
+    def trip(self, reason: StopReason, detail: str) -> None:
+        """Stop the loop for a safety reason found outside it (thread-safe), e.g.
+        the sample writer's failure: the result then says ``reason``, ``detail``.
+        The first trip wins."""
+        if self._trip is None:
+            self._trip = (reason, detail)
+        self._stop.set()
 
     def stop(self) -> None:
         """Ask the loop to stop at the next sample boundary (thread-safe)."""
@@ -316,22 +422,31 @@ class ControlLoop:
         n_samples = math.inf if duration_s is None else round(duration_s / self.settings.sample_time_s)
         latencies = np.zeros(max(1, int(min(n_samples, LATENCY_WINDOW))))
         self.stats = LoopStats(latencies_s=latencies)
+        self._trip = None
+        self._in_stall = False
+        self.status_policy = GyroStatusPolicy(self.settings.status_stop, self.settings.used_channels)
         self.finished.clear()
         reason, detail = StopReason.COMPLETED, ""
         t_start = time.monotonic()
         gc_was_enabled = gc.isenabled()
         try:
+            # A full collection holds the GIL for tens to hundreds of ms: done
+            # before the drives are enabled, it cannot delay the master
+            # heartbeat or the first cycles. Objects the bring-up creates stay
+            # young, and nothing collects them during the run.
+            gc.collect()
+            gc.disable()
             try:
                 self.amplifiers.enable()
             except (AmplifierError, BusError) as exc:
                 raise _SafetyTripError(StopReason.ENABLE_FAILED, str(exc)) from exc
-            gc.collect()
-            gc.freeze()
-            gc.disable()
-            if self._discard_stale is not None:  # after the collection: it takes a while too
+            gc.freeze()  # constant time: the generations are moved, not traversed
+            if self._discard_stale is not None:
                 self._discard_stale()
             self._cycle_all(n_samples, latencies)
-            if self._stop.is_set():
+            if self._trip is not None:
+                reason, detail = self._trip
+            elif self._stop.is_set():
                 reason = StopReason.REQUESTED
         except _SafetyTripError as exc:
             reason, detail = exc.reason, str(exc)
@@ -358,18 +473,28 @@ class ControlLoop:
             gc.unfreeze()
             safe_ok = self._safe_stop()
             self._cancel_actions()
+            if self._in_stall:  # the run ended inside a stall
+                self._back_in_step(self.stats.samples)
+        if self._trip is not None and reason is StopReason.REQUESTED:
+            reason, detail = self._trip  # tripped while a stop was under way
         s = self.stats
         n = s.samples
+        rms = s.rms_error_rad_s()
         return LoopResult(
             reason,
             detail,
             n,
             s.lost_samples,
             s.saturated_samples * self.settings.sample_time_s,
-            (float(s.rms_error_rad_s()[0]), float(s.rms_error_rad_s()[1])),
+            (float(rms[0]), float(rms[1])),
             latency_statistics(latencies[: min(n, latencies.size)]),  # the last LATENCY_WINDOW samples
             safe_ok,
             time.monotonic() - t_start,
+            s.stale_samples,
+            s.stall_count,
+            s.longest_stall_s,
+            tuple(s.stalls),
+            dict(self.status_policy.summary()),
         )
 
     def _safe_stop(self) -> bool:
@@ -394,9 +519,12 @@ class ControlLoop:
         sum_sq = stats.sum_sq_error_rad_s
         sq_az, sq_el = sum_sq.tolist()
         last_rate = stats.last_rate_rad_s
-        max_sat = max(1, round(cfg.max_saturation_s / cfg.sample_time_s))
+        T = cfg.sample_time_s
+        max_sat = max(1, round(cfg.max_saturation_s / T))  # gyro sample periods
         max_lost = cfg.max_lost_samples
-        saturated_run = 0
+        stale_after = cfg.stale_after_s
+        status_policy = self.status_policy
+        sat_since = -1  # the gyro sample number at which the current saturation began
         stop = self._stop
         monotonic = time.monotonic
         n_lat = latencies.size
@@ -406,28 +534,61 @@ class ControlLoop:
         amps.receive()
         timeout = cfg.first_sample_timeout_s
         wait = self._wait_for_input
+        newer_waiting = self._input_waiting
         spin_s = cfg.spin_before_sample_s
-        T = cfg.sample_time_s
         due = 0.0  # when the next sample is expected (set after the first)
+        t_prev = math.inf  # the previous sample's arrival (none yet: no bound from it)
+        behind = False  # in a stall: the previous sample was stale
+        n_gyro = 0  # the gyro's sample clock: samples since the first, lost ones included
+        u_az = u_el = 0.0  # what the drives were last sent
         k = 0
         while k < n_samples and not stop.is_set():
             if wait is not None and k:
                 wait(due - spin_s, due + spin_s)
             sample = gyro.read(timeout)
-            t_sample = sample.time_s
+            t_read = sample.time_s
+            lost = sample.lost_before
+            # When it arrived: when it was read if the reader waited for it
+            # (or it waited alone, out of a stall). In a backlog, a period
+            # before the read per sample read behind it, and no later than a
+            # period after the previous one per counter step.
+            arrival = sample.arrival
+            if arrival == _WAITED or (arrival == _WAITING and not behind):
+                t_sample = t_read
+            else:
+                t_sample = t_read - sample.behind * T
+                t_next = t_prev + (lost + 1) * T
+                if t_next < t_sample:
+                    t_sample = t_next
+            t_prev = t_sample
             due = t_sample + T
             timeout = cfg.gyro_timeout_s
-            lost = sample.lost_before
+            n_gyro += lost + 1
             if lost:
                 stats.lost_samples += lost
                 if lost > max_lost:
                     raise _SafetyTripError(
                         StopReason.LOST_SAMPLES,
                         f"{lost} consecutive gyro samples lost before counter {sample.counter} "
-                        f"(limit {max_lost})",
+                        f"({lost * T * 1e3:.3g} ms, limit {cfg.max_lost_s * 1e3:g} ms)",
                     )
+            status = sample.status
+            if status:
+                why = status_policy.take(status)
+                if why is not None:
+                    raise _SafetyTripError(
+                        StopReason.GYRO_STATUS,
+                        f"{why} at counter {sample.counter}; [gyro.status] says stop on it",
+                    )
+            age = t_read - t_sample
+            stale = age > stale_after
             if k >= self._next_action_sample:  # a scheduler's change, at this boundary
                 self._run_actions(k)
+                if newer_waiting is not None and newer_waiting(0.0, 0.0):
+                    # the calls took long enough for newer samples to arrive:
+                    # this one is outdated (never so in lockstep: the next
+                    # sample waits for this one's SYNC)
+                    stale, age = True, monotonic() - t_sample
             d_az = az.disturbance.next_value()
             d_el = el.disturbance.next_value()
             r_az = az.reference.next_value()
@@ -436,6 +597,23 @@ class ControlLoop:
             rate_el = sample.rate_el_rad_s
             e_az = r_az - (rate_az + d_az)
             e_el = r_el - (rate_el + d_el)
+            if stale:
+                # Too old to act on: recorded, nothing sent, the next one is waited for.
+                if rec is not None:
+                    rec.record(
+                        (t_sample, sample.counter, rate_az, rate_el, d_az, d_el, r_az, r_el, e_az, e_el,
+                         u_az, u_el, u_az, u_el, 0.0, 0.0, _NAN, lost, status, age, 1.0)
+                    )  # fmt: skip
+                latencies[k % n_lat] = _NAN
+                k += 1
+                stats.samples = k
+                self._stale(k - 1, sample.counter, age, behind)  # a stall too long stops here
+                behind = True
+                amps.receive()  # what the drives sent meanwhile (EMCY, TPDO)
+                continue
+            if behind:
+                behind = False
+                self._back_in_step(k)
             error[0] = e_az
             error[1] = e_el
             # Python floats from here on: numpy scalars cost more in the
@@ -447,15 +625,16 @@ class ControlLoop:
             sat_az, sat_el = ctrl.saturated.tolist()
             if sat_az or sat_el:
                 stats.saturated_samples += 1
-                saturated_run += 1
-                if saturated_run > max_sat:
+                if sat_since < 0:
+                    sat_since = n_gyro
+                elif n_gyro - sat_since >= max_sat:
                     raise _SafetyTripError(
                         StopReason.SATURATION,
-                        f"current saturated for {saturated_run * cfg.sample_time_s:.3f} s "
+                        f"current saturated for {(n_gyro - sat_since + 1) * T:.3f} s "
                         f"(limit {cfg.max_saturation_s} s)",
                     )
             else:
-                saturated_run = 0
+                sat_since = -1
             # running sums as floats, published into the stats' arrays (the
             # status line reads them from another thread)
             sq_az += e_az * e_az
@@ -488,7 +667,9 @@ class ControlLoop:
                         sat_el,
                         latency,
                         lost,
-                        sample.status,
+                        status,
+                        age,
+                        0.0,
                     )
                 )
             k += 1
@@ -496,3 +677,35 @@ class ControlLoop:
             # What the drives sent, after this sample's row is logged: the
             # command that preceded a fault or an EMCY is in the record.
             amps.receive()
+
+    def _stale(self, k: int, counter: int, age_s: float, behind: bool) -> None:
+        """A stale sample: counted; the start of a stall unless one is under way
+        (whose length is then the oldest sample's age); beyond the limit, a safe stop."""
+        stats = self.stats
+        stats.stale_samples += 1
+        if not behind:
+            stats.stall_count += 1
+            self._stall_start = (k, counter, age_s)
+            self._in_stall = True
+        elif age_s > self._stall_start[2]:
+            self._stall_start = (self._stall_start[0], self._stall_start[1], age_s)
+        if age_s > self.settings.max_stall_s:  # the stall goes into the stats on the way out
+            raise _SafetyTripError(
+                StopReason.STALLED,
+                f"loop stalled {age_s * 1e3:.0f} ms (limit {self.settings.max_stall_s * 1e3:g} ms): "
+                f"the gyro sample at counter {counter} was that old when the loop took it",
+            )
+
+    def _back_in_step(self, k: int) -> None:
+        """The first fresh sample after a stall: the stall goes into the stats."""
+        self._in_stall = False
+        start, counter, age_s = self._stall_start
+        stats = self.stats
+        stats.longest_stall_s = max(stats.longest_stall_s, age_s)
+        if len(stats.stalls) < MAX_STALLS_KEPT:
+            stats.stalls.append(Stall(start, counter, age_s, k - start))
+
+
+_NAN = math.nan
+_WAITED = int(Arrival.WAITED)
+_WAITING = int(Arrival.WAITING)

@@ -7,6 +7,7 @@ The loop never knows which: it gets a ``RateGyro`` and the amplifier pair.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import threading
 import uuid
@@ -21,18 +22,25 @@ from rig.config.emulator import emulator_config
 from rig.config.rigfile import AxisSection, RigConfig
 from rig.emulator.config import CanEndpoint, TimeMode, Transport
 from rig.emulator.emulator import Emulator
+from rig.errors import ConfigError
 from rig.realtime import current_cpu
-
-# CAN frame lengths for the bus-load estimate: 47 bits of overhead + 8 per
-# data byte, plus about 10 % stuffing (an 8-byte frame is 111-135 bits).
-_STUFFING = 1.1
 
 
 def bus_load(cfg: RigConfig) -> float:
-    """Fraction of the bus the cyclic traffic takes (SYNC, 2 RPDO, TPDOs)."""
-    bits = lambda dlc: (47 + 8 * dlc) * _STUFFING  # noqa: E731
-    per_cycle = bits(0) + 2 * bits(4) + 2 * bits(6) / cfg.can.tpdo_every_n_sync
-    return per_cycle * cfg.rig.sample_rate_hz / cfg.can.bitrate
+    """Fraction of the bus the cyclic traffic takes at worst (SYNC, 2 RPDO, TPDOs, heartbeats)."""
+    return cfg.bus_load()
+
+
+def tpdo_loss_limit_sync(cfg: RigConfig) -> int:
+    """The drivers' TPDO1 watchdog, in SYNCs, from ``[can] tpdo_timeout_s``.
+
+    The drivers count SYNCs sent without a TPDO1; the loop sends one SYNC per
+    gyro sample acted on and none for a stale one, so SYNCs are sample periods.
+    At least two TPDO periods (and one SYNC more): a configuration the rig file
+    allows never trips it while the drives answer.
+    """
+    c = cfg.can
+    return max(math.ceil(c.tpdo_timeout_s / cfg.rig.sample_time_s - 1e-9), 2 * c.tpdo_every_n_sync + 1)
 
 
 def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
@@ -53,6 +61,7 @@ def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
         heartbeat_consumer_timeout_s=c.consumer_timeout_s,
         command_timeout_s=c.command_timeout_s,
         tpdo_every_n_sync=c.tpdo_every_n_sync,
+        tpdo_loss_limit_sync=tpdo_loss_limit_sync(cfg),
         state_timeout_s=c.state_timeout_s,
         sdo_timeout_s=c.sdo_timeout_s,
     )
@@ -147,6 +156,8 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
     ------
     BusError, GyroPortError
         If the bus or the port cannot be opened.
+    ConfigError
+        A fault the built-in emulator cannot inject.
     """
     # On a failure, what was opened so far is released (in reverse order).
     with contextlib.ExitStack() as undo:
@@ -159,6 +170,11 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
             pinned = ""
             if emu_cfg.time_mode is TimeMode.LOCKSTEP:
                 emu_cfg = replace(emu_cfg, transport=Transport.IN_PROCESS)
+            try:
+                emu_cfg.check_faults()
+            except ValueError as exc:
+                raise ConfigError(f"{cfg.source}: [emulator] faults: {exc}") from None
+            if emu_cfg.time_mode is TimeMode.LOCKSTEP:
                 affinity, pinned = _pin_to_current_cpu()
                 undo.callback(_restore, affinity)
             emulator = Emulator(emu_cfg).start()
@@ -192,4 +208,4 @@ def _restore(affinity: tuple[int, set[int]] | None) -> None:
             os.sched_setaffinity(0, affinity[1])
 
 
-__all__ = ["RigHardware", "amplifier_config", "bus_load", "open_rig", "uses_builtin_emulator"]
+__all__ = ["RigHardware", "amplifier_config", "bus_load", "open_rig", "tpdo_loss_limit_sync", "uses_builtin_emulator"]

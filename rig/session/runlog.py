@@ -14,10 +14,17 @@ One directory per session, ``<root>/<YYYYmmdd-HHMMSS>-<label>``, holding
       data["rate_az_rad_s"]            # or pandas.DataFrame(data)
 
 - ``summary.json``: RMS rate error per axis, latency statistics, saturation
-  time and the reason the loop stopped.
+  time, stalls, gyro status flags and the reason the loop stopped.
+
+One row per gyro sample. ``time_s`` is the sample's arrival (monotonic; in a
+backlog read in one go, estimated from the counter, see ``rig.loop.cycle``),
+``latency_s`` from it to the SYNC that carried the command (NaN when nothing
+was sent), ``age_s`` how old the sample was when the loop took it, and
+``stale`` 1 for a sample too old to act on: it was dropped (a stall), the
+command columns then hold what the drives were last sent.
 
 The control loop stores its row tuple into a preallocated float block (one
-C-level conversion of 19 values, about 0.7 µs, after the command has left);
+C-level conversion of 21 values, about 0.7 µs, after the command has left);
 the writer thread only views a full block as named fields and writes it.
 Converting a block of tuples there instead held the GIL for 0.5-3 ms per
 block, and a real-time loop waking meanwhile waited for it.
@@ -29,6 +36,7 @@ import datetime as _dt
 import os
 import queue
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +61,8 @@ COLUMNS: tuple[str, ...] = (
     "latency_s",
     "lost_samples",
     "gyro_status",
+    "age_s",
+    "stale",
 )
 COLUMN = {name: i for i, name in enumerate(COLUMNS)}
 DTYPE = np.dtype([(name, "<f8") for name in COLUMNS])
@@ -98,9 +108,14 @@ class SampleRecorder:
     the loop continues in the other buffer.
     """
 
-    def __init__(self, run_dir: Path, block_rows: int = 1000) -> None:
+    def __init__(
+        self, run_dir: Path, block_rows: int = 1000, on_error: Callable[[BaseException], None] | None = None
+    ) -> None:
         self.dir = Path(run_dir) / "samples"
         self.dir.mkdir(parents=True, exist_ok=True)
+        #: called once, in the writer thread, with the first write error (the
+        #: session stops the loop with it: a run that cannot be recorded is not run blind)
+        self.on_error = on_error
         self.block_rows = int(block_rows)
         self._free: queue.Queue[np.ndarray] = queue.Queue()
         for _ in range(2):
@@ -112,8 +127,8 @@ class SampleRecorder:
         self.extra_buffers = 0  # the writer fell behind this many times
         self._full: queue.Queue[tuple[int, np.ndarray, int] | None] = queue.Queue()
         self._writer = threading.Thread(target=self._write_loop, name="sample-writer", daemon=True)
-        self._writer.start()
         self.error: BaseException | None = None
+        self._writer.start()
 
     def _new_block(self) -> np.ndarray:
         return np.zeros((self.block_rows, len(COLUMNS)))
@@ -154,8 +169,11 @@ class SampleRecorder:
                     os.fsync(fh.fileno())
                 os.replace(tmp, path)
                 self.rows_written += rows
-            except BaseException as exc:  # reported by close()
+            except BaseException as exc:  # reported by close(), and to on_error at once
+                first = self.error is None
                 self.error = exc
+                if first and self.on_error is not None:
+                    self.on_error(exc)
             finally:
                 self._free.put(buf)
 
@@ -165,7 +183,7 @@ class SampleRecorder:
         Raises
         ------
         OSError
-            If a block could not be written.
+            If a block could not be written (naming the directory and the error).
         """
         if self._row:
             self._full.put((self._block_index, self._current, self._row))

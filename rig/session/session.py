@@ -40,10 +40,19 @@ from typing import TextIO
 import numpy as np
 
 from rig.config.files import write_json
-from rig.config.rigfile import RigConfig
+from rig.config.rigfile import RigConfig, StatusReaction
 from rig.config.schema import to_toml
 from rig.emulator.config import TimeMode
-from rig.loop.cycle import ControlLoop, LoopResult, LoopSettings, StepController, latency_statistics
+from rig.errors import RecordError
+from rig.loop.cycle import (
+    ControlLoop,
+    LoopResult,
+    LoopSettings,
+    StepController,
+    StopReason,
+    latency_statistics,
+)
+from rig.loop.gyro_status import FLAGS
 from rig.procedures.scheduler import Procedure, ProcedureOutcome, Scheduler
 from rig.procedures.tap import SampleTap
 from rig.realtime import apply_realtime, default_cpus
@@ -104,9 +113,21 @@ class RealtimePolicy:
 
 
 def loop_settings(cfg: RigConfig) -> LoopSettings:
-    """The loop's limits from the rig file's ``[rig.limits]``."""
+    """The loop's limits from the rig file's ``[rig.limits]`` and ``[gyro.status]``."""
     lim = cfg.rig.limits
-    return LoopSettings(cfg.rig.sample_time_s, lim.gyro_timeout_s, lim.max_lost_samples, lim.max_saturation_s)
+    status = cfg.gyro.status
+    stop = frozenset(name for name in FLAGS if getattr(status, name) is StatusReaction.STOP)
+    mapping = cfg.gyro_mapping()
+    return LoopSettings(
+        cfg.rig.sample_time_s,
+        gyro_timeout_s=lim.gyro_timeout_s,
+        max_lost_s=lim.max_lost_s,
+        max_saturation_s=lim.max_saturation_s,
+        max_sample_age_s=lim.max_sample_age_s,
+        max_stall_s=lim.max_stall_s,
+        status_stop=stop,
+        used_channels=(int(mapping.az), int(mapping.el)),
+    )
 
 
 @contextlib.contextmanager
@@ -235,6 +256,10 @@ class Session:
                 hw.gyro, hw.amplifiers, controller, settings, recorder if tap is None else tap,
                 hw.gyro.discard_input, hw.gyro.wait_for_input,
             )  # fmt: skip
+            # Not recording is not running blind: the writer's first error stops the loop.
+            recorder.on_error = lambda exc: loop.trip(
+                StopReason.RECORD_FAILED, f"sample log in {recorder.dir}: {_os_error_text(exc)}"
+            )
             if prepare is not None:
                 prepare(loop, hw)
             outcome: ProcedureOutcome | None = None
@@ -255,7 +280,12 @@ class Session:
                         outcome = Scheduler(loop, self.progress, tap).run(procedure, duration_s)
                         result = outcome.loop
             finally:
-                recorder.close()
+                record_error = None
+                try:
+                    recorder.close()
+                except OSError as exc:
+                    record_error = str(exc)
+                    log.info("%s", exc)  # in the summary, and in the stop reason
             log.info("loop stopped: %s %s", result.reason.value, result.detail)
             doc: dict[str, object] = {
                 **result.summary(),
@@ -265,6 +295,7 @@ class Session:
                 "sample_rate_hz": self.cfg.rig.sample_rate_hz,
                 "bus_load_estimate": bus_load(self.cfg),
                 "rows_written": recorder.rows_written,
+                "record_error": record_error,
                 "writer_fell_behind": recorder.extra_buffers,
                 "emulator_error": repr(hw.emulator.error) if hw.emulator and hw.emulator.error else None,
                 "emulated_drives_after_stop": _emulated_drives(hw),
@@ -281,7 +312,14 @@ class Session:
                     "late_steps": outcome.late_steps,
                 }
             doc.update(summary or {})
-        write_json(run_dir / "summary.json", doc)
+        try:
+            write_json(run_dir / "summary.json", doc)
+        except OSError as exc:
+            raise RecordError(
+                f"summary.json could not be written to {run_dir}: {_os_error_text(exc)}; the loop stopped: "
+                f"{result.reason.value}{': ' + result.detail if result.detail else ''}, "
+                f"safe stop {'confirmed' if result.safe_stop_ok else 'NOT confirmed'}"
+            ) from exc
         return RunOutcome(run_dir, result, doc, outcome)
 
     @contextlib.contextmanager
@@ -317,6 +355,13 @@ class Session:
                 os.sched_setscheduler(0, policy, param)
             if p.lock_memory:
                 _munlockall()
+
+
+def _os_error_text(exc: BaseException) -> str:
+    """An OS error in a few words ("No such file or directory: 'x'"), anything else as it prints."""
+    if isinstance(exc, OSError) and exc.strerror:
+        return exc.strerror + (f": {exc.filename!r}" if exc.filename else "")
+    return str(exc) or type(exc).__name__
 
 
 def _munlockall() -> None:

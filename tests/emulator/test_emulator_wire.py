@@ -181,10 +181,9 @@ def test_injected_gyro_faults_are_seen_by_the_driver(rig: Rig) -> None:
         return rig.gyro.read(1.0).lost_before
 
     cycle()
+    # in lockstep a datagram lost on the line is followed at once by the next
+    # sample's: one SYNC, and the driver sees the gap
     rig.emu.drop_datagrams(3)
-    for _ in range(3):
-        rig.pair.send_currents(0.0, 0.0)
-        rig.pair.receive()
     assert cycle() == 3
     crc_before = rig.gyro.crc_errors
     rig.pair.send_currents(0.0, 0.0)
@@ -193,11 +192,9 @@ def test_injected_gyro_faults_are_seen_by_the_driver(rig: Rig) -> None:
     rig.emu.corrupt_datagrams(1)
     rig.pair.send_currents(0.0, 0.0)
     rig.pair.receive()
-    rig.pair.send_currents(0.0, 0.0)
-    rig.pair.receive()
     after = rig.gyro.read(1.0)
     assert rig.gyro.crc_errors == crc_before + 1
-    assert (after.counter - before) % 256 == 2  # the corrupted one was not accepted
+    assert (after.counter - before) % 256 == 2 and after.lost_before == 1  # the corrupted one was not accepted
     rig.emu.stop_gyro()
     rig.pair.send_currents(0.0, 0.0)
     rig.pair.receive()

@@ -62,7 +62,9 @@ def run_loop(
     and each emulated drive's (state, current reference) after the stop."""
     with open_rig(cfg) as hw:
         rec = SampleRecorder(run_dir)
-        loop = ControlLoop(hw.gyro, hw.amplifiers, controller, loop_settings(cfg), rec)
+        loop = ControlLoop(
+            hw.gyro, hw.amplifiers, controller, loop_settings(cfg), rec, hw.gyro.discard_input, hw.gyro.wait_for_input
+        )
         if prepare is not None:
             prepare(loop, hw)
         try:

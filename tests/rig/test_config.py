@@ -333,6 +333,63 @@ def test_out_of_range_integer_names_both_bounds(tmp_path: Path) -> None:
     )
 
 
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (
+            "[can]\nbitrate = 500000\n",
+            "[can] bitrate = 500000 is too low for the cycle: SYNC, two RPDO1 and a TPDO1 every 10 SYNCs "
+            "at 2000 Hz take 108% of the bus at worst-case stuffing (at most 80%)",
+        ),
+        ("[can]\ntpdo_every_n_sync = 1\n", "take 95% of the bus"),
+        ("[can]\nmaster_node_id = 2\n", "[can] master_node_id = 2 is also [axes.el] node_id: the master needs its own node id"),
+        ("[gyro]\nbaudrate = 115200\n", "[gyro] baudrate = 115200 cannot carry 2000 datagrams/s of 18 bytes (360000 bit/s needed)"),
+        ("[rig.limits]\ngyro_timeout_s = 0.001\n", "gyro_timeout_s = 0.001 must be 4 to 255 sample periods at 2000 Hz: 0.002..0.1275 s"),
+        ("[rig.limits]\ngyro_timeout_s = 0.2\n", "gyro_timeout_s = 0.2 must be 4 to 255 sample periods"),
+        ("[rig.limits]\nmax_stall_s = 0.002\n", "[rig.limits] max_stall_s = 0.002 must exceed max_sample_age_s = 0.002"),
+        ("[rig]\nsample_rate_hz = 125.0\n[rig.limits]\nmax_stall_s = 0.01\nmax_sample_age_s = 0.001\n",
+         "max_stall_s = 0.01 must exceed two sample periods (0.016 s at 125 Hz)"),
+        ("[rig.limits]\nmax_lost_samples = 4\n",
+         "'max_lost_samples' in [rig.limits] is no longer used: write max_lost_s (the same limit in seconds"),
+        ("[gyro.status]\nstartup = 'ignore'\n", "[gyro.status] startup = 'ignore' has the wrong type: must be one of 'stop', 'warn'"),
+    ],
+)
+def test_a_configuration_the_loop_would_trip_on_falsely_or_the_bus_cannot_carry_is_refused(
+    tmp_path: Path, extra: str, message: str
+) -> None:
+    path = write(tmp_path, AXES + extra)
+    assert message in config_error(path)
+
+
+def test_every_sample_rate_the_schema_allows_works_with_the_default_limits(tmp_path: Path) -> None:
+    """The watchdogs are in seconds: no allowed rate makes the defaults trip falsely (or be refused)."""
+    from rig.session.hardware import tpdo_loss_limit_sync
+    from rig.session.session import loop_settings
+
+    for rate in (125.0, 250.0, 500.0, 1000.0, 2000.0):
+        for n in (1, 10, 99, 240):
+            text = AXES + f"[rig]\nsample_rate_hz = {rate}\n[can]\ntpdo_every_n_sync = {n}\n"
+            try:
+                cfg = load_config(write(tmp_path, text))
+            except ConfigError as exc:
+                assert "of the bus" in str(exc) and n == 1 and rate == 2000.0  # only the bus can refuse
+                continue
+            T = cfg.rig.sample_time_s
+            assert tpdo_loss_limit_sync(cfg) >= 2 * n + 1  # at least two TPDO periods
+            s = loop_settings(cfg)
+            assert s.stale_after_s >= 2 * T and s.gyro_timeout_s >= 4 * T
+            assert s.max_lost_samples == int(0.002 / T + 1e-9)
+
+
+def test_the_bus_load_is_the_worst_case_of_iso_11898_stuffing() -> None:
+    from rig.config.busload import bus_load, frame_bits
+
+    assert [frame_bits(n) for n in (0, 4, 6, 8)] == [55, 95, 115, 135]  # 8 bytes: 111 + 24 stuff bits
+    # at 1 Mbit/s and 2 kHz: 55 + 2 x 95 + 2 x 115 / 10 bits a cycle, and 40 heartbeats a second
+    assert bus_load(2000.0, 1_000_000, 10, 0.05) == pytest.approx((268 * 2000 + 65 * 40) / 1e6)
+    assert DEFAULT.bus_load() == pytest.approx(0.5386)
+
+
 def test_config_is_frozen() -> None:
     with pytest.raises(AttributeError):
         DEFAULT.design.rho = 1.0  # type: ignore[misc]
