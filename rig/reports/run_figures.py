@@ -82,6 +82,7 @@ def latency_figure(samples: np.ndarray, sample_time_s: float | None = None) -> F
     fig = Figure(figsize=(7, 4))
     ax = fig.subplots()
     lat_us = 1e6 * np.asarray(samples["latency_s"], dtype=float)
+    lat_us = lat_us[np.isfinite(lat_us)]  # a stale sample (dropped in a stall) sent nothing: NaN
     if lat_us.size:
         ax.hist(lat_us, bins=200, log=True)
         p50, p99, p999 = np.percentile(lat_us, [50, 99, 99.9])
@@ -100,7 +101,7 @@ def latency_figure(samples: np.ndarray, sample_time_s: float | None = None) -> F
 
 
 def saturation_figure(samples: np.ndarray, t: np.ndarray) -> Figure:
-    """Where the current was limited, per axis, and lost gyro samples, over time."""
+    """Where the current was limited, per axis, and lost or stale gyro samples, over time."""
     fig = Figure(figsize=(11, 3))
     ax = fig.subplots()
     for k, axis in enumerate(AXES):
@@ -109,6 +110,9 @@ def saturation_figure(samples: np.ndarray, t: np.ndarray) -> Figure:
     lost = np.asarray(samples["lost_samples"], dtype=float)
     if lost.any():
         ax.vlines(t[lost > 0], 2.0, 2.8, color="r", lw=0.8, label="lost gyro samples")
+    stale = np.asarray(samples["stale"], dtype=float) > 0 if "stale" in (samples.dtype.names or ()) else None
+    if stale is not None and stale.any():
+        ax.vlines(t[stale], 2.0, 2.8, color="m", lw=0.8, label="stale, dropped (a stall)")
     ax.set_yticks([0.4, 1.4, 2.4], ["az", "el", "gyro"])
     ax.set_xlabel("time, s")
     ax.set_ylim(-0.1, 3.0)

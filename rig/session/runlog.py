@@ -85,7 +85,7 @@ def new_run_directory(root: Path, label: str) -> Path:
 def sample_clock_s(samples: np.ndarray, sample_time_s: float) -> np.ndarray:
     """Each row's time on the rig's sample clock, s from the first row: the
     row index plus the gyro samples lost before it, times the sample time.
-    (``time_s`` is when the row's datagram was read, on this computer's
+    (``time_s`` is when the row's datagram arrived, on this computer's
     monotonic clock: in lockstep it runs faster than the rig.)"""
     lost = np.cumsum(np.asarray(samples["lost_samples"], dtype=float))
     lost -= lost[0] if lost.size else 0.0

@@ -22,6 +22,7 @@ from rig.config.rigfile import DEFAULT, RigConfig, default_config_text
 from rig.emulator.process import EmulatorProcess, separate_emulator
 from rig.jobs.run import open_loop_controller
 from rig.loop.cycle import StopReason
+from rig.reports.run_figures import latency_figure, saturation_figure
 from rig.session.runlog import read_samples
 from rig.session.session import RealtimePolicy, Session
 from tests.rig.loop_helpers import T_S, with_limits
@@ -83,6 +84,11 @@ def test_a_stalled_loop_drops_the_backlog_resynchronizes_and_records_the_stall(
     first = int(np.searchsorted(sent, sent[STALL_AT - 1] + stall_s * 0.9))
     in_5_ms = int(np.searchsorted(sent, sent[first] + 0.005) - first)
     assert in_5_ms <= 0.005 / T_S + cfg.rig.limits.max_sample_age_s / T_S + 4, in_5_ms
+    # the run's report shows the latency of what was sent, and the stall
+    figure = latency_figure(y, T_S)
+    assert figure.axes[0].get_title() == f"loop latency, {int((~stale).sum())} samples"
+    legend = saturation_figure(y, np.arange(len(y)) * T_S).axes[0].get_legend_handles_labels()[1]
+    assert "stale, dropped (a stall)" in legend
 
 
 def test_a_stall_beyond_the_limit_is_a_safe_stop_that_says_so(
