@@ -20,6 +20,10 @@ class ConfigError(RigError, ValueError):
     """A rig file that cannot be used; the message names key, value and what is allowed."""
 
 
+class RigInUseError(RigError, BlockingIOError):
+    """Another session holds a device of the rig (the message names it and the holder)."""
+
+
 class RecordError(RigError, OSError):
     """A run's record (sample log, summary) could not be written; the message says where."""
 

@@ -84,6 +84,8 @@ def session(args: argparse.Namespace, cfg: RigConfig, status: bool = True) -> Se
     ------
     ConfigError
         A real-time priority or CPU the system does not have.
+    RigInUseError
+        Another session holds the rig.
     """
     import os
 
@@ -99,4 +101,7 @@ def session(args: argparse.Namespace, cfg: RigConfig, status: bool = True) -> Se
         raise ConfigError(f"--cpu {cpu}: this process may run on CPUs {sorted(os.sched_getaffinity(0))}")
     requested = False if getattr(args, "no_rt", False) else None
     policy = RealtimePolicy.for_rig(cfg, requested, priority, cpu)
+    from rig.session.lock import check_rig_free
+
+    check_rig_free(cfg)  # before a design or a run directory; the session locks the rig when it opens it
     return Session(cfg, args.runs, time_mode(args), policy, sys.stderr if status else None, progress)

@@ -24,6 +24,7 @@ from rig.emulator.config import CanEndpoint, TimeMode, Transport
 from rig.emulator.emulator import Emulator
 from rig.errors import ConfigError
 from rig.realtime import current_cpu
+from rig.session.lock import RigLock, lock_rig
 
 
 def bus_load(cfg: RigConfig) -> float:
@@ -76,6 +77,8 @@ class RigHardware:
     bus: can.BusABC
     emulator: Emulator | None = None
     description: str = ""
+    #: the session's locks on the rig's devices (given back last in close())
+    lock: RigLock = field(default_factory=RigLock)
     #: (thread id, CPU set) to give back to the thread that opened the rig
     _affinity: tuple[int, set[int]] | None = field(default=None, repr=False)
     _closed: bool = field(default=False, repr=False)
@@ -103,6 +106,7 @@ class RigHardware:
         if self._affinity is not None and self._affinity[0] == threading.get_native_id():
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(0, self._affinity[1])
+        self.lock.release()
 
     def __enter__(self) -> RigHardware:
         return self
@@ -158,9 +162,13 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
         If the bus or the port cannot be opened.
     ConfigError
         A fault the built-in emulator cannot inject.
+    RigInUseError
+        Another session holds the CAN channel or the gyro port (see :mod:`rig.session.lock`).
     """
     # On a failure, what was opened so far is released (in reverse order).
     with contextlib.ExitStack() as undo:
+        lock = lock_rig(cfg)  # before anything is opened: one session per rig
+        undo.callback(lock.release)
         emulator, affinity = None, None
         if uses_builtin_emulator(cfg):
             channel = f"gimbal-rig-{uuid.uuid4().hex[:8]}"
@@ -199,7 +207,7 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
         undo.callback(gyro.close)
         amplifiers = CurrentAmplifierPair(bus, amplifier_config(cfg))
         undo.pop_all()
-    return RigHardware(gyro, amplifiers, bus, emulator, desc, affinity)
+    return RigHardware(gyro, amplifiers, bus, emulator, desc, lock, affinity)
 
 
 def _restore(affinity: tuple[int, set[int]] | None) -> None:
