@@ -37,6 +37,8 @@ import dataclasses
 import enum
 import json
 import math
+import os
+import stat
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -247,15 +249,44 @@ def load_artifact(path: Path) -> ControllerArtifact:
         If the file cannot be read, is not JSON, or fails validation.
     """
     where = f"controller artifact {path}"
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ArtifactError(f"{where}: cannot be read ({exc.strerror})") from exc
+    text = _read_text(Path(path), where)
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ArtifactError(f"{where}: not valid JSON (line {exc.lineno}: {exc.msg})") from exc
+        raise ArtifactError(f"{where}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except RecursionError:
+        raise ArtifactError(f"{where}: not valid JSON here (nested too deeply)") from None
     return dataclasses.replace(parse_artifact(doc, where), path=Path(path))
+
+
+#: No artifact is this large (a 14-state controller is some 100 kB).
+MAX_ARTIFACT_BYTES = 16 << 20
+
+
+def _read_text(path: Path, where: str) -> str:
+    """A regular file of UTF-8 text, read without blocking (a FIFO is refused, not waited on)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError as exc:
+        raise ArtifactError(f"{where}: cannot be read ({exc.strerror})") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ArtifactError(f"{where}: cannot be read (Is a directory)")
+        if not stat.S_ISREG(st.st_mode):
+            raise ArtifactError(f"{where}: is not a regular file")
+        if st.st_size > MAX_ARTIFACT_BYTES:
+            raise ArtifactError(f"{where}: is {st.st_size} bytes; an artifact is at most {MAX_ARTIFACT_BYTES >> 20} MiB")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            data = f.read(MAX_ARTIFACT_BYTES + 1)
+    except OSError as exc:
+        raise ArtifactError(f"{where}: cannot be read ({exc.strerror})") from None
+    finally:
+        os.close(fd)
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ArtifactError(f"{where}: is not UTF-8 text (byte 0x{data[exc.start]:02X} at offset {exc.start})") from None
 
 
 def check_fits(artifact: ControllerArtifact, sample_time_s: float, where: str = "rig") -> None:

@@ -21,6 +21,7 @@ controller, at the design's rate only (the controller is made for it).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -35,6 +36,7 @@ from controller.delay_aware import (
     design_delay_aware,
     tune,
 )
+from controller.errors import DesignError
 from controller.lqg_ltr import LqgLtrDesign, StateWeight, synthesize
 from controller.plant import AxisParameters, two_axis_plant
 from controller.reduction import balanced_truncation, hankel_singular_values, inverse_tustin, tustin
@@ -163,11 +165,39 @@ def run_design(spec: DesignSpec, progress: Progress = _quiet) -> DesignResult:
     Raises
     ------
     DesignError
-        If a Riccati equation fails, the controller cannot be reduced, or
-        the tuning finds no stabilizing controller.
+        If a Riccati equation fails, the controller cannot be reduced, the
+        tuning finds no stabilizing controller, or the numbers overflow (inputs
+        far outside any gimbal: J = 1e300, rho = 1e300): one line naming the
+        design inputs and what failed.
     """
-    if spec.method is not DesignMethod.PAPER:
-        return _run_delay_aware(spec, progress)
+    design = _run_design if spec.method is DesignMethod.PAPER else _run_delay_aware
+    try:
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            result = design(spec, progress)
+    except DesignError:
+        raise
+    except (ArithmeticError, ValueError, RuntimeError, np.linalg.LinAlgError) as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0].strip()
+        raise DesignError(
+            f"design {spec.design}, rho = {spec.rho:g}: no controller from these inputs "
+            f"({type(exc).__name__}: {first or 'no message'}); check the plant and weights"
+        ) from exc
+    k = result.discrete
+    matrices_finite = all(np.all(np.isfinite(np.asarray(m, dtype=float))) for m in (k.A, k.B, k.C, k.D))
+    try:
+        json.dumps(result.report(), allow_nan=False)
+        report_finite = True
+    except ValueError:
+        report_finite = False
+    if not (matrices_finite and report_finite):
+        raise DesignError(
+            f"design {spec.design}, rho = {spec.rho:g}: the controller or its robustness figures are not "
+            "finite numbers; check the plant and weights"
+        )
+    return result
+
+
+def _run_design(spec: DesignSpec, progress: Progress) -> DesignResult:
     plant = spec.plant()
     We = performance_weight(spec.weights.performance)
     W1 = uncertainty_weight(spec.weights)

@@ -86,6 +86,10 @@ def main(args: argparse.Namespace) -> int:
             station=args.station,
         )
         session = common.session(args, cfg)
+        if args.controller is not None:  # a bad artifact is refused before a run directory is made
+            from controller.artifact import check_fits, load_artifact
+
+            check_fits(load_artifact(args.controller), cfg.rig.sample_time_s)
         result = run_acceptance(session, args.controller, options)
     except ValueError as exc:
         print(f"gimbal-rig accept: {exc}", file=sys.stderr)

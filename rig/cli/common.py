@@ -36,6 +36,13 @@ def seconds(text: str) -> float:
     return value
 
 
+def positive(text: str) -> float:
+    """An argparse type: a finite number > 0."""
+    from rig.argparsing import finite_number
+
+    return finite_number(text)
+
+
 def add_config(sp: argparse.ArgumentParser) -> None:
     sp.add_argument("--config", type=Path, default=None, help="rig file (TOML); default: built-in rig")
 

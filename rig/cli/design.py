@@ -12,7 +12,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sp = sub.add_parser("design", help="design, verify, reduce and discretize the controller")
     common.add_config(sp)
     sp.add_argument("--design", type=int, choices=(1, 2), default=None, help="default: the rig file's (2)")
-    sp.add_argument("--rho", type=float, default=None, help="default: the rig file's (1e-4)")
+    sp.add_argument("--rho", type=common.positive, default=None, help="default: the rig file's (1e-4)")
     sp.add_argument(
         "--rate", type=float, default=None, metavar="HZ",
         help="sample rate to design for (default: the rig file's [rig] sample_rate_hz); "

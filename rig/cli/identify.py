@@ -13,8 +13,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     common.add_config(sp)
     sp.add_argument("--axis", choices=("az", "el"), default="az", help="axis to excite (default az)")
     sp.add_argument("--duration", type=common.seconds, default=10.0, help="seconds of excitation (default 10)")
-    sp.add_argument("--amplitude-A", dest="amplitude_A", type=float, default=0.5, help="current amplitude, A (default 0.5)")
-    sp.add_argument("--frequency-hz", dest="frequency_hz", type=float, default=4.0, help="excitation frequency, Hz (default 4)")
+    sp.add_argument("--amplitude-A", dest="amplitude_A", type=common.positive, default=0.5, help="current amplitude, A (default 0.5)")
+    sp.add_argument("--frequency-hz", dest="frequency_hz", type=common.positive, default=4.0, help="excitation frequency, Hz (default 4)")
     sp.add_argument(
         "--plant", type=Path, default=None,
         help="plant-parameters file to write, or to merge this axis into (default: in the run directory)",

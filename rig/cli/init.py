@@ -15,12 +15,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from rig.config.files import check_writable
     from rig.config.rigfile import default_config_text
 
     path = Path(args.file)
-    if path.exists() and not args.force:
+    if path.exists() and not path.is_dir() and not args.force:
         print(f"gimbal-rig init: {path} exists; use --force to overwrite", file=sys.stderr)
         return 2
-    path.write_text(default_config_text())
+    check_writable(path, "rig file")  # a ConfigError: one line from main
+    try:
+        path.write_text(default_config_text())
+    except OSError as exc:
+        print(f"gimbal-rig init: {path} cannot be written ({exc.strerror or exc})", file=sys.stderr)
+        return 2
     print(f"wrote {path}")
     return 0

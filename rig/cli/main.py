@@ -16,6 +16,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from rig.argparsing import OneLineParser
 from rig.cli import accept, demo, design, export, identify, init, report, run, scan
 
 if TYPE_CHECKING:
@@ -32,7 +33,7 @@ def _version() -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = OneLineParser(
         prog="gimbal-rig",
         description="Bench, HIL and acceptance software for a two-axis gimbal (robust LQG/LTR loop).",
     )

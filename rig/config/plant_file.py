@@ -18,20 +18,29 @@ the design step overrides only the axes present.
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from rig.config.files import write_json
-from rig.config.rigfile import RigConfig
+from rig.config.files import parse_json, read_text_file, write_json
+from rig.config.rigfile import AxisSection, RigConfig
 from rig.errors import ConfigError
 
 SCHEMA = "gimbal-rig/plant-parameters"
 SCHEMA_VERSION = 1
 AXES = ("az", "el")
 _NUMBERS = ("J_kgm2", "J_std_kgm2", "B_v_Nms_per_rad", "B_v_std_Nms_per_rad")
+
+
+def _limits(name: str) -> tuple[float, float]:
+    meta = {f.name: f.metadata for f in dataclasses.fields(AxisSection)}[name]
+    return float(meta["ge"]), float(meta["le"])
+
+
+#: the identified values may be what a rig file may state, no more
+_LIMITS = {"J_kgm2": _limits("inertia_kgm2"), "B_v_Nms_per_rad": _limits("viscous_friction_Nms_per_rad")}
 
 
 @dataclass(frozen=True)
@@ -68,14 +77,7 @@ def load_plant_parameters(path: Path) -> dict[str, AxisEstimate]:
         standard deviations).
     """
     where = f"plant file {path}"
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ConfigError(f"{where}: cannot be read ({exc.strerror})") from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"{where}: not valid JSON ({exc})") from None
+    doc = parse_json(read_text_file(Path(path), where), where)
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         found = doc.get("schema") if isinstance(doc, dict) else type(doc).__name__
         raise ConfigError(f"{where}: schema is {found!r}, expected {SCHEMA!r}")
@@ -100,6 +102,12 @@ def load_plant_parameters(path: Path) -> dict[str, AxisEstimate]:
             if not ok:
                 raise ConfigError(
                     f"{where}: axes.{axis}.{key} = {v!r} must be a finite number {'>= 0' if std else '> 0'}"
+                )
+            limits = _LIMITS.get(key)
+            if limits is not None and not limits[0] <= v <= limits[1]:
+                raise ConfigError(
+                    f"{where}: axes.{axis}.{key} = {v!r} is out of range: must be {limits[0]:g}..{limits[1]:g} "
+                    "(as the rig file's)"
                 )
             values[key] = float(v)
         data = entry.get("data", {})

@@ -32,6 +32,7 @@ from drivers.cia402.codec import TorqueBasis
 from drivers.stim300 import RATE_DATAGRAM_LENGTH, AxisMapping
 from rig.config.acceptance import AcceptanceSection
 from rig.config.busload import MAX_BUS_LOAD, bus_load
+from rig.config.files import read_text_file
 from rig.config.schema import build, section, setting, to_toml
 from rig.emulator.faults import parse_faults
 from rig.emulator.profiles import PROFILES, profile_named
@@ -126,10 +127,12 @@ class RigSection:
 class PlantSection:
     """Table 1 (shared by both axes)."""
 
-    amplifier_gain_A_per_A: float = setting(2.0, "current amplifier gain K_a, A/A", gt=0.0)
-    torque_constant_Nm_per_A: float = setting(2.18, "motor torque constant K_t, Nm/A", gt=0.0)
-    gyro_natural_frequency_rad_s: float = setting(1646.0, "rate gyro natural frequency w_g, rad/s", gt=0.0)
-    gyro_damping: float = setting(0.8, "rate gyro damping xi", gt=0.0)
+    amplifier_gain_A_per_A: float = setting(2.0, "current amplifier gain K_a, A/A", gt=0.0, le=1e3)
+    torque_constant_Nm_per_A: float = setting(2.18, "motor torque constant K_t, Nm/A", gt=0.0, le=1e3)
+    gyro_natural_frequency_rad_s: float = setting(
+        1646.0, "rate gyro natural frequency w_g, rad/s", ge=1.0, le=1e6
+    )
+    gyro_damping: float = setting(0.8, "rate gyro damping xi", ge=1e-3, le=100.0)
     gyro_delay_s: float = setting(4.5e-3, "gyro delay d, s", gt=0.0, lt=0.1)
     cross_coupling: float = setting(
         0.0, "off-diagonal gain of eq 16 (0 for a mass-balanced gimbal)", ge=-0.5, le=0.5
@@ -140,9 +143,9 @@ class PlantSection:
 class AxisSection:
     """Table 2 (one axis) and its drive."""
 
-    inertia_kgm2: float = setting(0.1736, "inertia J, kg m^2", gt=0.0, required=True)
+    inertia_kgm2: float = setting(0.1736, "inertia J, kg m^2", ge=1e-6, le=1e4, required=True)
     viscous_friction_Nms_per_rad: float = setting(
-        1.15, "viscous friction B_v, Nm/(rad/s)", gt=0.0, required=True
+        1.15, "viscous friction B_v, Nm/(rad/s)", ge=1e-6, le=1e4, required=True
     )
     node_id: int = setting(1, "CANopen node id of this axis' current amplifier", ge=1, le=127)
     torque_basis: TorqueBasis = setting(
@@ -182,16 +185,16 @@ class AxesSection:
 class PerformanceWeightSection:
     """w_e of eq 18."""
 
-    peak_M_s: float = setting(3.162, "sensitivity peak M_s", ge=1.0)
-    epsilon: float = setting(0.01, "low-frequency sensitivity epsilon (1/dc gain)", gt=0.0, lt=1.0)
-    damping_xi: float = setting(0.5, "damping xi", gt=0.0)
-    bandwidth_hz: float = setting(10.0, "bandwidth w_b/2pi, Hz", gt=0.0)
+    peak_M_s: float = setting(3.162, "sensitivity peak M_s", ge=1.0, le=100.0)
+    epsilon: float = setting(0.01, "low-frequency sensitivity epsilon (1/dc gain)", ge=1e-6, lt=1.0)
+    damping_xi: float = setting(0.5, "damping xi", ge=1e-3, le=100.0)
+    bandwidth_hz: float = setting(10.0, "bandwidth w_b/2pi, Hz", ge=1e-3, le=1e4)
 
 
 @dataclass(frozen=True)
 class Design2Section:
-    bandwidth_hz: float = setting(15.0, "design 2 shaping-weight bandwidth, Hz", gt=0.0)
-    dc_gain_factor: float = setting(2.5, "design 2 multiplies the weight's dc gain by this", gt=0.0)
+    bandwidth_hz: float = setting(15.0, "design 2 shaping-weight bandwidth, Hz", ge=1e-3, le=1e4)
+    dc_gain_factor: float = setting(2.5, "design 2 multiplies the weight's dc gain by this", ge=1e-3, le=1e3)
 
 
 @dataclass(frozen=True)
@@ -209,6 +212,9 @@ class UncertaintySection:
         for axis in ("azimuth", "elevation"):
             num = getattr(self, f"{axis}_numerator")
             den = getattr(self, f"{axis}_denominator")
+            for key, coefficients in ((f"{axis}_numerator", num), (f"{axis}_denominator", den)):
+                if len(coefficients) > 20 or any(not abs(c) <= 1e15 for c in coefficients):
+                    raise ValueError(f"{key} = {list(coefficients)} must have at most 20 coefficients within +-1e15")
             if len(den) < 1 or den[0] == 0.0:
                 raise ValueError(f"{axis}_denominator = {list(den)} must have a nonzero leading coefficient")
             if len(num) > len(den):
@@ -224,8 +230,8 @@ class UncertaintySection:
 @dataclass(frozen=True)
 class DesignSection:
     design: int = setting(2, "LQG/LTR design of §5: 1 or 2", ge=1, le=2)
-    rho: float = setting(1e-4, "LQ regulator weight, R = rho I", gt=0.0)
-    measurement_intensity: float = setting(1.0, "measurement noise intensity V (V = v I)", gt=0.0)
+    rho: float = setting(1e-4, "LQ regulator weight, R = rho I", ge=1e-12, le=1e6)
+    measurement_intensity: float = setting(1.0, "measurement noise intensity V (V = v I)", ge=1e-12, le=1e6)
     state_weight: StateWeight = setting(
         StateWeight.OUTPUT, "LQ state weight: 'output' (Q = C^T C) or 'identity' (Q = I)"
     )
@@ -244,7 +250,7 @@ class DesignSection:
     tune: bool = setting(
         True, "delay-aware methods: tune rho and V, from the values above, for the lowest sampled-data RP peak"
     )
-    prewarp_hz: float = setting(0.0, "Tustin prewarp frequency, Hz (0 = none)", ge=0.0)
+    prewarp_hz: float = setting(0.0, "Tustin prewarp frequency, Hz (0 = none)", ge=0.0, le=1e3)
     comparison_rates_hz: tuple[float, ...] = setting(
         (1000.0, 2000.0), "sample rates at which the report shows the discretization cost, Hz"
     )
@@ -256,8 +262,8 @@ class DesignSection:
 
     def validate(self) -> None:
         for rate in self.comparison_rates_hz:
-            if not rate > 0.0:
-                raise ValueError(f"comparison_rates_hz contains {rate!r}; rates must be > 0")
+            if not 1.0 <= rate <= 1e5:
+                raise ValueError(f"comparison_rates_hz contains {rate!r}; rates must be 1..1e5 Hz")
 
 
 @dataclass(frozen=True)
@@ -316,22 +322,30 @@ class GyroSection:
 class EmulatedAxisSection:
     """The truth of one axis (defaults: the paper's values, exact delay)."""
 
-    amplifier_gain_A_per_A: float = setting(2.0, "truth K_a, A/A", gt=0.0)
-    torque_constant_Nm_per_A: float = setting(2.18, "truth K_t, Nm/A", gt=0.0)
-    inertia_kgm2: float = setting(0.1736, "truth inertia J, kg m^2", gt=0.0)
-    viscous_friction_Nms_per_rad: float = setting(1.15, "truth viscous friction B_v, Nm/(rad/s)", gt=0.0)
-    gyro_natural_frequency_rad_s: float = setting(1646.0, "truth gyro natural frequency, rad/s", gt=0.0)
-    gyro_damping: float = setting(0.8, "truth gyro damping", gt=0.0)
+    amplifier_gain_A_per_A: float = setting(2.0, "truth K_a, A/A", gt=0.0, le=1e3)
+    torque_constant_Nm_per_A: float = setting(2.18, "truth K_t, Nm/A", gt=0.0, le=1e3)
+    inertia_kgm2: float = setting(0.1736, "truth inertia J, kg m^2", ge=1e-6, le=1e4)
+    viscous_friction_Nms_per_rad: float = setting(
+        1.15, "truth viscous friction B_v, Nm/(rad/s)", ge=1e-6, le=1e4
+    )
+    gyro_natural_frequency_rad_s: float = setting(1646.0, "truth gyro natural frequency, rad/s", ge=1.0, le=1e6)
+    gyro_damping: float = setting(0.8, "truth gyro damping", ge=1e-3, le=100.0)
     delay_s: float = setting(4.5e-3, "truth transport delay (exact, not a Pade), s", ge=0.0, lt=0.1)
-    resonance_hz: float = setting(0.0, "structural resonance frequency, Hz (0 = none)", ge=0.0)
-    resonance_damping: float = setting(0.05, "structural resonance damping", gt=0.0)
-    resonance_peak_gain: float = setting(3.0, "resonance gain at its frequency (>1 peak, <1 notch)", gt=0.0)
-    coulomb_friction_Nm: float = setting(0.0, "Coulomb friction torque, Nm (0 = none)", ge=0.0)
-    motor_current_limit_A: float = setting(0.0, "motor current saturation, A (0 = none)", ge=0.0)
-    amplifier_bandwidth_hz: float = setting(0.0, "amplifier first-order bandwidth, Hz (0 = ideal)", ge=0.0)
-    travel_limit_rad: float = setting(0.0, "symmetric travel limit of the angle, rad (0 = free)", ge=0.0)
-    gyro_bias_rad_s: float = setting(0.0, "gyro bias, rad/s")
-    gyro_arw_deg_sqrt_h: float = setting(0.0, "gyro angle random walk, deg/sqrt(h) (0 = no noise)", ge=0.0)
+    resonance_hz: float = setting(0.0, "structural resonance frequency, Hz (0 = none)", ge=0.0, le=1e4)
+    resonance_damping: float = setting(0.05, "structural resonance damping", ge=1e-4, le=100.0)
+    resonance_peak_gain: float = setting(
+        3.0, "resonance gain at its frequency (>1 peak, <1 notch)", ge=1e-3, le=1e3
+    )
+    coulomb_friction_Nm: float = setting(0.0, "Coulomb friction torque, Nm (0 = none)", ge=0.0, le=1e3)
+    motor_current_limit_A: float = setting(0.0, "motor current saturation, A (0 = none)", ge=0.0, le=1e3)
+    amplifier_bandwidth_hz: float = setting(
+        0.0, "amplifier first-order bandwidth, Hz (0 = ideal)", ge=0.0, le=1e6
+    )
+    travel_limit_rad: float = setting(0.0, "symmetric travel limit of the angle, rad (0 = free)", ge=0.0, le=1e3)
+    gyro_bias_rad_s: float = setting(0.0, "gyro bias, rad/s", ge=-100.0, le=100.0)
+    gyro_arw_deg_sqrt_h: float = setting(
+        0.0, "gyro angle random walk, deg/sqrt(h) (0 = no noise)", ge=0.0, le=1e4
+    )
     gyro_quantization: bool = setting(True, "quantize the gyro output to 1/2^14 deg/s")
     base_motion_frequencies_hz: tuple[float, ...] = setting((), "base (platform) motion tones, Hz")
     base_motion_amplitudes_rad_s: tuple[float, ...] = setting((), "amplitude of each tone, rad/s")
@@ -343,8 +357,11 @@ class EmulatedAxisSection:
                 f"base_motion_amplitudes_rad_s ({len(self.base_motion_amplitudes_rad_s)}) must have the same length"
             )
         for f in self.base_motion_frequencies_hz:
-            if not f > 0.0:
-                raise ValueError(f"base_motion_frequencies_hz contains {f!r}; frequencies must be > 0")
+            if not 0.0 < f <= 1e4:
+                raise ValueError(f"base_motion_frequencies_hz contains {f!r}; frequencies must be > 0 and <= 1e4 Hz")
+        for a in self.base_motion_amplitudes_rad_s:
+            if not abs(a) <= 100.0:
+                raise ValueError(f"base_motion_amplitudes_rad_s contains {a!r}; amplitudes must be within +-100 rad/s")
 
 
 @dataclass(frozen=True)
@@ -517,14 +534,13 @@ def load_config(path: Path | None) -> RigConfig:
     if path is None:
         return DEFAULT
     where = f"rig file {path}"
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise ConfigError(f"{where}: cannot be read ({exc.strerror})") from None
+    text = read_text_file(Path(path), where)
     try:
         table = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"{where}: not valid TOML here (nested too deeply)") from None
     cfg = build(RigConfig, table, where)
     return _with_source(cfg, str(path))
 

@@ -29,6 +29,7 @@ import can
 import numpy as np
 
 from drivers.cia402 import socketcan_problem
+from rig.argparsing import OneLineParser, finite_number
 from rig.emulator.config import CanEndpoint, EmulatorConfig, TimeMode, Transport
 from rig.emulator.emulator import Emulator
 from rig.emulator.faults import parse_faults
@@ -44,7 +45,7 @@ SocketcanProbe = Callable[[str], str | None]
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """The command line of ``gimbal-rig emulate``."""
-    p = argparse.ArgumentParser(prog="gimbal-rig emulate", description=__doc__)
+    p = OneLineParser(prog="gimbal-rig emulate", description=__doc__)
     p.add_argument("--config", type=Path, help="rig file (TOML); default: the paper's gimbal")
     p.add_argument(
         "--transport", choices=[t.value for t in Transport if t is not Transport.IN_PROCESS], default=None,
@@ -62,7 +63,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     mode.add_argument("--lockstep", action="store_true", help="one sample per SYNC (default)")
     p.add_argument(
         "--spin-us",
-        type=float,
+        type=_spin_us,
         default=None,
         help="real time: busy-wait before each deadline, µs "
         f"(default {_SPIN_US_RT:g} with real-time priority, {_SPIN_US:g} without; 0 = sleep only)",
@@ -102,6 +103,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "currents were zero after the first, and the master heartbeats' times",
     )
     return p.parse_args(argv)
+
+
+def _spin_us(text: str) -> float:
+    value = finite_number(text, positive=False)
+    if not 0.0 <= value <= 10_000.0:
+        raise argparse.ArgumentTypeError(f"{text} µs: must be 0 to 10000")
+    return value
 
 
 #: Busy wait before a deadline. Under SCHED_FIFO a sleep wakes ~50 µs late
@@ -194,9 +202,13 @@ def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) ->
             return 2
     if cfg.time_mode is TimeMode.REALTIME:
         # Before the emulator starts its threads: they inherit policy and CPU.
-        outcome = apply_realtime(
-            args.rt_priority or None, args.cpu if args.cpu is not None else default_cpus()[1]
-        )
+        try:
+            outcome = apply_realtime(
+                args.rt_priority or None, args.cpu if args.cpu is not None else default_cpus()[1]
+            )
+        except ValueError as exc:  # a priority or CPU this system does not have
+            sys.stderr.write(f"gimbal-rig emulate: --rt-priority/--cpu: {exc}\n")
+            return 2
         sys.stderr.write(f"gimbal-rig emulate: {outcome.description}\n")
         if outcome.fifo_priority is not None and args.spin_us is None:
             cfg = replace(cfg, realtime_spin_s=_SPIN_US_RT * 1e-6)

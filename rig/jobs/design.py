@@ -18,6 +18,7 @@ from controller.artifact import artifact_document, save_artifact
 from controller.delay_aware import DesignMethod
 from controller.design import DesignResult, Progress, run_design
 from controller.robustness import RobustnessFigures
+from rig.config.files import make_directory
 from rig.config.rigfile import RigConfig
 from rig.reports.design_figures import write_design_plots
 
@@ -68,12 +69,12 @@ def design_to_directory(
     ``method``.
     """
     spec = cfg.design_spec(design, rho, method)
+    make_directory(out_dir, "output folder")  # before the design: a folder that cannot be made fails at once
     result = run_design(spec, progress)
     other = None
     if compare:
         progress(f"for comparison: the {counterpart(spec.method).value} method at the same rate and delay")
         other = run_design(replace(spec, method=counterpart(spec.method)), progress)
-    out_dir.mkdir(parents=True, exist_ok=True)
     report = result.report()
     if other is not None:
         report["comparison"] = {r.method.value: loops_json(r) for r in (result, other)}

@@ -31,7 +31,8 @@ from matplotlib.figure import Figure
 from controller.artifact import package_versions
 from identification.ekf import AxisModel, EkfTuning, IdentificationResult, identify_axis
 from identification.errors import IdentificationError
-from rig.config.plant_file import AxisEstimate, write_plant_parameters
+from rig.config.files import check_writable
+from rig.config.plant_file import AxisEstimate, load_plant_parameters, write_plant_parameters
 from rig.errors import ConfigError, SafetyStopError
 from rig.loop.cycle import LoopResult
 from rig.procedures.excitation import SineExcitation
@@ -100,6 +101,10 @@ def identify_session(
     guess = initial_guess or (section.inertia_kgm2, section.viscous_friction_Nms_per_rad)
     if not all(math.isfinite(g) and g > 0 for g in guess):
         raise ConfigError(f"initial guess (J, B_v) = {guess!r} must be finite and > 0")
+    if plant_path is not None:  # it is written (or merged into) at the end: refused now, not then
+        check_writable(plant_path, "plant file")
+        if plant_path.exists():
+            load_plant_parameters(plant_path)
 
     progress(f"exciting {axis} with {amplitude_A:g} A at {frequency_hz:g} Hz for {duration_s:g} s, open loop")
     # SineExcitation is a rig.loop.cycle.StepController: it stands in the controller's place.

@@ -14,6 +14,7 @@ import numpy as np
 from controller.artifact import ControllerArtifact, check_fits, load_artifact
 from controller.runtime import AntiWindup, RuntimeController
 from rig.config.rigfile import RigConfig
+from rig.errors import ConfigError
 from rig.session.session import RunOutcome, Session
 
 __all__ = ["controller_for", "open_loop_controller", "run_controller", "runtime_controller"]
@@ -61,6 +62,12 @@ def run_controller(
         Before the loop starts (nothing was enabled).
     """
     cfg = session.cfg
+    if duration_s is not None and not duration_s >= cfg.rig.sample_time_s:
+        raise ConfigError(
+            f"duration {duration_s!r} s is shorter than one sample period ({cfg.rig.sample_time_s:g} s)"
+        )
+    if controller_path is not None:  # a bad artifact is refused before a run directory is made
+        check_fits(load_artifact(controller_path), cfg.rig.sample_time_s)
     run_dir = session.new_run_directory(label)
     path = controller_for(cfg, controller_path, run_dir)
     artifact = load_artifact(path)

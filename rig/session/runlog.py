@@ -41,6 +41,9 @@ from pathlib import Path
 
 import numpy as np
 
+from rig.config.files import make_directory
+from rig.errors import RecordError
+
 COLUMNS: tuple[str, ...] = (
     "time_s",
     "counter",
@@ -69,9 +72,15 @@ DTYPE = np.dtype([(name, "<f8") for name in COLUMNS])
 
 
 def new_run_directory(root: Path, label: str) -> Path:
-    """Create and return a fresh run directory under ``root``."""
+    """Create and return a fresh run directory under ``root``.
+
+    Raises
+    ------
+    RecordError
+        ``root`` cannot be made or written (a file in the way, no permission).
+    """
     stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    root.mkdir(parents=True, exist_ok=True)
+    make_directory(root, "runs folder")
     for n in range(1000):
         path = root / (f"{stamp}-{label}" + (f"-{n}" if n else ""))
         try:
@@ -79,7 +88,9 @@ def new_run_directory(root: Path, label: str) -> Path:
             return path
         except FileExistsError:
             continue
-    raise FileExistsError(f"cannot create a new run directory under {root}")
+        except OSError as exc:
+            raise RecordError(f"runs folder {root}: a run directory cannot be made ({exc.strerror or exc})") from None
+    raise RecordError(f"runs folder {root}: no new run directory name is free for {stamp}-{label}")
 
 
 def sample_clock_s(samples: np.ndarray, sample_time_s: float) -> np.ndarray:

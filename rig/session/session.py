@@ -39,11 +39,12 @@ from typing import TextIO
 
 import numpy as np
 
+from rig.config.emulator import emulator_config
 from rig.config.files import write_json
 from rig.config.rigfile import RigConfig, StatusReaction
 from rig.config.schema import to_toml
 from rig.emulator.config import TimeMode
-from rig.errors import RecordError
+from rig.errors import ConfigError, RecordError
 from rig.loop.cycle import (
     ControlLoop,
     LoopResult,
@@ -176,6 +177,11 @@ class Session:
     realtime : the loop thread's policy (see :meth:`RealtimePolicy.for_rig`)
     status : where the status line and the real-time line go (None: nowhere)
     progress : one line per dwell of a procedure, and other progress notes
+
+    Raises
+    ------
+    ConfigError
+        The rig file asks the built-in emulator for a fault it cannot inject.
     """
 
     def __init__(
@@ -187,6 +193,11 @@ class Session:
         status: TextIO | None = None,
         progress: Callable[[str], None] | None = None,
     ) -> None:
+        if uses_builtin_emulator(cfg):
+            try:  # a fault the built-in emulator cannot inject: refused before any run directory
+                emulator_config(cfg).check_faults()
+            except ValueError as exc:
+                raise ConfigError(f"{cfg.source}: [emulator] faults: {exc}") from None
         self.cfg = cfg
         self.runs_root = Path(runs_root)
         self.time_mode = time_mode

@@ -56,7 +56,7 @@ def test_design_with_a_bad_config_is_one_line_naming_the_key(
     assert main(["design", "--config", str(bad), "--no-compare", "--out", str(out), "--no-plots"]) == 2
     captured = capsys.readouterr()
     assert captured.err == (
-        f"gimbal-rig design: rig file {bad}: [design] rho = -1.0 is out of range: must be > 0\n"
+        f"gimbal-rig design: rig file {bad}: [design] rho = -1.0 is out of range: must be >= 1e-12 and <= 1e+06\n"
     )
     assert captured.out == ""
     assert not out.exists()

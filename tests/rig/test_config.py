@@ -110,8 +110,8 @@ def test_default_text_has_a_comment_line_above_every_key() -> None:
 
 def test_default_text_states_ranges_and_marks_required_keys() -> None:
     text = default_config_text()
-    assert "# LQ regulator weight, R = rho I (> 0)\nrho = 0.0001\n" in text
-    assert "# inertia J, kg m^2 (> 0) [required]\ninertia_kgm2 = 0.1736\n" in text
+    assert "# LQ regulator weight, R = rho I (>= 1e-12 and <= 1e+06)\nrho = 0.0001\n" in text
+    assert "# inertia J, kg m^2 (>= 1e-06 and <= 10000) [required]\ninertia_kgm2 = 0.1736\n" in text
     assert text.count("[required]") == 4 + 1  # 2 keys x 2 axes, and the header
 
 
@@ -191,7 +191,7 @@ def test_a_file_with_only_the_required_keys_is_the_default(tmp_path: Path) -> No
 def test_negative_inertia(tmp_path: Path) -> None:
     path = write(tmp_path, AXES.replace("inertia_kgm2 = 0.063", "inertia_kgm2 = -0.063"))
     assert config_error(path) == (
-        f"rig file {path}: [axes.el] inertia_kgm2 = -0.063 is out of range: must be > 0"
+        f"rig file {path}: [axes.el] inertia_kgm2 = -0.063 is out of range: must be >= 1e-06 and <= 10000"
     )
 
 
@@ -215,11 +215,11 @@ def test_a_file_without_the_axes_section_is_missing_the_required_keys(tmp_path: 
     assert "missing key 'inertia_kgm2' in [axes.el]" in config_error(path)
 
 
-@pytest.mark.parametrize("rho", ["0.0", "-1e-4"])
-def test_rho_must_be_positive(tmp_path: Path, rho: str) -> None:
+@pytest.mark.parametrize("rho", ["0.0", "-1e-4", "1e300", "1e-300"])
+def test_rho_must_be_positive_and_within_what_a_riccati_solver_takes(tmp_path: Path, rho: str) -> None:
     path = write(tmp_path, AXES + f"[design]\nrho = {rho}\n")
     assert config_error(path) == (
-        f"rig file {path}: [design] rho = {float(rho)!r} is out of range: must be > 0"
+        f"rig file {path}: [design] rho = {float(rho)!r} is out of range: must be >= 1e-12 and <= 1e+06"
     )
 
 
