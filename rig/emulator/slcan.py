@@ -112,15 +112,22 @@ class SlcanAdapter:
         """
         if self.lost:
             return
-        try:
-            chunk = os.read(self._master, 4096)
-        except BlockingIOError:
-            chunk = b""
-        except OSError:
-            return
-        if chunk:
+        # Everything waiting, not one 4 kB read: after a stall of this thread
+        # the master's heartbeats may sit behind many cyclic frames, and the
+        # heartbeat consumer looks right after this returns.
+        for _ in range(64):
+            try:
+                chunk = os.read(self._master, 4096)
+            except BlockingIOError:
+                break
+            except OSError:
+                return
+            if not chunk:
+                break
             self._buf += chunk
             self._write(self._handle_lines(self._buf))
+            if len(chunk) < 4096:
+                break
         recv = self._bus.recv
         msg = recv(0.0)
         while msg is not None:

@@ -4,10 +4,11 @@ A session run is, in order:
 
 1. a fresh run directory under the session's root, with the resolved rig
    file (every key, as it ran) and a copy of the controller artifact;
-2. the real-time policy (:class:`RealtimePolicy`): the loop's CPU pinned
-   before the rig is opened, so that the threads the rig starts (notifier,
-   heartbeat, sample writer) share it, then SCHED_FIFO and locked memory
-   for the loop's thread only;
+2. the real-time policy (:class:`RealtimePolicy`): the loop's CPU pinned,
+   SCHED_FIFO and locked memory, before the rig is opened, so that the
+   threads the rig and the loop start (notifier, heartbeat, sample writer)
+   share the CPU and the priority (a thread at normal priority holding the
+   GIL when a busy process preempts it would hold up the others);
 3. the rig opened from the rig file (hardware, a separate emulator process,
    or the built-in emulator), the sample recorder, the session log
    (``session.log``: every log record of the run, canopen's included);
@@ -257,7 +258,16 @@ class Session:
         if self.realtime.enabled:
             settings = replace(settings, spin_before_sample_s=REALTIME_SPIN_S)
         started = time.time()
-        with _session_log(run_dir), self._pinned() as pin_line, open_rig(self.cfg, self.time_mode) as hw:
+        # SCHED_FIFO before the rig is opened: the threads it starts (the
+        # notifier that answers the bring-up's SDOs, the sample writer) hold
+        # the GIL at times, and at normal priority any busy process could
+        # preempt them holding it, and so delay the master heartbeat.
+        with (
+            _session_log(run_dir),
+            self._pinned() as pin_line,
+            self._fifo() as fifo_line,
+            open_rig(self.cfg, self.time_mode) as hw,
+        ):
             log.info("session %s on %s", run_dir.name, hw.description)
             recorder = SampleRecorder(run_dir)
             tap = None
@@ -278,7 +288,6 @@ class Session:
                 with terminate_as_interrupt(), contextlib.ExitStack() as stack:
                     if self.status is not None:
                         stack.enter_context(StatusLine(loop, hw.amplifiers, self.status))
-                    fifo_line = stack.enter_context(self._fifo())
                     rt_line = ", ".join(x for x in (fifo_line, pin_line) if x) or None
                     if rt_line is not None:
                         log.info("real time: %s", rt_line)
