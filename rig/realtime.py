@@ -96,10 +96,15 @@ def apply_realtime(
     """
     parts: list[str] = []
     fifo: int | None = None
+    # Both arguments are checked before either is applied: a refusal leaves the thread as it was.
     if priority is not None:
         lo, hi = os.sched_get_priority_min(os.SCHED_FIFO), os.sched_get_priority_max(os.SCHED_FIFO)
         if not lo <= priority <= hi:
             raise ValueError(f"real-time priority {priority} outside SCHED_FIFO's {lo}..{hi}")
+    n_cpus = os.cpu_count() or 1
+    if cpu is not None and not 0 <= cpu < n_cpus:
+        raise ValueError(f"CPU {cpu} does not exist (CPUs 0..{n_cpus - 1})")
+    if priority is not None:
         try:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             fifo = priority
@@ -110,9 +115,6 @@ def apply_realtime(
     cpus: frozenset[int] | None = None
     if cpu is not None:
         # Not this thread's current set: a thread pinned once may be moved again.
-        n_cpus = os.cpu_count() or 1
-        if not 0 <= cpu < n_cpus:
-            raise ValueError(f"CPU {cpu} does not exist (CPUs 0..{n_cpus - 1})")
         try:
             os.sched_setaffinity(0, {cpu})
             cpus = frozenset(os.sched_getaffinity(0))

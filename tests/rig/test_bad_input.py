@@ -337,11 +337,14 @@ def _no_hang(seconds: int) -> Iterator[None]:
 
 
 def _refused_in_one_line(argv: list[str], capsys: pytest.CaptureFixture[str]) -> str:
+    policy, affinity = os.sched_getscheduler(0), os.sched_getaffinity(0)
     with _no_hang(HANG_S):
         try:
             code = main(argv)
         except SystemExit as exc:  # argparse
             code = exc.code  # type: ignore[assignment]
+    # a refusal leaves the process as it was (no real-time priority half applied)
+    assert (os.sched_getscheduler(0), os.sched_getaffinity(0)) == (policy, affinity)
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if not line.startswith("  .. ")]  # progress lines are not errors
     assert code == 2, (code, err)

@@ -190,3 +190,17 @@ def test_the_cycles_hand_over_gives_other_threads_their_turn() -> None:
         sys.setswitchinterval(interval)
     assert without == 0
     assert with_hand_over > 100, with_hand_over
+
+
+def test_a_refused_argument_leaves_the_thread_as_it_was() -> None:
+    """A CPU that does not exist is refused before the priority is applied (the process goes on)."""
+    from rig.realtime import apply_realtime
+
+    def attempt() -> tuple[int, int]:
+        before = os.sched_getscheduler(0)
+        with pytest.raises(ValueError, match="CPU 99 does not exist"):
+            apply_realtime(50, 99)
+        return before, os.sched_getscheduler(0)
+
+    before, after = in_thread(attempt)
+    assert after == before
