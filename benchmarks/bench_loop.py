@@ -6,9 +6,12 @@
    its gyro on a pty), the loop runs here through a ``Session`` on a rig
    file naming the SLCAN pty and the gyro pty, at SCHED_FIFO pinned to the
    first CPU (``realtime=True``). Printed: the latency from datagram
-   arrival (decoded) to SYNC sent, p50 / p99 / p99.9 / max, from the loop's
-   per-sample record, and the missed samples (counter gaps the loop saw).
-   Targets at 2 kHz: p99 <= 200 µs, no missed sample.
+   arrival to SYNC sent, p50 / p99 / p99.9 / max, from the loop's
+   per-sample record (the arrival of a sample read in a backlog is
+   estimated: its age counts), the same from the datagram's read (as
+   before arrivals were estimated), the samples dropped as stale (stalls),
+   and the missed samples (counter gaps the loop saw). Targets at 2 kHz:
+   p99 <= 200 µs, no missed sample.
 2. Lockstep speed at 2 kHz: simulated seconds per wall second of the whole
    loop on the in-process emulator (target >= 10), the median of
    ``--lockstep-runs`` runs. Uses ``benchmarks/bench_emulator.measure_lockstep_speed``.
@@ -87,6 +90,7 @@ def realtime_run(
             proc.kill()
     r = outcome.result
     lat = _latencies(outcome.run_dir)
+    read_to_sync = _read_to_sync(outcome.run_dir)
     T = 1.0 / rate_hz
     return {
         "rate_hz": rate_hz,
@@ -96,6 +100,9 @@ def realtime_run(
         "stop": r.reason.value + (f": {r.detail}" if r.detail else ""),
         "latency_s": outcome.summary["latency_s"],
         "over_one_period": int(np.count_nonzero(lat > T)),
+        "read_to_sync_p99_s": float(np.percentile(read_to_sync, 99)) if read_to_sync.size else float("nan"),
+        "stale": r.stale_samples,
+        "stalls": r.stall_count,
         "loop_rt": outcome.summary.get("realtime", ""),
         "emulator_rt": emu_rt.removeprefix("gimbal-rig emulate: "),
         "run_dir": str(outcome.run_dir),
@@ -103,10 +110,20 @@ def realtime_run(
 
 
 def _latencies(run_dir: Path) -> np.ndarray:
-    """The per-sample latency column of the run's record (numpy .npy blocks or similar)."""
+    """The per-sample latency column of the run's record, samples acted on only (a stale one is NaN)."""
     from rig.session.runlog import read_samples
 
-    return np.asarray(read_samples(run_dir)["latency_s"])
+    lat = np.asarray(read_samples(run_dir)["latency_s"])
+    return lat[np.isfinite(lat)]
+
+
+def _read_to_sync(run_dir: Path) -> np.ndarray:
+    """From the datagram's read to SYNC: the latency less the sample's age when it was read."""
+    from rig.session.runlog import read_samples
+
+    y = read_samples(run_dir)
+    lat = np.asarray(y["latency_s"]) - np.asarray(y["age_s"])
+    return lat[np.isfinite(lat)]
 
 
 def lockstep_speeds(seconds: float, runs: int) -> list[float]:
@@ -137,7 +154,9 @@ def main() -> None:
                 f"real time {rate:.0f} Hz, {a.seconds:g} s over SLCAN + gyro pty: latency datagram -> SYNC "
                 f"p50 {lat['p50'] * 1e6:.1f} µs, p99 {lat['p99'] * 1e6:.1f} µs, "
                 f"p99.9 {lat['p99.9'] * 1e6:.1f} µs, max {lat['max'] * 1e6:.0f} µs; "
-                f"missed samples {res['lost']}; {res['samples']}/{res['expected']} samples, "
+                f"(from the read: p99 {float(res['read_to_sync_p99_s']) * 1e6:.1f} µs); "
+                f"missed samples {res['lost']}; stale samples dropped {res['stale']} in {res['stalls']} stalls; "
+                f"{res['samples']}/{res['expected']} samples, "
                 f"{res['over_one_period']} cycles later than one period; stop: {res['stop']}"
                 + (" (target at 2 kHz: p99 <= 200 µs, 0 missed)" if rate == 2000.0 else ""),
                 flush=True,

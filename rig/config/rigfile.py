@@ -66,7 +66,7 @@ class LoopLimits:
         le=10.0,
     )
     max_sample_age_s: float = setting(
-        0.002,
+        0.001,
         "a gyro sample older than this when the loop takes it is dropped, never acted on, s "
         "(the loop uses at least 2 sample periods)",
         gt=0.0,

@@ -183,7 +183,7 @@ class LoopSettings:
     gyro_timeout_s: float = 0.05
     max_lost_s: float = 0.002
     max_saturation_s: float = 1.0
-    max_sample_age_s: float = 0.002
+    max_sample_age_s: float = 0.001
     max_stall_s: float = 0.1
     first_sample_timeout_s: float = 2.0
     spin_before_sample_s: float = 0.0

@@ -346,7 +346,7 @@ def test_out_of_range_integer_names_both_bounds(tmp_path: Path) -> None:
         ("[gyro]\nbaudrate = 115200\n", "[gyro] baudrate = 115200 cannot carry 2000 datagrams/s of 18 bytes (360000 bit/s needed)"),
         ("[rig.limits]\ngyro_timeout_s = 0.001\n", "gyro_timeout_s = 0.001 must be 4 to 255 sample periods at 2000 Hz: 0.002..0.1275 s"),
         ("[rig.limits]\ngyro_timeout_s = 0.2\n", "gyro_timeout_s = 0.2 must be 4 to 255 sample periods"),
-        ("[rig.limits]\nmax_stall_s = 0.002\n", "[rig.limits] max_stall_s = 0.002 must exceed max_sample_age_s = 0.002"),
+        ("[rig.limits]\nmax_stall_s = 0.001\n", "[rig.limits] max_stall_s = 0.001 must exceed max_sample_age_s = 0.001"),
         ("[rig]\nsample_rate_hz = 125.0\n[rig.limits]\nmax_stall_s = 0.01\nmax_sample_age_s = 0.001\n",
          "max_stall_s = 0.01 must exceed two sample periods (0.016 s at 125 Hz)"),
         ("[rig.limits]\nmax_lost_samples = 4\n",

@@ -24,7 +24,7 @@ from rig.jobs.run import open_loop_controller
 from rig.loop.cycle import StopReason
 from rig.reports.run_figures import latency_figure, saturation_figure
 from rig.session.runlog import read_samples
-from rig.session.session import RealtimePolicy, Session
+from rig.session.session import RealtimePolicy, Session, loop_settings
 from tests.rig.loop_helpers import T_S, with_limits
 
 STALL_AT = 1000  # sample 1000: 0.5 s into the run
@@ -77,13 +77,14 @@ def test_a_stalled_loop_drops_the_backlog_resynchronizes_and_records_the_stall(
     assert np.all(stale[stall.sample : stall.sample + stall.dropped])
     assert not stale[stall.sample + stall.dropped]  # back in step
     # what was acted on was fresh
-    assert np.all(y["age_s"][~stale] <= cfg.rig.limits.max_sample_age_s + 1e-9)
+    stale_after_s = loop_settings(cfg).stale_after_s
+    assert np.all(y["age_s"][~stale] <= stale_after_s + 1e-9)
     # no stale burst: from the first command after the stall, at most the
     # samples inside the age bound come faster than one a period
     sent = (y["time_s"] + y["latency_s"])[~stale]
     first = int(np.searchsorted(sent, sent[STALL_AT - 1] + stall_s * 0.9))
     in_5_ms = int(np.searchsorted(sent, sent[first] + 0.005) - first)
-    assert in_5_ms <= 0.005 / T_S + cfg.rig.limits.max_sample_age_s / T_S + 4, in_5_ms
+    assert in_5_ms <= 0.005 / T_S + stale_after_s / T_S + 4, in_5_ms
     # the run's report shows the latency of what was sent, and the stall
     figure = latency_figure(y, T_S)
     assert figure.axes[0].get_title() == f"loop latency, {int((~stale).sum())} samples"

@@ -84,6 +84,9 @@ def test_a_second_run_on_a_rig_in_use_is_refused_and_the_first_runs_on(tmp_path:
         table["can"]["interface"] = "slcan"
         table["can"]["channel"] = emu.can["channel"]
         table["gyro"]["port"] = emu.gyro_port
+        # lockstep over SLCAN on a busy machine: the TPDO1s may lag the datagrams by
+        # more than the drivers' SYNC-count watchdog allows; this test is about the lock
+        table["can"]["tpdo_timeout_s"] = 1.0
         rig_file = tmp_path / "rig.toml"
         rig_file.write_text(tomli_w.dumps(table))
         runs = tmp_path / "runs"
@@ -114,4 +117,4 @@ def test_a_second_run_on_a_rig_in_use_is_refused_and_the_first_runs_on(tmp_path:
         finally:
             first.kill()
         summary = json.loads((run_dir / "summary.json").read_text())
-        assert summary["stop_reason"] == "interrupted" and summary["safe_stop_ok"] is True
+        assert summary["stop_reason"] == "interrupted" and summary["safe_stop_ok"] is True, summary["stop_detail"]
