@@ -99,10 +99,10 @@ def test_emulate_adds_its_faults_to_the_rig_files_and_refuses_an_adapter_loss_wi
     def load(p: Path):  # type: ignore[no-untyped-def]
         return emulator_config(load_config(p))
 
-    cfg = build_config(parse_args(["--config", str(rig), "--transport", "slcan", "--fault", "adapter-loss@1s"]), load)
+    cfg, _ = build_config(parse_args(["--config", str(rig), "--transport", "slcan", "--fault", "adapter-loss@1s"]), load)
     assert [f.text for f in cfg.faults] == ["gyro-stop@2s", "adapter-loss@1s"]
     with pytest.raises(ValueError, match="needs the emulator as its own process on the SLCAN transport"):
-        build_config(parse_args(["--fault", "adapter-loss@1s"]))
+        build_config(parse_args(["--transport", "socketcan", "--fault", "adapter-loss@1s"]))
 
 
 def run(tmp_path: Path, *faults: str, seconds: float = 2.0):  # type: ignore[no-untyped-def]
