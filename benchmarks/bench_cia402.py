@@ -24,7 +24,7 @@ def measure_cyclic_send_us(iterations: int = 20000, with_receiver: bool = True) 
         if with_receiver
         else None
     )
-    config = AmplifierConfig(tpdo_loss_limit_sync=0)
+    config = AmplifierConfig(tpdo_timeout_s=0.0)
     pair = CurrentAmplifierPair(bus, config)
     scaling = TorqueScaling.from_drive(
         K_a=2.0, K_t=2.18, rated_current_mA=5000, rated_torque_mNm=10900,

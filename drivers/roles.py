@@ -61,6 +61,70 @@ class RateSample:
     behind: int = 0
 
 
+@dataclass(frozen=True, slots=True)
+class DriveStop:
+    """What one drive confirmed of a disable.
+
+    Attributes
+    ----------
+    name : which drive (``"az (node 1)"``)
+    confirmed : its statusword, read back after the disable, shows no torque
+        ("switch on disabled", or "fault")
+    statusword : that statusword (None: none read back)
+    via : how it was read back: ``"SDO"`` (0x6041) or ``"TPDO"`` (TPDO1)
+    failed : what failed on the way, one line (empty: nothing)
+    """
+
+    name: str
+    confirmed: bool
+    statusword: int | None = None
+    via: str = ""
+    failed: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class StopReport:
+    """What a disable of the amplifiers confirmed (``CurrentAmplifiers.disable``).
+
+    Attributes
+    ----------
+    drives : one entry per drive
+    frames_failed : why the zero-torque frames could not be sent (empty: they were)
+    """
+
+    drives: tuple[DriveStop, ...]
+    frames_failed: str = ""
+
+    @property
+    def confirmed(self) -> bool:
+        """Every drive confirmed the disable."""
+        return bool(self.drives) and all(d.confirmed for d in self.drives)
+
+    @property
+    def failed(self) -> str:
+        """What failed, one line naming each drive (empty when nothing did)."""
+        parts = [f"{d.name}: {d.failed}" for d in self.drives if d.failed]
+        if self.frames_failed:
+            parts.insert(0, f"zero-torque frames: {self.frames_failed}")
+        return "; ".join(parts)
+
+    def summary(self) -> dict[str, object]:
+        """For ``summary.json``."""
+        return {
+            "confirmed": self.confirmed,
+            "drives": {
+                d.name: {
+                    "confirmed": d.confirmed,
+                    "statusword": None if d.statusword is None else f"0x{d.statusword:04X}",
+                    "via": d.via,
+                    "failed": d.failed,
+                }
+                for d in self.drives
+            },
+            "failed": self.failed,
+        }
+
+
 class RateGyro(Protocol):
     """A two-axis rate source paced by its own sample clock."""
 
@@ -86,8 +150,9 @@ class CurrentAmplifiers(Protocol):
         """Take in what the drives sent (status, emergencies); raise on a drive fault."""
         ...
 
-    def disable(self) -> None:
-        """Zero current and disable both drives; never raises for a dead bus."""
+    def disable(self) -> StopReport:
+        """Zero current and disable both drives; never raises for a dead bus.
+        The report says which drives confirmed it (statusword read back)."""
         ...
 
     def close(self) -> None: ...

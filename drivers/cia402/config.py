@@ -69,8 +69,12 @@ class AmplifierConfig:
         they have one: no RPDO1 for this long and the drive reacts per 0x6007
         (set to "fault": the torque goes to zero); 0 = not set
     tpdo_every_n_sync : TPDO1 transmission type (one TPDO per N SYNCs), 1..240
-    tpdo_loss_limit_sync : SYNCs sent without a TPDO before the cyclic call raises
-        (0 = never)
+    tpdo_timeout_s : the TPDO1-loss watchdog: how late a drive's TPDO1 may be
+        after the SYNC that was due to bring it (the ``tpdo_every_n_sync``-th
+        since the last one), in seconds, before the cyclic path raises
+        (0 = never). Counted from that SYNC, it holds for every
+        ``tpdo_every_n_sync``, and a cycle that stalls sends no SYNC, so a
+        stall is not mistaken for a silent drive
     scaling_tolerance : largest relative difference allowed between 0x6076 and
         K_t·0x6075, and (doubled) between the actual current or torque a drive
         reports in the first cycles and the command
@@ -92,7 +96,7 @@ class AmplifierConfig:
     drive_heartbeat_period_s: float = 0.1
     command_timeout_s: float = 0.05
     tpdo_every_n_sync: int = 10
-    tpdo_loss_limit_sync: int = 100
+    tpdo_timeout_s: float = 0.05
     scaling_tolerance: float = 0.02
     actual_check_sync: int = 4000
     follow_grace_sync: int = 50
@@ -161,7 +165,7 @@ class AmplifierConfig:
             raise AmplifierConfigError(
                 f"tpdo_every_n_sync must be in 1..240, got {self.tpdo_every_n_sync}"
             )
-        if self.tpdo_loss_limit_sync < 0:
+        if not (math.isfinite(self.tpdo_timeout_s) and self.tpdo_timeout_s >= 0):
             raise AmplifierConfigError(
-                f"tpdo_loss_limit_sync must be >= 0, got {self.tpdo_loss_limit_sync}"
+                f"tpdo_timeout_s must be a finite number >= 0 (0 = off), got {self.tpdo_timeout_s}"
             )

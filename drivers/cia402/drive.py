@@ -139,6 +139,8 @@ class Cia402Drive:
         self.actual_checks = 0
         self._armed = False
         self._syncs_since_tpdo = 0
+        # when the cyclic path first saw the SYNC that was due to bring the next TPDO1 (None: not due yet)
+        self._tpdo_due_s: float | None = None
         # TPDO1 layout: statusword first, then what the drive has (see configure)
         self._tpdo_struct = struct.Struct("<Hhh")
         self._torque_at = 1
@@ -324,17 +326,43 @@ class Cia402Drive:
         AmplifierEmergencyError
             An EMCY arrived since the last :meth:`fault_reset`.
         AmplifierTimeoutError
-            No TPDO1 for more than ``config.tpdo_loss_limit_sync`` SYNCs.
+            :meth:`watch_tpdo` found the TPDO1 overdue.
         """
         if self._block is not None:
             cls, text = self._block
             raise cls(text)
-        limit = self._config.tpdo_loss_limit_sync
-        if limit and self._syncs_since_tpdo > limit:
-            raise AmplifierTimeoutError(
-                f"node {self.node_id}: no TPDO1 (0x{TPDO1_COB_BASE + self.node_id:03X}) "
-                f"for {self._syncs_since_tpdo} SYNCs, expected one every "
-                f"{self._config.tpdo_every_n_sync}"
+
+    def watch_tpdo(self, now_s: float) -> None:
+        """The TPDO1-loss watchdog, in seconds; after each cycle's reception.
+
+        The drive sends TPDO1 on every ``tpdo_every_n_sync``-th SYNC. Once that
+        many were sent since the last TPDO1 came in, the next is due: the first
+        call that finds it due notes ``now_s``, and a later one more than
+        ``config.tpdo_timeout_s`` after that (the reception in between found
+        nothing) blocks the cyclic path (:meth:`check` raises). Timed from the
+        due SYNC and not from the last TPDO1, the bound is the same for every
+        ``tpdo_every_n_sync``; and a stalled cycle sends no SYNC and receives
+        before it looks, so a stall is not a silent drive.
+
+        Parameters
+        ----------
+        now_s : ``time.monotonic()`` after the reception
+        """
+        if self._syncs_since_tpdo < self._config.tpdo_every_n_sync:
+            self._tpdo_due_s = None
+            return
+        due = self._tpdo_due_s
+        if due is None:
+            self._tpdo_due_s = now_s
+            return
+        limit = self._config.tpdo_timeout_s
+        if limit and self._armed and now_s - due > limit:
+            cob_id = self._tpdo_cob_id
+            self._trip(
+                f"node {self.node_id}: no TPDO1 (0x{cob_id:03X}) for {1e3 * (now_s - due):.0f} ms after "
+                f"the SYNC that was due to bring it ({self._syncs_since_tpdo} SYNCs since the last, "
+                f"one expected every {self._config.tpdo_every_n_sync}; limit tpdo_timeout_s = {limit:g} s)",
+                AmplifierTimeoutError,
             )
 
     def pack_current(self, current_A: float) -> bool:
@@ -586,6 +614,7 @@ class Cia402Drive:
         cfg = self._config
         self.statusword = sw
         self._syncs_since_tpdo = 0
+        self._tpdo_due_s = None
         self._tpdos_since_enable = 0
         self._follow_grace_tpdo = -(-cfg.follow_grace_sync // cfg.tpdo_every_n_sync)
         self._actual_tpdos_left = -(-cfg.actual_check_sync // cfg.tpdo_every_n_sync)
@@ -641,8 +670,13 @@ class Cia402Drive:
             "controlword 0x02 (QUICK_STOP)",
         )
 
-    def disable(self) -> None:
-        """Zero torque and "disable voltage" by SDO; waits for "switch on disabled".
+    def disable(self) -> int:
+        """Zero torque and "disable voltage" by SDO; waits for "switch on disabled" (or "fault").
+
+        Returns
+        -------
+        int
+            The statusword read back (0x6041 by SDO) that shows it.
 
         Raises
         ------
@@ -652,7 +686,7 @@ class Cia402Drive:
         self.disarm("disabled")
         self.sdo_write(0x6071, 0, I16, 0)
         self._command(Controlword.DISABLE_VOLTAGE)
-        self._wait_state(
+        return self._wait_state(
             (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT), "controlword 0x00 (DISABLE_VOLTAGE)"
         )
 

@@ -11,11 +11,18 @@ from collections.abc import Iterator
 import can
 import canopen
 
-from drivers.cia402.codec import HEARTBEAT_COB_BASE, NMT_OPERATIONAL, SYNC_COB_ID
+from drivers.cia402.codec import (
+    HEARTBEAT_COB_BASE,
+    NMT_OPERATIONAL,
+    SYNC_COB_ID,
+    DriveState,
+    decode_state,
+)
 from drivers.cia402.config import AmplifierConfig
 from drivers.cia402.drive import Cia402Drive
 from drivers.cia402.slcan import SlcanBus
 from drivers.errors import AmplifierConfigError, AmplifierError, BusError
+from drivers.roles import DriveStop, StopReport
 
 logger = logging.getLogger(__name__)
 
@@ -27,9 +34,33 @@ _NOTIFIER_POLL_S = 0.01
 #: The loop's start (a collection of the whole heap, stale gyro input dropped)
 #: took over a second on a loaded machine; the drives hold zero torque meanwhile.
 HANDOVER_S = 5.0
+#: The states a disable is confirmed by: the power stage off.
+_NO_TORQUE = (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT)
 #: How often the background heartbeat looks whether the cycle still runs: after
 #: a stall it sends at most one more heartbeat, within this time.
 WATCH_PERIOD_S = 0.01
+
+
+class _StopOnError(can.Listener):
+    """Ends the notifier's thread at the bus's first receive error (a dead adapter).
+
+    python-can's notifier otherwise either re-raises in its thread (a
+    traceback on stderr) or, when a listener handles the error, goes on
+    receiving, which on a bus that fails at once is a busy loop at the
+    session's real-time priority. The error stays in ``notifier.exception``:
+    canopen's next send raises it (``Network.check``), so an SDO fails at once.
+    """
+
+    def __init__(self) -> None:
+        self.notifier: can.Notifier | None = None
+
+    def on_message_received(self, msg: can.Message) -> None:
+        pass
+
+    def on_error(self, exc: Exception) -> None:
+        logger.warning("CAN reception stopped: %s", exc)
+        if self.notifier is not None:
+            self.notifier.stop(timeout=0.0)  # from its own thread: sets the flag, joins nothing
 
 
 class CurrentAmplifierPair:
@@ -111,6 +142,7 @@ class CurrentAmplifierPair:
         self._frames_hb: tuple[can.Message, ...] = (*self._frames, self._heartbeat_msg)
         self.clamped_az = False
         self.clamped_el = False
+        self._stop_report: StopReport | None = None  # the last disable's, until the next enable
 
     @property
     def config(self) -> AmplifierConfig:
@@ -154,10 +186,13 @@ class CurrentAmplifierPair:
             return
         with self._reception_lock:
             if self._notifier is None and not self._closed:
-                self._notifier = can.Notifier(
-                    self._bus, self.network.listeners, timeout=_NOTIFIER_POLL_S
+                stop_on_error = _StopOnError()
+                notifier = can.Notifier(
+                    self._bus, [*self.network.listeners, stop_on_error], timeout=_NOTIFIER_POLL_S
                 )
-                self.network.notifier = self._notifier
+                stop_on_error.notifier = notifier
+                self._notifier = notifier
+                self.network.notifier = notifier
 
     def _receive_in_cycle(self) -> None:
         """Cyclic phase: stop the notifier; :meth:`receive` reads the bus from now on."""
@@ -294,6 +329,7 @@ class CurrentAmplifierPair:
             From the bring-up and the enable sequence of either drive.
         """
         self._enabled_at = None
+        self._stop_report = None
         self.start_heartbeat()
         # every bring-up first, then the enable sequences back to back: a drive
         # enabled early does not wait through another's configuration
@@ -328,7 +364,7 @@ class CurrentAmplifierPair:
         AmplifierEmergencyError
             A drive sent an EMCY.
         AmplifierTimeoutError
-            A drive's TPDO1 stopped.
+            A drive's TPDO1 stopped (:meth:`Cia402Drive.watch_tpdo`).
         AmplifierCommandError
             A current is NaN.
         BusError
@@ -380,6 +416,9 @@ class CurrentAmplifierPair:
             self._drain()
         except can.CanError as exc:
             raise BusError(f"{self._channel}: cannot receive: {exc}") from exc
+        now = time.monotonic()
+        self.az.watch_tpdo(now)
+        self.el.watch_tpdo(now)
         self.az.check()
         self.el.check()
 
@@ -411,27 +450,82 @@ class CurrentAmplifierPair:
         self.az.fault_reset()
         self.el.fault_reset()
 
-    def disable(self) -> None:
+    def disable(self) -> StopReport:
         """Zero current and disable both drives; never raises.
 
         Sends RPDO1 "disable voltage, 0 torque" and a SYNC, then "disable
-        voltage" by SDO to each drive; failures (dead bus, silent drive) are
-        logged, not raised. The heartbeat keeps running (see :meth:`close`).
+        voltage" by SDO to each drive and reads its statusword back. A drive
+        whose SDO fails is confirmed by a TPDO1 received after the disable
+        frames that shows no torque ("switch on disabled" or "fault"): the
+        frames go out again each cycle for up to ``tpdo_every_n_sync + 2``
+        cycles while the notifier takes the TPDO1s in. Failures (dead bus,
+        silent drive) are in the report, not raised. A second call with no
+        :meth:`enable` between returns the first one's report. The heartbeat
+        keeps running (see :meth:`close`).
+
+        Returns
+        -------
+        StopReport
+            Which drives confirmed the disable, how, and what failed.
         """
-        for drive in (self.az, self.el):
+        if self._stop_report is not None:
+            return self._stop_report
+        drives = {f"az (node {self.az.node_id})": self.az, f"el (node {self.el.node_id})": self.el}
+        tpdos_before = {name: d.tpdo_count for name, d in drives.items()}
+        for drive in drives.values():
             drive.disarm("disabled")
         self._enabled_at = None  # the background heartbeat (if running) resumes
+        frames_failed = self._send_disable_frames()
+        by_sdo: dict[str, int] = {}
+        sdo_failed: dict[str, str] = {}
+        for name, drive in drives.items():
+            try:
+                by_sdo[name] = drive.disable()
+            except Exception as exc:  # a safe-stop path: each drive is attempted, nothing raised
+                sdo_failed[name] = f"disable by SDO: {exc}"
+                logger.warning("disable: %s", exc)
+        if sdo_failed and not frames_failed:
+            self._await_disabled_tpdo({n: drives[n] for n in sdo_failed}, tpdos_before)
+        stops = []
+        for name, drive in drives.items():
+            if name in by_sdo:
+                stops.append(DriveStop(name, True, by_sdo[name], "SDO"))
+                continue
+            sw = drive.statusword
+            if drive.tpdo_count > tpdos_before[name] and decode_state(sw) in _NO_TORQUE:
+                stops.append(DriveStop(name, True, sw, "TPDO", sdo_failed[name]))
+            else:
+                stops.append(
+                    DriveStop(name, False, None, "", f"not confirmed: {sdo_failed[name]}; no TPDO1 since")
+                )
+        self._stop_report = StopReport(tuple(stops), frames_failed)
+        return self._stop_report
+
+    def _send_disable_frames(self) -> str:
+        """RPDO1 "disable voltage, 0 torque" to both drives and a SYNC; why not, or ""."""
         try:
             self._bus.send(self.az.rpdo)
             self._bus.send(self.el.rpdo)
             self._bus.send(self._sync)
         except can.CanError as exc:
             logger.warning("%s: disable frames not sent: %s", self._channel, exc)
-        for drive in (self.az, self.el):
-            try:
-                drive.disable()
-            except Exception as exc:  # a safe-stop path: each drive is attempted, nothing raised
-                logger.warning("disable: %s", exc)
+            return str(exc)
+        return ""
+
+    def _await_disabled_tpdo(self, drives: dict[str, Cia402Drive], tpdos_before: dict[str, int]) -> None:
+        """Repeat the disable frames each cycle until each drive's TPDO1 shows no torque (or N + 2 cycles)."""
+        self._receive_in_background()
+        period = self._config.cycle_period_s
+        for _ in range(self._config.tpdo_every_n_sync + 2):
+            if all(
+                d.tpdo_count > tpdos_before[n] and decode_state(d.statusword) in _NO_TORQUE
+                for n, d in drives.items()
+            ):
+                return
+            if self._send_disable_frames():
+                return
+            time.sleep(period)
+        time.sleep(min(0.05, 10 * period))  # the last TPDO1 on its way
 
     def close(self) -> None:
         """Stop the heartbeat and the notifier; the injected bus stays open."""

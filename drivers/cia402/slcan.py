@@ -38,6 +38,8 @@ __all__ = ["SlcanBus", "format_lawicel"]
 # Replies of the adapter that are not received frames: OK (CR alone), the
 # acknowledgements of a transmitted frame (z, Z) and BEL (error).
 _FRAME_KINDS = frozenset(b"tTrR")
+#: select() said readable and nothing came this many times in a row: the line hung up.
+_HANGUPS_TO_FAIL = 3
 #: A pseudo-terminal needs no wait for an adapter's boot loader after opening.
 PTY_SLEEP_AFTER_OPEN_S = 0.0
 
@@ -87,15 +89,21 @@ class SlcanBus(slcanBus):
         self._rx_buffer = bytearray()
         self._frames: deque[can.Message] = deque()
         self._fd: int | None = None
+        self._hangups = 0  # readable by select(), then nothing read: in a row
         super().__init__(channel, *args, **kwargs)
+        self.channel_info = f"SLCAN adapter {channel}"  # python-can leaves "unknown"; errors name it
         fd = getattr(self.serialPortOrig, "fd", None)
         if isinstance(fd, int):
             os.set_blocking(fd, False)  # pyserial opens it so; reads below rely on it
             self._fd = fd
 
     # --- receive ---------------------------------------------------------------
-    def _pump(self) -> None:
-        """Read what is waiting and queue the frames in it (never blocks)."""
+    def _pump(self, readable: bool = False) -> None:
+        """Read what is waiting and queue the frames in it (never blocks).
+
+        ``readable``: select() just reported the line readable (so nothing to
+        read means a hang-up).
+        """
         fd = self._fd
         assert fd is not None
         with self._rx_lock:
@@ -105,6 +113,19 @@ class SlcanBus(slcanBus):
                 return
             except OSError as exc:
                 raise can.CanOperationError(f"Could not read from serial device: {exc}") from exc
+            if not chunk:
+                # A raw tty answers an empty read with 0 bytes, not EAGAIN; after
+                # select() said readable it is a hang-up (unplugged, or the other
+                # side of a pseudo-terminal closed), which select() reports for
+                # ever: a reader would spin until its deadline, and the notifier's
+                # thread (at the loop's real-time priority) without end. Several
+                # in a row: another reader may have taken what select() saw.
+                if readable:
+                    self._hangups += 1
+                    if self._hangups >= _HANGUPS_TO_FAIL:
+                        raise can.CanOperationError("Could not read from serial device: the adapter hung up")
+                return
+            self._hangups = 0
             buf = self._rx_buffer
             buf += chunk
             end = max(buf.rfind(b"\r"), buf.rfind(b"\a"))
@@ -139,9 +160,11 @@ class SlcanBus(slcanBus):
                 if wait <= 0.0:
                     return None, False
             try:
-                select.select([self._fd], [], [], wait)
+                readable, _, _ = select.select([self._fd], [], [], wait)
             except (OSError, ValueError) as exc:  # closed under us
                 raise can.CanOperationError(f"Could not read from serial device: {exc}") from exc
+            if readable:
+                self._pump(readable=True)
 
     # --- send ----------------------------------------------------------------------
     def _write_bytes(self, data: bytes) -> None:

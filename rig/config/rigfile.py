@@ -279,7 +279,8 @@ class CanSection:
     tpdo_every_n_sync: int = setting(10, "drives report statusword and current every N SYNCs", ge=1, le=240)
     tpdo_timeout_s: float = setting(
         0.05,
-        "safe stop when a drive's TPDO1 is missing this long, s (at least two TPDO periods are allowed)",
+        "safe stop when a drive's TPDO1 is this late after the SYNC that was due to bring it "
+        "(every tpdo_every_n_sync-th), s; at least four cycles",
         gt=0.0,
         le=10.0,
     )
@@ -470,6 +471,14 @@ class RigConfig:
         if 0.0 < timeout < 2.0 * self.rig.sample_time_s:
             raise ValueError(
                 f"[can] command_timeout_s = {timeout} must be at least two cycles ({2.0 * self.rig.sample_time_s:g} s) or 0"
+            )
+        tpdo_timeout = self.can.tpdo_timeout_s
+        if tpdo_timeout < 4.0 * self.rig.sample_time_s:
+            # below: a TPDO1 one or two cycles late (a SYNC lost on the bus, a
+            # busy adapter) would stop the loop as a silent drive
+            raise ValueError(
+                f"[can] tpdo_timeout_s = {tpdo_timeout} must be at least four cycles "
+                f"({4.0 * self.rig.sample_time_s:g} s at {self.rig.sample_rate_hz:g} Hz)"
             )
         nyquist = self.rig.sample_rate_hz / 2.0
         if self.design.prewarp_hz >= nyquist:

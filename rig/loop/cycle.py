@@ -52,7 +52,7 @@ from drivers.errors import (
     GyroError,
     GyroTimeoutError,
 )
-from drivers.roles import Arrival, RateGyro
+from drivers.roles import Arrival, RateGyro, StopReport
 from rig.loop.gyro_status import GyroStatusPolicy
 from rig.loop.injection import AxisInjection
 
@@ -78,7 +78,7 @@ class CyclicAmplifiers(Protocol):
     def enable(self) -> None: ...
     def send_currents(self, current_az_A: float, current_el_A: float) -> None: ...
     def receive(self) -> None: ...
-    def disable(self) -> None: ...
+    def disable(self) -> StopReport: ...
     def stop_heartbeat(self) -> None: ...
 
 
@@ -264,6 +264,8 @@ class LoopResult:
     longest_stall_s: float = 0.0
     stalls: tuple[Stall, ...] = ()  # the first MAX_STALLS_KEPT
     gyro_status: dict[str, object] = field(default_factory=dict)
+    #: what the safe stop confirmed, per drive, and what failed (``StopReport.summary``)
+    safe_stop: dict[str, object] = field(default_factory=dict)
 
     @property
     def fault(self) -> bool:
@@ -287,6 +289,7 @@ class LoopResult:
             "rms_error_el_rad_s": self.rms_error_rad_s[1],
             "latency_s": self.latency_s,
             "safe_stop_ok": self.safe_stop_ok,
+            "safe_stop": self.safe_stop,
             "wall_time_s": self.wall_time_s,
         }
 
@@ -471,7 +474,7 @@ class ControlLoop:
             if gc_was_enabled:
                 gc.enable()
             gc.unfreeze()
-            safe_ok = self._safe_stop()
+            safe_ok, safe_stop = self._safe_stop()
             self._cancel_actions()
             if self._in_stall:  # the run ended inside a stall
                 self._back_in_step(self.stats.samples)
@@ -495,20 +498,29 @@ class ControlLoop:
             s.longest_stall_s,
             tuple(s.stalls),
             dict(self.status_policy.summary()),
+            safe_stop,
         )
 
-    def _safe_stop(self) -> bool:
-        """Zero current, drives disabled, heartbeat stopped; never raises."""
-        ok = True
+    def _safe_stop(self) -> tuple[bool, dict[str, object]]:
+        """Zero current, drives disabled, heartbeat stopped; never raises.
+
+        Confirmed only when every drive's statusword, read back after the
+        disable, shows it (the amplifiers' :class:`~drivers.roles.StopReport`)
+        and the heartbeat stopped; what failed is named.
+        """
+        detail: dict[str, object]
         try:
-            self.amplifiers.disable()
-        except Exception:
-            ok = False
+            report = self.amplifiers.disable()
+            ok, detail = report.confirmed, report.summary()
+        except Exception as exc:  # the amplifiers' disable never raises: a defect, still a stop
+            ok, detail = False, {"confirmed": False, "drives": {}, "failed": f"disable raised {exc!r}"}
         try:
             self.amplifiers.stop_heartbeat()
-        except Exception:
+        except Exception as exc:
             ok = False
-        return ok
+            failed = str(detail.get("failed") or "")
+            detail["failed"] = "; ".join(x for x in (failed, f"master heartbeat not stopped: {exc!r}") if x)
+        return ok, detail
 
     def _cycle_all(self, n_samples: float, latencies: np.ndarray) -> None:
         cfg = self.settings

@@ -7,7 +7,6 @@ The loop never knows which: it gets a ``RateGyro`` and the amplifier pair.
 from __future__ import annotations
 
 import contextlib
-import math
 import os
 import threading
 import uuid
@@ -32,18 +31,6 @@ def bus_load(cfg: RigConfig) -> float:
     return cfg.bus_load()
 
 
-def tpdo_loss_limit_sync(cfg: RigConfig) -> int:
-    """The drivers' TPDO1 watchdog, in SYNCs, from ``[can] tpdo_timeout_s``.
-
-    The drivers count SYNCs sent without a TPDO1; the loop sends one SYNC per
-    gyro sample acted on and none for a stale one, so SYNCs are sample periods.
-    At least two TPDO periods (and one SYNC more): a configuration the rig file
-    allows never trips it while the drives answer.
-    """
-    c = cfg.can
-    return max(math.ceil(c.tpdo_timeout_s / cfg.rig.sample_time_s - 1e-9), 2 * c.tpdo_every_n_sync + 1)
-
-
 def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
     """The CiA 402 master's configuration from the rig file."""
     p, c = cfg.plant, cfg.can
@@ -62,7 +49,7 @@ def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
         heartbeat_consumer_timeout_s=c.consumer_timeout_s,
         command_timeout_s=c.command_timeout_s,
         tpdo_every_n_sync=c.tpdo_every_n_sync,
-        tpdo_loss_limit_sync=tpdo_loss_limit_sync(cfg),
+        tpdo_timeout_s=c.tpdo_timeout_s,
         state_timeout_s=c.state_timeout_s,
         sdo_timeout_s=c.sdo_timeout_s,
     )
@@ -216,4 +203,4 @@ def _restore(affinity: tuple[int, set[int]] | None) -> None:
             os.sched_setaffinity(0, affinity[1])
 
 
-__all__ = ["RigHardware", "amplifier_config", "bus_load", "open_rig", "tpdo_loss_limit_sync", "uses_builtin_emulator"]
+__all__ = ["RigHardware", "amplifier_config", "bus_load", "open_rig", "uses_builtin_emulator"]

@@ -7,6 +7,7 @@ answers controlword writes (SDO or RPDO at SYNC) and sends TPDO1 every N SYNCs.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import struct
 import time
@@ -176,7 +177,7 @@ class Rig:
 # the scripted peer reports no actual current: no actual check
 FAST = AmplifierConfig(
     az=DriveAxisConfig(1), el=DriveAxisConfig(2),
-    tpdo_every_n_sync=2, tpdo_loss_limit_sync=20, actual_check_sync=0, follow_grace_sync=4,
+    tpdo_every_n_sync=2, tpdo_timeout_s=0.02, actual_check_sync=0, follow_grace_sync=4,
     sdo_timeout_s=0.1, state_timeout_s=0.2,
     master_heartbeat_period_s=0.01, heartbeat_consumer_timeout_s=0.05,
 )
@@ -312,28 +313,100 @@ def test_quick_stop_and_disable(rig: Rig) -> None:
         pair.send_currents(0.0, 0.0)
     pair.enable()
     assert rig.drives["az"].state is S.OPERATION_ENABLED
-    pair.disable()
+    report = pair.disable()
     for drive in rig.drives.values():
         assert drive.state is S.SWITCH_ON_DISABLED
         assert drive.rpdos[-1] == b"\x00\x00\x00\x00"  # disable voltage, zero torque
         assert drive.od(0x6071) == 0
+    # confirmed by the statusword read back by SDO: "switch on disabled", remote
+    assert report.confirmed and report.failed == ""
+    assert [(d.name, d.confirmed, d.statusword, d.via) for d in report.drives] == [
+        ("az (node 1)", True, 0x0240, "SDO"), ("el (node 2)", True, 0x0240, "SDO"),
+    ]  # fmt: skip
+    assert pair.disable() is report  # nothing enabled since: the same report, no second round of SDOs
 
 
-def test_disable_never_raises_without_drives(rig: Rig) -> None:
+def test_disable_never_raises_without_drives_and_confirms_nothing(rig: Rig) -> None:
     pair = rig.make_pair()
     started = time.monotonic()
-    pair.disable()  # nobody answers
+    report = pair.disable()  # nobody answers
     assert time.monotonic() - started < 1.5
+    assert not report.confirmed
+    assert [(d.name, d.confirmed, d.statusword) for d in report.drives] == [
+        ("az (node 1)", False, None), ("el (node 2)", False, None),
+    ]  # fmt: skip
+    assert report.failed.startswith("az (node 1): not confirmed: disable by SDO: node 1: ")
+    assert "; el (node 2): not confirmed: disable by SDO: node 2: " in report.failed
+    assert report.failed.endswith("no TPDO1 since")
+
+
+def test_a_drive_whose_sdo_server_is_silent_confirms_the_disable_by_its_tpdo(rig: Rig) -> None:
+    """The SDO read-back fails; the disable frames, repeated each cycle, bring a TPDO1 whose
+    statusword shows "switch on disabled": confirmed, by TPDO, with the SDO failure named."""
+    pair = enabled(rig)
+    _cycles(pair, 4)
+    peer = rig.drives["el"]
+    rig.peer_net.unsubscribe(0x600 + peer.node_id)  # its SDO server hears nothing more
+    report = pair.disable()
+    assert peer.state is S.SWITCH_ON_DISABLED  # the RPDO1 "disable voltage" at the SYNC did it
+    assert report.confirmed
+    az, el = report.drives
+    assert (az.via, az.failed) == ("SDO", "")
+    assert (el.confirmed, el.via, el.statusword) == (True, "TPDO", 0x0240)
+    assert el.failed.startswith("disable by SDO: node 2: ")
+    assert report.failed == f"el (node 2): {el.failed}"
 
 
 def test_tpdo_loss_raises_timeout(rig: Rig) -> None:
     pair = enabled(rig)
     rig.drives["az"].mute_tpdo = True
-    with pytest.raises(AmplifierTimeoutError, match=r"node 1: no TPDO1 \(0x181\)"):
-        for _ in range(FAST.tpdo_loss_limit_sync + 2):
+    started = time.monotonic()
+    with pytest.raises(AmplifierTimeoutError, match=r"node 1: no TPDO1 \(0x181\) for \d+ ms after the SYNC"):
+        while time.monotonic() - started < 1.0:
             pair.send_currents(0.0, 0.0)
             time.sleep(0.001)  # el's TPDO1 arrives and is counted; only az's is missing
             pair.receive()
+    # due at the second SYNC, raised once tpdo_timeout_s had passed after it
+    assert FAST.tpdo_timeout_s <= time.monotonic() - started < FAST.tpdo_timeout_s + 0.2
+
+
+def _cycles(pair: CurrentAmplifierPair, n: int, period_s: float = 0.0005) -> None:
+    for _ in range(n):
+        pair.send_currents(0.0, 0.0)
+        time.sleep(period_s)
+        pair.receive()
+
+
+@pytest.mark.parametrize("every_n_sync", [1, 2, 99, 240])
+def test_the_tpdo_watchdog_is_timed_from_the_due_sync_whatever_the_tpdo_period(every_n_sync: int) -> None:
+    """No false trip for any TPDO period the schema allows (1..240 SYNCs): the bound starts at the
+    SYNC that was due to bring the TPDO1, not at the last one (a SYNC count tripped at N >= 99)."""
+    cfg = dataclasses.replace(FAST, tpdo_every_n_sync=every_n_sync, tpdo_timeout_s=0.01)
+    r = Rig(f"cia402-{next(_channels)}", cfg)
+    try:
+        pair = enabled(r)
+        _cycles(pair, 3 * every_n_sync + 5)  # at least three TPDO1 each, 0.5 ms apart
+        assert pair.az.tpdo_count >= 3 and pair.el.tpdo_count >= 3
+        r.drives["el"].mute_tpdo = True  # and a silent drive still trips, within the bound after its due SYNC
+        with pytest.raises(AmplifierTimeoutError, match="node 2: no TPDO1"):
+            _cycles(pair, every_n_sync + 200, period_s=0.001)
+    finally:
+        r.close()
+
+
+def test_a_stalled_cycle_is_not_a_silent_drive(rig: Rig) -> None:
+    """The cycle stops right after the SYNC that brings a TPDO1 (a page fault, another process) for
+    ten times the watchdog's bound: the TPDO1 is waiting when it resumes, and nothing trips."""
+    pair = enabled(rig)
+    _cycles(pair, 9)
+    pair.send_currents(0.0, 0.0)  # the tenth SYNC: a TPDO1 due (every 2)
+    time.sleep(10 * FAST.tpdo_timeout_s)
+    pair.receive()
+    _cycles(pair, 20)
+    pair.send_currents(0.0, 0.0)  # an odd SYNC: the next TPDO1 is due at the next one
+    pair.receive()
+    time.sleep(10 * FAST.tpdo_timeout_s)
+    _cycles(pair, 20)  # the stall was between SYNCs: no SYNC went out, no TPDO1 was due
 
 
 def test_master_heartbeat_on_the_bus(rig: Rig) -> None:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import select
 import threading
+import time
 import tty
 from collections.abc import Iterator
 
@@ -59,3 +61,32 @@ def test_frames_go_out_in_one_write_in_order(adapter: tuple[int, SlcanBus]) -> N
     bus.send(rpdo)
     assert os.read(master, 100) == b"t20140F002C01\rt0800\rt20140F002C01\r"
     assert format_lawicel(can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=2)) == b"R000001232\r"
+
+
+def test_an_adapter_that_hangs_up_is_a_receive_error_at_once_not_a_busy_wait() -> None:
+    """The other side of the line closes (a USB adapter unplugged, an emulator gone): a raw tty then
+    reads 0 bytes and select() calls it readable for ever. A receive with a timeout raises at once
+    instead of spinning to its deadline; a receive with none (nothing waiting) still returns None."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    bus = open_bus("slcan", os.ttyname(slave), 1_000_000)
+    try:
+        while select.select([master], [], [], 0.05)[0]:
+            os.read(master, 100)  # the opening sequence
+        assert bus.recv(0.01) is None  # nothing waiting: a timeout, not a hang-up
+        os.write(master, b"t1810\r")
+        msg = bus.recv(1.0)
+        assert msg is not None and msg.arbitration_id == 0x181
+        os.close(master)
+        assert bus.recv(0.0) is None  # the cyclic path's look: nothing, and no wait
+        started = time.monotonic()
+        with pytest.raises(can.CanOperationError, match="the adapter hung up"):
+            bus.recv(5.0)
+        assert time.monotonic() - started < 0.5
+        with pytest.raises(can.CanOperationError, match="Could not write to serial device"):
+            bus.send(can.Message(arbitration_id=0x080, data=b"", is_extended_id=False))
+    finally:
+        with contextlib.suppress(Exception):
+            bus.shutdown()
+        os.close(slave)

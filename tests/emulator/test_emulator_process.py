@@ -138,7 +138,7 @@ def test_a_strict_drive_profile_in_its_own_process_over_slcan_in_real_time(profi
             cycle_period_s=0.001,
             # two processes without real-time priority on a shared machine: the
             # watchdogs (tested in tests/rig/test_supervision.py) get slack here
-            tpdo_loss_limit_sync=1000, command_timeout_s=0.5, heartbeat_consumer_timeout_s=1.0,
+            tpdo_timeout_s=1.0, command_timeout_s=0.5, heartbeat_consumer_timeout_s=1.0,
         )  # fmt: skip
         pair = CurrentAmplifierPair(bus, cfg)
         gyro = open_stim300(info["gyro"])

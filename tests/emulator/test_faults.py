@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from pathlib import Path
 
 import pytest
@@ -129,8 +130,6 @@ def test_in_lockstep_a_fault_lands_on_the_loops_sample(tmp_path: Path) -> None:
         # the EMCY comes with sample 1000's datagram: nothing is sent for it
         ("drive-fault=el@1000", StopReason.EMERGENCY, 1000),
         ("emcy=az:0x2310@1000", StopReason.EMERGENCY, 1000),
-        # the TPDO watchdog: [can] tpdo_timeout_s = 0.05 s, 100 SYNCs
-        ("bus-silence@1000", StopReason.DRIVE_FAULT, 1000 + 100),
     ],
 )
 def test_each_fault_from_the_rig_file_ends_in_its_safe_stop(tmp_path: Path, fault: str, reason: StopReason, at: int) -> None:
@@ -138,7 +137,26 @@ def test_each_fault_from_the_rig_file_ends_in_its_safe_stop(tmp_path: Path, faul
     r = out.result
     assert r.reason is reason, r.detail
     assert at <= r.samples <= at + 2, (r.samples, r.detail)
+    assert r.safe_stop_ok, out.summary["safe_stop"]
     summary = json.loads((out.run_dir / "summary.json").read_text())
+    for drive in summary["emulated_drives_after_stop"].values():
+        assert drive["state"] != "OPERATION_ENABLED" and drive["current_ref_A"] == 0.0
+
+
+def test_a_silent_bus_trips_the_tpdo_watchdog_in_seconds_and_the_stop_is_not_confirmed(tmp_path: Path) -> None:
+    """The drives still obey but say nothing: TPDO1 overdue ([can] tpdo_timeout_s = 0.05 s of wall time
+    after the SYNC that was due, i.e. some hundreds of lockstep samples), and no disable can be confirmed."""
+    t0 = time.monotonic()
+    out = run(tmp_path, "bus-silence@1000")
+    r = out.result
+    assert r.reason is StopReason.DRIVE_FAULT, r.detail
+    assert "no TPDO1 (0x181) for" in r.detail and "after the SYNC that was due to bring it" in r.detail
+    assert 1000 + 10 < r.samples < 4000  # beyond the due SYNC (tpdo_every_n_sync = 10), long before the end
+    assert time.monotonic() - t0 < 10.0
+    assert not r.safe_stop_ok
+    summary = json.loads((out.run_dir / "summary.json").read_text())
+    assert summary["safe_stop_ok"] is False
+    assert "node 1" in summary["safe_stop"]["failed"] and "node 2" in summary["safe_stop"]["failed"]
     for drive in summary["emulated_drives_after_stop"].values():
         assert drive["state"] != "OPERATION_ENABLED" and drive["current_ref_A"] == 0.0
 

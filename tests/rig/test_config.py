@@ -342,6 +342,7 @@ def test_out_of_range_integer_names_both_bounds(tmp_path: Path) -> None:
             "at 2000 Hz take 108% of the bus at worst-case stuffing (at most 80%)",
         ),
         ("[can]\ntpdo_every_n_sync = 1\n", "take 95% of the bus"),
+        ("[can]\ntpdo_timeout_s = 0.001\n", "[can] tpdo_timeout_s = 0.001 must be at least four cycles (0.002 s at 2000 Hz)"),
         ("[can]\nmaster_node_id = 2\n", "[can] master_node_id = 2 is also [axes.el] node_id: the master needs its own node id"),
         ("[gyro]\nbaudrate = 115200\n", "[gyro] baudrate = 115200 cannot carry 2000 datagrams/s of 18 bytes (360000 bit/s needed)"),
         ("[rig.limits]\ngyro_timeout_s = 0.001\n", "gyro_timeout_s = 0.001 must be 4 to 255 sample periods at 2000 Hz: 0.002..0.1275 s"),
@@ -363,7 +364,7 @@ def test_a_configuration_the_loop_would_trip_on_falsely_or_the_bus_cannot_carry_
 
 def test_every_sample_rate_the_schema_allows_works_with_the_default_limits(tmp_path: Path) -> None:
     """The watchdogs are in seconds: no allowed rate makes the defaults trip falsely (or be refused)."""
-    from rig.session.hardware import tpdo_loss_limit_sync
+    from rig.session.hardware import amplifier_config
     from rig.session.session import loop_settings
 
     for rate in (125.0, 250.0, 500.0, 1000.0, 2000.0):
@@ -375,7 +376,9 @@ def test_every_sample_rate_the_schema_allows_works_with_the_default_limits(tmp_p
                 assert "of the bus" in str(exc) and n == 1 and rate == 2000.0  # only the bus can refuse
                 continue
             T = cfg.rig.sample_time_s
-            assert tpdo_loss_limit_sync(cfg) >= 2 * n + 1  # at least two TPDO periods
+            # the drivers time the TPDO1 from the SYNC that was due to bring it: any N
+            amps = amplifier_config(cfg)
+            assert amps.tpdo_every_n_sync == n and amps.tpdo_timeout_s >= 4 * T
             s = loop_settings(cfg)
             assert s.stale_after_s >= 2 * T and s.gyro_timeout_s >= 4 * T
             assert s.max_lost_samples == int(0.002 / T + 1e-9)

@@ -84,9 +84,11 @@ def test_a_second_run_on_a_rig_in_use_is_refused_and_the_first_runs_on(tmp_path:
         table["can"]["interface"] = "slcan"
         table["can"]["channel"] = emu.can["channel"]
         table["gyro"]["port"] = emu.gyro_port
-        # lockstep over SLCAN on a busy machine: the TPDO1s may lag the datagrams by
-        # more than the drivers' SYNC-count watchdog allows; this test is about the lock
+        # lockstep over SLCAN against an emulator at normal priority on a busy machine:
+        # its answers may lag by more than the default watchdogs allow; this test is
+        # about the lock, so the first run gets the most slack the rig file allows
         table["can"]["tpdo_timeout_s"] = 1.0
+        table["rig"]["limits"]["gyro_timeout_s"] = 0.1275  # 255 sample periods
         rig_file = tmp_path / "rig.toml"
         rig_file.write_text(tomli_w.dumps(table))
         runs = tmp_path / "runs"
