@@ -52,6 +52,11 @@ class AmplifierFaultError(AmplifierError, RuntimeError):
     """A drive is in fault, or left "operation enabled" while it was driven."""
 
 
+class AmplifierInFaultError(AmplifierFaultError):
+    """A drive asked to enable is in fault, or reported an error (EMCY) since:
+    it needs a fault reset first, which the master never does on its own."""
+
+
 class AmplifierEmergencyError(AmplifierError, RuntimeError):
     """A drive sent an EMCY message."""
 

@@ -51,6 +51,7 @@ from drivers.errors import (
     AmplifierEmergencyError,
     AmplifierError,
     AmplifierFaultError,
+    AmplifierInFaultError,
     AmplifierRebootError,
     AmplifierTimeoutError,
 )
@@ -564,19 +565,20 @@ class Cia402Drive:
 
         Raises
         ------
-        AmplifierEmergencyError
-            An EMCY is pending (clear it with :meth:`fault_reset`).
+        AmplifierInFaultError
+            The drive is in fault, or an EMCY is pending (:meth:`fault_reset`
+            clears either; never called here).
         AmplifierFaultError
-            The drive is (or falls) in fault.
+            The drive falls in fault during the sequence.
         AmplifierTimeoutError
             A state is not reached within ``config.state_timeout_s``, or no SDO answer.
         AmplifierConfigError, BusError
             As for any SDO access.
         """
         if self.emergency is not None:
-            raise AmplifierEmergencyError(
+            raise AmplifierInFaultError(
                 f"node {self.node_id}: EMCY {self.emergency.text} pending; "
-                "call fault_reset() before enable()"
+                "it needs a fault reset before it is enabled"
             )
         if self.scaling is None:
             raise AmplifierConfigError(f"node {self.node_id}: configure() before enable()")
@@ -586,9 +588,9 @@ class Cia402Drive:
         self.sdo_write(0x6071, 0, I16, 0)
         sw, state = self.read_state()
         if state is DriveState.FAULT:
-            raise AmplifierFaultError(
+            raise AmplifierInFaultError(
                 f"node {self.node_id}: in fault, statusword 0x{sw:04X}; "
-                "call fault_reset() before enable()"
+                "it needs a fault reset before it is enabled"
             )
         if state is DriveState.QUICK_STOP_ACTIVE:
             self._command(Controlword.DISABLE_VOLTAGE)

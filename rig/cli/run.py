@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from rig.cli import common
@@ -29,6 +30,9 @@ def main(args: argparse.Namespace) -> int:
     anti_windup = AntiWindup.NONE if args.no_anti_windup else AntiWindup.OBSERVER
     outcome = run_controller(session, args.controller, args.duration, anti_windup)
     r = outcome.result
+    if r.reason is StopReason.ENABLE_FAILED:  # nothing ran: one line, as for any refusal
+        print(f"gimbal-rig run: {r.reason.value}: {r.detail} (run directory {outcome.run_dir})", file=sys.stderr)
+        return 1
     latency = outcome.summary.get("latency_s") or {}
     assert isinstance(latency, dict)
     print(

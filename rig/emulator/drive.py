@@ -14,6 +14,7 @@ import time
 from typing import Any
 
 import canopen
+from canopen.sdo import SdoAbortedError
 
 from drivers.cia402 import eds_path
 from drivers.cia402.codec import (
@@ -38,6 +39,9 @@ _REG_GENERIC, _REG_CURRENT, _REG_COMM = 0x01, 0x03, 0x11
 _U16 = struct.Struct("<H")
 _I16 = struct.Struct("<h")
 _U32 = struct.Struct("<I")
+#: Entries of the pre-defined error field 0x1003 (the EDS has eight).
+_HISTORY_LENGTH = 8
+_INVALID_VALUE = 0x0609_0030  # SDO abort: invalid value for parameter
 
 S = DriveState
 
@@ -164,6 +168,11 @@ class EmulatedDrive:
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
         if index == 0x6040:
             self.apply_controlword(_U16.unpack(data)[0])
+        elif index == 0x1003 and subindex == 0:
+            if data[0] != 0:  # CiA 301: only 0 may be written (it clears the history)
+                raise SdoAbortedError(_INVALID_VALUE)
+            for sub in range(1, _HISTORY_LENGTH + 1):
+                self.node.data_store.get(0x1003, {}).pop(sub, None)
         elif index == 0x6060:
             self._mode = struct.unpack("<b", data)[0]
         elif index == 0x6071:
@@ -210,6 +219,9 @@ class EmulatedDrive:
         self._controlword = controlword
         if new is not S.OPERATION_ENABLED:
             self.current_ref_A = 0.0
+        if self.state is S.FAULT and new is not S.FAULT:  # fault reset: the error is gone, its history stays
+            self.node.data_store.setdefault(0x603F, {})[0] = _U16.pack(0)
+            self.node.data_store.setdefault(0x1001, {})[0] = bytes([0])
         self.state = new
 
     def fault(
@@ -221,12 +233,26 @@ class EmulatedDrive:
         self.current_ref_A = 0.0
         self.state = S.FAULT
         self.node.data_store.setdefault(0x1001, {})[0] = bytes([register])
+        self.node.data_store.setdefault(0x603F, {})[0] = _U16.pack(error_code)
         if emcy:
-            self.node.emcy.send(error_code, register)
+            self.send_emcy(error_code, register)
+        else:
+            self._remember(error_code)
 
     def send_emcy(self, error_code: int, register: int = _REG_GENERIC, vendor: bytes = b"") -> None:
-        """Send an EMCY without changing the state."""
+        """Send an EMCY without changing the state (and record it in 0x1003)."""
+        self._remember(error_code)
         self.node.emcy.send(error_code, register, vendor)
+
+    def _remember(self, error_code: int) -> None:
+        """0x1003: the newest error in sub 1, the count in sub 0 (CiA 301)."""
+        store = self.node.data_store.setdefault(0x1003, {})
+        count = self._od(0x1003, 0)
+        codes = [self._od(0x1003, sub) for sub in range(1, count + 1)]
+        codes = [error_code, *codes][:_HISTORY_LENGTH]
+        for sub, code in enumerate(codes, start=1):
+            store[sub] = _U32.pack(code)
+        store[0] = bytes([len(codes)])
 
     # --- cyclic path (loop thread) ------------------------------------------
     def on_rpdo(self, data: bytes | bytearray, t: float = 0.0) -> None:

@@ -108,6 +108,7 @@ def build_dictionary(p: DriveProfile, node_id: int) -> ObjectDictionary:
         ])  # fmt: skip
     if p.abort_connection:
         add(_var("Abort connection option code", 0x6007, 0, I16, "rw", 1))
+    add(_var("Error code", 0x603F, 0, U16, "ro", 0, mappable=True))  # CiA 402: the fault's code, 0 after a reset
     add(_var("Controlword", 0x6040, 0, U16, "rw", 0, mappable=True))
     add(_var("Statusword", 0x6041, 0, U16, "ro", 0x0250, mappable=True))
     add(_var("Modes of operation", 0x6060, 0, I8, "rw", 0, mappable=True))

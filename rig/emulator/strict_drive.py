@@ -423,8 +423,12 @@ class StrictDrive:
         return True
 
     def _apply_controlword(self, controlword: int) -> None:
+        was = self.state
         self.state = cia402_transition(self.state, controlword, self._controlword)
         self._controlword = controlword
+        if was is S.FAULT and self.state is not S.FAULT:  # fault reset: the error is gone, its history stays
+            self._store(0x603F, 0, 0)
+            self._store(0x1001, 0, 0)
         if self.state is not S.OPERATION_ENABLED:
             # the command watch restarts with the first RPDO / SYNC once enabled again
             self._last_rpdo = self._last_sync = None
@@ -625,6 +629,7 @@ class StrictDrive:
         self._torque_off(t)
         self.state = S.FAULT
         self._store(0x1001, 0, register)
+        self._store(0x603F, 0, error_code)
         if emcy:
             self.send_emcy(error_code, register)
 

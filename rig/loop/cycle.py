@@ -48,6 +48,7 @@ from drivers.errors import (
     AmplifierEmergencyError,
     AmplifierError,
     AmplifierFaultError,
+    AmplifierInFaultError,
     BusError,
     GyroError,
     GyroTimeoutError,
@@ -57,6 +58,9 @@ from rig.loop.gyro_status import GyroStatusPolicy
 from rig.loop.injection import AxisInjection
 
 _GIL_A, _GIL_B, _GIL_OUT = np.ones((1, 1)), np.ones(1), np.zeros(1)
+
+#: What a refusal to enable a drive in fault says to do (the loop never resets a drive).
+RESET_HINT = "'gimbal-rig reset' shows its error history and resets it on request"
 
 
 def hand_over_gil() -> None:
@@ -441,6 +445,8 @@ class ControlLoop:
             gc.disable()
             try:
                 self.amplifiers.enable()
+            except AmplifierInFaultError as exc:  # never reset here: the operator looks first
+                raise _SafetyTripError(StopReason.ENABLE_FAILED, f"{exc}: {RESET_HINT}") from exc
             except (AmplifierError, BusError) as exc:
                 raise _SafetyTripError(StopReason.ENABLE_FAILED, str(exc)) from exc
             gc.freeze()  # constant time: the generations are moved, not traversed

@@ -30,6 +30,7 @@ from drivers.cia402.codec import (
 from drivers.errors import (
     AmplifierEmergencyError,
     AmplifierFaultError,
+    AmplifierInFaultError,
     AmplifierTimeoutError,
     BusError,
 )
@@ -297,7 +298,7 @@ def test_emcy_raises_on_next_cycle(rig: Rig) -> None:
     assert pair.az.emergency is not None
     with pytest.raises(AmplifierEmergencyError, match=emcy):
         pair.send_currents(0.0, 0.0)
-    with pytest.raises(AmplifierEmergencyError, match="fault_reset"):
+    with pytest.raises(AmplifierInFaultError, match=r"EMCY .* pending; it needs a fault reset"):
         pair.az.enable()
     pair.fault_reset()
     assert pair.az.emergency is None

@@ -138,6 +138,8 @@ RIG_COMMANDS: dict[str, Callable[[Path, Path], list[str]]] = {
     "accept": lambda rig, d: ["accept", "--config", str(rig), "--runs", str(d / "runs")],
     "demo": lambda rig, d: ["demo", "--config", str(rig), "--runs", str(d / "runs")],
     "emulate": lambda rig, d: ["emulate", "--config", str(rig)],
+    "scan": lambda rig, d: ["scan", "--config", str(rig)],
+    "reset": lambda rig, d: ["reset", "--config", str(rig), "--yes"],
 }
 
 
@@ -260,6 +262,8 @@ def _options(d: Path) -> list[tuple[str, list[str], str]]:
         ("init-exists", ["init", file], "exists; use --force to overwrite"),
         ("report-not-a-run", ["report", str(d / "directory")], "is not a run directory"),
         ("report-a-file", ["report", file], "is not a run directory"),
+        ("reset-unknown-option", ["reset", "--force"], "unrecognized arguments: --force"),
+        ("reset-yes-with-a-value", ["reset", "--yes=1"], "argument --yes: ignored explicit argument '1'"),
         ("no-command", [], "the following arguments are required: COMMAND"),
         ("unknown-command", ["fly"], "invalid choice: 'fly'"),
         ("unknown-global-option", ["--turbo", "run"], "unrecognized arguments: --turbo"),
