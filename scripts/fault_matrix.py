@@ -13,6 +13,11 @@ after that. Printed per fault:
   current is the safe stop's at the end),
 - the samples kept (rows in the run directory / samples the loop counted),
 - whether ``summary.json`` was written,
+- whether the drives confirmed the safe stop (``safe_stop_ok``: each drive's
+  statusword read back after the disable; not possible through a silent bus
+  or a lost adapter, and then expected to say so),
+- the time from the fault to the exit of ``gimbal-rig run`` (both clocks are
+  this machine's monotonic clock),
 - the wall time ``gimbal-rig run`` took from start to exit.
 
 Exit status 0 when every row is as expected. Rows are data: a new injectable
@@ -57,6 +62,8 @@ class Row:
     reason: StopReason
     max_zero_torque_s: float | None = 0.3  # None: the run goes on (a warning), no bound
     note: str = ""
+    #: the drives can confirm the disable (statusword read back by SDO or TPDO1)
+    confirmed: bool = True
     #: a known gap that another part of the project closes: the row is printed
     #: and listed, not counted as a failure of what this matrix checks
     pending: str = ""
@@ -72,11 +79,10 @@ ROWS = (
     Row("gyro-status=0x14@{at}", StopReason.GYRO_STATUS, note="overload on Z (azimuth): stop"),
     Row("gyro-status=0x11@{at}", StopReason.COMPLETED, None, "overload on X (no axis): counted"),
     Row("gyro-status=0x20@{at}", StopReason.COMPLETED, None, "outside operating conditions: counted"),
-    Row("bus-silence@{at}", StopReason.DRIVE_FAULT, note="the TPDO1 watchdog"),
-    Row(
-        "adapter-loss@{at}", StopReason.BUS_ERROR, note="the SLCAN pty closes",
-        pending="drivers: the receive thread of a dead SLCAN adapter keeps gimbal-rig run alive ~30 s after the stop",
-    ),
+    Row("bus-silence@{at}", StopReason.DRIVE_FAULT, note="the TPDO1 watchdog; nothing answers the disable",
+        confirmed=False),
+    Row("adapter-loss@{at}", StopReason.BUS_ERROR, note="the SLCAN pty closes; the drives' heartbeat consumer",
+        confirmed=False),
     Row("stall=0.01@{at}", StopReason.COMPLETED, None, "a 10 ms emulator stall: caught up"),
     Row("stall=0.3@{at}", StopReason.GYRO_TIMEOUT, 0.35, "a 300 ms emulator stall: its drives zero after it"),
     Row("drive-fault=el@{at}", StopReason.EMERGENCY),
@@ -126,8 +132,11 @@ def run_row(
             proc.kill()
             _, err = proc.communicate()
             hung = True
-        stopped_after = time.monotonic() - t0
+        exited_at = time.monotonic()
+        stopped_after = exited_at - t0
     events = json.loads(events_path.read_text()) if events_path.exists() else {}
+    faults = events.get("faults") or []
+    exit_after_fault = exited_at - float(faults[0]["time_s"]) if faults else None
     run_dirs = sorted(runs.glob("*-run"))
     run_dir = run_dirs[-1] if run_dirs else None
     summary_path = run_dir / "summary.json" if run_dir is not None else None
@@ -138,6 +147,7 @@ def run_row(
     zero = events.get("torque_zero_after_fault_s")
     ok = reason == row.reason.value and bool(summary) and rows == samples and not hung
     ok = ok and stopped_after <= seconds + EXIT_S
+    ok = ok and summary.get("safe_stop_ok") is row.confirmed
     if row.max_zero_torque_s is not None:
         ok = ok and zero is not None and zero <= row.max_zero_torque_s
     detail = str(summary.get("stop_detail", "")) or (err.strip().splitlines() or [""])[-1]
@@ -151,11 +161,18 @@ def run_row(
         "samples": samples,
         "summary": bool(summary),
         "safe_stop_ok": summary.get("safe_stop_ok"),
+        "safe_stop_failed": (summary.get("safe_stop") or {}).get("failed", ""),
+        "exit_after_fault_s": exit_after_fault,
         "stopped_after_s": stopped_after,
         "ok": ok,
         "note": row.note,
         "pending": row.pending,
     }
+
+
+def _ms(seconds: object) -> str | None:
+    """``12 ms`` for a number of seconds; None for anything else (not measured)."""
+    return f"{seconds * 1e3:.0f} ms" if isinstance(seconds, (int, float)) else None
 
 
 def main() -> int:
@@ -176,7 +193,10 @@ def main() -> int:
         emu_rig = emulator_rig(work)
         print("designing the controller of the rig ...", flush=True)
         controller = design_to_directory(load_config(emu_rig), work / "design", plots=False).controller_path
-        header = f"{'fault':<24} {'stop reason':<32} {'exp':<4} {'zero torque':>11} {'samples kept':>13} {'summary':>8} {'stop':>7}"
+        header = (
+            f"{'fault':<24} {'stop reason':<32} {'exp':<4} {'zero torque':>11} {'samples kept':>13} {'summary':>8} "
+            f"{'safe stop':>12} {'exit after fault':>16} {'run':>6}"
+        )
         print(header)
         print("-" * len(header))
         for row in rows:
@@ -184,16 +204,22 @@ def main() -> int:
             res = run_row(row, a.at, a.seconds, emu_rig, controller, work, not a.no_rt)
             res["row_wall_s"] = time.monotonic() - t_row
             results.append(res)
-            zero = res["zero_torque_s"]
-            zero_text = "end" if row.max_zero_torque_s is None else ("never" if zero is None else f"{float(zero) * 1e3:.0f} ms")
+            zero = _ms(res["zero_torque_s"])
+            zero_text = "end" if row.max_zero_torque_s is None else ("never" if zero is None else zero)
+            safe = "confirmed" if res["safe_stop_ok"] is True else "unconfirmed" if res["safe_stop_ok"] is False else "?"
             print(
                 f"{res['fault']:<24} {res['reason']:<32} {'ok' if res['ok'] else 'NO':<4} {zero_text:>11} "
                 f"{res['rows']:>6}/{res['samples']:<6} {'yes' if res['summary'] else 'NO':>8} "
-                f"{float(res['stopped_after_s'] or 0):>6.1f}s",
+                f"{safe:>12} {_ms(res['exit_after_fault_s']) or '-':>16} {res['stopped_after_s']:>5.1f}s",
                 flush=True,
             )
             if not res["ok"]:
-                print(f"    expected {res['expected']} within {a.seconds + EXIT_S:g} s; {res['detail']}", flush=True)
+                expected_stop = "confirmed" if row.confirmed else "unconfirmed"
+                print(
+                    f"    expected {res['expected']}, safe stop {expected_stop}, within {a.seconds + EXIT_S:g} s; "
+                    f"{res['detail']}; safe stop: {res['safe_stop_failed'] or '-'}",
+                    flush=True,
+                )
                 if row.pending:
                     print(f"    known: {row.pending}", flush=True)
             time.sleep(0.5)  # the drives' report of the master's heartbeat loss is not the next row's
