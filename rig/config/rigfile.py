@@ -29,6 +29,7 @@ from controller.weights import (
     Weights,
 )
 from drivers.cia402.codec import TorqueBasis
+from drivers.cia402.pair import WATCH_PERIOD_S
 from drivers.stim300 import RATE_DATAGRAM_LENGTH, AxisMapping
 from rig.config.acceptance import AcceptanceSection
 from rig.config.busload import MAX_BUS_LOAD, bus_load
@@ -500,6 +501,16 @@ class RigConfig:
         if lim.max_stall_s <= 2 * T:
             raise ValueError(
                 f"[rig.limits] max_stall_s = {lim.max_stall_s} must exceed two sample periods ({2 * T:.6g} s at {rate:g} Hz)"
+            )
+        c = self.can
+        ride_through_s = c.consumer_timeout_s - c.heartbeat_period_s - WATCH_PERIOD_S
+        if lim.max_stall_s >= ride_through_s:
+            # the cycle sends the master heartbeat: a stall this long is the drives'
+            # heartbeat loss (EMCY 0x8130) before the loop can name it a stall
+            raise ValueError(
+                f"[rig.limits] max_stall_s = {lim.max_stall_s} must be below [can] consumer_timeout_s - "
+                f"heartbeat_period_s - {WATCH_PERIOD_S * 1e3:g} ms = {ride_through_s:.6g} s, the longest stall the "
+                "drives' heartbeat watch lets pass (raise consumer_timeout_s to ride a longer one through)"
             )
         ids = {"[axes.az] node_id": self.axes.az.node_id, "[axes.el] node_id": self.axes.el.node_id}
         for key, node_id in ids.items():

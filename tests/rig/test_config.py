@@ -342,6 +342,7 @@ def test_out_of_range_integer_names_both_bounds(tmp_path: Path) -> None:
             "at 2000 Hz take 108% of the bus at worst-case stuffing (at most 80%)",
         ),
         ("[can]\ntpdo_every_n_sync = 1\n", "take 95% of the bus"),
+        ("[rig.limits]\nmax_stall_s = 0.2\n", "[rig.limits] max_stall_s = 0.2 must be below [can] consumer_timeout_s - heartbeat_period_s - 10 ms = 0.14 s"),
         ("[can]\ntpdo_timeout_s = 0.001\n", "[can] tpdo_timeout_s = 0.001 must be at least four cycles (0.002 s at 2000 Hz)"),
         ("[can]\nmaster_node_id = 2\n", "[can] master_node_id = 2 is also [axes.el] node_id: the master needs its own node id"),
         ("[gyro]\nbaudrate = 115200\n", "[gyro] baudrate = 115200 cannot carry 2000 datagrams/s of 18 bytes (360000 bit/s needed)"),

@@ -9,6 +9,7 @@ must record the stall; beyond ``max_stall_s`` it stops, saying so.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Iterator
@@ -57,7 +58,9 @@ def test_a_stalled_loop_drops_the_backlog_resynchronizes_and_records_the_stall(
     emulator: tuple[EmulatorProcess, RigConfig], tmp_path: Path, stall_s: float
 ) -> None:
     _, cfg = emulator
-    cfg = with_limits(cfg, max_stall_s=0.2)
+    # riding a 150 ms stall through: the drives' heartbeat watch must let it pass
+    # (consumer_timeout_s - heartbeat_period_s - 10 ms > max_stall_s, as the rig file demands)
+    cfg = dataclasses.replace(with_limits(cfg, max_stall_s=0.2), can=dataclasses.replace(cfg.can, consumer_timeout_s=0.5))
     out = run_with_stall(cfg, tmp_path, stall_s)
     r = out.result
     # no false drive fault (the TPDO watchdog counts SYNCs: no burst of them), nothing lost
