@@ -229,8 +229,11 @@ def test_injected_drive_faults_are_seen_as_typed_errors() -> None:
         r.pair.az.fault_reset()
         r.pair.az.enable()
         r.emu.set_bus_silent(True)
+        # the TPDO1 watchdog is wall time (tpdo_timeout_s after the due SYNC), lockstep runs
+        # faster than that: cycles until it trips, for at most a second
+        deadline = time.monotonic() + 1.0
         with pytest.raises(AmplifierTimeoutError, match="no TPDO1"):
-            for _ in range(400):
+            while time.monotonic() < deadline:
                 r.pair.send_currents(0.0, 0.0)
                 r.pair.receive()
                 r.gyro.read(1.0)

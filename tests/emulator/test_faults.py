@@ -147,11 +147,11 @@ def test_a_silent_bus_trips_the_tpdo_watchdog_in_seconds_and_the_stop_is_not_con
     """The drives still obey but say nothing: TPDO1 overdue ([can] tpdo_timeout_s = 0.05 s of wall time
     after the SYNC that was due, i.e. some hundreds of lockstep samples), and no disable can be confirmed."""
     t0 = time.monotonic()
-    out = run(tmp_path, "bus-silence@1000")
+    out = run(tmp_path, "bus-silence@1000", seconds=20.0)  # an upper bound: it trips within a wall-clock 50 ms
     r = out.result
     assert r.reason is StopReason.DRIVE_FAULT, r.detail
     assert "no TPDO1 (0x181) for" in r.detail and "after the SYNC that was due to bring it" in r.detail
-    assert 1000 + 10 < r.samples < 4000  # beyond the due SYNC (tpdo_every_n_sync = 10), long before the end
+    assert 1000 + 10 < r.samples < 40000  # beyond the due SYNC (tpdo_every_n_sync = 10), long before the end
     assert time.monotonic() - t0 < 10.0
     assert not r.safe_stop_ok
     summary = json.loads((out.run_dir / "summary.json").read_text())
