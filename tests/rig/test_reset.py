@@ -77,6 +77,7 @@ def test_a_faulted_drive_is_reset_only_on_request_and_runs_again(tmp_path: Path,
         # lockstep against an emulator at normal priority on a shared machine: slack for its answers
         table["can"]["tpdo_timeout_s"] = 1.0
         table["can"]["consumer_timeout_s"] = 1.0
+        table["can"]["command_timeout_s"] = 0.5  # the strict drive's RPDO deadline (0x1400:5)
         table["rig"]["limits"]["gyro_timeout_s"] = 0.1275
         rig = tmp_path / "rig.toml"
         rig.write_text(tomli_w.dumps(table))

@@ -10,6 +10,7 @@ summary, e.g. ``tests/emulator/test_faults.py``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -38,7 +39,10 @@ def _emulator_rig(tmp_path: Path) -> Path:
 
 
 def _on(emu_can: dict[str, str], gyro_port: str) -> RigConfig:
-    return on_separate_emulator(DEFAULT, emu_can["interface"], emu_can["channel"], gyro_port)
+    cfg = on_separate_emulator(DEFAULT, emu_can["interface"], emu_can["channel"], gyro_port)
+    # an emulator at normal priority on a shared machine: slack for its answers until the fault
+    limits = dataclasses.replace(cfg.rig.limits, gyro_timeout_s=0.1275)
+    return dataclasses.replace(cfg, rig=dataclasses.replace(cfg.rig, limits=limits))
 
 
 def _session_threads() -> set[threading.Thread]:
@@ -56,7 +60,7 @@ def test_a_killed_emulator_leaves_the_safe_stop_unconfirmed_and_named(tmp_path: 
                 emu.process.wait(5)
                 killed_at.append(time.monotonic())
 
-            loop.at_sample(1000, kill)
+            loop.at_sample(400, kill)
 
         out = Session(cfg, tmp_path / "runs").run(open_loop_controller(T_S), duration_s=3.0, prepare=prepare)
         ended = time.monotonic()
