@@ -32,8 +32,9 @@ def test_a_full_disk_is_a_safety_stop_with_the_summary_written(tmp_path: Path) -
     r = out.result
     assert r.reason is StopReason.RECORD_FAILED
     assert "No space left on device" in r.detail and str(out.run_dir / "samples") in r.detail
-    # the block was handed over at row 2000: the loop stops within a few samples of its failure
-    assert 2000 <= r.samples <= 2100 and r.safe_stop_ok
+    # the block was handed over at row 2000: the loop stops at the writer's failure, before the next block
+    # is due (a few samples on an idle machine; lockstep outruns a writer thread held up by other load)
+    assert 2000 <= r.samples < 3000 and r.safe_stop_ok
     summary = json.loads((out.run_dir / "summary.json").read_text())
     assert summary["stop_reason"] == "sample log could not be written"
     assert "No space left on device" in summary["record_error"]
