@@ -61,11 +61,12 @@ def _run(cfg: RigConfig, runs: Path, stall_s: float, at: int, seconds: float, re
     # the injected stall as the sample log has it: the first stale row at the stall, and the stale rows after it
     # (read from the log: the result keeps only the first stalls, and a loaded machine makes small ones before)
     behind_ms, dropped = None, 0
-    start = next((k for k in range(at - 1, min(at + 2, len(y))) if stale[k]), None)
-    if start is not None:
-        behind_ms = float(y["age_s"][start]) * 1e3
-        while start + dropped < len(y) and stale[start + dropped]:
-            dropped += 1
+    for start in range(at - 2, min(at + 3, len(y))):  # the longest run of stale rows beginning there
+        run = 0
+        while start + run < len(y) and stale[start + run]:
+            run += 1
+        if run > dropped:
+            behind_ms, dropped = float(y["age_s"][start]) * 1e3, run
     time.sleep(cfg.can.consumer_timeout_s + 0.2)  # the drives' report of the heartbeat's end is not the next run's
     return {
         "reason": r.reason,
