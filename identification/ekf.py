@@ -1,7 +1,7 @@
-r"""Continuous-discrete extended Kalman filter for J and B_v of one axis (paper §3).
+r"""Continuous-discrete extended Kalman filter for J, B_v (and F_c) of one axis (paper §3).
 
-The model is the simplified axis of eq 13, the chain of eq 11 with the gyro's
-transport delay replaced by the first-order lag of eq 12,
+The paper's model is the simplified axis of eq 13, the chain of eq 11 with
+the gyro's transport delay replaced by the first-order lag of eq 12,
 
 .. math::
 
@@ -9,7 +9,9 @@ transport delay replaced by the first-order lag of eq 12,
                  \cdot \frac{w_g^2}{s^2 + 2 \xi w_g s + w_g^2}
                  \cdot \frac{1}{d s + 1},                              \qquad (13)
 
-augmented with the two unknown parameters as constant states (eq 15):
+augmented with the two unknown parameters as constant states (eq 15, the
+states as printed; the filter's default estimates the same model in the
+coordinates (1/J, B_v/J), see :class:`~identification.model.Parameterization`):
 
 .. math::
 
@@ -26,6 +28,16 @@ augmented with the two unknown parameters as constant states (eq 15):
 with x1 the gyro's rate, x2 its derivative, x3 the gimbal's rate, x4 the
 delayed current, x5 = J and x6 = B_v; u is the current reference, w(t) white
 process noise of intensity Q_c and v_k white measurement noise of variance R.
+:class:`~identification.model.ModelStructure` selects this model (the
+default) or a delay-consistent one, with an optional Coulomb term
+(:mod:`identification.model`).
+
+The parameters are constants (eq 15) unless ``parameter_drift_per_s`` gives
+them a random walk. After each update they are projected onto plausibility
+bounds around the guesses (the first samples, before the excitation has
+built up, can throw an estimate far off); an estimate that stays on a bound
+is a divergence (:class:`~identification.errors.FilterDivergedError`), as
+are a non-finite innovation, state or covariance.
 
 .. note::
 
@@ -36,145 +48,184 @@ process noise of intensity Q_c and v_k white measurement noise of variance R.
     the matrix of eq 14; with :math:`K_t` alone the estimates of J and B_v
     would come out :math:`K_a` times too small.
 
-Time update (between samples, u held over the sample period T): the state and
-the covariance follow
+Time update (between samples, u held over the sample period T), one of
+(:class:`Discretization`):
+
+- ``EXACT`` (the default): the model linearized at the start of the sample,
+  :math:`F = \partial f / \partial x (\hat x_k)`, discretized exactly over T
+  (the parameters' columns of F, :math:`(K_a K_t i, -\omega, -\sigma(\omega))`
+  up to scale, are averaged over the sample from the exact mean at its two
+  ends: they move with the current and the rate within it).
+  The mean follows the local linearization
+  :math:`\hat x_{k+1} = \hat x_k + \int_0^T e^{F s} ds\, f(\hat x_k, u_k)`,
+  which is exact for eq 15 (with the parameters held, f is linear in the
+  other states and the input); the covariance
+  :math:`P_{k+1} = \Phi P_k \Phi^T + Q_d` with :math:`\Phi = e^{F T}` and
+  :math:`Q_d = \int_0^T e^{F s} Q_c e^{F^T s} ds`. Both in closed form from
+  the model's cascade structure (:mod:`identification.discretization`).
+- ``RK4`` (the reference): :math:`\dot{\hat x} = f(\hat x, u)` and
+  :math:`\dot P = F(\hat x) P + P F(\hat x)^T + Q_c` integrated together with
+  the classical fourth-order Runge-Kutta method on ``substeps`` equal steps
+  per sample.
+
+Measurement update (at each sample): the discrete EKF update with
+:math:`H = [1, 0, \dots, 0]` and variance R in Joseph form,
 
 .. math::
 
-    \dot{\hat x} = f(\hat x, u), \qquad
-    \dot P = F(\hat x) P + P F(\hat x)^T + Q_c,
+    S = H P^- H^T + R, \quad K = P^- H^T / S, \quad
+    \hat x^+ = \hat x^- + K (y_k - H \hat x^-), \quad
+    P^+ = (I - K H) P^- (I - K H)^T + K R K^T,
 
-integrated together with the classical fourth-order Runge-Kutta method on
-``substeps`` equal steps per sample, with the analytic Jacobian
-:math:`F = \partial f / \partial x` (:func:`jacobian`).
-
-Measurement update (at each sample): the discrete EKF update with
-:math:`H = [1, 0, 0, 0, 0, 0]` and variance R, done by filterpy's
-:class:`~filterpy.kalman.ExtendedKalmanFilter` (Joseph form).
+either written out for the scalar measurement (the default) or by filterpy's
+:class:`~filterpy.kalman.ExtendedKalmanFilter` (:class:`MeasurementUpdate`;
+the same numbers, filterpy's general code costs about four times as much).
 
 Pure math: no I/O, no threads, no clocks.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections import deque
 from dataclasses import dataclass
+from enum import Enum
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from controller.plant import AxisParameters
-from identification.errors import IdentificationError
+from identification.discretization import CascadeExponential, ProcessNoise, cascade_blocks
+from identification.errors import FilterDivergedError, IdentificationError
+from identification.model import (
+    AxisModel,
+    DelayModel,
+    ModelStructure,
+    Parameterization,
+    StateLayout,
+    continuous_jacobian,
+    continuous_state_derivative,
+    motor_current_A,
+    physical_parameters,
+    split_delay,
+)
 
 __all__ = [
     "N_STATES",
     "AxisModel",
+    "Discretization",
     "EkfTuning",
-    "IdentificationResult",
+    "MeasurementUpdate",
     "ParameterEKF",
-    "identify_axis",
     "jacobian",
     "state_derivative",
 ]
 
 N_STATES = 6
-_J, _B = 4, 5  # indices of x5 = J and x6 = B_v
-_H = np.array([[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
+"""The state dimension of eq 15 (the default model)."""
+
+_PAPER = ModelStructure()
 
 
-@dataclass(frozen=True, slots=True)
-class AxisModel:
-    """The known parameters of one axis (paper Table 1).
+class Discretization(Enum):
+    """How the time update integrates over one sample (see the module docstring)."""
 
-    Attributes
-    ----------
-    amplifier_gain_A_per_A : K_a
-    torque_constant_Nm_per_A : K_t
-    gyro_natural_frequency_rad_s : w_g
-    gyro_damping : xi
-    gyro_delay_s : d, the time constant of the lag of eq 12
-    """
+    EXACT = "exact"
+    """Closed-form exponential of the model linearized at the sample's start."""
+    RK4 = "rk4"
+    """The reference: RK4 substeps of the mean and the Riccati equation."""
 
-    amplifier_gain_A_per_A: float = 2.0
-    torque_constant_Nm_per_A: float = 2.18
-    gyro_natural_frequency_rad_s: float = 1646.0
-    gyro_damping: float = 0.8
-    gyro_delay_s: float = 4.5e-3
 
-    def __post_init__(self) -> None:
-        for name in (
-            "amplifier_gain_A_per_A",
-            "torque_constant_Nm_per_A",
-            "gyro_natural_frequency_rad_s",
-            "gyro_damping",
-            "gyro_delay_s",
-        ):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0.0):
-                raise IdentificationError(f"AxisModel.{name} must be finite and > 0, got {value!r}")
+class MeasurementUpdate(Enum):
+    """Who computes the measurement update (the same equations)."""
 
-    @property
-    def gain_Nm_per_A(self) -> float:
-        """K_a K_t: torque per unit current reference (eq 11)."""
-        return self.amplifier_gain_A_per_A * self.torque_constant_Nm_per_A
-
-    @classmethod
-    def from_axis_parameters(cls, p: AxisParameters) -> AxisModel:
-        """The known part of :class:`controller.plant.AxisParameters` (J and B_v are dropped)."""
-        return cls(
-            p.amplifier_gain_A_per_A,
-            p.torque_constant_Nm_per_A,
-            p.gyro_natural_frequency_rad_s,
-            p.gyro_damping,
-            p.gyro_delay_s,
-        )
+    SCALAR = "scalar"
+    """Written out for the scalar measurement y = x1."""
+    FILTERPY = "filterpy"
+    """filterpy's ExtendedKalmanFilter.update (Joseph form)."""
 
 
 @dataclass(frozen=True, slots=True)
 class EkfTuning:
-    """Noise model and initial uncertainty of the filter.
+    """Noise model, initial uncertainty and numerics of the filter.
 
     Attributes
     ----------
     measurement_std_rad_s : sqrt(R), the gyro's white noise per sample
-        (a STIM300 at 2 kHz: about 2e-3 rad/s)
-    initial_inertia_std_fraction : sqrt(P0[J, J]) as a fraction of the initial J
-    initial_friction_std_fraction : sqrt(P0[B_v, B_v]) as a fraction of the initial B_v
+        (a STIM300 at 2 kHz: 0.15 deg/sqrt(h) is 1.95e-3 rad/s)
+    initial_inertia_std_fraction : the prior's relative standard deviation
+        of the inertia coordinate (J, or 1/J)
+    initial_friction_std_fraction : the same for B_v (or B_v/J)
+    initial_coulomb_std_Nm : the prior's standard deviation of F_c (with the
+        Coulomb term; in the inverse coordinates divided by the guess of J)
     initial_rate_std_rad_s : sqrt(P0) of x1 and x3
     initial_rate_derivative_std_rad_s2 : sqrt(P0) of x2
-    initial_current_std_A : sqrt(P0) of x4
+    initial_current_std_A : sqrt(P0) of the delay states
     rate_noise_intensity : Q_c of x1 and x3, (rad/s)^2 / s
     rate_derivative_noise_intensity : Q_c of x2, (rad/s^2)^2 / s
-    current_noise_intensity : Q_c of x4, A^2 / s
-    inertia_noise_intensity : Q_c of J, (kg m^2)^2 / s (0: J constant, eq 15)
-    friction_noise_intensity : Q_c of B_v, (Nm s/rad)^2 / s (0: B_v constant, eq 15)
-    substeps : Runge-Kutta steps per sample in the time update
-    parameter_bounds_fraction : (low, high); after each measurement update J
-        and B_v are projected onto [low, high] times their initial guesses
+    current_noise_intensity : Q_c of the delay states, A^2 / s
+    parameter_drift_per_s : Q_c of each parameter coordinate as a fraction
+        of its prior variance per second (0: constant parameters, eq 15)
+    parameterization : the coordinates of the parameters in the state
+    discretization : the time update (exact by default, RK4 the reference)
+    substeps : RK4 steps per sample (``RK4`` only)
+    update : who computes the measurement update
+    noise_refresh_tolerance : Q_d is recomputed when the linearization has
+        moved by more than this (relative, see
+        :class:`~identification.discretization.ProcessNoise`)
+    parameter_bounds_fraction : (low, high): J and B_v are kept within
+        [low, high] times their guesses (in the inverse coordinates: 1/J
+        within [1/high, 1/low] / J0, B_v/J within [low/high, high/low] B0/J0),
+        F_c >= 0
+    max_time_on_bound_s : an estimate on a bound for this long is a divergence
+    divergence_nis : the innovations' mean normalized square over about
+        0.1 s (an exponential average) above this is a divergence: with 1e4
+        they are 100 times the σ the covariance predicts, the filter has lost
+        track (an inadequate model that still tracks stays far below: Coulomb
+        friction of 0.5 Nm reaches about 1e3 in the first 0.2 s)
+    hold_parameters_until_rate_std : the parameters are held (their gain set
+        to 0, a Schmidt "consider" update) until the measured rate has first
+        moved this many measurement standard deviations from its value at the
+        first sample (0: no hold). Before the motion stands out of the noise
+        the data say little about them while the linearization at a wrong
+        guess, or a gimbal that sticks until its drive torque exceeds the
+        Coulomb friction, would make the first updates throw them far off
+        with a covariance that believes it; after a short hold they are not.
+        (A longer one is worse: the states drift on the held guesses.)
     """
 
     measurement_std_rad_s: float = 2e-3
     initial_inertia_std_fraction: float = 1.0
     initial_friction_std_fraction: float = 1.0
+    initial_coulomb_std_Nm: float = 0.5
     initial_rate_std_rad_s: float = 1e-2
     initial_rate_derivative_std_rad_s2: float = 1.0
     initial_current_std_A: float = 1e-2
     rate_noise_intensity: float = 1e-6
     rate_derivative_noise_intensity: float = 1e-6
     current_noise_intensity: float = 1e-8
-    inertia_noise_intensity: float = 0.0
-    friction_noise_intensity: float = 0.0
+    parameter_drift_per_s: float = 0.0
+    parameterization: Parameterization = Parameterization.INVERSE
+    discretization: Discretization = Discretization.EXACT
     substeps: int = 4
+    update: MeasurementUpdate = MeasurementUpdate.SCALAR
+    noise_refresh_tolerance: float = 1e-3
     parameter_bounds_fraction: tuple[float, float] = (0.1, 10.0)
+    max_time_on_bound_s: float = 0.25
+    hold_parameters_until_rate_std: float = 10.0
+    divergence_nis: float = 1e4
 
     def __post_init__(self) -> None:
         for name in (
             "measurement_std_rad_s",
             "initial_inertia_std_fraction",
             "initial_friction_std_fraction",
+            "initial_coulomb_std_Nm",
             "initial_rate_std_rad_s",
             "initial_rate_derivative_std_rad_s2",
             "initial_current_std_A",
+            "noise_refresh_tolerance",
+            "max_time_on_bound_s",
+            "divergence_nis",
         ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0.0):
@@ -183,12 +234,20 @@ class EkfTuning:
             "rate_noise_intensity",
             "rate_derivative_noise_intensity",
             "current_noise_intensity",
-            "inertia_noise_intensity",
-            "friction_noise_intensity",
+            "parameter_drift_per_s",
+            "hold_parameters_until_rate_std",
         ):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0.0):
                 raise IdentificationError(f"EkfTuning.{name} must be finite and >= 0, got {value!r}")
+        for name, kind in (
+            ("parameterization", Parameterization),
+            ("discretization", Discretization),
+            ("update", MeasurementUpdate),
+        ):
+            if not isinstance(getattr(self, name), kind):
+                allowed = ", ".join(v.value for v in kind)
+                raise IdentificationError(f"EkfTuning.{name} must be a {kind.__name__} ({allowed}), got {getattr(self, name)!r}")
         if self.substeps < 1:
             raise IdentificationError(f"EkfTuning.substeps must be >= 1, got {self.substeps!r}")
         low, high = self.parameter_bounds_fraction
@@ -197,28 +256,16 @@ class EkfTuning:
                 f"EkfTuning.parameter_bounds_fraction must satisfy 0 < low < 1 < high, got {self.parameter_bounds_fraction!r}"
             )
 
-    def process_noise_intensity(self) -> np.ndarray:
-        """Q_c, the diagonal 6 x 6 intensity of w(t) in eq 15."""
-        return np.diag(
-            [
-                self.rate_noise_intensity,
-                self.rate_derivative_noise_intensity,
-                self.rate_noise_intensity,
-                self.current_noise_intensity,
-                self.inertia_noise_intensity,
-                self.friction_noise_intensity,
-            ]
-        )
-
-
-def _positive_inertia(x5: float) -> float:
-    # J is in a denominator; an estimate that strays through zero would blow
-    # the model up. A floor far below any real gimbal keeps f finite.
-    return x5 if x5 > 1e-9 else 1e-9
+    def dynamic_noise_intensity(self, structure: ModelStructure = _PAPER) -> np.ndarray:
+        """The diagonal of Q_c for the dynamic states [x1, x2, x3, <delay states>]."""
+        lay = StateLayout.of(structure)
+        q = [self.rate_noise_intensity, self.rate_derivative_noise_intensity, self.rate_noise_intensity]
+        return np.array(q + [self.current_noise_intensity] * lay.n_delay)
 
 
 def state_derivative(x: np.ndarray, current_ref_A: float, model: AxisModel) -> np.ndarray:
-    r"""f(x, u) of eq 15.
+    r"""f(x, u) of eq 15 as printed (see
+    :func:`identification.model.continuous_state_derivative` for the other models).
 
     Parameters
     ----------
@@ -231,22 +278,11 @@ def state_derivative(x: np.ndarray, current_ref_A: float, model: AxisModel) -> n
     -------
     numpy array of shape (6,)
     """
-    wg = model.gyro_natural_frequency_rad_s
-    J = _positive_inertia(float(x[_J]))
-    return np.array(
-        [
-            x[1],
-            -wg * wg * x[0] - 2.0 * model.gyro_damping * wg * x[1] + wg * wg * x[2],
-            (-x[_B] * x[2] + model.gain_Nm_per_A * x[3]) / J,
-            (current_ref_A - x[3]) / model.gyro_delay_s,
-            0.0,
-            0.0,
-        ]
-    )
+    return continuous_state_derivative(x, current_ref_A, model, _PAPER, Parameterization.PHYSICAL)
 
 
 def jacobian(x: np.ndarray, model: AxisModel) -> np.ndarray:
-    r"""The analytic Jacobian :math:`F = \partial f / \partial x` of eq 15.
+    r"""The analytic Jacobian :math:`F = \partial f / \partial x` of eq 15 as printed.
 
     .. math::
 
@@ -262,72 +298,20 @@ def jacobian(x: np.ndarray, model: AxisModel) -> np.ndarray:
 
     (u does not enter F: f is affine in u).
     """
-    F = np.zeros((N_STATES, N_STATES))
-    _fill_jacobian(F, x, model)
-    return F
+    return continuous_jacobian(x, 0.0, model, _PAPER, Parameterization.PHYSICAL)
 
 
-def _fill_jacobian(F: np.ndarray, x: np.ndarray, model: AxisModel) -> None:
-    """Write the x-dependent row 3 and the constant rows of F in place."""
-    wg = model.gyro_natural_frequency_rad_s
-    K = model.gain_Nm_per_A
-    J = _positive_inertia(float(x[_J]))
-    F[0, 1] = 1.0
-    F[1, 0] = -wg * wg
-    F[1, 1] = -2.0 * model.gyro_damping * wg
-    F[1, 2] = wg * wg
-    F[2, 2] = -x[_B] / J
-    F[2, 3] = K / J
-    F[2, 4] = (x[_B] * x[2] - K * x[3]) / (J * J)
-    F[2, 5] = -x[2] / J
-    F[3, 3] = -1.0 / model.gyro_delay_s
+def _positive(name: str, value: float) -> float:
+    if not (np.isfinite(value) and value > 0.0):
+        raise IdentificationError(f"{name} must be finite and > 0, got {value!r}")
+    return float(value)
 
 
-@dataclass(frozen=True)
-class IdentificationResult:
-    """The estimates of J and B_v along the data, and at its end.
-
-    Attributes
-    ----------
-    time_s : the time of each sample (k T), shape (N,)
-    inertia_kgm2, inertia_std_kgm2 : estimate of J and sqrt(P[J, J]) after
-        the measurement update of each sample
-    viscous_friction_Nms_per_rad, viscous_friction_std_Nms_per_rad : the same for B_v
-    innovation_rad_s : y_k minus the predicted x1, per sample
-    sample_period_s : T
-    """
-
-    time_s: np.ndarray
-    inertia_kgm2: np.ndarray
-    inertia_std_kgm2: np.ndarray
-    viscous_friction_Nms_per_rad: np.ndarray
-    viscous_friction_std_Nms_per_rad: np.ndarray
-    innovation_rad_s: np.ndarray
-    sample_period_s: float
-
-    @property
-    def final_inertia_kgm2(self) -> float:
-        """J at the last sample."""
-        return float(self.inertia_kgm2[-1])
-
-    @property
-    def final_inertia_std_kgm2(self) -> float:
-        """sqrt(P[J, J]) at the last sample."""
-        return float(self.inertia_std_kgm2[-1])
-
-    @property
-    def final_viscous_friction_Nms_per_rad(self) -> float:
-        """B_v at the last sample."""
-        return float(self.viscous_friction_Nms_per_rad[-1])
-
-    @property
-    def final_viscous_friction_std_Nms_per_rad(self) -> float:
-        """sqrt(P[B_v, B_v]) at the last sample."""
-        return float(self.viscous_friction_std_Nms_per_rad[-1])
+_NAMES = ("J", "B_v", "F_c")
 
 
 class ParameterEKF:
-    r"""The CD-EKF of §3 on the augmented model of eq 15, one sample at a time.
+    r"""The CD-EKF of §3, one sample at a time.
 
     Call :meth:`update` with the measured rate of sample k, then
     :meth:`predict` with the current reference held from sample k to k+1
@@ -339,14 +323,22 @@ class ParameterEKF:
     sample_period_s : T, the time between two gyro samples
     initial_inertia_kgm2, initial_viscous_friction_Nms_per_rad : the initial
         guesses of J and B_v (> 0)
-    tuning : noise intensities, initial covariance, integration steps
+    tuning : noise intensities, initial covariance, coordinates, discretization
     initial_rate_rad_s : the rate at the first sample (x1 = x3 = this, x2 = 0)
-    initial_current_A : the delayed current x4 at the first sample
+    initial_current_A : the current reference before the first sample (the
+        delay states, or the delay line of ``SAMPLES``, start there)
+    structure : the model (default: eq 15, the paper's lag)
+    initial_coulomb_Nm : the initial guess of F_c (>= 0; with the Coulomb term)
 
     Raises
     ------
     IdentificationError
-        If a guess or the sample period is not finite and > 0.
+        If a guess or the sample period is not finite and > 0 (F_c: >= 0).
+    FilterDivergedError
+        From :meth:`update` and :meth:`predict`: a non-finite innovation, a
+        non-positive innovation variance or inertia, innovations far above
+        their predicted σ, an estimate outside its bounds for
+        ``tuning.max_time_on_bound_s``.
     """
 
     def __init__(
@@ -358,217 +350,397 @@ class ParameterEKF:
         tuning: EkfTuning | None = None,
         initial_rate_rad_s: float = 0.0,
         initial_current_A: float = 0.0,
+        *,
+        structure: ModelStructure | None = None,
+        initial_coulomb_Nm: float = 0.0,
     ) -> None:
         tuning = EkfTuning() if tuning is None else tuning
-        for name, value in (
-            ("sample_period_s", sample_period_s),
-            ("initial_inertia_kgm2", initial_inertia_kgm2),
-            ("initial_viscous_friction_Nms_per_rad", initial_viscous_friction_Nms_per_rad),
-        ):
-            if not (np.isfinite(value) and value > 0.0):
-                raise IdentificationError(f"{name} must be finite and > 0, got {value!r}")
+        structure = _PAPER if structure is None else structure
+        T = _positive("sample_period_s", sample_period_s)
+        J0 = _positive("initial_inertia_kgm2", initial_inertia_kgm2)
+        B0 = _positive("initial_viscous_friction_Nms_per_rad", initial_viscous_friction_Nms_per_rad)
         for name, value in (("initial_rate_rad_s", initial_rate_rad_s), ("initial_current_A", initial_current_A)):
             if not np.isfinite(value):
                 raise IdentificationError(f"{name} must be finite, got {value!r}")
+        if not (np.isfinite(initial_coulomb_Nm) and initial_coulomb_Nm >= 0.0):
+            raise IdentificationError(f"initial_coulomb_Nm must be finite and >= 0, got {initial_coulomb_Nm!r}")
         self.model = model
         self.tuning = tuning
-        self.sample_period_s = float(sample_period_s)
-        self._Qc = tuning.process_noise_intensity()
-        self._F = np.zeros((N_STATES, N_STATES))
-        self._ekf = ExtendedKalmanFilter(dim_x=N_STATES, dim_z=1)
-        self._ekf.x = np.array(
-            [
-                [initial_rate_rad_s],
-                [0.0],
-                [initial_rate_rad_s],
-                [initial_current_A],
-                [initial_inertia_kgm2],
-                [initial_viscous_friction_Nms_per_rad],
-            ]
-        )
-        self._ekf.P = np.diag(
-            [
-                tuning.initial_rate_std_rad_s**2,
-                tuning.initial_rate_derivative_std_rad_s2**2,
-                tuning.initial_rate_std_rad_s**2,
-                tuning.initial_current_std_A**2,
-                (tuning.initial_inertia_std_fraction * initial_inertia_kgm2) ** 2,
-                (tuning.initial_friction_std_fraction * initial_viscous_friction_Nms_per_rad) ** 2,
-            ]
-        )
-        self._ekf.R = np.array([[tuning.measurement_std_rad_s**2]])
+        self.structure = structure
+        self.parameterization = tuning.parameterization
+        self.sample_period_s = T
+        self.layout = lay = StateLayout.of(structure)
+        n, m = lay.n_states, lay.n_dynamic
+        self._inverse = self.parameterization is Parameterization.INVERSE
+        coulomb = structure.coulomb
         low, high = tuning.parameter_bounds_fraction
-        self._low = np.array([low * initial_inertia_kgm2, low * initial_viscous_friction_Nms_per_rad])
-        self._high = np.array([high * initial_inertia_kgm2, high * initial_viscous_friction_Nms_per_rad])
+        Fc0, sFc = float(initial_coulomb_Nm), tuning.initial_coulomb_std_Nm
+        if self._inverse:
+            theta = [1.0 / J0, B0 / J0] + ([Fc0 / J0] if coulomb else [])
+            std = [tuning.initial_inertia_std_fraction / J0, tuning.initial_friction_std_fraction * B0 / J0]
+            std += [sFc / J0] if coulomb else []
+            self._low = [1.0 / (high * J0), low * B0 / (high * J0)]
+            self._high = [1.0 / (low * J0), high * B0 / (low * J0)]
+        else:
+            theta = [J0, B0] + ([Fc0] if coulomb else [])
+            std = [tuning.initial_inertia_std_fraction * J0, tuning.initial_friction_std_fraction * B0]
+            std += [sFc] if coulomb else []
+            self._low = [low * J0, low * B0]
+            self._high = [high * J0, high * B0]
+        if coulomb:
+            self._low.append(0.0)
+            self._high.append(math.inf)
+        x = np.zeros(n)
+        x[0] = x[2] = initial_rate_rad_s
+        if structure.delay is not DelayModel.SAMPLES:
+            x[3] = initial_current_A  # the lag at rest, or the Padé block at rest (z1 = u, z2 = 0)
+        x[m:] = theta
+        p0 = [tuning.initial_rate_std_rad_s, tuning.initial_rate_derivative_std_rad_s2, tuning.initial_rate_std_rad_s]
+        p0 += [tuning.initial_current_std_A] * lay.n_delay
+        self._x = x
+        self._P = np.diag(np.square(p0 + std))
+        self._Qc = np.diag(np.concatenate([tuning.dynamic_noise_intensity(structure), tuning.parameter_drift_per_s * np.square(std)]))
+        self._R = tuning.measurement_std_rad_s**2
+        self._bound_limit = max(1, round(tuning.max_time_on_bound_s / T))
+        self._nis_alpha = min(1.0, T / 0.1)
+        self.recent_nis = 1.0  # the exponential average of nu^2 / S over about 0.1 s
         self.innovation_rad_s = 0.0
+        self.innovation_variance_rad2_s2 = math.nan
+        self.samples = 0
+        self.samples_on_bound = 0
+        self.parameters_released_at = -1  # the sample from which the parameters are updated
+        self._hold_rate_rad_s = tuning.hold_parameters_until_rate_std * tuning.measurement_std_rad_s
+        self._first_rate = math.nan
+        self._K = model.gain_Nm_per_A
+        self._eps = structure.coulomb_smoothing_rad_s
+        # the delay line of SAMPLES: u_{k-m-1} .. u_k
+        self._whole, self._fraction = split_delay(model.gyro_delay_s, T)
+        if structure.delay is not DelayModel.SAMPLES:
+            self._fraction = 0.0
+        self._line: deque[float] = deque([float(initial_current_A)] * (self._whole + 2), maxlen=self._whole + 2)
+        self._exact = tuning.discretization is Discretization.EXACT
+        blocks = cascade_blocks(model, structure)
+        f = self._fraction
+        self._cascade = CascadeExponential(blocks, (T,) if f == 0.0 else (T, f * T, (1.0 - f) * T))
+        self._noise = ProcessNoise(blocks, lay, self._Qc, T, tuning.noise_refresh_tolerance)
+        size = blocks.size
+        self._E = np.zeros((size, size))
+        self._E1 = np.zeros((size, size))
+        self._E2 = np.zeros((size, size))
+        self._z = np.zeros(size)  # [dynamic states, current input, torque input]
+        self._Phi = np.eye(n)
+        self._g = np.zeros(n - m)
+        self._filterpy: ExtendedKalmanFilter | None = None
+        if tuning.update is MeasurementUpdate.FILTERPY:
+            self._filterpy = ExtendedKalmanFilter(dim_x=n, dim_z=1)
+            self._filterpy.R = np.array([[self._R]])
+            self._H = np.zeros((1, n))
+            self._H[0, 0] = 1.0
+
+    # -- estimates ----------------------------------------------------------------
 
     @property
     def x(self) -> np.ndarray:
-        """The augmented state estimate [x1 .. x6], shape (6,) (a copy)."""
-        return np.asarray(self._ekf.x, dtype=float).ravel().copy()
+        """The augmented state estimate, shape (n,) (a copy)."""
+        return self._x.copy()
 
     @property
     def P(self) -> np.ndarray:
-        """The state covariance, 6 x 6 (a copy)."""
-        return np.array(self._ekf.P, dtype=float)
+        """The state covariance, n x n (a copy)."""
+        return self._P.copy()
+
+    @property
+    def theta_view(self) -> np.ndarray:
+        """The parameter coordinates of the state (a view into the filter: read, do not write)."""
+        return self._x[self.layout.parameters]
+
+    @property
+    def theta_covariance_view(self) -> np.ndarray:
+        """Their covariance block (a view into the filter: read, do not write)."""
+        sl = self.layout.parameters
+        return self._P[sl, sl]
+
+    def parameters(self) -> tuple[np.ndarray, np.ndarray]:
+        """(J, B_v[, F_c]) and their covariance (first-order map from the coordinates)."""
+        values, G = physical_parameters(self.theta_view, self.parameterization)
+        return values, G @ self.theta_covariance_view @ G.T
 
     @property
     def inertia_kgm2(self) -> float:
-        """The estimate of J (x5)."""
-        return float(self._ekf.x[_J, 0])
+        """The estimate of J."""
+        th = self.theta_view
+        return float(1.0 / th[0] if self._inverse else th[0])
 
     @property
     def inertia_std_kgm2(self) -> float:
-        """sqrt(P[J, J])."""
-        return float(np.sqrt(max(self._ekf.P[_J, _J], 0.0)))
+        """Its standard deviation."""
+        _, cov = self.parameters()
+        return math.sqrt(max(float(cov[0, 0]), 0.0))
 
     @property
     def viscous_friction_Nms_per_rad(self) -> float:
-        """The estimate of B_v (x6)."""
-        return float(self._ekf.x[_B, 0])
+        """The estimate of B_v."""
+        th = self.theta_view
+        return float(th[1] / th[0] if self._inverse else th[1])
 
     @property
     def viscous_friction_std_Nms_per_rad(self) -> float:
-        """sqrt(P[B_v, B_v])."""
-        return float(np.sqrt(max(self._ekf.P[_B, _B], 0.0)))
+        """Its standard deviation."""
+        _, cov = self.parameters()
+        return math.sqrt(max(float(cov[1, 1]), 0.0))
 
-    def update(self, rate_rad_s: float) -> None:
-        r"""Measurement update with the gyro rate :math:`y_k` (eq 15: y = x1).
+    @property
+    def coulomb_friction_Nm(self) -> float:
+        """The estimate of F_c (NaN without the Coulomb term)."""
+        if not self.structure.coulomb:
+            return math.nan
+        th = self.theta_view
+        return float(th[2] / th[0] if self._inverse else th[2])
 
-        .. math::
+    @property
+    def coulomb_friction_std_Nm(self) -> float:
+        """Its standard deviation (NaN without the Coulomb term)."""
+        if not self.structure.coulomb:
+            return math.nan
+        _, cov = self.parameters()
+        return math.sqrt(max(float(cov[2, 2]), 0.0))
 
-            K = P^- H^T (H P^- H^T + R)^{-1}, \quad
-            \hat x^+ = \hat x^- + K (y_k - H \hat x^-), \quad
-            P^+ = (I - K H) P^- (I - K H)^T + K R K^T
+    def at_bound(self) -> list[str]:
+        """The parameters whose coordinate sits on a bound (names; F_c = 0 is not a bound)."""
+        th = self.theta_view
+        return [
+            _NAMES[j]
+            for j in range(th.size)
+            if (th[j] <= self._low[j] and self._low[j] > 0.0) or th[j] >= self._high[j]
+        ]
 
-        followed by the projection of J and B_v onto their bounds
-        (``tuning.parameter_bounds_fraction`` times the initial guesses): in
-        the first samples, before the excitation has built up, the
-        linearization can throw J through zero, where eq 15 has a pole.
+    # -- the filter -----------------------------------------------------------
+
+    def update(self, rate_rad_s: float) -> float:
+        r"""Measurement update with the gyro rate :math:`y_k` (y = x1); returns the innovation.
+
+        Followed by the projection of the parameters onto their bounds
+        (``tuning.parameter_bounds_fraction``).
+
+        Raises
+        ------
+        FilterDivergedError
+            A non-finite innovation or innovation variance, a non-positive
+            innovation variance, innovations far above their predicted σ
+            (``tuning.divergence_nis``), an estimate outside its bounds for
+            ``tuning.max_time_on_bound_s``.
         """
-        ekf = self._ekf
-        ekf.update(np.array([[float(rate_rad_s)]]), _h_jacobian, _h_of_x)
-        self.innovation_rad_s = float(np.asarray(ekf.y).ravel()[0])
-        ekf.x[_J:, 0] = np.clip(ekf.x[_J:, 0], self._low, self._high)
-        ekf.P = 0.5 * (ekf.P + ekf.P.T)
+        y = float(rate_rad_s)
+        x, P, R = self._x, self._P, self._R
+        S = float(P[0, 0]) + R
+        nu = y - float(x[0])
+        if not (math.isfinite(nu) and math.isfinite(S) and S > 0.0):
+            raise FilterDivergedError(
+                f"the filter diverged at sample {self.samples}: innovation {nu!r} rad/s, "
+                f"innovation variance {S!r} (rad/s)^2"
+            )
+        m = self.layout.n_dynamic
+        if self.parameters_released_at < 0:
+            if self.samples == 0:
+                self._first_rate = y
+            if abs(y - self._first_rate) >= self._hold_rate_rad_s:
+                self.parameters_released_at = self.samples
+        if self._filterpy is None or self.parameters_released_at < 0:
+            # Joseph form, valid for any gain: (I - K H) P (I - K H)^T + K R K^T
+            # = P - K (PH)^T - PH K^T + S K K^T
+            PH = P[:, 0].copy()
+            K = PH / S
+            if self.parameters_released_at < 0:
+                K[m:] = 0.0
+            x += K * nu
+            KP = np.outer(K, PH)
+            P -= KP
+            P -= KP.T
+            P += S * np.outer(K, K)
+        else:
+            ekf = self._filterpy
+            ekf.x = x.reshape(-1, 1)
+            ekf.P = P
+            H = self._H
+            ekf.update(np.array([[y]]), lambda _x: H, lambda s: H @ s)
+            x[:] = np.asarray(ekf.x).ravel()
+            P[:] = 0.5 * (ekf.P + ekf.P.T)
+        self.innovation_rad_s = nu
+        self.innovation_variance_rad2_s2 = S
+        self.samples += 1
+        self.recent_nis += (nu * nu / S - self.recent_nis) * self._nis_alpha
+        if self.recent_nis > self.tuning.divergence_nis:
+            raise FilterDivergedError(
+                f"the filter lost track at sample {self.samples - 1}: the innovations are "
+                f"{math.sqrt(self.recent_nis):.3g} times the sigma its covariance predicts (mean NIS "
+                f"{self.recent_nis:.3g} over the last 0.1 s, above {self.tuning.divergence_nis:g})"
+            )
+        outside = False
+        if self._inverse:
+            # the model is linear in these coordinates and its exponential valid for
+            # any a: only 1/J keeps a floor (> 0); the rest swing freely in the first
+            # samples, where a projection would break the covariance's bookkeeping
+            th = x[m:]
+            outside = not (self._low[0] <= th[0] <= self._high[0] and self._low[1] <= th[1] <= self._high[1])
+            if th[0] < self._low[0]:
+                th[0] = self._low[0]
+        else:
+            for j, (lo, hi) in enumerate(zip(self._low, self._high, strict=True)):
+                v = x[m + j]
+                if v < lo or v > hi:
+                    x[m + j] = lo if v < lo else hi
+                    outside = outside or lo > 0.0 or v > hi  # F_c at 0 is an answer, not a bound
+        self.samples_on_bound = self.samples_on_bound + 1 if outside else 0
+        if self.samples_on_bound >= self._bound_limit:
+            raise FilterDivergedError(
+                f"the filter diverged: {', '.join(self.at_bound()) or 'an estimate'} stayed outside "
+                f"{self.tuning.parameter_bounds_fraction} times the guess for "
+                f"{self.samples_on_bound * self.sample_period_s:.3g} s (at sample {self.samples - 1})"
+            )
+        return nu
 
     def predict(self, current_ref_A: float) -> None:
-        r"""Time update over one sample with the current reference u held.
+        """Time update over one sample with the current reference u held (see the module docstring).
 
-        Integrates :math:`\dot x = f(x, u)` (eq 15) and
-        :math:`\dot P = F P + P F^T + Q_c` together with RK4 on
-        ``tuning.substeps`` steps of T / substeps.
+        Raises
+        ------
+        FilterDivergedError
+            A non-positive inertia in the state (set from outside, or a
+            non-finite state).
         """
         u = float(current_ref_A)
-        x = np.asarray(self._ekf.x, dtype=float).ravel().copy()
-        P = np.array(self._ekf.P, dtype=float)
-        h = self.sample_period_s / self.tuning.substeps
-        for _ in range(self.tuning.substeps):
-            k1x, k1P = self._derivatives(x, P, u)
-            k2x, k2P = self._derivatives(x + 0.5 * h * k1x, P + 0.5 * h * k1P, u)
-            k3x, k3P = self._derivatives(x + 0.5 * h * k2x, P + 0.5 * h * k2P, u)
-            k4x, k4P = self._derivatives(x + h * k3x, P + h * k3P, u)
-            x = x + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-            P = P + (h / 6.0) * (k1P + 2.0 * k2P + 2.0 * k3P + k4P)
-        self._ekf.x = x.reshape(N_STATES, 1)
-        self._ekf.P = 0.5 * (P + P.T)
+        if self.structure.delay is DelayModel.SAMPLES:
+            self._line.append(u)
+        if self._exact:
+            self._predict_exact(u)
+        else:
+            self._predict_rk4(u)
 
-    def step(self, current_ref_A: float, rate_rad_s: float) -> None:
-        """:meth:`update` with the rate of sample k, then :meth:`predict` with its current."""
-        self.update(rate_rad_s)
+    def step(self, current_ref_A: float, rate_rad_s: float) -> float:
+        """:meth:`update` with the rate of sample k, then :meth:`predict` with its current; the innovation."""
+        nu = self.update(rate_rad_s)
         self.predict(current_ref_A)
+        return nu
+
+    def check(self) -> None:
+        """Raise :class:`FilterDivergedError` if the state or covariance is not finite or P has a negative variance."""
+        if not (np.isfinite(self._x).all() and np.isfinite(self._P).all()):
+            raise FilterDivergedError(f"the filter diverged at sample {self.samples}: non-finite state or covariance")
+        if np.min(np.diag(self._P)) < 0.0:
+            raise FilterDivergedError(
+                f"the filter diverged at sample {self.samples}: the covariance lost positive definiteness"
+            )
+
+    def _coordinates(self) -> tuple[float, float, float]:
+        """(1/J, B_v/J, F_c/J) of the estimate."""
+        th = self._x[self.layout.parameters]
+        c = float(th[2]) if self.structure.coulomb else 0.0
+        if self._inverse:
+            inv_J = float(th[0])
+            if not inv_J > 0.0:
+                raise FilterDivergedError(f"the filter diverged: 1/J estimate {inv_J!r} is not > 0")
+            return inv_J, float(th[1]), c
+        J = float(th[0])
+        if not J > 0.0:
+            raise FilterDivergedError(f"the filter diverged: inertia estimate {J!r} kg m^2 is not > 0")
+        return 1.0 / J, float(th[1]) / J, c / J
+
+    def _predict_exact(self, u: float) -> None:
+        x, P, lay = self._x, self._P, self.layout
+        m = lay.n_dynamic
+        inv_J, b, c = self._coordinates()
+        w0 = float(x[2])
+        if self.structure.coulomb:
+            s = math.tanh(w0 / self._eps)
+            ds = (1.0 - s * s) / self._eps
+            a = -b - c * ds
+            # local linearization: a w + (K i + tau) / J equals omega' at the estimate
+            tau = (c / inv_J) * (ds * w0 - s)
+        else:
+            s = 0.0
+            a = -b
+            tau = 0.0
+        T = self.sample_period_s
+        z = self._z
+        z[:m] = x[:m]
+        z[-1] = tau
+        if self.structure.delay is not DelayModel.SAMPLES:
+            i0 = motor_current_A(x, u, self.structure)
+            E = self._cascade(a, inv_J, T, self._E)
+            z[m] = u
+            x[:m] = E[:m] @ z
+        elif self._fraction == 0.0:
+            i0 = self._line[1]  # u_{k-m}
+            E = self._cascade(a, inv_J, T, self._E)
+            z[m] = i0
+            x[:m] = E[:m] @ z
+        else:  # u_{k-m-1} over the first f T, then u_{k-m}
+            f = self._fraction
+            i0 = self._line[0]
+            E1 = self._cascade(a, inv_J, f * T, self._E1)
+            z[m] = i0
+            x[:m] = E1[:m] @ z
+            E2 = self._cascade(a, inv_J, (1.0 - f) * T, self._E2)
+            z[:m] = x[:m]
+            z[m] = self._line[1]
+            x[:m] = E2[:m] @ z
+            E = np.matmul(E2, E1, out=self._E)
+        # the parameters enter the motor's row as torques g . d(theta), g = J d(omega')/d(theta);
+        # g moves with the current and the rate within the sample: its average over the
+        # sample, from the exact mean at both ends (second order in that motion)
+        w1 = float(x[2])
+        w_mean = 0.5 * (w0 + w1)
+        if self.structure.delay is DelayModel.SAMPLES:
+            f = self._fraction
+            i_mean = f * self._line[0] + (1.0 - f) * self._line[1]
+        else:
+            i_mean = 0.5 * (i0 + motor_current_A(x, u, self.structure))
+        s_mean = 0.5 * (s + math.tanh(w1 / self._eps)) if lay.coulomb >= 0 else 0.0
+        g = self._g
+        if self._inverse:
+            J = 1.0 / inv_J
+            g[0] = J * self._K * i_mean
+            g[1] = -J * w_mean
+            if lay.coulomb >= 0:
+                g[2] = -J * s_mean
+        else:
+            g[0] = -(inv_J * self._K * i_mean - b * w_mean - c * s_mean)  # J d(omega')/dJ = -omega'
+            g[1] = -w_mean
+            if lay.coulomb >= 0:
+                g[2] = -s_mean
+        Phi = self._Phi
+        Phi[:m, :m] = E[:m, :m]
+        np.outer(E[:m, -1], g, out=Phi[:m, m:])
+        P[:] = Phi @ P @ Phi.T
+        P += P.T
+        P *= 0.5
+        P += self._noise.covariance(a, inv_J, g)
+
+    def _predict_rk4(self, u: float) -> None:
+        T = self.sample_period_s
+        if self.structure.delay is DelayModel.SAMPLES:
+            line, f = self._line, self._fraction
+            segments = [(T, line[1])] if f == 0.0 else [(f * T, line[0]), ((1.0 - f) * T, line[1])]
+        else:
+            segments = [(T, u)]
+        self._coordinates()  # refuses a non-positive inertia, as the exact update does
+        x = self._x.copy()
+        P = self._P.copy()
+        n_sub = self.tuning.substeps
+        for duration, v in segments:
+            h = duration / n_sub
+            for _ in range(n_sub):
+                k1x, k1P = self._derivatives(x, P, v)
+                k2x, k2P = self._derivatives(x + 0.5 * h * k1x, P + 0.5 * h * k1P, v)
+                k3x, k3P = self._derivatives(x + 0.5 * h * k2x, P + 0.5 * h * k2P, v)
+                k4x, k4P = self._derivatives(x + h * k3x, P + h * k3P, v)
+                x = x + (h / 6.0) * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
+                P = P + (h / 6.0) * (k1P + 2.0 * k2P + 2.0 * k3P + k4P)
+        self._x[:] = x
+        self._P[:] = 0.5 * (P + P.T)
 
     def _derivatives(self, x: np.ndarray, P: np.ndarray, u: float) -> tuple[np.ndarray, np.ndarray]:
-        F = self._F
-        _fill_jacobian(F, x, self.model)
+        args = (x, u, self.model, self.structure, self.parameterization)
+        F = continuous_jacobian(*args)
         FP = F @ P
-        return state_derivative(x, u, self.model), FP + FP.T + self._Qc
-
-
-def _h_jacobian(x: np.ndarray) -> np.ndarray:
-    return _H
-
-
-def _h_of_x(x: np.ndarray) -> np.ndarray:
-    return _H @ x
-
-
-def identify_axis(
-    model: AxisModel,
-    sample_period_s: float,
-    current_ref_A: np.ndarray,
-    rate_rad_s: np.ndarray,
-    initial_inertia_kgm2: float,
-    initial_viscous_friction_Nms_per_rad: float,
-    tuning: EkfTuning | None = None,
-    progress: Callable[[int, int], None] | None = None,
-    progress_every: int = 2000,
-) -> IdentificationResult:
-    """Run the CD-EKF of eq 15 over recorded data of one axis.
-
-    Parameters
-    ----------
-    model : the known parameters (Table 1)
-    sample_period_s : T
-    current_ref_A : u_k, the current reference applied from sample k to k+1, shape (N,)
-    rate_rad_s : y_k, the gyro rate of sample k (before u_k acts), shape (N,)
-    initial_inertia_kgm2, initial_viscous_friction_Nms_per_rad : initial guesses (> 0)
-    tuning : see :class:`EkfTuning`
-    progress : called as ``progress(k, N)`` every ``progress_every`` samples and at the end
-
-    Returns
-    -------
-    IdentificationResult
-        J and B_v with their standard deviations after each sample's update.
-
-    Raises
-    ------
-    IdentificationError
-        If the arrays are not one-dimensional, finite and of the same length
-        (at least 2 samples), or a guess is not > 0.
-    """
-    u = np.asarray(current_ref_A, dtype=float)
-    y = np.asarray(rate_rad_s, dtype=float)
-    if u.ndim != 1 or y.ndim != 1:
-        raise IdentificationError(
-            f"current_ref_A and rate_rad_s must be one-dimensional, got shapes {u.shape} and {y.shape}"
-        )
-    if u.size != y.size:
-        raise IdentificationError(
-            f"current_ref_A and rate_rad_s must have the same length, got {u.size} and {y.size}"
-        )
-    if u.size < 2:
-        raise IdentificationError(f"at least 2 samples are needed, got {u.size}")
-    if not (np.isfinite(u).all() and np.isfinite(y).all()):
-        raise IdentificationError("current_ref_A and rate_rad_s must be finite (no NaN or inf)")
-    if progress_every < 1:
-        raise IdentificationError(f"progress_every must be >= 1, got {progress_every!r}")
-    ekf = ParameterEKF(
-        model,
-        sample_period_s,
-        initial_inertia_kgm2,
-        initial_viscous_friction_Nms_per_rad,
-        tuning,
-        initial_rate_rad_s=float(y[0]),
-    )
-    n = u.size
-    out = np.empty((5, n))
-    for k in range(n):
-        ekf.update(y[k])
-        out[0, k] = ekf.inertia_kgm2
-        out[1, k] = ekf.inertia_std_kgm2
-        out[2, k] = ekf.viscous_friction_Nms_per_rad
-        out[3, k] = ekf.viscous_friction_std_Nms_per_rad
-        out[4, k] = ekf.innovation_rad_s
-        ekf.predict(u[k])
-        if progress is not None and ((k + 1) % progress_every == 0 or k + 1 == n):
-            progress(k + 1, n)
-    return IdentificationResult(
-        time_s=np.arange(n) * float(sample_period_s),
-        inertia_kgm2=out[0],
-        inertia_std_kgm2=out[1],
-        viscous_friction_Nms_per_rad=out[2],
-        viscous_friction_std_Nms_per_rad=out[3],
-        innovation_rad_s=out[4],
-        sample_period_s=float(sample_period_s),
-    )
+        return continuous_state_derivative(*args), FP + FP.T + self._Qc

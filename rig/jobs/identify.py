@@ -6,7 +6,7 @@ in the controller's place (so the safe stop, heartbeat, bounds and sample log
 are the loop's own), then — after the run, from the recorded log — feed the
 applied current reference ``applied_<axis>_A`` and the gyro rate
 ``rate_<axis>_rad_s`` of each sample to the CD-EKF of eq 15
-(:func:`identification.ekf.identify_axis`). Row k of the log holds the rate
+(:func:`identification.online.identify_axis`). Row k of the log holds the rate
 measured before the command of row k acts, which is the EKF's convention.
 
 Writes into its run directory ``<runs>/<stamp>-identify-<axis>/``, beside
@@ -29,8 +29,9 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from controller.artifact import package_versions
-from identification.ekf import AxisModel, EkfTuning, IdentificationResult, identify_axis
+from identification.ekf import AxisModel, EkfTuning
 from identification.errors import IdentificationError
+from identification.online import IdentificationResult, identify_axis
 from rig.config.plant_file import AxisEstimate, write_plant_parameters
 from rig.errors import ConfigError, SafetyStopError
 from rig.loop.cycle import LoopResult
@@ -156,7 +157,8 @@ def identify_session(
                 "d_s": model.gyro_delay_s,
             },
             "innovation_rms_rad_s": float(np.sqrt(np.mean(result.innovation_rad_s[n // 2 :] ** 2))),
-            "method": "CD-EKF on eq 15 (first-order lag of eq 12, gain K_a K_t), after the run",
+            "method": "CD-EKF on the model of eq 15 (first-order lag of eq 12, gain K_a K_t), after the run",
+            "identification": result.document(),
             "identified_unix_s": time.time(),
         },
         versions=_versions(),
