@@ -56,6 +56,7 @@ Pure math: no I/O, no threads, no clocks.
 
 from __future__ import annotations
 
+import cmath
 import math
 
 import numpy as np
@@ -269,8 +270,18 @@ class CascadeExponential:
         """
         E0, exp_lam = self._constants(h)
         ea = math.exp(a * h)
-        e_mu = [ea * _phi(mu - a, h) for mu in self._mu]  # e[mu, a]
-        e_lam = [el * _phi(a - lam, h) for lam, el in zip(self._lam, exp_lam, strict=True)]  # e[a, lambda]
+        # e[mu, a]: a is real and the gyro's mu complex, |(mu - a) h| >= |Im mu| h (0.49 for
+        # the paper's gyro): e^w - 1 without expm1 loses no digit worth having
+        e_mu = [ea * (cmath.exp((mu - a) * h) - 1.0) / (mu - a) for mu in self._mu]
+        # e[a, lambda]: a real lambda (the lag's -1/d, 0) is where a can come close
+        e_lam: list[complex] = []
+        for lam, el in zip(self._lam, exp_lam, strict=True):
+            if lam.imag == 0.0:
+                z = a - lam.real
+                w = z * h
+                e_lam.append(el * (math.expm1(w) / z if abs(w) > 1e-8 else h * (1.0 + 0.5 * w)))
+            else:
+                e_lam.append(el * _phi(a - lam, h))
         coef = self._coef
         k = len(self._paths)
         for i, (kind, iq, ip, inv_gap) in enumerate(self._paths):

@@ -76,6 +76,7 @@ __all__ = [
     "continuous_state_derivative",
     "motor_current_A",
     "physical_parameters",
+    "physical_values",
     "split_delay",
 ]
 
@@ -222,6 +223,16 @@ def split_delay(delay_s: float, sample_period_s: float) -> tuple[int, float]:
     return int(m), q - m
 
 
+def physical_values(theta: np.ndarray, parameterization: Parameterization) -> np.ndarray:
+    """(J, B_v[, F_c]) from the coordinates theta, shape (p,) or (N, p)."""
+    th = np.asarray(theta, dtype=float)
+    if parameterization is Parameterization.PHYSICAL:
+        return th.copy()
+    values = th / th[..., :1]
+    values[..., 0] = 1.0 / th[..., 0]
+    return values
+
+
 def physical_parameters(theta: np.ndarray, parameterization: Parameterization) -> tuple[np.ndarray, np.ndarray]:
     """(J, B_v[, F_c]) from the coordinates theta, and the Jacobian d(J, B_v[, F_c]) / d theta.
 
@@ -242,8 +253,7 @@ def physical_parameters(theta: np.ndarray, parameterization: Parameterization) -
     if parameterization is Parameterization.PHYSICAL:
         return th.copy(), eye.copy()
     inv_J = th[..., :1]
-    values = th / inv_J
-    values[..., 0] = 1.0 / th[..., 0]
+    values = physical_values(th, parameterization)
     G = eye / inv_J[..., None]  # d(theta_j / theta_0) / d theta_j = 1 / theta_0
     G[..., :, 0] = -values / inv_J  # d(theta_j / theta_0) / d theta_0 = -theta_j / theta_0^2
     G[..., 0, 0] = -1.0 / th[..., 0] ** 2

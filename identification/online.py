@@ -23,9 +23,10 @@ Honest uncertainty (:class:`ParameterEstimate`), per parameter:
 - ``total_uncertainty``: ``coverage_factor`` × ``filter_std`` +
   ``model_error``, the half-width of the interval the result states.
 
-Convergence (:class:`ConvergenceCriterion`): every parameter's filter σ below
-a fraction of its value, its estimate drifting by less than a fraction over
-the last window, after a minimum time.
+Convergence (:class:`ConvergenceCriterion`), checked every 10 ms of data:
+every parameter's filter σ below a fraction of its value, and the range of
+its estimates at the checks over the last window below a fraction, after a
+minimum time.
 
 Pure math: no I/O, no threads, no clocks (time is the sample count times T).
 """
@@ -33,6 +34,7 @@ Pure math: no I/O, no threads, no clocks (time is the sample count times T).
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -133,8 +135,8 @@ class ConvergenceCriterion:
     Attributes
     ----------
     relative_std : every parameter's filter σ below this fraction of its value
-    relative_drift : and its estimate's range over the last ``drift_window_s``
-        below this fraction of its value
+    relative_drift : and the range of its estimates at the checks (every 10
+        ms of data) over the last ``drift_window_s`` below this fraction of its value
     drift_window_s : that window
     min_time_s : never before this much data
     coulomb_scale_Nm : F_c's σ and drift are taken relative to max(|F_c|, this)
@@ -391,6 +393,8 @@ class OnlineIdentifier:
         self._drift_n = max(2, round(self.criterion.drift_window_s / T))
         self._min_n = round(self.criterion.min_time_s / T)
         self._window_n = max(1, round(self.consistency_settings.window_s / T))
+        # the estimates at the checks since the parameters were released, one drift window's worth
+        self._checkpoints: deque[np.ndarray] = deque(maxlen=self._drift_n // self._every + 1)
         self._converged = False
         self._converged_at: int | None = None
         self._failure: FilterDivergedError | None = None
@@ -457,19 +461,25 @@ class OnlineIdentifier:
     def _check_convergence(self, n: int) -> None:
         ekf = self._filter
         assert ekf is not None
-        if n < max(self._min_n, self._drift_n) or ekf.parameters_released_at < 0:
+        if ekf.parameters_released_at < 0:
             self._converged = False
             return
-        if ekf.parameters_released_at > n - self._drift_n:
+        # sigma now; the drift from the estimates at the checks (every 10 ms) over the window
+        now, cov = ekf.parameters()
+        self._checkpoints.append(now)
+        if len(self._checkpoints) < self._checkpoints.maxlen:  # type: ignore[operator]
             self._converged = False
             return
-        values, stds = self._history.physical(ekf.parameterization, n - self._drift_n)
+        values = np.array(self._checkpoints)
         c = self.criterion
-        scale = np.abs(values[-1]).copy()
+        scale = np.abs(now)
         if self.structure.coulomb:
             scale[2] = max(scale[2], c.coulomb_scale_Nm)
         drift = values.max(axis=0) - values.min(axis=0)
-        self._converged = bool(np.all(stds[-1] <= c.relative_std * scale) and np.all(drift <= c.relative_drift * scale))
+        std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        self._converged = n >= self._min_n and bool(
+            np.all(std <= c.relative_std * scale) and np.all(drift <= c.relative_drift * scale)
+        )
         if self._converged and self._converged_at is None:
             self._converged_at = n
 
