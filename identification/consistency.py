@@ -72,7 +72,9 @@ class ConsistencySettings:
 
     Attributes
     ----------
-    skip_s : the start of the data left out (the filter's transient)
+    skip_s : the start of the data left out (the filter's transient; short
+        enough that a session stopped on convergence, at 0.5 s at the
+        earliest, leaves 0.3 s to test)
     window_s : length of a NIS window
     max_lag : L, the whiteness test's lags 1 .. L
     confidence : two-sided confidence of the NIS bounds and of the band
@@ -81,7 +83,7 @@ class ConsistencySettings:
     min_samples : fewer evaluated samples than this: inconclusive
     """
 
-    skip_s: float = 0.5
+    skip_s: float = 0.2
     window_s: float = 0.1
     max_lag: int = 20
     confidence: float = 0.95

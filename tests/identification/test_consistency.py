@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -42,14 +43,14 @@ S = np.full(N, SIGMA**2)
 def test_white_innovations_of_the_predicted_size_are_adequate() -> None:
     r = innovation_consistency(white(1), S, T_S)
     assert r.verdict is Adequacy.ADEQUATE, r.reasons
-    assert r.start_index == 1000 and r.samples == 5000  # the first 0.5 s left out
+    assert r.start_index == 400 and r.samples == 5600  # the first 0.2 s left out
     assert r.nis_mean == pytest.approx(1.0, abs=0.05)
-    assert r.window_samples == 200 and r.window_nis.shape == (25,)
+    assert r.window_samples == 200 and r.window_nis.shape == (28,)
     # the window bounds: chi^2_200 quantiles (table: 162.73, 241.06) / 200, widened by 1.5
     assert r.window_bounds[0] == pytest.approx(162.73 / 200 / 1.5, rel=1e-4)
     assert r.window_bounds[1] == pytest.approx(241.06 / 200 * 1.5, rel=1e-4)
     assert r.autocorrelation.shape == (20,)
-    assert r.autocorrelation_band == pytest.approx(1.96 / math.sqrt(5000), rel=1e-3)
+    assert r.autocorrelation_band == pytest.approx(1.96 / math.sqrt(5600), rel=1e-3)
     assert r.lags_outside_limit == 4 and r.white
     assert r.ljung_box_limit == pytest.approx(37.566, rel=1e-4)  # chi^2_20 at 99 % (table)
     assert r.ljung_box < r.ljung_box_limit
@@ -60,7 +61,7 @@ def test_white_innovations_of_the_predicted_size_are_adequate() -> None:
 def test_the_autocorrelation_is_the_normalized_one() -> None:
     nu = ar1(2, 0.5)
     r = innovation_consistency(nu, S, T_S)
-    e = nu[1000:] / SIGMA
+    e = nu[400:] / SIGMA
     full = np.correlate(e, e, mode="full")[e.size - 1 :]
     np.testing.assert_allclose(r.autocorrelation, full[1:21] / full[0], rtol=1e-12)
     assert r.autocorrelation[0] == pytest.approx(0.5, abs=0.03)
@@ -82,7 +83,7 @@ def test_correlated_innovations_of_the_predicted_size_are_inadequate() -> None:
     assert not r.white and r.lags_outside <= r.lags_outside_limit  # the count alone would miss it
     assert r.ljung_box > 10 * r.ljung_box_limit
     assert r.reasons[0].startswith("innovations correlated: ")
-    assert "largest +0.29" in r.reasons[0] and "Ljung-Box Q 512" in r.reasons[0]
+    assert re.search(r"largest \+0\.(29|3)\d* at lag 1\), Ljung-Box Q \d+ \(at most 37\.6\)", r.reasons[0]), r.reasons[0]
 
 
 def test_a_misfit_below_the_stated_noise_is_inconclusive() -> None:
@@ -99,9 +100,9 @@ def test_white_innovations_below_the_stated_noise_are_adequate_with_a_note() -> 
 
 
 def test_too_few_samples_are_inconclusive() -> None:
-    r = innovation_consistency(white(7, n=1300), S[:1300], T_S)
+    r = innovation_consistency(white(7, n=700), S[:700], T_S)
     assert r.verdict is Adequacy.INCONCLUSIVE
-    assert r.reasons == ("only 300 samples after the first 0.5 s (at least 400 are needed)",)
+    assert r.reasons == ("only 300 samples after the first 0.2 s (at least 400 are needed)",)
     assert math.isnan(r.nis_mean)
 
 
@@ -117,7 +118,7 @@ def test_the_report_is_json() -> None:
     doc = innovation_consistency(white(9), S, T_S).document()
     text = json.dumps(doc)
     assert json.loads(text)["verdict"] == "adequate"
-    assert doc["windows"] == 25 and len(doc["autocorrelation"]) == 20
+    assert doc["windows"] == 28 and len(doc["autocorrelation"]) == 20
 
 
 def test_bad_input_is_one_clear_error() -> None:
