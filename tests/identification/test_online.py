@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import math
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -148,3 +150,16 @@ def test_bad_settings_are_refused() -> None:
     ident = OnlineIdentifier(AxisModel(), T_S, J, B)
     with pytest.raises(IdentificationError, match="same length"):
         ident.feed_block(np.zeros(3), np.zeros(2))
+
+
+def test_the_example_of_docs_identification_runs() -> None:
+    doc = (Path(__file__).parents[2] / "docs" / "identification.md").read_text()
+    (code,) = re.findall(r"```python\n(.*?)```", doc, flags=re.S)
+    u = sine(3.0)
+    y = measured_rates(u, seed=22)
+    namespace: dict[str, object] = {"samples": list(zip(u.tolist(), y.tolist(), strict=True)), "J_guess": 2 * J, "B_guess": 0.5 * B}
+    exec(compile(code, "docs/identification.md", "exec"), namespace)
+    result = namespace["result"]
+    assert result.converged_at_s is not None and result.converged_at_s <= 1.0  # type: ignore[attr-defined]
+    assert result.consistency.verdict.value == "adequate"  # type: ignore[attr-defined]
+    assert str(namespace["status"]).startswith("J 0.17")
