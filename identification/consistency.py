@@ -17,10 +17,13 @@ Kirubarajan, *Estimation with Applications to Tracking and Navigation*,
   \sqrt{S_k}`, :math:`\rho_j = \sum_k e_k e_{k+j} / \sum_k e_k^2` at lags
   j = 1 .. L, against the band :math:`\pm z / \sqrt{N}` (z = 1.96 at 95 %).
   For white innovations each lag is outside with probability 1 − confidence;
-  more lags outside than the 99 % quantile of that binomial count fail, and
-  so does a Ljung–Box statistic :math:`Q = N (N + 2) \sum_j \rho_j^2 / (N -
-  j)` above the 99 % quantile of :math:`\chi^2_L` (the count alone misses a
-  correlation concentrated at a few lags). A model error leaves a correlated
+  more lags outside than that binomial count's quantile at 1 −
+  ``whiteness_false_alarm`` fail, and so does a Ljung–Box statistic
+  :math:`Q = N (N + 2) \sum_j \rho_j^2 / (N - j)` above the same quantile
+  of :math:`\chi^2_L` (the count alone misses a correlation concentrated at
+  a few lags). At the default 0.1 % a clean run is called inadequate about
+  once in 500; unmodelled dynamics give Q of 10^3 to 10^5 against a limit of
+  45. A model error leaves a correlated
   trace; the test is scale-free, so it holds at the data's actual noise
   level whatever R says.
 
@@ -45,6 +48,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -81,6 +85,8 @@ class ConsistencySettings:
     noise_variance_tolerance : how far R may be off, relative (0.5: +-50 %)
     max_window_fraction : more windows than this above their bound: inadequate
     min_samples : fewer evaluated samples than this: inconclusive
+    whiteness_false_alarm : the probability with which each whiteness test
+        (the count of lags outside the band, Ljung-Box) fails white innovations
     """
 
     skip_s: float = 0.2
@@ -90,6 +96,7 @@ class ConsistencySettings:
     noise_variance_tolerance: float = 0.5
     max_window_fraction: float = 0.1
     min_samples: int = 400
+    whiteness_false_alarm: float = 1e-3
 
     def __post_init__(self) -> None:
         for name in ("skip_s", "noise_variance_tolerance"):
@@ -100,6 +107,10 @@ class ConsistencySettings:
             raise IdentificationError(f"ConsistencySettings.window_s must be finite and > 0, got {self.window_s!r}")
         if not (0.5 < self.confidence < 1.0):
             raise IdentificationError(f"ConsistencySettings.confidence must be in (0.5, 1), got {self.confidence!r}")
+        if not (0.0 < self.whiteness_false_alarm < 0.5):
+            raise IdentificationError(
+                f"ConsistencySettings.whiteness_false_alarm must be in (0, 0.5), got {self.whiteness_false_alarm!r}"
+            )
         if not (0.0 <= self.max_window_fraction < 1.0):
             raise IdentificationError(
                 f"ConsistencySettings.max_window_fraction must be in [0, 1), got {self.max_window_fraction!r}"
@@ -130,7 +141,7 @@ class ConsistencyReport:
     lags_outside : lags with |rho_j| above the band
     lags_outside_limit : more than this fail the whiteness test
     ljung_box : Q over lags 1 .. L
-    ljung_box_limit : the 99 % quantile of chi^2_L; above it the whiteness test fails
+    ljung_box_limit : the quantile of chi^2_L at 1 - whiteness_false_alarm; above it the whiteness test fails
     innovation_rms_rad_s : RMS of the innovations over the span
     predicted_rms_rad_s : sqrt of the mean predicted variance S
     """
@@ -186,10 +197,19 @@ class ConsistencyReport:
         }
 
 
+@lru_cache(maxsize=256)
 def _chi2_mean_bounds(dof: int, confidence: float, tolerance: float) -> tuple[float, float]:
     alpha = 1.0 - confidence
     lo, hi = stats.chi2.ppf([alpha / 2.0, 1.0 - alpha / 2.0], dof) / dof
     return float(lo) / (1.0 + tolerance), float(hi) * (1.0 + tolerance)
+
+
+@lru_cache(maxsize=64)
+def _whiteness_limits(max_lag: int, confidence: float, false_alarm: float) -> tuple[float, int, float]:
+    """(z of the band, the count's limit, Ljung-Box's limit)."""
+    z = float(stats.norm.ppf(0.5 + confidence / 2.0))
+    lags = int(stats.binom.ppf(1.0 - false_alarm, max_lag, 1.0 - confidence))
+    return z, lags, float(stats.chi2.ppf(1.0 - false_alarm, max_lag))
 
 
 def innovation_consistency(
@@ -223,10 +243,7 @@ def innovation_consistency(
     nu, S = nu[start:], S[start:]
     N = nu.size
     W = max(1, round(cfg.window_s / sample_period_s))
-    z = float(stats.norm.ppf(0.5 + cfg.confidence / 2.0))
-    p_out = 1.0 - cfg.confidence
-    lag_limit = int(stats.binom.ppf(0.99, cfg.max_lag, p_out))
-    q_limit = float(stats.chi2.ppf(0.99, cfg.max_lag))
+    z, lag_limit, q_limit = _whiteness_limits(cfg.max_lag, cfg.confidence, cfg.whiteness_false_alarm)
     tol = cfg.noise_variance_tolerance
     if cfg.min_samples > N:
         return ConsistencyReport(

@@ -51,8 +51,8 @@ def test_white_innovations_of_the_predicted_size_are_adequate() -> None:
     assert r.window_bounds[1] == pytest.approx(241.06 / 200 * 1.5, rel=1e-4)
     assert r.autocorrelation.shape == (20,)
     assert r.autocorrelation_band == pytest.approx(1.96 / math.sqrt(5600), rel=1e-3)
-    assert r.lags_outside_limit == 4 and r.white
-    assert r.ljung_box_limit == pytest.approx(37.566, rel=1e-4)  # chi^2_20 at 99 % (table)
+    assert r.lags_outside_limit == 5 and r.white  # P(Binomial(20, 0.05) > 5) = 3e-4
+    assert r.ljung_box_limit == pytest.approx(45.315, rel=1e-4)  # chi^2_20 at 99.9 % (table)
     assert r.ljung_box < r.ljung_box_limit
     assert r.innovation_rms_rad_s == pytest.approx(SIGMA, rel=0.03)
     assert r.predicted_rms_rad_s == pytest.approx(SIGMA, rel=1e-12)
@@ -65,6 +65,14 @@ def test_the_autocorrelation_is_the_normalized_one() -> None:
     full = np.correlate(e, e, mode="full")[e.size - 1 :]
     np.testing.assert_allclose(r.autocorrelation, full[1:21] / full[0], rtol=1e-12)
     assert r.autocorrelation[0] == pytest.approx(0.5, abs=0.03)
+
+
+def test_white_innovations_are_rarely_called_inadequate() -> None:
+    # the verdict's false alarm on white innovations of the predicted size: each
+    # whiteness test at 0.1 %, the NIS tests widened; 2000 runs of 6000 samples
+    rng = np.random.default_rng(10)
+    verdicts = [innovation_consistency(SIGMA * rng.standard_normal(N), S, T_S).verdict for _ in range(2000)]
+    assert verdicts.count(Adequacy.INADEQUATE) <= 8  # 0.4 %; expected about 0.15 %
 
 
 def test_innovations_larger_than_predicted_are_inadequate() -> None:
@@ -83,7 +91,7 @@ def test_correlated_innovations_of_the_predicted_size_are_inadequate() -> None:
     assert not r.white and r.lags_outside <= r.lags_outside_limit  # the count alone would miss it
     assert r.ljung_box > 10 * r.ljung_box_limit
     assert r.reasons[0].startswith("innovations correlated: ")
-    assert re.search(r"largest \+0\.(29|3)\d* at lag 1\), Ljung-Box Q \d+ \(at most 37\.6\)", r.reasons[0]), r.reasons[0]
+    assert re.search(r"largest \+0\.(29|3)\d* at lag 1\), Ljung-Box Q \d+ \(at most 45\.3\)", r.reasons[0]), r.reasons[0]
 
 
 def test_a_misfit_below_the_stated_noise_is_inconclusive() -> None:

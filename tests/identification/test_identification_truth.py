@@ -40,6 +40,7 @@ from rig.emulator.plant import Resonance
 from tests.identification.truth import T_S, measured_rates, sine
 
 TRUTHS = {"paper": (0.1736, 1.15), "heavier": (0.25, 1.5)}
+SEEDS = {"paper": 1, "heavier": 2}  # one noise realization per truth, shared by its guesses and models
 GUESSES = [(0.5, 0.5), (2.0, 2.0), (0.5, 2.0), (2.0, 0.5)]
 SECONDS = 3.0
 
@@ -48,7 +49,7 @@ SECONDS = 3.0
 def data(truth: str, coulomb_Nm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     J, B = TRUTHS[truth]
     u = sine(SECONDS)
-    return u, measured_rates(u, J, B, coulomb_Nm=coulomb_Nm, seed=hash(truth) % 1000)
+    return u, measured_rates(u, J, B, coulomb_Nm=coulomb_Nm, seed=SEEDS[truth])
 
 
 def identify(truth: str, guess: tuple[float, float], structure: ModelStructure, coulomb_Nm: float = 0.0, **kwargs: object) -> IdentificationResult:
