@@ -9,7 +9,8 @@ emulator's in-process link in lockstep at 1 kHz:
 2. a 0.5 s stall of the cyclic path inside the loop (every other thread
    alive): the time from the stall to zero torque on each drive, against the
    stated bound (RPDO deadline where the drive has one, else the consumer
-   time + the background heartbeat's 10 ms look), and the loop's stop reason;
+   time + the background heartbeat's 10 ms look, plus the emulated drive's
+   5 ms watchdog check), met or not, and the loop's stop reason;
 3. a drive rebooting mid-run: the loop's stop reason.
 
     python benchmarks/bench_bringup.py
@@ -28,6 +29,9 @@ from drivers.errors import AmplifierError
 from drivers.stim300 import Stim300Gyro
 from rig.config.rigfile import DEFAULT, RigConfig
 from rig.emulator.config import EmulatorConfig, Transport
+from rig.emulator.emulator import (
+    _HOUSEKEEPING_PERIOD_S as HOUSEKEEPING_PERIOD_S,  # the drives' watchdog look
+)
 from rig.emulator.emulator import Emulator
 from rig.emulator.profiles import PROFILES
 from rig.loop.cycle import ControlLoop
@@ -120,8 +124,15 @@ def stall(profile: str) -> str:
     a = amplifier_config(cfg)
     deadline = found is not None and found.rpdo_deadline
     bound = a.command_timeout_s if deadline else a.heartbeat_consumer_timeout_s + WATCH_PERIOD_S
+    # the emulated drives look at their watchdogs every housekeeping period
+    limit = bound + HOUSEKEEPING_PERIOD_S
+    met = all(t is not None and t - mark["t"] <= limit for t in offs)
     times = ", ".join("never" if t is None else f"{(t - mark['t']) * 1e3:.1f} ms" for t in offs)
-    return f"0.5 s stall: zero torque after {times} (bound {bound * 1e3:.0f} ms); stop: {result.reason.value}: {result.detail[:70]}"
+    return (
+        f"0.5 s stall: zero torque after {times} (bound {bound * 1e3:.0f} ms + the drive's "
+        f"{HOUSEKEEPING_PERIOD_S * 1e3:.0f} ms check: {'met' if met else 'NOT MET'}); "
+        f"stop: {result.reason.value}: {result.detail[:70]}"
+    )
 
 
 def reboot(profile: str) -> str:
