@@ -55,58 +55,146 @@ def rig_text(rate_hz: float, slcan: str = "", gyro: str = "") -> str:
     return text
 
 
-def realtime_run(
-    rate_hz: float, seconds: float, work: Path, rt_priority: int, timing_out: Path | None = None
-) -> dict[str, object]:
-    loop_cpu, emu_cpu = default_cpus()
+def _start_emulator(
+    rate_hz: float, work: Path, rt_priority: int, timing_out: Path
+) -> tuple[subprocess.Popen[str], dict[str, object], str]:
+    """``gimbal-rig emulate --transport slcan --realtime`` on the last CPU, stamping every datagram."""
+    _, emu_cpu = default_cpus()
     emu_file = work / f"emulator-{rate_hz:.0f}.toml"
     emu_file.write_text(rig_text(rate_hz))
-    controller = design_to_directory(load_config(emu_file), work / f"design-{rate_hz:.0f}", plots=False)
     proc = subprocess.Popen(
         [sys.executable, "-m", "rig.cli.main", "emulate", "--transport", "slcan", "--realtime",
-         "--config", str(emu_file), "--cpu", str(emu_cpu), "--rt-priority", str(rt_priority)]
-        + (["--timing-out", str(timing_out)] if timing_out is not None else []),
+         "--config", str(emu_file), "--cpu", str(emu_cpu), "--rt-priority", str(rt_priority),
+         "--timing-out", str(timing_out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
+    assert proc.stdout is not None and proc.stderr is not None
+    line = proc.stdout.readline()
+    if not line:
+        raise RuntimeError(f"emulator did not start: {proc.stderr.read()}")
+    info = json.loads(line)
+    emu_rt = proc.stderr.readline().strip().removeprefix("gimbal-rig emulate: ")
+    return proc, info, emu_rt
+
+
+def _stop_emulator(proc: subprocess.Popen[str]) -> None:
+    proc.send_signal(signal.SIGINT)
     try:
-        assert proc.stdout is not None and proc.stderr is not None
-        line = proc.stdout.readline()
-        if not line:
-            raise RuntimeError(f"emulator did not start: {proc.stderr.read()}")
-        info = json.loads(line)
-        emu_rt = proc.stderr.readline().strip()
+        proc.wait(10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def end_to_end_s(writes_s: np.ndarray, decoded_s: np.ndarray, counters: np.ndarray, sent_s: np.ndarray) -> np.ndarray:
+    """Per sample: from the emulator's write of its datagram to the SYNC leaving.
+
+    The emulator stamps every datagram it writes (``--timing-out``), in
+    order, datagram i with counter ``i mod 256``; a sample's datagram is the
+    last one written before it was decoded with the sample's counter.
+    CLOCK_MONOTONIC is the same clock in both processes.
+    """
+    last = np.searchsorted(writes_s, decoded_s, side="right") - 1
+    index = last - ((last - counters.astype(np.int64)) & 0xFF)
+    ok = index >= 0
+    return sent_s[ok] - writes_s[index[ok]]
+
+
+def realtime_run(rate_hz: float, seconds: float, work: Path, rt_priority: int, controller: Path) -> dict[str, object]:
+    """The project's loop (a Session on the separate emulator), SCHED_FIFO on the first CPU."""
+    loop_cpu, _ = default_cpus()
+    timing = work / f"writes-project-{rate_hz:.0f}.npy"
+    proc, info, emu_rt = _start_emulator(rate_hz, work, rt_priority, timing)
+    try:
+        can_info = info["can"]
+        assert isinstance(can_info, dict)
         loop_file = work / f"loop-{rate_hz:.0f}.toml"
-        loop_file.write_text(rig_text(rate_hz, info["can"]["channel"], info["gyro"]))
+        loop_file.write_text(rig_text(rate_hz, can_info["channel"], str(info["gyro"])))
         session = Session(load_config(loop_file), work / "runs", realtime=RealtimePolicy(True, rt_priority, loop_cpu))
-        outcome = run_controller(session, controller.controller_path, seconds, label=f"bench-{rate_hz:.0f}")
+        outcome = run_controller(session, controller, seconds, label=f"bench-{rate_hz:.0f}")
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(5)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        _stop_emulator(proc)
     r = outcome.result
-    lat = _latencies(outcome.run_dir)
-    T = 1.0 / rate_hz
+    rows = _samples(outcome.run_dir)
+    decoded = np.asarray(rows["time_s"])
+    latency = np.asarray(rows["latency_s"])
+    e2e = end_to_end_s(np.load(timing), decoded, np.asarray(rows["counter"]), decoded + latency)
     return {
-        "rate_hz": rate_hz,
         "samples": r.samples,
         "expected": round(seconds * rate_hz),
-        "lost": r.lost_samples,
+        "missed": r.lost_samples,
         "stop": r.reason.value + (f": {r.detail}" if r.detail else ""),
-        "latency_s": outcome.summary["latency_s"],
-        "over_one_period": int(np.count_nonzero(lat > T)),
-        "loop_rt": outcome.summary.get("realtime", ""),
-        "emulator_rt": emu_rt.removeprefix("gimbal-rig emulate: "),
-        "run_dir": str(outcome.run_dir),
+        "latency_s": latency,
+        "end_to_end_s": e2e,
+        "rt": outcome.summary.get("realtime", ""),
+        "emulator_rt": emu_rt,
     }
 
 
-def _latencies(run_dir: Path) -> np.ndarray:
-    """The per-sample latency column of the run's record (numpy .npy blocks or similar)."""
+def floor_run(rate_hz: float, seconds: float, work: Path, rt_priority: int) -> dict[str, object]:
+    """The floor (``benchmarks/loop_floor.py``) as its own process on the same CPU and priority."""
+    loop_cpu, _ = default_cpus()
+    timing = work / f"writes-floor-{rate_hz:.0f}.npy"
+    out = work / f"floor-{rate_hz:.0f}.npz"
+    proc, info, emu_rt = _start_emulator(rate_hz, work, rt_priority, timing)
+    try:
+        can_info = info["can"]
+        assert isinstance(can_info, dict)
+        done = subprocess.run(
+            [sys.executable, str(ROOT / "benchmarks" / "loop_floor.py"), "--slcan", str(can_info["channel"]),
+             "--gyro", str(info["gyro"]), "--rate", str(rate_hz), "--seconds", str(seconds),
+             "--cpu", str(loop_cpu), "--rt-priority", str(rt_priority), "--out", str(out)],
+            cwd=ROOT, capture_output=True, text=True, timeout=seconds + 60,
+        )  # fmt: skip
+    finally:
+        _stop_emulator(proc)
+    if done.returncode != 0:
+        raise RuntimeError(f"floor client failed: {done.stderr.strip()}")
+    f = np.load(out)
+    decoded, sent = f["t_decoded_s"], f["t_sent_s"]
+    return {
+        "samples": decoded.size,
+        "expected": round(seconds * rate_hz),
+        "missed": int(f["missed"]),
+        "stop": "completed",
+        "latency_s": sent - decoded,
+        "end_to_end_s": end_to_end_s(np.load(timing), decoded, f["counter"], sent),
+        "rt": str(f["realtime"]),
+        "emulator_rt": emu_rt,
+    }
+
+
+_PERCENTILES = (50.0, 99.0, 99.9)
+
+
+def _figures(x: np.ndarray) -> np.ndarray:
+    return np.percentile(x, _PERCENTILES) if x.size else np.full(len(_PERCENTILES), np.nan)
+
+
+def report(rate_hz: float, seconds: float, project: dict[str, object], floor: dict[str, object]) -> list[str]:
+    """The lines of one rate: each figure of the project beside the floor's, and their ratio."""
+    lines = [f"real time {rate_hz:.0f} Hz, {seconds:g} s over SLCAN + gyro pty (project | floor | ratio):"]
+    for key, what in (("latency_s", "datagram decoded -> SYNC sent"), ("end_to_end_s", "datagram written -> SYNC sent")):
+        a, b = project[key], floor[key]
+        assert isinstance(a, np.ndarray) and isinstance(b, np.ndarray)
+        fa, fb = _figures(a), _figures(b)
+        parts = [
+            f"p{q:g} {va * 1e6:.1f} | {vb * 1e6:.1f} µs | {va / vb:.2f}x" for q, va, vb in zip(_PERCENTILES, fa, fb, strict=True)
+        ]
+        lines.append(f"    {what}: " + "; ".join(parts) + f"; max {a.max() * 1e6:.0f} | {b.max() * 1e6:.0f} µs")
+    lines.append(
+        f"    missed samples {project['missed']} | {floor['missed']}; samples {project['samples']}/{project['expected']} "
+        f"| {floor['samples']}/{floor['expected']}; project stop: {project['stop']} "
+        "(targets: p50 and p99 within 1.5x the floor, no missed sample)"
+    )
+    lines.append(f"    project: {project['rt']}; floor: {floor['rt']}; emulator: {project['emulator_rt']}")
+    return lines
+
+
+def _samples(run_dir: Path) -> np.ndarray:
     from rig.session.runlog import read_samples
 
-    return np.asarray(read_samples(run_dir)["latency_s"])
+    return read_samples(run_dir)
 
 
 def lockstep_speeds(seconds: float, runs: int) -> list[float]:
@@ -118,37 +206,42 @@ def lockstep_speeds(seconds: float, runs: int) -> list[float]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--seconds", type=float, default=60.0, help="real-time duration per rate (default 60)")
+    p.add_argument("--seconds", type=float, default=60.0, help="real-time duration per rate and client (default 60)")
     p.add_argument("--lockstep-seconds", type=float, default=10.0, help="simulated lockstep duration")
     p.add_argument("--lockstep-runs", type=int, default=5, help="lockstep runs (the median is the figure)")
     p.add_argument("--rates", type=float, nargs="*", default=[1000.0, 2000.0], help="real-time rates, Hz (none: lockstep only)")
-    p.add_argument("--rt-priority", type=int, default=50, help="SCHED_FIFO priority of both sides")
+    p.add_argument("--rt-priority", type=int, default=50, help="SCHED_FIFO priority of every side")
     a = p.parse_args()
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as d:
+        work = Path(d)
         for rate in a.rates:
             t0 = time.monotonic()
-            res = realtime_run(rate, a.seconds, Path(d), a.rt_priority)
-            lat = res["latency_s"]
-            assert isinstance(lat, dict)
-            if not lat:
-                print(f"real time {rate:.0f} Hz: no sample; stop: {res['stop']}", flush=True)
-                continue
-            print(
-                f"real time {rate:.0f} Hz, {a.seconds:g} s over SLCAN + gyro pty: latency datagram -> SYNC "
-                f"p50 {lat['p50'] * 1e6:.1f} µs, p99 {lat['p99'] * 1e6:.1f} µs, "
-                f"p99.9 {lat['p99.9'] * 1e6:.1f} µs, max {lat['max'] * 1e6:.0f} µs; "
-                f"missed samples {res['lost']}; {res['samples']}/{res['expected']} samples, "
-                f"{res['over_one_period']} cycles later than one period; stop: {res['stop']}"
-                + (" (target at 2 kHz: p99 <= 200 µs, 0 missed)" if rate == 2000.0 else ""),
-                flush=True,
-            )
-            print(f"    loop: {res['loop_rt']}; emulator: {res['emulator_rt']}; "
-                  f"{time.monotonic() - t0:.0f} s wall", flush=True)  # fmt: skip
+            design = design_to_directory(load_config_text(rig_text(rate), work / f"design-{rate:.0f}.toml"),
+                                         work / f"design-{rate:.0f}", plots=False)  # fmt: skip
+            project = realtime_run(rate, a.seconds, work, a.rt_priority, design.controller_path)
+            floor = floor_run(rate, a.seconds, work, a.rt_priority)
+            for line in report(rate, a.seconds, project, floor):
+                print(line, flush=True)
+            print(f"    {time.monotonic() - t0:.0f} s wall", flush=True)
+    cycle = pure_cpu_cycle()
+    print(cycle, flush=True)
     speeds = lockstep_speeds(a.lockstep_seconds, a.lockstep_runs)
     print(
         f"lockstep 2 kHz: median {np.median(speeds):.1f} simulated s per wall s over {len(speeds)} runs "
-        f"of {a.lockstep_seconds:g} s ({', '.join(f'{v:.1f}' for v in speeds)}; target >= 10)"
+        f"of {a.lockstep_seconds:g} s ({', '.join(f'{v:.1f}' for v in speeds)}; target >= 12)"
     )
+
+
+def load_config_text(text: str, path: Path):  # type: ignore[no-untyped-def]
+    path.write_text(text)
+    return load_config(path)
+
+
+def pure_cpu_cycle() -> str:
+    """The pure-CPU cycle line of ``benchmarks/bench_cycle.py`` (project and floor)."""
+    from bench_cycle import summary_line
+
+    return summary_line()
 
 
 if __name__ == "__main__":

@@ -170,7 +170,7 @@ def run(
                 counters[k] = counter
             k += 1
             due = now + T
-            try:  # the adapter's answers: acknowledgements and TPDOs, dropped
+            try:  # noqa: SIM105 (suppress() costs more on the cycle) -- the adapter's answers, dropped
                 read(can_fd, 65536)
             except BlockingIOError:
                 pass

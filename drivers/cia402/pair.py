@@ -13,8 +13,8 @@ import canopen
 
 from drivers.cia402.codec import HEARTBEAT_COB_BASE, NMT_OPERATIONAL, SYNC_COB_ID
 from drivers.cia402.config import AmplifierConfig
+from drivers.cia402.cyclic import CyclicLink, GenericCyclic, cyclic_link
 from drivers.cia402.drive import Cia402Drive
-from drivers.cia402.slcan import SlcanBus
 from drivers.errors import AmplifierConfigError, AmplifierError, BusError
 
 logger = logging.getLogger(__name__)
@@ -95,9 +95,6 @@ class CurrentAmplifierPair:
             data=bytes([NMT_OPERATIONAL]),
             is_extended_id=False,
         )
-        # A serial-line adapter takes the cyclic frames in one write: one
-        # system call instead of three on the hot path, order kept.
-        self._send_frames = bus.send_frames if isinstance(bus, SlcanBus) else None
         self._heartbeat: threading.Thread | None = None
         self._heartbeat_stop = threading.Event()
         self._heartbeat_error: str | None = None
@@ -109,6 +106,11 @@ class CurrentAmplifierPair:
         self._enabled_at: float | None = None  # set while in the cyclic phase
         self._frames: tuple[can.Message, ...] = (self.az.rpdo, self.el.rpdo, self._sync)
         self._frames_hb: tuple[can.Message, ...] = (*self._frames, self._heartbeat_msg)
+        # The cyclic frames on this bus's transport (drivers.cia402.cyclic):
+        # built when the cyclic phase begins, once the drives' COB-IDs are known.
+        self._link: CyclicLink = GenericCyclic(
+            bus, self._frames, self._frames_hb[3:], self.network.notify, self.network.subscribers
+        )
         self.clamped_az = False
         self.clamped_el = False
 
@@ -171,15 +173,6 @@ class CurrentAmplifierPair:
     def cyclic(self) -> bool:
         """True in the cyclic phase (after :meth:`enable`, before :meth:`disable`)."""
         return self._notifier is None and not self._closed
-
-    def _drain(self) -> None:
-        """Dispatch the frames already received (TPDO1, EMCY, heartbeats) in this thread."""
-        recv = self._bus.recv
-        notify = self.network.notify
-        msg = recv(0.0)
-        while msg is not None:
-            notify(msg.arbitration_id, msg.data, msg.timestamp)
-            msg = recv(0.0)
 
     # --- heartbeat -----------------------------------------------------------
     @property
@@ -304,6 +297,9 @@ class CurrentAmplifierPair:
             drive.start()
             drive.enable()
         self._frames_hb = (*self._frames, self._heartbeat_msg, *self._guard_frames())
+        self._link = cyclic_link(
+            self._bus, self._frames, self._frames_hb[3:], (0, 1), self.network.notify, self.network.subscribers
+        )
         self._hb_countdown = 1
         self._heartbeats_at_enable = self._cyclic_heartbeats
         self._enabled_at = time.monotonic()
@@ -344,23 +340,12 @@ class CurrentAmplifierPair:
         try:
             if countdown:
                 self._hb_countdown = countdown
-                if self._send_frames is not None:
-                    self._send_frames(self._frames)
-                else:
-                    send = self._bus.send
-                    send(az.rpdo)
-                    send(el.rpdo)
-                    send(self._sync)
+                self._link.send(False)
             else:
                 # this cycle also carries the master heartbeat (and guarding requests)
                 self._hb_countdown = self._hb_every
                 self._cyclic_heartbeats += 1
-                if self._send_frames is not None:
-                    self._send_frames(self._frames_hb)
-                else:
-                    send = self._bus.send
-                    for frame in self._frames_hb:
-                        send(frame)
+                self._link.send(self._frames_hb is not self._frames)
         except can.CanError as exc:
             raise BusError(f"{self._channel}: cyclic frames not sent: {exc}") from exc
 
@@ -377,7 +362,7 @@ class CurrentAmplifierPair:
             The bus cannot be read.
         """
         try:
-            self._drain()
+            self._link.receive()
         except can.CanError as exc:
             raise BusError(f"{self._channel}: cannot receive: {exc}") from exc
         self.az.check()

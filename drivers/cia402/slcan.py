@@ -183,6 +183,59 @@ class SlcanBus(slcanBus):
             return
         self._write_bytes(b"".join([format_lawicel(m) for m in msgs]))
 
+    # --- the cyclic path (drivers.cia402.cyclic.SlcanCyclic) -------------------------
+    def fileno_or_none(self) -> int | None:
+        """The serial line's file descriptor; None on a pyserial URL (python-can's I/O then)."""
+        return self._fd
+
+    def send_encoded(self, data: bytes | bytearray | memoryview) -> None:
+        """Write LAWICEL commands already encoded (CRs included) in one ``write``.
+
+        Raises
+        ------
+        can.CanOperationError
+            The serial line cannot be written.
+        """
+        self._write_bytes(data)  # type: ignore[arg-type]
+
+    def take_frame_lines(self) -> list[bytes | can.Message]:
+        """The frames received so far, undecoded: one LAWICEL line each (``t``/``T``/``r``/``R``,
+        without the CR), never blocking; acknowledgements and errors are dropped.
+
+        Frames that python-can's ``recv`` had already queued come first, as
+        messages. A line still incomplete stays for the next call (or ``recv``).
+
+        Raises
+        ------
+        can.CanOperationError
+            The serial line cannot be read.
+        """
+        fd = self._fd
+        if fd is None:
+            raise can.CanOperationError("take_frame_lines needs the serial line's file descriptor")
+        with self._rx_lock:
+            out: list[bytes | can.Message] = []
+            if self._frames:
+                out.extend(self._frames)
+                self._frames.clear()
+            try:
+                chunk = os.read(fd, 65536)
+            except BlockingIOError:
+                return out
+            except OSError as exc:
+                raise can.CanOperationError(f"Could not read from serial device: {exc}") from exc
+            buf = self._rx_buffer
+            if not buf and chunk.count(b"z\r") * 2 == len(chunk):
+                return out  # the usual cycle: the three acknowledgements only
+            buf += chunk
+            end = max(buf.rfind(b"\r"), buf.rfind(b"\a"))
+            if end < 0:
+                return out
+            lines = bytes(buf[:end]).replace(b"\a", b"\r").split(b"\r")
+            del buf[: end + 1]
+            out.extend(line for line in lines if line and line[0] in _FRAME_KINDS)
+            return out
+
     def flush(self) -> None:
         with self._rx_lock:
             self._rx_buffer.clear()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import os
 import select
 import time
 from collections import deque
@@ -226,6 +227,17 @@ class Stim300Gyro:
         self._el_index = 1 + int(m.el)
         self._az_scale = m.az_sign * _RAD_S_PER_RAW
         self._el_scale = m.el_sign * _RAD_S_PER_RAW
+        # A pyserial port on a file descriptor (a tty, a pty) is read with
+        # os.read and waited for with poll/select on it: pyserial's own read
+        # costs an ioctl, a select and a read per call (25 µs of a cycle
+        # against 3). Other ports (URLs, the in-process line) keep its API.
+        fd = getattr(port, "fd", None)
+        self._fd: int | None = fd if isinstance(fd, int) and fd >= 0 else None
+        self._poll: select.poll | None = None
+        if self._fd is not None:
+            os.set_blocking(self._fd, False)  # pyserial opens it so; the reads rely on it
+            self._poll = select.poll()
+            self._poll.register(self._fd, select.POLLIN)
 
     # --- RateGyro ------------------------------------------------------------
     def read(self, timeout_s: float) -> RateSample:
@@ -259,12 +271,14 @@ class Stim300Gyro:
         queue = self._queue
         if queue:
             return queue.popleft()
-        clock = self._clock
-        deadline = clock() + timeout_s
         if not timeout_s >= 0.0 or math.isinf(timeout_s):
             raise GyroConfigError(
                 f"gyro {self.port_name}: timeout_s = {timeout_s!r}, a finite number >= 0 expected"
             )
+        if self._fd is not None:
+            return self._read_fd(timeout_s)
+        clock = self._clock
+        deadline = clock() + timeout_s
         port = self._port
         parser = self._parser
         data: bytes | None
@@ -307,6 +321,57 @@ class Stim300Gyro:
                         queue.append(self._to_sample(item, now))
                     return queue.popleft()
 
+    def _read_fd(self, timeout_s: float) -> RateSample:
+        """:meth:`read` on the port's file descriptor (non-blocking reads, select to wait)."""
+        fd = self._fd
+        assert fd is not None
+        parser = self._parser
+        clock = self._clock
+        deadline = -1.0
+        while True:
+            try:
+                data = os.read(fd, 4096)
+            except BlockingIOError:
+                data = b""
+            except OSError as exc:
+                raise GyroPortError(
+                    f"gyro {self.port_name}: read failed ({exc}); an open serial port expected"
+                ) from exc
+            if data:
+                one = parser.feed_rate(data)
+                if one is not None:  # the usual case: one datagram, no intermediate objects
+                    return RateSample(
+                        clock(),
+                        one[self._az_index] * self._az_scale,
+                        one[self._el_index] * self._el_scale,
+                        one[5],
+                        one[4],
+                        one[6] * 1e-6,
+                        one[7],
+                    )
+                parsed = parser.feed(data)
+                if parsed:
+                    now = clock()
+                    if len(parsed) == 1:
+                        return self._to_sample(parsed[0], now)
+                    queue = self._queue
+                    for item in parsed:
+                        queue.append(self._to_sample(item, now))
+                    return queue.popleft()
+                continue  # part of a datagram: read again before waiting
+            now = clock()
+            if deadline < 0.0:
+                deadline = now + timeout_s
+            remaining = deadline - now
+            if remaining <= 0.0:
+                raise self._timeout_error(timeout_s)
+            try:
+                select.select([fd], [], [], remaining)
+            except (OSError, ValueError) as exc:  # closed under us
+                raise GyroPortError(
+                    f"gyro {self.port_name}: read failed ({exc}); an open serial port expected"
+                ) from exc
+
     def wait_for_input(self, block_until_s: float, spin_until_s: float) -> bool:
         """Wait for input without consuming it: blocked until one time, then busy-polling.
 
@@ -333,8 +398,10 @@ class Stim300Gyro:
         """
         if self._queue:
             return True
-        port = self._port
         clock = self._clock
+        if self._poll is not None:
+            return self._wait_fd(block_until_s, spin_until_s)
+        port = self._port
         try:
             if port.in_waiting:
                 return True
@@ -344,6 +411,27 @@ class Stim300Gyro:
                 select.select([fileno()], [], [], remaining)
             while True:
                 if port.in_waiting:
+                    return True
+                if clock() >= spin_until_s:
+                    return False
+        except (OSError, ValueError) as exc:
+            raise GyroPortError(
+                f"gyro {self.port_name}: poll failed ({exc}); an open serial port expected"
+            ) from exc
+
+    def _wait_fd(self, block_until_s: float, spin_until_s: float) -> bool:
+        """:meth:`wait_for_input` on the port's file descriptor."""
+        assert self._poll is not None and self._fd is not None
+        ready = self._poll.poll
+        clock = self._clock
+        try:
+            if ready(0):
+                return True
+            remaining = block_until_s - clock()
+            if remaining > 0.0:  # select: microseconds (poll's timeout is whole milliseconds)
+                select.select([self._fd], [], [], remaining)
+            while True:
+                if ready(0):
                     return True
                 if clock() >= spin_until_s:
                     return False

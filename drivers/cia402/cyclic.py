@@ -1,0 +1,315 @@
+"""The cyclic path's frames on the wire, per transport: built in place, read without objects.
+
+Each cycle the master sends both RPDO1 frames and the SYNC (every few cycles
+the heartbeat and guarding requests too) and takes in what the drives sent
+(TPDO1, EMCY, heartbeats) among the adapter's acknowledgements. python-can's
+generic path costs a ``can.Message`` per frame each way and a LAWICEL
+f-string per frame sent; here the frames are encoded once, when the cyclic
+phase begins, and each cycle only the RPDOs' four data bytes are written
+into place:
+
+- :class:`SlcanCyclic`: all the cycle's frames as one preallocated LAWICEL
+  text (``t2014...\\rt2024...\\rt0800\\r``), the data bytes' hex digits from a
+  table, one ``write``; of what comes back, only lines of subscribed
+  identifiers are decoded;
+- :class:`SocketcanCyclic`: each frame a preallocated ``struct can_frame``
+  (``<linux/can.h>``: u32 identifier with the EFF/RTR flags, u8 length,
+  three bytes padding and reserved, eight data bytes), one ``send`` each;
+  received frames are read into one buffer and only subscribed identifiers
+  are handed on;
+- :class:`GenericCyclic`: python-can's ``send`` and ``recv``, for any other
+  interface.
+
+The frames are the pair's ``can.Message`` objects: the variable ones (the
+RPDOs, whose data the drives pack in place) are re-read at every
+:meth:`send`; an identifier change (a drive's own PDO COB-IDs) takes a new
+object. Reception hands each frame to ``notify(can_id, data, timestamp)``
+(``canopen.Network.notify``) only when ``subscribers`` (its dict of
+identifiers) has it; everything else is dropped unread.
+"""
+
+from __future__ import annotations
+
+import binascii
+import socket
+import struct
+import time
+from collections.abc import Callable, Collection, Mapping, Sequence
+from typing import Protocol
+
+import can
+
+from drivers.cia402.slcan import SlcanBus
+
+__all__ = [
+    "CyclicLink",
+    "GenericCyclic",
+    "SlcanCyclic",
+    "SocketcanCyclic",
+    "cyclic_link",
+    "lawicel_text",
+    "socketcan_frame",
+]
+
+Notify = Callable[[int, bytearray, float], None]
+
+#: ``_HEX16[i]`` is ``i`` (two bytes, the first high) as four upper-case hex digits.
+_HEX16 = [b"%04X" % i for i in range(1 << 16)]
+
+# <linux/can.h>
+CAN_EFF_FLAG = 0x80000000
+CAN_RTR_FLAG = 0x40000000
+CAN_ERR_FLAG = 0x20000000
+CAN_EFF_MASK = 0x1FFFFFFF
+CAN_SFF_MASK = 0x000007FF
+#: struct can_frame: can_id (host order), len, __pad, __res0, len8_dlc, data[8]
+CAN_FRAME = struct.Struct("=IB3x8s")
+_CAN_ID = struct.Struct("=I")
+_CANFD_MTU = 72
+
+
+class CyclicLink(Protocol):
+    """What :class:`drivers.cia402.pair.CurrentAmplifierPair` needs of a transport on the cycle."""
+
+    def send(self, heartbeat: bool) -> None:
+        """The cycle's frames (with the heartbeat frames when ``heartbeat``), in order.
+
+        Raises
+        ------
+        can.CanError
+            A frame cannot be sent.
+        """
+        ...
+
+    def receive(self) -> None:
+        """Hand what arrived to ``notify``, subscribed identifiers only; never blocks.
+
+        Raises
+        ------
+        can.CanError
+            The bus cannot be read.
+        """
+        ...
+
+
+def lawicel_text(msg: can.Message) -> bytes:
+    """One classic frame as a LAWICEL command with its CR (``t``/``T``/``r``/``R``)."""
+    if msg.is_extended_id:
+        head = b"%s%08X%d" % (b"R" if msg.is_remote_frame else b"T", msg.arbitration_id, msg.dlc)
+    else:
+        head = b"%s%03X%d" % (b"r" if msg.is_remote_frame else b"t", msg.arbitration_id, msg.dlc)
+    return head + (b"" if msg.is_remote_frame else bytes(msg.data).hex().upper().encode("ascii")) + b"\r"
+
+
+def socketcan_frame(msg: can.Message) -> bytes:
+    """One classic frame as Linux's 16-byte ``struct can_frame``."""
+    can_id = msg.arbitration_id | (CAN_EFF_FLAG if msg.is_extended_id else 0)
+    if msg.is_remote_frame:
+        can_id |= CAN_RTR_FLAG
+    data = b"" if msg.is_remote_frame else bytes(msg.data)
+    return CAN_FRAME.pack(can_id, msg.dlc, data)
+
+
+def _check_variable(frames: Sequence[can.Message], variable: Collection[int]) -> None:
+    for i in variable:
+        m = frames[i]
+        if m.is_remote_frame or len(m.data) != 4 or m.dlc != 4:
+            raise ValueError(f"variable frame {i} (0x{m.arbitration_id:X}): 4 data bytes expected")
+
+
+class SlcanCyclic:
+    """The cycle on an SLCAN adapter (:class:`~drivers.cia402.slcan.SlcanBus`).
+
+    Parameters
+    ----------
+    bus : the adapter
+    frames : the frames of every cycle, in order
+    heartbeat_frames : sent after them when :meth:`send` is asked for the heartbeat
+    variable : indices into ``frames`` whose data (4 bytes) changes between cycles
+    notify, subscribers : where received frames go, and which identifiers are wanted
+    """
+
+    def __init__(
+        self,
+        bus: SlcanBus,
+        frames: Sequence[can.Message],
+        heartbeat_frames: Sequence[can.Message],
+        variable: Collection[int],
+        notify: Notify,
+        subscribers: Mapping[int, object],
+    ) -> None:
+        _check_variable(frames, variable)
+        self._bus = bus
+        text = bytearray()
+        slots: list[tuple[bytearray, int]] = []
+        for i, m in enumerate(frames):
+            if i in variable:
+                slots.append((m.data, len(text) + 5))  # "tIIIL" then the data digits
+            text += lawicel_text(m)
+        self._n_plain = len(text)
+        for m in heartbeat_frames:
+            text += lawicel_text(m)
+        self._text = text
+        view = memoryview(text)
+        self._plain = view[: self._n_plain]
+        self._all = view
+        self._slots = tuple(slots)
+        self._notify = notify
+        self._subscribers = subscribers
+
+    def send(self, heartbeat: bool) -> None:
+        text, hex16 = self._text, _HEX16
+        for data, at in self._slots:
+            text[at : at + 4] = hex16[data[0] << 8 | data[1]]
+            text[at + 4 : at + 8] = hex16[data[2] << 8 | data[3]]
+        self._bus.send_encoded(self._all if heartbeat else self._plain)
+
+    def receive(self) -> None:
+        lines = self._bus.take_frame_lines()
+        if not lines:
+            return
+        subscribers, notify = self._subscribers, self._notify
+        for line in lines:
+            if isinstance(line, can.Message):  # queued by python-can's recv before the cycle began
+                if line.arbitration_id in subscribers:
+                    notify(line.arbitration_id, line.data, line.timestamp)
+                continue
+            extended = line[0] in b"TR"
+            n_id = 8 if extended else 3
+            try:
+                can_id = int(line[1 : 1 + n_id], 16)
+                if can_id not in subscribers:
+                    continue
+                dlc = int(line[1 + n_id : 2 + n_id])
+                data = bytearray() if line[0] in b"rR" else bytearray(binascii.unhexlify(line[2 + n_id :]))
+            except (ValueError, binascii.Error):
+                continue  # a garbled line: dropped, as python-can's path drops it
+            if dlc > 8 or (line[0] in b"tT" and len(data) != dlc):
+                continue
+            notify(can_id, data, time.time())
+
+
+class SocketcanCyclic:
+    """The cycle on a raw SocketCAN socket (python-can's ``socketcan`` bus's ``socket``).
+
+    Parameters are those of :class:`SlcanCyclic`, with the socket in place of the adapter.
+    """
+
+    def __init__(
+        self,
+        sock: socket.socket,
+        frames: Sequence[can.Message],
+        heartbeat_frames: Sequence[can.Message],
+        variable: Collection[int],
+        notify: Notify,
+        subscribers: Mapping[int, object],
+    ) -> None:
+        _check_variable(frames, variable)
+        self._sock = sock
+        size = CAN_FRAME.size
+        every = [*frames, *heartbeat_frames]
+        buf = bytearray(b"".join(socketcan_frame(m) for m in every))
+        view = memoryview(buf)
+        self._buf = buf
+        self._frames_plain = tuple(view[i * size : (i + 1) * size] for i in range(len(frames)))
+        self._frames_all = tuple(view[i * size : (i + 1) * size] for i in range(len(every)))
+        self._slots = tuple((frames[i].data, i * size + 8) for i in sorted(variable))
+        self._rx = bytearray(_CANFD_MTU)
+        self._notify = notify
+        self._subscribers = subscribers
+
+    def send(self, heartbeat: bool) -> None:
+        buf = self._buf
+        for data, at in self._slots:
+            buf[at : at + 4] = data
+        send = self._sock.send
+        try:
+            for frame in self._frames_all if heartbeat else self._frames_plain:
+                send(frame)
+        except OSError as exc:
+            raise can.CanOperationError(f"Failed to transmit: {exc.strerror}", exc.errno) from exc
+
+    def receive(self) -> None:
+        rx = self._rx
+        recv_into = self._sock.recv_into
+        subscribers, notify = self._subscribers, self._notify
+        unpack = _CAN_ID.unpack_from
+        while True:
+            try:
+                n = recv_into(rx, _CANFD_MTU, socket.MSG_DONTWAIT)
+            except BlockingIOError:
+                return
+            except OSError as exc:
+                raise can.CanOperationError(f"Error receiving: {exc.strerror}", exc.errno) from exc
+            if n < 8:
+                continue
+            raw = unpack(rx)[0]
+            if raw & CAN_ERR_FLAG:
+                continue  # an error frame: not a drive's
+            can_id = raw & (CAN_EFF_MASK if raw & CAN_EFF_FLAG else CAN_SFF_MASK)
+            if can_id in subscribers:
+                length = 0 if raw & CAN_RTR_FLAG else min(rx[4], n - 8)
+                notify(can_id, rx[8 : 8 + length], time.time())
+
+
+class GenericCyclic:
+    """The cycle on any python-can bus: its ``send`` per frame, its ``recv``."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        frames: Sequence[can.Message],
+        heartbeat_frames: Sequence[can.Message],
+        notify: Notify,
+        subscribers: Mapping[int, object],
+    ) -> None:
+        self._bus = bus
+        self._plain = tuple(frames)
+        self._all = (*frames, *heartbeat_frames)
+        self._notify = notify
+        self._subscribers = subscribers
+
+    def send(self, heartbeat: bool) -> None:
+        send = self._bus.send
+        for frame in self._all if heartbeat else self._plain:
+            send(frame)
+
+    def receive(self) -> None:
+        recv = self._bus.recv
+        subscribers, notify = self._subscribers, self._notify
+        msg = recv(0.0)
+        while msg is not None:
+            if msg.arbitration_id in subscribers and not msg.is_error_frame:
+                notify(msg.arbitration_id, msg.data, msg.timestamp)
+            msg = recv(0.0)
+
+
+def _is_socketcan(bus: can.BusABC) -> bool:
+    try:
+        from can.interfaces.socketcan import SocketcanBus
+    except ImportError:  # not Linux
+        return False
+    return isinstance(bus, SocketcanBus)
+
+
+def cyclic_link(
+    bus: can.BusABC,
+    frames: Sequence[can.Message],
+    heartbeat_frames: Sequence[can.Message],
+    variable: Collection[int],
+    notify: Notify,
+    subscribers: Mapping[int, object],
+) -> CyclicLink:
+    """The fastest :class:`CyclicLink` the bus allows.
+
+    An :class:`~drivers.cia402.slcan.SlcanBus` on a file descriptor takes
+    :class:`SlcanCyclic`; python-can's ``socketcan`` bus :class:`SocketcanCyclic`;
+    anything else (``virtual``, an in-process link, vendor interfaces, an
+    SLCAN adapter on a pyserial URL) :class:`GenericCyclic`.
+    """
+    if isinstance(bus, SlcanBus) and bus.fileno_or_none() is not None:
+        return SlcanCyclic(bus, frames, heartbeat_frames, variable, notify, subscribers)
+    sock = getattr(bus, "socket", None)
+    if _is_socketcan(bus) and isinstance(sock, socket.socket):
+        return SocketcanCyclic(sock, frames, heartbeat_frames, variable, notify, subscribers)
+    return GenericCyclic(bus, frames, heartbeat_frames, notify, subscribers)
