@@ -93,13 +93,25 @@ def run(
         while select.select([fd], [], [], 0.0)[0]:
             if not os.read(fd, 65536):
                 break
+    try:
+        return cycle(can_fd, gyro_fd, rate_hz, round(seconds * rate_hz), node_ids, master_id, heartbeat_every)
+    finally:
+        os.write(can_fd, b"C\r")
+        os.close(can_fd)
+        os.close(gyro_fd)
+
+
+def cycle(
+    can_fd: int, gyro_fd: int, rate_hz: float, n: int, node_ids: tuple[int, int] = (1, 2),
+    master_id: int = 0x7F, heartbeat_every: int = 100,
+) -> tuple[array, array, array, int]:
+    """``n`` cycles on open descriptors (non-blocking); (decoded times, sent times, counters, missed)."""
     table = _torque_text_table()
     head_az = b"t%03X4" % (0x200 + node_ids[0])
     head_el = b"\rt%03X4" % (0x200 + node_ids[1])
     tail = b"\rt0800\r"
     tail_hb = tail + b"t%03X105\r" % (0x700 + master_id)
     T = 1.0 / rate_hz
-    n = round(seconds * rate_hz)
     t_decoded = array("d", bytes(8 * n))
     t_sent = array("d", bytes(8 * n))
     counters = array("i", bytes(4 * n))
@@ -175,9 +187,6 @@ def run(
             except BlockingIOError:
                 pass
         pending = data
-    os.write(can_fd, b"C\r")
-    os.close(can_fd)
-    os.close(gyro_fd)
     return t_decoded, t_sent, counters, missed
 
 

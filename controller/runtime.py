@@ -111,31 +111,46 @@ class RuntimeController:
             self.H = anti_windup_gain(self.A, self.B, self.C)
         else:
             self.H = np.zeros((n, p))
-        # The stacked system transposed: row j holds column j of [[C, D], [A, B]],
-        # so that the running sum over j runs down contiguous rows and its
-        # last row is [u; x+].
-        self._Mt = np.ascontiguousarray(np.block([[self.C, self.D], [self.A, self.B]]).T)
+        n_z = n + m_in  # [x; e], the stacked product's input
+        n_ux = n + p  # [x+; u], its output
+        # The stacked system transposed: row j holds column j of [[A, B], [C, D]],
+        # so that the sum over j (np.add.reduce over axis 0, sequential by
+        # definition: row after row into the output) runs down contiguous rows.
+        self._Mt = np.ascontiguousarray(np.block([[self.A, self.B], [self.C, self.D]]).T)
         self._prod = np.zeros_like(self._Mt)
-        self._sums = np.zeros_like(self._Mt)
         self._Ht = np.ascontiguousarray(self.H.T)
         self._h_prod = np.zeros_like(self._Ht)
-        self._h_sums = np.zeros_like(self._Ht)
-        self._xe = np.zeros(n + m_in)  # [x; e], the stacked product's input
-        self._xe_col = self._xe[:, None]
-        self._ux = self._sums[-1]  # [u; x+], its output (a view of the last running sum)
+        self._h_sum = np.zeros(n)
+        # Two buffers of [x; e] / [x+; u] in turn: a step reads one and writes
+        # the other, whose first n entries are then the next step's state, so
+        # the state is never copied. The next step's error overwrites the u
+        # part (u and x are views, valid until the next step).
+        width = n + max(m_in, p)
+        self._buf = (np.zeros(width), np.zeros(width))
+        self._views = tuple(
+            (
+                self._buf[k][:n_z, None],  # this step's input column
+                self._buf[k][n:n_z],  # where its error goes
+                self._buf[1 - k][:n_ux],  # this step's output
+                self._buf[1 - k][:n],  # the next state
+                self._buf[1 - k][n:n_ux],  # the computed output
+            )
+            for k in (0, 1)
+        )
+        self._turn = 0
         self._n, self._p = n, p
-        self._neg_limit_A = -self.limit_A
-        # The state lives in the product's input and the computed output in
-        # its output (views).
-        self.x = self._xe[:n]
-        self.u = self._ux[:p]  # computed (unsaturated) output
+        self.x = self._buf[0][:n]
+        self.u = self._buf[0][n:n_ux]  # computed (unsaturated) output; zero before the first step
         self.u_applied = np.zeros(p)  # what leaves: clamped and slew-limited
         self._du = np.zeros(p)
         self._du_col = self._du[:, None]
         # the clamp window of the next step, from the last applied output,
-        # and the limits, as lists of floats
+        # and the limits, as lists of floats (a handful of two-element ufunc
+        # calls cost more than their arithmetic)
         self._lo: list[float] = [0.0] * p
         self._hi: list[float] = [0.0] * p
+        self._ua: list[float] = [0.0] * p
+        self._sat: list[bool] = [False] * p
         self._step_l: list[float] = self.max_step_A.tolist()
         self._lim_l: list[float] = self.limit_A.tolist()
         self.saturated = np.zeros(p, dtype=bool)
@@ -147,59 +162,68 @@ class RuntimeController:
 
     def reset(self) -> None:
         """Zero the state and the output history."""
-        self.x[:] = 0.0
-        self.u[:] = 0.0
+        for buf in self._buf:
+            buf[:] = 0.0
         self.u_applied[:] = 0.0
         self.saturated[:] = False
+        self._ua = [0.0] * self._p
         self._set_window()
 
     def _set_window(self) -> None:
         """The clamp window around the last applied output: the tighter of the
-        magnitude limit and the slew window (plain floats: a handful of
-        two-element ufunc calls cost more than their arithmetic)."""
-        lo_out, hi_out = self._lo, self._hi
-        applied = self.u_applied.tolist()
-        for i, (ua, step, lim) in enumerate(zip(applied, self._step_l, self._lim_l, strict=True)):
+        magnitude limit and the slew window."""
+        for i, (ua, step, lim) in enumerate(zip(self._ua, self._step_l, self._lim_l, strict=True)):
             lo = ua - step
             hi = ua + step
             # max(lo, -lim) and min(hi, lim), a NaN kept as np.maximum/minimum keep it
-            lo_out[i] = -lim if lo < -lim or lim != lim else lo
-            hi_out[i] = lim if hi > lim or lim != lim else hi
+            self._lo[i] = -lim if lo < -lim or lim != lim else lo
+            self._hi[i] = lim if hi > lim or lim != lim else hi
 
     def step(self, error_rad_s: np.ndarray) -> np.ndarray:
         """One sample: rate error of both axes -> applied current reference [A].
 
-        Returns the internal array ``u_applied`` (valid until the next call).
-        ``saturated`` tells which axes were clamped or slew-limited.
+        Returns the internal array ``u_applied`` (valid until the next call);
+        ``u`` and ``x`` are the computed output and the new state (views,
+        valid until the next call). ``saturated`` tells which axes were
+        clamped or slew-limited.
         """
-        p = self._p
-        ux = self._ux
-        self._xe[self._n :] = error_rad_s  # xe[:n] is self.x
-        # [u; A x + B e] in the fixed order (module docstring); self.u is ux[:p]
-        np.multiply(self._Mt, self._xe_col, out=self._prod)
-        np.add.accumulate(self._prod, axis=0, out=self._sums)
-        x = self.x
-        x[:] = ux[p:]
-        # Clamp to the window set by the previous step, in floats (see
-        # _set_window): np.minimum(np.maximum(u, lo), hi), NaN propagated.
-        ua, sat = self.u_applied, self.saturated
-        lo_l, hi_l = self._lo, self._hi
+        z_col, e_slot, out, x, u = self._views[self._turn]
+        self._turn ^= 1
+        e_slot[:] = error_rad_s
+        # [x+; u] = [[A, B], [C, D]] [x; e] in the fixed order (module docstring)
+        np.multiply(self._Mt, z_col, out=self._prod)
+        np.add.reduce(self._prod, axis=0, out=out)
+        self.x = x
+        self.u = u
+        # Clamp to the window set by the previous step, in floats:
+        # np.minimum(np.maximum(u, lo), hi), NaN propagated; then the next window.
+        lo_l, hi_l, ua_l, sat_l = self._lo, self._hi, self._ua, self._sat
+        lim_l, max_step_l = self._lim_l, self._step_l
         limited = False
-        for i, v in enumerate(self.u.tolist()):
+        for i, v in enumerate(u.tolist()):
             lo = lo_l[i]
             hi = hi_l[i]
             a = v if v >= lo or v != v else lo  # np.maximum(v, lo): a NaN of either wins
             if a > hi or hi != hi:
                 a = hi  # np.minimum(a, hi): a NaN of either wins
-            ua[i] = a
+            ua_l[i] = a
             clamped = a != v
-            sat[i] = clamped
+            sat_l[i] = clamped
             limited = limited or clamped
+            # the window of the next step around a
+            lim = lim_l[i]
+            max_step = max_step_l[i]
+            lo = a - max_step
+            hi = a + max_step
+            lo_l[i] = -lim if lo < -lim or lim != lim else lo
+            hi_l[i] = lim if hi > lim or lim != lim else hi
+        ua = self.u_applied
+        ua[:] = ua_l
+        self.saturated[:] = sat_l
         # x+ = A x + B e + H (u_applied - u); the term is zero unless limited
         if limited:
-            np.subtract(ua, self.u, out=self._du)
+            np.subtract(ua, u, out=self._du)
             np.multiply(self._Ht, self._du_col, out=self._h_prod)
-            np.add.accumulate(self._h_prod, axis=0, out=self._h_sums)
-            np.add(x, self._h_sums[-1], out=x)
-        self._set_window()
+            np.add.reduce(self._h_prod, axis=0, out=self._h_sum)
+            np.add(x, self._h_sum, out=x)
         return ua

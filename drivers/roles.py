@@ -6,13 +6,14 @@ a test double can stand behind them (the Bluesky protocol style).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 
-@dataclass(frozen=True, slots=True)
-class RateSample:
+class RateSample(NamedTuple):
     """One gyro sample mapped to the gimbal axes.
+
+    A named tuple: made once per sample on the cycle, it costs a third of a
+    frozen dataclass's construction.
 
     Attributes
     ----------

@@ -9,8 +9,8 @@ phase begins, and each cycle only the RPDOs' four data bytes are written
 into place:
 
 - :class:`SlcanCyclic`: all the cycle's frames as one preallocated LAWICEL
-  text (``t2014...\\rt2024...\\rt0800\\r``), the data bytes' hex digits from a
-  table, one ``write``; of what comes back, only lines of subscribed
+  text (``t2014...\\rt2024...\\rt0800\\r``), the data bytes' hex digits
+  written in place, one ``write``; of what comes back, only lines of subscribed
   identifiers are decoded;
 - :class:`SocketcanCyclic`: each frame a preallocated ``struct can_frame``
   (``<linux/can.h>``: u32 identifier with the EFF/RTR flags, u8 length,
@@ -31,6 +31,7 @@ identifiers) has it; everything else is dropped unread.
 from __future__ import annotations
 
 import binascii
+import os
 import socket
 import struct
 import time
@@ -52,9 +53,6 @@ __all__ = [
 ]
 
 Notify = Callable[[int, bytearray, float], None]
-
-#: ``_HEX16[i]`` is ``i`` (two bytes, the first high) as four upper-case hex digits.
-_HEX16 = [b"%04X" % i for i in range(1 << 16)]
 
 # <linux/can.h>
 CAN_EFF_FLAG = 0x80000000
@@ -153,16 +151,27 @@ class SlcanCyclic:
         view = memoryview(text)
         self._plain = view[: self._n_plain]
         self._all = view
+        fd = bus.fileno_or_none()
+        if fd is None:
+            raise ValueError("SlcanCyclic needs the adapter's file descriptor (not a pyserial URL)")
+        self._fd = fd
         self._slots = tuple(slots)
         self._notify = notify
         self._subscribers = subscribers
 
     def send(self, heartbeat: bool) -> None:
-        text, hex16 = self._text, _HEX16
+        text, hexlify = self._text, binascii.b2a_hex
         for data, at in self._slots:
-            text[at : at + 4] = hex16[data[0] << 8 | data[1]]
-            text[at + 4 : at + 8] = hex16[data[2] << 8 | data[3]]
-        self._bus.send_encoded(self._all if heartbeat else self._plain)
+            text[at : at + 8] = hexlify(data).upper()  # the cheapest of the encodings measured
+        out = self._all if heartbeat else self._plain
+        try:  # the usual case: the line takes it all at once, one system call
+            n = os.write(self._fd, out)
+        except BlockingIOError:
+            n = 0
+        except OSError as exc:
+            raise can.CanOperationError(f"Could not write to serial device: {exc}") from exc
+        if n != len(out):
+            self._bus.send_encoded(out[n:])  # the rest, waiting for room as the bus does
 
     def receive(self) -> None:
         lines = self._bus.take_frame_lines()

@@ -5,6 +5,7 @@ Pure: bytes in, decoded datagrams out; no I/O and no clock.
 
 from __future__ import annotations
 
+from binascii import crc32 as _crc32
 from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -117,6 +118,7 @@ class Stim300Parser:
                 f"given; recognized identifiers expected"
             )
         self._is_sample = tuple(b in ids for b in range(256))
+        self._rate_is_sample = self._is_sample[RATE_DATAGRAM_ID]
         self._buf = bytearray()
         self._crlf_at = -1
         self._last_counter = -1
@@ -266,15 +268,11 @@ class Stim300Parser:
         does; None when ``data`` is anything else: then nothing was consumed
         or counted, and :meth:`feed` takes it
         """
-        if (
-            self._buf
-            or len(data) != RATE_DATAGRAM_LENGTH
-            or data[0] != RATE_DATAGRAM_ID
-            or not self._is_sample[RATE_DATAGRAM_ID]
-        ):
+        if self._buf or len(data) != RATE_DATAGRAM_LENGTH or data[0] != RATE_DATAGRAM_ID or not self._rate_is_sample:
             return None
+        # the CRC check of _crc_ok_reflected, inline: this runs once a sample
         mirrored = data.translate(_BIT_REVERSE)
-        if not _crc_ok_reflected(mirrored[:14] + _PAD2, mirrored[14:]):
+        if (_crc32(mirrored[:14] + _PAD2) ^ 0xFFFFFFFF) != int.from_bytes(mirrored[14:], "little"):
             return None
         ident, xh, xl, yh, yl, zh, zl, status, counter, latency, _ = _RATE.unpack(data)
         self.bytes_received += RATE_DATAGRAM_LENGTH
@@ -283,7 +281,8 @@ class Stim300Parser:
         lost = 0 if last < 0 else (counter - last - 1) & 0xFF
         self._last_counter = counter
         self.samples += 1
-        self.lost_samples += lost
+        if lost:
+            self.lost_samples += lost
         self._crlf_at = 0
         return (
             ident,

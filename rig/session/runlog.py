@@ -18,14 +18,20 @@ One directory per session, ``<root>/<YYYYmmdd-HHMMSS>-<label>``, holding
 
 The control loop stores its row tuple into a preallocated float block (one
 C-level conversion of 19 values, about 0.7 µs, after the command has left);
-the writer thread only views a full block as named fields and writes it.
-Converting a block of tuples there instead held the GIL for 0.5-3 ms per
-block, and a real-time loop waking meanwhile waited for it.
+the writer thread only writes a full block: the ``.npy`` header (made once
+per block length) and the block's bytes, which are the named fields' rows
+as they lie in memory, so that it holds the GIL for microseconds (the
+writes and the fsync release it). Converting a block of tuples there
+instead held the GIL for 0.5-3 ms per block, and a real-time loop waking
+meanwhile waited for it. A real-time session starts the writer on the CPUs
+other than the loop's (``writer_cpus``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
+import io
 import os
 import queue
 import threading
@@ -98,7 +104,7 @@ class SampleRecorder:
     the loop continues in the other buffer.
     """
 
-    def __init__(self, run_dir: Path, block_rows: int = 1000) -> None:
+    def __init__(self, run_dir: Path, block_rows: int = 1000, writer_cpus: frozenset[int] | None = None) -> None:
         self.dir = Path(run_dir) / "samples"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.block_rows = int(block_rows)
@@ -111,9 +117,21 @@ class SampleRecorder:
         self.rows_written = 0
         self.extra_buffers = 0  # the writer fell behind this many times
         self._full: queue.Queue[tuple[int, np.ndarray, int] | None] = queue.Queue()
+        self._headers: dict[int, bytes] = {}
+        self._writer_cpus = writer_cpus
+        self.error: BaseException | None = None
         self._writer = threading.Thread(target=self._write_loop, name="sample-writer", daemon=True)
         self._writer.start()
-        self.error: BaseException | None = None
+
+    def _header(self, rows: int) -> bytes:
+        """What ``np.save`` writes before the data of a block of ``rows`` rows."""
+        header = self._headers.get(rows)
+        if header is None:
+            out = io.BytesIO()
+            np.save(out, np.zeros(rows, DTYPE))
+            header = out.getvalue()[: -rows * DTYPE.itemsize]
+            self._headers[rows] = header
+        return header
 
     def _new_block(self) -> np.ndarray:
         return np.zeros((self.block_rows, len(COLUMNS)))
@@ -138,19 +156,22 @@ class SampleRecorder:
         self._row = 0
 
     def _write_loop(self) -> None:
+        if self._writer_cpus is not None:
+            with contextlib.suppress(OSError):  # this thread only (Linux): off the real-time loop's CPU
+                os.sched_setaffinity(0, self._writer_cpus)
         while True:
             item = self._full.get()
             if item is None:
                 return
             index, buf, rows = item
             try:
-                # the float columns of a C-ordered row are DTYPE's fields
-                block = buf[:rows].view(DTYPE).reshape(rows)
+                # the float columns of a C-ordered row are DTYPE's fields: the
+                # block's bytes are the .npy data of its structured view
                 path = self.dir / f"block-{index:06d}.npy"
                 tmp = self.dir / f".block-{index:06d}.npy.tmp"
-                with open(tmp, "wb") as fh:
-                    np.save(fh, block)
-                    fh.flush()
+                with open(tmp, "wb", buffering=0) as fh:
+                    _write_all(fh, memoryview(self._header(rows)))
+                    _write_all(fh, memoryview(buf[:rows].data).cast("B"))
                     os.fsync(fh.fileno())
                 os.replace(tmp, path)
                 self.rows_written += rows
@@ -175,3 +196,9 @@ class SampleRecorder:
         self._writer.join()
         if self.error is not None:
             raise OSError(f"sample log in {self.dir}: {self.error}") from self.error
+
+
+def _write_all(fh: io.RawIOBase, data: memoryview) -> None:
+    while data:
+        n = fh.write(data)
+        data = data[n or 0 :]

@@ -39,6 +39,7 @@ from typing import TextIO
 
 import numpy as np
 
+from drivers.errors import BusError
 from rig.config.files import write_json
 from rig.config.rigfile import RigConfig
 from rig.config.schema import to_toml
@@ -46,7 +47,7 @@ from rig.emulator.config import TimeMode
 from rig.loop.cycle import ControlLoop, LoopResult, LoopSettings, StepController, latency_statistics
 from rig.procedures.scheduler import Procedure, ProcedureOutcome, Scheduler
 from rig.procedures.tap import SampleTap
-from rig.realtime import apply_realtime, default_cpus
+from rig.realtime import apply_realtime, default_cpus, other_cpus, threads_on
 from rig.session.hardware import RigHardware, bus_load, open_rig, uses_builtin_emulator
 from rig.session.runlog import DTYPE, SampleRecorder, new_run_directory, read_samples
 from rig.session.status import StatusLine
@@ -227,7 +228,15 @@ class Session:
         started = time.time()
         with _session_log(run_dir), self._pinned() as pin_line, open_rig(self.cfg, self.time_mode) as hw:
             log.info("session %s on %s", run_dir.name, hw.description)
-            recorder = SampleRecorder(run_dir)
+            # Real time: the loop's helpers run off its CPU, at normal
+            # priority: the sample writer, the status line and the master
+            # heartbeat's watch (started here; enable() finds it running).
+            helpers = self._helper_cpus()
+            recorder = SampleRecorder(run_dir, writer_cpus=helpers)
+            if helpers is not None:
+                # a bus that refuses it now refuses enable() too: the loop reports it
+                with threads_on(helpers), contextlib.suppress(BusError):
+                    hw.amplifiers.start_heartbeat()
             tap = None
             if procedure is not None and duration_s is not None:
                 tap = SampleTap(DTYPE, round(duration_s / settings.sample_time_s) + 1, recorder)
@@ -241,7 +250,8 @@ class Session:
             try:
                 with terminate_as_interrupt(), contextlib.ExitStack() as stack:
                     if self.status is not None:
-                        stack.enter_context(StatusLine(loop, hw.amplifiers, self.status))
+                        with threads_on(helpers):
+                            stack.enter_context(StatusLine(loop, hw.amplifiers, self.status))
                     fifo_line = stack.enter_context(self._fifo())
                     rt_line = ", ".join(x for x in (fifo_line, pin_line) if x) or None
                     if rt_line is not None:
@@ -283,6 +293,12 @@ class Session:
             doc.update(summary or {})
         write_json(run_dir / "summary.json", doc)
         return RunOutcome(run_dir, result, doc, outcome)
+
+    def _helper_cpus(self) -> frozenset[int] | None:
+        """Real time: the CPUs other than the loop's, for its helper threads (None: none, or not real time)."""
+        if not self.realtime.enabled:
+            return None
+        return other_cpus(self.realtime.cpu if self.realtime.cpu is not None else default_cpus()[0])
 
     @contextlib.contextmanager
     def _pinned(self) -> Iterator[str | None]:

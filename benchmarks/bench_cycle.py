@@ -1,0 +1,258 @@
+"""The loop's pure-CPU cycle cost, the project's beside the floor's (``benchmarks/loop_floor.py``).
+
+Both run their real cycle code in batches on input that is already there,
+so that no cycle waits:
+
+- the gyro is one end of a ``SOCK_SEQPACKET`` socket pair filled with a
+  batch of datagrams before the batch (each read returns exactly one, as a
+  pty does at the rate); the project reads it through
+  :class:`drivers.stim300.Stim300Gyro` (its descriptor path), the floor with
+  ``os.read``;
+- the CAN side is a pseudo-terminal: the project's
+  :class:`drivers.cia402.CurrentAmplifierPair` on its SLCAN bus, brought up
+  for real against the emulator's drives (which are then stopped; the bench
+  keeps the adapter's end of the pty and drains it between batches), the
+  floor on the same kind of pty;
+- the project's cycle is :class:`rig.loop.cycle.ControlLoop` with the
+  designed controller, the sample recorder, and the real-time settings (the
+  poll before each sample).
+
+A cycle's cost is the time between consecutive samples' decoding (median
+over every batch). The system calls both make per cycle (a poll and a read
+of the gyro, a write and a read on the CAN pty) are timed alone on the same
+descriptors and subtracted: what is left is the pure-CPU cycle. Target: the
+project's <= 5 µs.
+
+    python benchmarks/bench_cycle.py [--batches N] [--batch N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import select
+import socket
+import statistics
+import sys
+import tempfile
+import time
+import tty
+from dataclasses import replace
+from pathlib import Path
+
+import can
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))  # the sibling modules, run as a script
+
+import loop_floor  # noqa: E402
+from bench_emulator import _designed  # noqa: E402
+
+from controller.runtime import RuntimeController  # noqa: E402
+from drivers.cia402 import CurrentAmplifierPair, open_bus  # noqa: E402
+from drivers.stim300 import Stim300Gyro  # noqa: E402
+from drivers.stim300.codec import encode_rate_datagram  # noqa: E402
+from rig.config.rigfile import DEFAULT  # noqa: E402
+from rig.emulator.config import EmulatorConfig  # noqa: E402
+from rig.emulator.emulator import Emulator  # noqa: E402
+from rig.emulator.slcan import SlcanAdapter  # noqa: E402
+from rig.loop.cycle import ControlLoop, StopReason  # noqa: E402
+from rig.session.hardware import amplifier_config  # noqa: E402
+from rig.session.runlog import SampleRecorder, read_samples  # noqa: E402
+from rig.session.session import REALTIME_SPIN_S, loop_settings  # noqa: E402
+
+_SNDBUF_FORCE = getattr(socket, "SO_SNDBUFFORCE", 32)
+
+
+class _DescriptorPort:
+    """The socket end as the gyro's port: what ``Stim300Gyro`` uses of a pyserial port."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.fd = sock.fileno()
+        self.timeout: float | None = None
+        self.port = "seqpacket"
+
+    @property
+    def in_waiting(self) -> int:
+        return 0
+
+    def read(self, size: int = 1) -> bytes:
+        return self.sock.recv(size)
+
+    def reset_input_buffer(self) -> None:
+        with contextlib.suppress(BlockingIOError):
+            while self.sock.recv(64, socket.MSG_DONTWAIT):
+                pass
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+def _gyro_pair(batch: int) -> tuple[socket.socket, socket.socket]:
+    w, r = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    for s in (w, r):
+        with contextlib.suppress(OSError):  # root may exceed the default limit
+            s.setsockopt(socket.SOL_SOCKET, _SNDBUF_FORCE, 64 * 1024 * 1024)
+        s.setblocking(False)
+    return w, r
+
+
+def _fill(w: socket.socket, batch: int, start: int) -> None:
+    for c in range(start, start + batch):
+        w.send(encode_rate_datagram((0, 0, 0), counter=c & 0xFF))
+
+
+def _drain(fd: int) -> None:
+    with contextlib.suppress(BlockingIOError):
+        while os.read(fd, 65536):
+            pass
+
+
+class _Enabled:
+    """The pair in its cyclic phase, as the loop needs it: enabled already (so
+    each batch's ``run`` does not bring it up again), its safe stop left to the end."""
+
+    def __init__(self, pair: CurrentAmplifierPair) -> None:
+        self.pair = pair
+
+    def enable(self) -> None:
+        pass
+
+    def send_currents(self, current_az_A: float, current_el_A: float) -> None:
+        self.pair.send_currents(current_az_A, current_el_A)
+
+    def receive(self) -> None:
+        self.pair.receive()
+
+    def disable(self) -> None:
+        pass
+
+    def stop_heartbeat(self) -> None:
+        pass
+
+
+def _median_interval_us(t: np.ndarray) -> float:
+    return float(np.median(np.diff(t))) * 1e6
+
+
+def project_cycle_us(batches: int, batch: int) -> tuple[float, float]:
+    """The project's cycle (median µs) and its system calls alone (median µs)."""
+    cfg = DEFAULT
+    amp_cfg = replace(amplifier_config(cfg), tpdo_loss_limit_sync=0)  # the bench sends no TPDO
+    adapter = SlcanAdapter("bench-cycle")
+    adapter.start()
+    emu = Emulator(EmulatorConfig(), bus=can.Bus(interface="virtual", channel="bench-cycle", ignore_config=True))
+    emu.start()
+    bus = open_bus("slcan", adapter.path, cfg.can.bitrate)
+    pair = CurrentAmplifierPair(bus, amp_cfg)
+    pair.enable()  # the real bring-up, against the emulated drives
+    adapter_end = os.dup(adapter.fileno())  # keeps the pty open once the adapter stops
+    adapter.stop()
+    emu.stop()
+    os.set_blocking(adapter_end, False)
+    _drain(adapter_end)
+    w, r = _gyro_pair(batch)
+    gyro = Stim300Gyro(_DescriptorPort(r), cfg.gyro_mapping())
+    k, lim = _designed(), cfg.rig.limits
+    controller = RuntimeController(
+        k.A, k.B, k.C, k.D, cfg.rig.sample_time_s, lim.current_limit_A, lim.slew_limit_A_per_s
+    )
+    settings = replace(loop_settings(cfg), spin_before_sample_s=REALTIME_SPIN_S)
+    intervals: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="bench-cycle-") as d:
+        recorder = SampleRecorder(Path(d))
+        loop = ControlLoop(gyro, _Enabled(pair), controller, settings, recorder, None, gyro.wait_for_input)
+        for b in range(batches):
+            _fill(w, batch, b * batch)
+            result = loop.run(batch * cfg.rig.sample_time_s)
+            _drain(adapter_end)
+            if result.reason is not StopReason.COMPLETED:
+                raise RuntimeError(f"project cycle: {result.reason.value}: {result.detail}")
+        recorder.close()
+        t = np.asarray(read_samples(Path(d))["time_s"])
+    for b in range(batches):
+        intervals.append(_median_interval_us(t[b * batch + 1 : (b + 1) * batch]))
+    syscalls = _syscalls_us(w, r, bus.fileno_or_none(), adapter_end, batch)  # type: ignore[attr-defined]
+    pair.stop_heartbeat()
+    pair.close()
+    bus.shutdown()
+    os.close(adapter_end)
+    w.close()
+    gyro.close()
+    return statistics.median(intervals), syscalls
+
+
+def floor_cycle_us(batches: int, batch: int) -> tuple[float, float]:
+    """The floor's cycle (median µs) and the same system calls alone (median µs)."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    for fd in (master, slave):
+        os.set_blocking(fd, False)
+    w, r = _gyro_pair(batch)
+    intervals = []
+    for b in range(batches):
+        _fill(w, batch, b * batch)
+        t_decoded, _, _, _ = loop_floor.cycle(slave, r.fileno(), 2000.0, batch)
+        _drain(master)
+        intervals.append(_median_interval_us(np.frombuffer(t_decoded)[1:]))
+    syscalls = _syscalls_us(w, r, slave, master, batch)
+    for fd in (master, slave):
+        os.close(fd)
+    w.close()
+    r.close()
+    return statistics.median(intervals), syscalls
+
+
+def _syscalls_us(w: socket.socket, r: socket.socket, can_fd: int | None, can_other_end: int, batch: int) -> float:
+    """One cycle's system calls alone: poll and read of the gyro, write and read on the CAN pty."""
+    assert can_fd is not None
+    frames = b"t20140F000000\rt20240F000000\rt0800\r"
+    poll = select.poll()
+    poll.register(r.fileno(), select.POLLIN)
+    gyro_fd = r.fileno()
+    per: list[float] = []
+    clock = time.perf_counter
+    for b in range(20):
+        _fill(w, batch, b * batch)
+        t = [0.0] * (batch + 1)
+        t[0] = clock()
+        for i in range(batch):
+            poll.poll(0)
+            os.read(gyro_fd, 4096)
+            os.write(can_fd, frames)
+            try:  # noqa: SIM105 (as the cycles do it)
+                os.read(can_fd, 65536)
+            except BlockingIOError:
+                pass
+            t[i + 1] = clock()
+        per.append(float(np.median(np.diff(t))) * 1e6)
+        _drain(can_other_end)
+    return statistics.median(per)
+
+
+def summary_line(batches: int = 50, batch: int = 100) -> str:
+    """One line: the pure-CPU cycle of the project and of the floor, and the system calls."""
+    floor_cycle, floor_sys = floor_cycle_us(batches, batch)
+    project_cycle, project_sys = project_cycle_us(batches, batch)
+    project_cpu, floor_cpu = project_cycle - project_sys, floor_cycle - floor_sys
+    return (
+        f"pure-CPU cycle (cycle minus its system calls timed alone): project {project_cpu:.1f} µs "
+        f"({project_cycle:.1f} - {project_sys:.1f}), floor {floor_cpu:.1f} µs ({floor_cycle:.1f} - {floor_sys:.1f}), "
+        f"ratio {project_cpu / floor_cpu:.2f}x; median over {batches} batches of {batch} cycles (target: project <= 5 µs)"
+    )
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--batches", type=int, default=50, help="batches (the median is the figure)")
+    p.add_argument("--batch", type=int, default=100, help="cycles per batch")
+    a = p.parse_args()
+    print(summary_line(a.batches, a.batch))
+
+
+if __name__ == "__main__":
+    main()
