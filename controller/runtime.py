@@ -20,23 +20,33 @@ stable whatever the controller. When nothing saturates the term is zero and
 the controller is exactly the designed one. ``AntiWindup.NONE`` drops the
 term (for comparison).
 
-The step allocates nothing: every product is written into preallocated
-arrays. Its arithmetic has one fixed order, so that a C implementation
+The step's arithmetic has one fixed order, so that a C implementation
 (:mod:`controller.export_c`) reproduces it bit for bit: each row of the
-stacked system ``[u; x+] = [[C, D], [A, B]] [x; e]`` is the sum of its
+stacked system ``[x+; u] = [[A, B], [C, D]] [x; e]`` is the sum of its
 products taken left to right, ``((M_i0 z_0 + M_i1 z_1) + M_i2 z_2) + ...``
 with every product and every sum rounded once (no fused multiply-add). A
 BLAS matrix-vector product does not promise that order (it splits the sum
-over vector lanes and fuses), so the step forms all products with one
-elementwise multiply and sums them with ``np.add.accumulate``, which is
-sequential by definition; two ufunc calls instead of one BLAS call, about
-2 µs more per step. The anti-windup term, ``x+ += H (u_applied - u)``, is
-formed the same way, and only when an output was limited (otherwise it is
-exactly zero).
+over vector lanes and fuses). Two forms keep it (:class:`StepForm`):
 
-The step never releases the GIL (its ufuncs on arrays this small do not):
-handing it to the loop's other threads is the loop's business
-(``rig.loop.cycle.hand_over_gil``).
+- the scalar form (:mod:`controller.scalar_step`), the default for a small
+  controller such as the paper's 12 states: the products as generated
+  straight-line float arithmetic, the state a list of floats. No numpy on
+  the cycle at all: in a real-time cycle numpy's dispatch runs cold and the
+  array form cost 17-19 µs there against 7 µs (in a tight loop both take
+  about 3.5 µs; ``benchmarks/bench_cycle.py`` prints both);
+- the array form, for larger controllers: all products with one
+  elementwise multiply into a preallocated array and the rows summed with
+  ``np.add.reduce`` over the leading axis (row after row into the output:
+  sequential by definition), from one of two ``[x; e]`` buffers into the
+  other, whose first n entries are then the next state (no copy).
+
+The anti-windup term, ``x+ += H (u_applied - u)``, is formed the same way,
+and only when an output was limited (otherwise it is exactly zero). The
+clamp and the next step's clamp window are one pass over the outputs in
+floats.
+
+The step never releases the GIL: handing it to the loop's other threads is
+the loop's business (``rig.loop.cycle.hand_over_gil``).
 """
 
 from __future__ import annotations
@@ -47,11 +57,20 @@ import numpy as np
 import scipy.linalg as la
 
 from controller.errors import DesignError
+from controller.scalar_step import ScalarAntiWindup, ScalarProducts, scalar_form
 
 
 class AntiWindup(enum.Enum):
     NONE = "none"
     OBSERVER = "observer"
+
+
+class StepForm(enum.Enum):
+    """How the step computes (the same numbers either way, bit for bit)."""
+
+    AUTO = "auto"  # scalar where the controller has one, else arrays
+    SCALAR = "scalar"
+    ARRAYS = "arrays"
 
 
 def anti_windup_gain(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -74,11 +93,20 @@ class RuntimeController:
     slew_limit_A_per_s : per-axis slew limit |u_k - u_{k-1}| <= limit T;
         ``inf`` for none
     anti_windup : the scheme (see the module docstring)
+    form : the step's form (see the module docstring); the result is the same
+
+    Attributes
+    ----------
+    x, u, u_applied, saturated : the state, the computed and the applied
+        output of the last step and which outputs were limited (arrays,
+        valid until the next step)
+    form : the form in use (``StepForm.SCALAR`` or ``StepForm.ARRAYS``)
 
     Raises
     ------
     DesignError
-        If the matrices do not fit together or a limit is not positive.
+        If the matrices do not fit together, a limit is not positive, or
+        the scalar form is asked for a controller that has none.
     """
 
     def __init__(
@@ -91,6 +119,7 @@ class RuntimeController:
         current_limit_A: float | np.ndarray,
         slew_limit_A_per_s: float | np.ndarray = np.inf,
         anti_windup: AntiWindup = AntiWindup.OBSERVER,
+        form: StepForm = StepForm.AUTO,
     ) -> None:
         self.A, self.B, self.C, self.D = (np.ascontiguousarray(m, dtype=float) for m in (A, B, C, D))
         n, m_in = self.B.shape
@@ -111,16 +140,48 @@ class RuntimeController:
             self.H = anti_windup_gain(self.A, self.B, self.C)
         else:
             self.H = np.zeros((n, p))
+        self._n, self._m, self._p = n, m_in, p
+        scalar = None if form is StepForm.ARRAYS else scalar_form(self.A, self.B, self.C, self.D, self.H)
+        if form is StepForm.SCALAR and scalar is None:
+            raise DesignError(
+                f"no scalar form for this controller ({n} states, {m_in} inputs, {p} outputs, "
+                "or a coefficient not finite); use StepForm.ARRAYS or AUTO"
+            )
+        self.form = StepForm.SCALAR if scalar is not None else StepForm.ARRAYS
+        self._products: ScalarProducts | None = scalar[0] if scalar is not None else None
+        self._aw: ScalarAntiWindup | None = scalar[1] if scalar is not None else None
+        # the state and the outputs as floats (the scalar form's own; the
+        # array form keeps them in arrays)
+        self._xl: list[float] = [0.0] * n
+        self._ul: list[float] = [0.0] * p
+        self._ua: list[float] = [0.0] * p
+        self._sat: list[bool] = [False] * p
+        # the clamp window of the next step, from the last applied output,
+        # and the limits, as lists of floats (a handful of two-element ufunc
+        # calls cost more than their arithmetic)
+        self._lo: list[float] = [0.0] * p
+        self._hi: list[float] = [0.0] * p
+        self._step_l: list[float] = self.max_step_A.tolist()
+        self._lim_l: list[float] = self.limit_A.tolist()
+        if self._products is None:
+            self._init_arrays()
+        self._u_applied = np.zeros(p)
+        self._saturated = np.zeros(p, dtype=bool)
+        self._set_window()
+
+    def _init_arrays(self) -> None:
+        n, m_in, p = self._n, self._m, self._p
         n_z = n + m_in  # [x; e], the stacked product's input
         n_ux = n + p  # [x+; u], its output
         # The stacked system transposed: row j holds column j of [[A, B], [C, D]],
-        # so that the sum over j (np.add.reduce over axis 0, sequential by
-        # definition: row after row into the output) runs down contiguous rows.
+        # so that the sum over j (np.add.reduce over axis 0) runs down contiguous rows.
         self._Mt = np.ascontiguousarray(np.block([[self.A, self.B], [self.C, self.D]]).T)
         self._prod = np.zeros_like(self._Mt)
         self._Ht = np.ascontiguousarray(self.H.T)
         self._h_prod = np.zeros_like(self._Ht)
         self._h_sum = np.zeros(n)
+        self._du = np.zeros(p)
+        self._du_col = self._du[:, None]
         # Two buffers of [x; e] / [x+; u] in turn: a step reads one and writes
         # the other, whose first n entries are then the next step's state, so
         # the state is never copied. The next step's error overwrites the u
@@ -138,23 +199,39 @@ class RuntimeController:
             for k in (0, 1)
         )
         self._turn = 0
-        self._n, self._p = n, p
-        self.x = self._buf[0][:n]
-        self.u = self._buf[0][n:n_ux]  # computed (unsaturated) output; zero before the first step
-        self.u_applied = np.zeros(p)  # what leaves: clamped and slew-limited
-        self._du = np.zeros(p)
-        self._du_col = self._du[:, None]
-        # the clamp window of the next step, from the last applied output,
-        # and the limits, as lists of floats (a handful of two-element ufunc
-        # calls cost more than their arithmetic)
-        self._lo: list[float] = [0.0] * p
-        self._hi: list[float] = [0.0] * p
-        self._ua: list[float] = [0.0] * p
-        self._sat: list[bool] = [False] * p
-        self._step_l: list[float] = self.max_step_A.tolist()
-        self._lim_l: list[float] = self.limit_A.tolist()
-        self.saturated = np.zeros(p, dtype=bool)
-        self._set_window()
+        self._x_view = self._buf[0][:n]
+        self._u_view = self._buf[0][n:n_ux]
+
+    # --- the state and the outputs, as arrays ----------------------------------
+    @property
+    def x(self) -> np.ndarray:
+        """The controller state after the last step."""
+        return np.array(self._xl) if self._products is not None else self._x_view
+
+    @property
+    def u(self) -> np.ndarray:
+        """The computed (unlimited) output of the last step [A]."""
+        return np.array(self._ul) if self._products is not None else self._u_view
+
+    @property
+    def u_applied(self) -> np.ndarray:
+        """What left: the last output clamped and slew-limited [A]."""
+        return self._u_applied
+
+    @property
+    def saturated(self) -> np.ndarray:
+        """Which outputs the last step limited."""
+        return self._saturated
+
+    @property
+    def computed_values(self) -> list[float]:
+        """The computed output of the last step as floats (the loop's record; do not modify)."""
+        return self._ul if self._products is not None else self._u_view.tolist()
+
+    @property
+    def saturated_values(self) -> list[bool]:
+        """Which outputs the last step limited, as bools (do not modify)."""
+        return self._sat
 
     @property
     def n_states(self) -> int:
@@ -162,11 +239,13 @@ class RuntimeController:
 
     def reset(self) -> None:
         """Zero the state and the output history."""
-        for buf in self._buf:
-            buf[:] = 0.0
-        self.u_applied[:] = 0.0
-        self.saturated[:] = False
-        self._ua = [0.0] * self._p
+        n, p = self._n, self._p
+        self._xl, self._ul, self._ua, self._sat = [0.0] * n, [0.0] * p, [0.0] * p, [False] * p
+        if self._products is None:
+            for buf in self._buf:
+                buf[:] = 0.0
+        self._u_applied[:] = 0.0
+        self._saturated[:] = False
         self._set_window()
 
     def _set_window(self) -> None:
@@ -182,25 +261,41 @@ class RuntimeController:
     def step(self, error_rad_s: np.ndarray) -> np.ndarray:
         """One sample: rate error of both axes -> applied current reference [A].
 
-        Returns the internal array ``u_applied`` (valid until the next call);
-        ``u`` and ``x`` are the computed output and the new state (views,
-        valid until the next call). ``saturated`` tells which axes were
-        clamped or slew-limited.
+        Returns the internal array ``u_applied`` (valid until the next call).
+        ``saturated`` tells which axes were clamped or slew-limited.
         """
-        z_col, e_slot, out, x, u = self._views[self._turn]
-        self._turn ^= 1
-        e_slot[:] = error_rad_s
-        # [x+; u] = [[A, B], [C, D]] [x; e] in the fixed order (module docstring)
-        np.multiply(self._Mt, z_col, out=self._prod)
-        np.add.reduce(self._prod, axis=0, out=out)
-        self.x = x
-        self.u = u
+        ua = self.step_values(error_rad_s.tolist())
+        self._u_applied[:] = ua
+        self._saturated[:] = self._sat
+        return self._u_applied
+
+    def step_values(self, error_rad_s: list[float]) -> list[float]:
+        """:meth:`step` in floats: the errors in, the applied currents [A] out.
+
+        The cycle's form of the step: no array is read or written (the
+        arrays ``u_applied`` and ``saturated`` are not updated; read
+        :attr:`saturated_values` and :attr:`computed_values`). The list
+        returned is the controller's own, valid until the next call.
+        """
+        products = self._products
+        if products is not None:
+            x_next, u_l = products(self._xl, error_rad_s)
+            self._ul = u_l
+        else:
+            z_col, e_slot, out, x_view, u_view = self._views[self._turn]
+            self._turn ^= 1
+            e_slot[:] = error_rad_s
+            # [x+; u] = [[A, B], [C, D]] [x; e] in the fixed order (module docstring)
+            np.multiply(self._Mt, z_col, out=self._prod)
+            np.add.reduce(self._prod, axis=0, out=out)
+            self._x_view, self._u_view = x_view, u_view
+            u_l = u_view.tolist()
         # Clamp to the window set by the previous step, in floats:
         # np.minimum(np.maximum(u, lo), hi), NaN propagated; then the next window.
         lo_l, hi_l, ua_l, sat_l = self._lo, self._hi, self._ua, self._sat
         lim_l, max_step_l = self._lim_l, self._step_l
         limited = False
-        for i, v in enumerate(u.tolist()):
+        for i, v in enumerate(u_l):
             lo = lo_l[i]
             hi = hi_l[i]
             a = v if v >= lo or v != v else lo  # np.maximum(v, lo): a NaN of either wins
@@ -217,13 +312,16 @@ class RuntimeController:
             hi = a + max_step
             lo_l[i] = -lim if lo < -lim or lim != lim else lo
             hi_l[i] = lim if hi > lim or lim != lim else hi
-        ua = self.u_applied
-        ua[:] = ua_l
-        self.saturated[:] = sat_l
         # x+ = A x + B e + H (u_applied - u); the term is zero unless limited
-        if limited:
-            np.subtract(ua, u, out=self._du)
+        if products is not None:
+            if limited:
+                assert self._aw is not None
+                x_next = self._aw(x_next, [a - v for a, v in zip(ua_l, u_l, strict=True)])
+            self._xl = x_next
+        elif limited:
+            x = self._x_view
+            np.subtract(ua_l, u_l, out=self._du)
             np.multiply(self._Ht, self._du_col, out=self._h_prod)
             np.add.reduce(self._h_prod, axis=0, out=self._h_sum)
             np.add(x, self._h_sum, out=x)
-        return ua
+        return ua_l

@@ -21,7 +21,15 @@ import os
 from collections.abc import Iterator
 from dataclasses import dataclass
 
-__all__ = ["RealtimeOutcome", "apply_realtime", "current_cpu", "default_cpus", "other_cpus", "threads_on"]
+__all__ = [
+    "RealtimeOutcome",
+    "apply_realtime",
+    "current_cpu",
+    "default_cpus",
+    "other_cpus",
+    "threads_below",
+    "threads_on",
+]
 
 # <sys/mman.h>
 _MCL_CURRENT = 1
@@ -84,6 +92,28 @@ def threads_on(cpus: frozenset[int] | None) -> Iterator[None]:
     finally:
         with contextlib.suppress(OSError):
             os.sched_setaffinity(0, before)
+
+
+@contextlib.contextmanager
+def threads_below(priority: int) -> Iterator[None]:
+    """While the block runs, the calling thread is at SCHED_FIFO ``priority - 1``
+    (at normal priority for ``priority`` 1 or a refusal), so that the threads
+    it starts inherit that: above every normal thread, below the loop (which
+    preempts them, and is never kept waiting by them at its own priority);
+    then its own policy is back.
+    """
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    below = priority - 1
+    try:
+        if below >= os.sched_get_priority_min(os.SCHED_FIFO) and below > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(below))
+    except OSError:
+        pass  # not allowed: normal priority, still below the loop
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
 
 
 def current_cpu() -> int | None:

@@ -74,10 +74,17 @@ class Recorder(Protocol):
 
 class StepController(Protocol):
     """What the loop needs of a controller: ``controller.runtime.RuntimeController``,
-    or an excitation source in its place (identification)."""
+    or an excitation source in its place (identification).
 
-    u: np.ndarray  # the computed (unlimited) output of the last step
-    saturated: np.ndarray  # which axes the last step limited
+    A controller that also has ``step_values(errors) -> applied`` (lists of
+    floats) with ``computed_values`` and ``saturated_values`` (as
+    ``RuntimeController`` has) is stepped through those: no array on the cycle.
+    """
+
+    @property
+    def u(self) -> np.ndarray: ...  # the computed (unlimited) output of the last step
+    @property
+    def saturated(self) -> np.ndarray: ...  # which axes the last step limited
 
     def step(self, error_rad_s: np.ndarray) -> np.ndarray: ...
 
@@ -391,6 +398,8 @@ class ControlLoop:
         az, el = self.az, self.el
         stats = self.stats
         error = np.zeros(2)
+        # the controller's float interface, where it has one (RuntimeController)
+        step_values = getattr(ctrl, "step_values", None)
         sum_sq = stats.sum_sq_error_rad_s
         sq_az, sq_el = sum_sq.tolist()
         last_rate = stats.last_rate_rad_s
@@ -436,15 +445,18 @@ class ControlLoop:
             rate_el = sample.rate_el_rad_s
             e_az = r_az - (rate_az + d_az)
             e_el = r_el - (rate_el + d_el)
-            error[0] = e_az
-            error[1] = e_el
             # Python floats from here on: numpy scalars cost more in the
-            # drivers' scaling and in the log row than the one tolist().
-            u_az, u_el = ctrl.step(error).tolist()
+            # drivers' scaling and in the log row than a tolist().
+            if step_values is not None:
+                u_az, u_el = step_values([e_az, e_el])
+            else:
+                error[0] = e_az
+                error[1] = e_el
+                u_az, u_el = ctrl.step(error).tolist()
             amps.send_currents(u_az, u_el)
             latency = monotonic() - t_sample
             hand_over_gil()  # after the command has left
-            sat_az, sat_el = ctrl.saturated.tolist()
+            sat_az, sat_el = ctrl.saturated_values if step_values is not None else ctrl.saturated.tolist()  # type: ignore[attr-defined]
             if sat_az or sat_el:
                 stats.saturated_samples += 1
                 saturated_run += 1
@@ -467,7 +479,7 @@ class ControlLoop:
             stats.last_latency_s = latency
             latencies[k % n_lat] = latency
             if rec is not None:
-                cmd_az, cmd_el = ctrl.u.tolist()
+                cmd_az, cmd_el = ctrl.computed_values if step_values is not None else ctrl.u.tolist()  # type: ignore[attr-defined]
                 rec.record(
                     (
                         t_sample,

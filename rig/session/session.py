@@ -47,7 +47,7 @@ from rig.emulator.config import TimeMode
 from rig.loop.cycle import ControlLoop, LoopResult, LoopSettings, StepController, latency_statistics
 from rig.procedures.scheduler import Procedure, ProcedureOutcome, Scheduler
 from rig.procedures.tap import SampleTap
-from rig.realtime import apply_realtime, default_cpus, other_cpus, threads_on
+from rig.realtime import apply_realtime, default_cpus, other_cpus, threads_below
 from rig.session.hardware import RigHardware, bus_load, open_rig, uses_builtin_emulator
 from rig.session.runlog import DTYPE, SampleRecorder, new_run_directory, read_samples
 from rig.session.status import StatusLine
@@ -228,14 +228,19 @@ class Session:
         started = time.time()
         with _session_log(run_dir), self._pinned() as pin_line, open_rig(self.cfg, self.time_mode) as hw:
             log.info("session %s on %s", run_dir.name, hw.description)
-            # Real time: the loop's helpers run off its CPU, at normal
-            # priority: the sample writer, the status line and the master
-            # heartbeat's watch (started here; enable() finds it running).
+            # Real time: nothing but the loop at its priority on its CPU. The
+            # sample writer's file work goes to the other CPUs; the master
+            # heartbeat's watch (started here, enable() finds it running)
+            # stays on the loop's CPU one priority below it, and the status
+            # line at normal priority. A thread of this process on a CPU
+            # where another real-time process runs (an emulator) can be
+            # preempted holding the GIL, and the loop then waits for it: the
+            # watch, awake every 10 ms, cost milliseconds at p99 there.
             helpers = self._helper_cpus()
             recorder = SampleRecorder(run_dir, writer_cpus=helpers)
-            if helpers is not None:
+            if self.realtime.enabled and self.realtime.priority:
                 # a bus that refuses it now refuses enable() too: the loop reports it
-                with threads_on(helpers), contextlib.suppress(BusError):
+                with threads_below(self.realtime.priority), contextlib.suppress(BusError):
                     hw.amplifiers.start_heartbeat()
             tap = None
             if procedure is not None and duration_s is not None:
@@ -250,8 +255,7 @@ class Session:
             try:
                 with terminate_as_interrupt(), contextlib.ExitStack() as stack:
                     if self.status is not None:
-                        with threads_on(helpers):
-                            stack.enter_context(StatusLine(loop, hw.amplifiers, self.status))
+                        stack.enter_context(StatusLine(loop, hw.amplifiers, self.status))
                     fifo_line = stack.enter_context(self._fifo())
                     rt_line = ", ".join(x for x in (fifo_line, pin_line) if x) or None
                     if rt_line is not None:
