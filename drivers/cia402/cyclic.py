@@ -14,7 +14,7 @@ into place:
   identifiers are decoded;
 - :class:`SocketcanCyclic`: each frame a preallocated ``struct can_frame``
   (``<linux/can.h>``: u32 identifier with the EFF/RTR flags, u8 length,
-  three bytes padding and reserved, eight data bytes), one ``send`` each;
+  padding, reserved, the DLC again, eight data bytes), one ``send`` each;
   received frames are read into one buffer and only subscribed identifiers
   are handed on;
 - :class:`GenericCyclic`: python-can's ``send`` and ``recv``, for any other
@@ -60,8 +60,10 @@ CAN_RTR_FLAG = 0x40000000
 CAN_ERR_FLAG = 0x20000000
 CAN_EFF_MASK = 0x1FFFFFFF
 CAN_SFF_MASK = 0x000007FF
-#: struct can_frame: can_id (host order), len, __pad, __res0, len8_dlc, data[8]
-CAN_FRAME = struct.Struct("=IB3x8s")
+#: struct can_frame: can_id (host order), len, __pad (CAN FD's flags), __res0,
+#: len8_dlc, data[8]; python-can's socketcan writes the DLC into len8_dlc too
+#: (only 9..15 mean anything there), and so does this
+CAN_FRAME = struct.Struct("=IBxxB8s")
 _CAN_ID = struct.Struct("=I")
 _CANFD_MTU = 72
 
@@ -105,7 +107,7 @@ def socketcan_frame(msg: can.Message) -> bytes:
     if msg.is_remote_frame:
         can_id |= CAN_RTR_FLAG
     data = b"" if msg.is_remote_frame else bytes(msg.data)
-    return CAN_FRAME.pack(can_id, msg.dlc, data)
+    return CAN_FRAME.pack(can_id, msg.dlc, msg.dlc, data)
 
 
 def _check_variable(frames: Sequence[can.Message], variable: Collection[int]) -> None:
@@ -162,7 +164,7 @@ class SlcanCyclic:
     def send(self, heartbeat: bool) -> None:
         text, hexlify = self._text, binascii.b2a_hex
         for data, at in self._slots:
-            text[at : at + 8] = hexlify(data).upper()  # the cheapest of the encodings measured
+            text[at : at + 8] = hexlify(data).upper()  # the cheapest of the encodings measured here
         out = self._all if heartbeat else self._plain
         try:  # the usual case: the line takes it all at once, one system call
             n = os.write(self._fd, out)

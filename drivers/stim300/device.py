@@ -275,8 +275,29 @@ class Stim300Gyro:
             raise GyroConfigError(
                 f"gyro {self.port_name}: timeout_s = {timeout_s!r}, a finite number >= 0 expected"
             )
-        if self._fd is not None:
-            return self._read_fd(timeout_s)
+        fd = self._fd
+        if fd is not None:
+            # the cycle's usual case inline (one datagram waiting): read, check, map
+            try:
+                data = os.read(fd, 4096)
+            except BlockingIOError:
+                data = b""
+            except OSError as exc:
+                raise GyroPortError(
+                    f"gyro {self.port_name}: read failed ({exc}); an open serial port expected"
+                ) from exc
+            one = self._parser.feed_rate(data) if data else None
+            if one is not None:
+                return RateSample(
+                    self._clock(),
+                    one[self._az_index] * self._az_scale,
+                    one[self._el_index] * self._el_scale,
+                    one[5],
+                    one[4],
+                    one[6] * 1e-6,
+                    one[7],
+                )
+            return self._read_fd(timeout_s, data)
         clock = self._clock
         deadline = clock() + timeout_s
         port = self._port
@@ -321,22 +342,26 @@ class Stim300Gyro:
                         queue.append(self._to_sample(item, now))
                     return queue.popleft()
 
-    def _read_fd(self, timeout_s: float) -> RateSample:
-        """:meth:`read` on the port's file descriptor (non-blocking reads, select to wait)."""
+    def _read_fd(self, timeout_s: float, data: bytes) -> RateSample:
+        """:meth:`read` on the port's file descriptor (non-blocking reads, select to
+        wait), from ``data`` (read already, not fed to the parser)."""
         fd = self._fd
         assert fd is not None
         parser = self._parser
         clock = self._clock
         deadline = -1.0
+        first = True
         while True:
-            try:
-                data = os.read(fd, 4096)
-            except BlockingIOError:
-                data = b""
-            except OSError as exc:
-                raise GyroPortError(
-                    f"gyro {self.port_name}: read failed ({exc}); an open serial port expected"
-                ) from exc
+            if not first:
+                try:
+                    data = os.read(fd, 4096)
+                except BlockingIOError:
+                    data = b""
+                except OSError as exc:
+                    raise GyroPortError(
+                        f"gyro {self.port_name}: read failed ({exc}); an open serial port expected"
+                    ) from exc
+            first = False
             if data:
                 one = parser.feed_rate(data)
                 if one is not None:  # the usual case: one datagram, no intermediate objects
@@ -399,7 +424,15 @@ class Stim300Gyro:
         if self._queue:
             return True
         clock = self._clock
-        if self._poll is not None:
+        poll = self._poll
+        if poll is not None:
+            try:
+                if poll.poll(0):  # the datagram is there already (the cycle was late)
+                    return True
+            except (OSError, ValueError) as exc:
+                raise GyroPortError(
+                    f"gyro {self.port_name}: poll failed ({exc}); an open serial port expected"
+                ) from exc
             return self._wait_fd(block_until_s, spin_until_s)
         port = self._port
         try:
@@ -425,8 +458,6 @@ class Stim300Gyro:
         ready = self._poll.poll
         clock = self._clock
         try:
-            if ready(0):
-                return True
             remaining = block_until_s - clock()
             if remaining > 0.0:  # select: microseconds (poll's timeout is whole milliseconds)
                 select.select([self._fd], [], [], remaining)

@@ -7,7 +7,8 @@ import pytest
 
 from controller.design import DesignSpec, run_design
 from controller.errors import DesignError
-from controller.runtime import AntiWindup, RuntimeController, anti_windup_gain
+from controller.runtime import AntiWindup, RuntimeController, StepForm, anti_windup_gain
+from controller.scalar_step import MAX_COEFFICIENTS, scalar_form
 
 T_S = 1 / 2000
 
@@ -17,8 +18,8 @@ def kd():
     return run_design(DesignSpec()).discrete
 
 
-def make(kd, limit=1e6, slew=np.inf, aw=AntiWindup.OBSERVER):
-    return RuntimeController(kd.A, kd.B, kd.C, kd.D, T_S, limit, slew, aw)
+def make(kd, limit=1e6, slew=np.inf, aw=AntiWindup.OBSERVER, form=StepForm.AUTO):
+    return RuntimeController(kd.A, kd.B, kd.C, kd.D, T_S, limit, slew, aw, form)
 
 
 def test_unsaturated_step_is_exactly_the_discrete_state_space(kd):
@@ -140,3 +141,70 @@ def test_the_step_sums_left_to_right_bit_for_bit_and_blas_would_not(kd):
         blas_differs += int(not np.array_equal(M @ np.array(z), np.array(expected)))
         x = expected[2:]
     assert blas_differs > 0
+
+
+def test_the_paper_controller_steps_in_its_scalar_form_by_default(kd):
+    assert make(kd).form is StepForm.SCALAR
+    assert make(kd, form=StepForm.ARRAYS).form is StepForm.ARRAYS
+
+
+@pytest.mark.parametrize("form", [StepForm.SCALAR, StepForm.ARRAYS])
+def test_both_forms_sum_left_to_right_bit_for_bit_through_clamp_slew_and_anti_windup(kd, form):
+    """Each form against the sequential reference, with the limits and the
+    anti-windup term (x+ += H du, H du's row summed left to right first) active."""
+    c = make(kd, limit=0.3, slew=400.0, form=form)
+    M = np.block([[kd.C, kd.D], [kd.A, kd.B]])
+    H = c.H.tolist()
+    rng = np.random.default_rng(7)
+    x = [0.0] * kd.nstates
+    lo, hi = [-400.0 * T_S] * 2, [400.0 * T_S] * 2  # the slew window around 0
+    limited_steps = 0
+    for _ in range(400):
+        e = rng.normal(0.0, 0.5, size=2).tolist()
+        z = [*x, *e]
+        full = sequential_step(M, z)
+        u, x_next = full[:2], full[2:]
+        applied = [min(max(v, lo_i), hi_i) for v, lo_i, hi_i in zip(u, lo, hi, strict=True)]
+        if applied != u:
+            limited_steps += 1
+            du = [a - v for a, v in zip(applied, u, strict=True)]
+            x_next = [xj + sequential_step(np.array([row]), du)[0] for xj, row in zip(x_next, H, strict=True)]
+        got = c.step_values(e)
+        assert got == applied
+        assert c.computed_values == u
+        assert c.x.tolist() == x_next
+        assert c.saturated_values == [a != v for a, v in zip(applied, u, strict=True)]
+        lo = [max(a - 400.0 * T_S, -0.3) for a in applied]
+        hi = [min(a + 400.0 * T_S, 0.3) for a in applied]
+        x = x_next
+    assert limited_steps > 50  # the anti-windup path ran
+
+
+def test_step_and_step_values_agree(kd):
+    a, b = make(kd, limit=0.5), make(kd, limit=0.5)
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        e = rng.normal(0.0, 1.0, size=2)
+        assert a.step(e).tolist() == b.step_values(e.tolist())
+        assert a.saturated.tolist() == b.saturated_values
+        assert a.u.tolist() == b.computed_values
+
+
+def test_a_nan_error_propagates_in_both_forms(kd):
+    for form in (StepForm.SCALAR, StepForm.ARRAYS):
+        c = make(kd, limit=0.5, form=form)
+        out = c.step_values([float("nan"), 0.0])
+        assert np.isnan(out).any()
+
+
+def test_no_scalar_form_beyond_its_size_or_with_a_non_finite_coefficient(kd):
+    n = 30  # (30 + 2) * (30 + 2) coefficients > MAX_COEFFICIENTS
+    assert (n + 2) ** 2 > MAX_COEFFICIENTS
+    A, B, C, D = 0.5 * np.eye(n), np.ones((n, 2)), np.ones((2, n)), np.zeros((2, 2))
+    assert scalar_form(A, B, C, D, np.zeros((n, 2))) is None
+    assert RuntimeController(A, B, C, D, T_S, 1.0, anti_windup=AntiWindup.NONE).form is StepForm.ARRAYS
+    with pytest.raises(DesignError, match="no scalar form"):
+        RuntimeController(A, B, C, D, T_S, 1.0, anti_windup=AntiWindup.NONE, form=StepForm.SCALAR)
+    bad_A = kd.A.copy()
+    bad_A[0, 0] = np.inf
+    assert scalar_form(bad_A, kd.B, kd.C, kd.D, np.zeros((kd.nstates, 2))) is None

@@ -292,3 +292,32 @@ def test_enable_low_latency_on_objects_without_support() -> None:
     accepts = Accepts()
     assert enable_low_latency(accepts) is True
     assert accepts.on is True
+
+
+def test_a_port_on_a_descriptor_is_read_with_os_read_not_pyserials_read() -> None:
+    """On a tty the gyro reads the descriptor itself (pyserial's read costs an
+    ioctl, a select and a read per call); samples, splits and timeouts as before."""
+    master, slave = os.openpty()
+    port = serial.serial_for_url(os.ttyname(slave), timeout=0.1)
+
+    def no_pyserial(*args: object) -> bytes:
+        raise AssertionError("pyserial's read was called")
+
+    port.read = no_pyserial  # type: ignore[method-assign]
+    gyro = Stim300Gyro(port)
+    try:
+        assert gyro.wait_for_input(time.monotonic() + 0.01, time.monotonic() + 0.02) is False
+        os.write(master, rate(7, z=16384) + rate(8)[:5])
+        assert gyro.wait_for_input(time.monotonic() + 0.5, time.monotonic() + 0.5) is True
+        first = gyro.read(1.0)
+        assert (first.counter, first.rate_az_rad_s) == (7, pytest.approx(math.radians(1.0)))
+        threading.Timer(0.05, os.write, (master, rate(8)[5:])).start()
+        assert gyro.read(1.0).counter == 8  # the rest of a split datagram, waited for
+        with pytest.raises(GyroTimeoutError):
+            gyro.read(0.02)
+    finally:
+        gyro.close()
+        os.close(master)
+        os.close(slave)
+    with pytest.raises(GyroPortError, match="read failed"):
+        gyro.read(0.01)

@@ -190,3 +190,44 @@ def test_the_cycles_hand_over_gives_other_threads_their_turn() -> None:
         sys.setswitchinterval(interval)
     assert without == 0
     assert with_hand_over > 100, with_hand_over
+
+
+def test_threads_started_below_the_loop_run_one_priority_lower_and_the_caller_gets_its_own_back() -> None:
+    from rig.realtime import threads_below
+
+    def started_below() -> tuple[int, int, int, int]:
+        seen: list[tuple[int, int]] = []
+        with threads_below(20):
+            t = threading.Thread(target=lambda: seen.append((os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)))
+            t.start()
+            t.join()
+        return (*seen[0], os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+
+    policy, prio, own_policy, own_prio = in_thread(started_below)
+    assert (own_policy, own_prio) == (os.SCHED_OTHER, 0)
+    if in_thread(lambda: apply_realtime(10)).fifo_priority is not None:  # SCHED_FIFO allowed here
+        assert (policy, prio) == (os.SCHED_FIFO, 19)
+    else:
+        assert policy == os.SCHED_OTHER  # refused: normal priority, still below a loop at 20
+
+
+def test_threads_started_on_other_cpus_keep_them_and_the_caller_its_own() -> None:
+    from rig.realtime import other_cpus, threads_on
+
+    cpu = default_cpus()[0]
+    others = other_cpus(cpu)
+    if others is None:
+        pytest.skip("one CPU: no other CPU to start threads on")
+
+    def started_on() -> tuple[set[int], set[int]]:
+        seen: list[set[int]] = []
+        before = os.sched_getaffinity(0)
+        with threads_on(others):
+            t = threading.Thread(target=lambda: seen.append(os.sched_getaffinity(0)))
+            t.start()
+            t.join()
+        assert os.sched_getaffinity(0) == before
+        return seen[0], before
+
+    seen, _ = in_thread(started_on)
+    assert seen == set(others) and cpu not in seen

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import threading
 from pathlib import Path
 
@@ -65,3 +66,19 @@ def test_a_writer_behind_costs_a_fresh_buffer_not_a_lost_row(tmp_path: Path) -> 
     blocked.release()
     rec.close()
     assert read_samples(tmp_path)["time_s"].tolist() == [float(k) for k in range(12)]
+
+
+def test_a_block_file_is_byte_for_byte_what_np_save_writes(tmp_path: Path) -> None:
+    """The writer writes the header and the rows' bytes itself (the GIL held for
+    microseconds): the file is the .npy np.save makes of the same rows."""
+    import io
+
+    rec = SampleRecorder(tmp_path, block_rows=5, writer_cpus=frozenset(os.sched_getaffinity(0)))
+    for k in range(7):
+        rec.record(row(k))
+    rec.close()
+    expected = np.array([row(k) for k in range(7)], dtype=float).view(DTYPE).reshape(7)
+    for name, part in (("block-000000.npy", expected[:5]), ("block-000001.npy", expected[5:])):
+        out = io.BytesIO()
+        np.save(out, part)
+        assert (tmp_path / "samples" / name).read_bytes() == out.getvalue()
