@@ -279,14 +279,14 @@ class Stim300Gyro:
         if fd is not None:
             # the cycle's usual case inline (one datagram waiting): read, check, map
             try:
-                data = os.read(fd, 4096)
+                chunk = os.read(fd, 4096)
             except BlockingIOError:
-                data = b""
+                chunk = b""
             except OSError as exc:
                 raise GyroPortError(
                     f"gyro {self.port_name}: read failed ({exc}); an open serial port expected"
                 ) from exc
-            one = self._parser.feed_rate(data) if data else None
+            one = self._parser.feed_rate(chunk) if chunk else None
             if one is not None:
                 return RateSample(
                     self._clock(),
@@ -297,7 +297,7 @@ class Stim300Gyro:
                     one[6] * 1e-6,
                     one[7],
                 )
-            return self._read_fd(timeout_s, data)
+            return self._read_fd(timeout_s, chunk)
         clock = self._clock
         deadline = clock() + timeout_s
         port = self._port
