@@ -21,7 +21,8 @@ A cycle's cost is the time between consecutive samples' decoding (median
 over every batch). The system calls both make per cycle (a poll and a read
 of the gyro, a write and a read on the CAN pty) are timed alone on the same
 descriptors and subtracted: what is left is the pure-CPU cycle. Target: the
-project's <= 5 µs.
+project's <= 5 µs. The project's cycle runs with its step in each form
+(``controller.runtime.StepForm``), and the step alone is timed in both.
 
     python benchmarks/bench_cycle.py [--batches N] [--batch N]
 """
@@ -38,6 +39,7 @@ import sys
 import tempfile
 import time
 import tty
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -50,7 +52,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))  # the sibling modules, run as a sc
 import loop_floor  # noqa: E402
 from bench_emulator import _designed  # noqa: E402
 
-from controller.runtime import RuntimeController  # noqa: E402
+from controller.runtime import RuntimeController, StepForm  # noqa: E402
 from drivers.cia402 import CurrentAmplifierPair, open_bus  # noqa: E402
 from drivers.stim300 import Stim300Gyro  # noqa: E402
 from drivers.stim300.codec import encode_rate_datagram  # noqa: E402
@@ -59,6 +61,7 @@ from rig.emulator.config import EmulatorConfig  # noqa: E402
 from rig.emulator.emulator import Emulator  # noqa: E402
 from rig.emulator.slcan import SlcanAdapter  # noqa: E402
 from rig.loop.cycle import ControlLoop, StopReason  # noqa: E402
+from rig.realtime import apply_realtime, default_cpus  # noqa: E402
 from rig.session.hardware import amplifier_config  # noqa: E402
 from rig.session.runlog import SampleRecorder, read_samples  # noqa: E402
 from rig.session.session import REALTIME_SPIN_S, loop_settings  # noqa: E402
@@ -138,8 +141,8 @@ def _median_interval_us(t: np.ndarray) -> float:
     return float(np.median(np.diff(t))) * 1e6
 
 
-def project_cycle_us(batches: int, batch: int) -> tuple[float, float]:
-    """The project's cycle (median µs) and its system calls alone (median µs)."""
+def project_cycle_us(batches: int, batch: int, form: StepForm = StepForm.AUTO) -> tuple[float, float]:
+    """The project's cycle (median µs) and its system calls alone (median µs), the step in ``form``."""
     cfg = DEFAULT
     amp_cfg = replace(amplifier_config(cfg), tpdo_loss_limit_sync=0)  # the bench sends no TPDO
     adapter = SlcanAdapter("bench-cycle")
@@ -158,7 +161,7 @@ def project_cycle_us(batches: int, batch: int) -> tuple[float, float]:
     gyro = Stim300Gyro(_DescriptorPort(r), cfg.gyro_mapping())
     k, lim = _designed(), cfg.rig.limits
     controller = RuntimeController(
-        k.A, k.B, k.C, k.D, cfg.rig.sample_time_s, lim.current_limit_A, lim.slew_limit_A_per_s
+        k.A, k.B, k.C, k.D, cfg.rig.sample_time_s, lim.current_limit_A, lim.slew_limit_A_per_s, form=form
     )
     settings = replace(loop_settings(cfg), spin_before_sample_s=REALTIME_SPIN_S)
     intervals: list[float] = []
@@ -234,24 +237,71 @@ def _syscalls_us(w: socket.socket, r: socket.socket, can_fd: int | None, can_oth
     return statistics.median(per)
 
 
-def summary_line(batches: int = 50, batch: int = 100) -> str:
-    """One line: the pure-CPU cycle of the project and of the floor, and the system calls."""
-    floor_cycle, floor_sys = floor_cycle_us(batches, batch)
-    project_cycle, project_sys = project_cycle_us(batches, batch)
-    project_cpu, floor_cpu = project_cycle - project_sys, floor_cycle - floor_sys
-    return (
-        f"pure-CPU cycle (cycle minus its system calls timed alone): project {project_cpu:.1f} µs "
-        f"({project_cycle:.1f} - {project_sys:.1f}), floor {floor_cpu:.1f} µs ({floor_cycle:.1f} - {floor_sys:.1f}), "
-        f"ratio {project_cpu / floor_cpu:.2f}x; median over {batches} batches of {batch} cycles (target: project <= 5 µs)"
+def step_us(form: StepForm, n: int = 20000) -> float:
+    """The run-time step alone in a tight loop (``step_values``), µs per step (best of 5)."""
+    cfg = DEFAULT
+    k, lim = _designed(), cfg.rig.limits
+    c = RuntimeController(k.A, k.B, k.C, k.D, cfg.rig.sample_time_s, lim.current_limit_A, lim.slew_limit_A_per_s, form=form)
+    step = c.step_values
+    e = [1e-3, -2e-3]
+    best = float("inf")
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            step(e)
+        best = min(best, (time.perf_counter() - t0) / n)
+    return best * 1e6
+
+
+@contextlib.contextmanager
+def _realtime(priority: int) -> Iterator[str]:
+    """The measuring thread at SCHED_FIFO on the loop's CPU while the block runs (others' load kept off)."""
+    policy, param, affinity = os.sched_getscheduler(0), os.sched_getparam(0), os.sched_getaffinity(0)
+    try:
+        yield apply_realtime(priority or None, default_cpus()[0]).description
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
+            os.sched_setaffinity(0, affinity)
+
+
+def summary_lines(batches: int = 50, batch: int = 100, rt_priority: int = 50) -> list[str]:
+    """The pure-CPU cycle of the project (its step in both forms) and of the floor, and the step alone."""
+    with _realtime(rt_priority) as rt:
+        floor_cycle, floor_sys = floor_cycle_us(batches, batch)
+        projects = {form: project_cycle_us(batches, batch, form) for form in (StepForm.SCALAR, StepForm.ARRAYS)}
+        steps = {form: step_us(form) for form in (StepForm.SCALAR, StepForm.ARRAYS)}
+    floor_cpu = floor_cycle - floor_sys
+    lines = []
+    for form, (project_cycle, project_sys) in projects.items():
+        project_cpu = project_cycle - project_sys
+        lines.append(
+            f"pure-CPU cycle (cycle minus its system calls timed alone), step in {form.value} form: project "
+            f"{project_cpu:.1f} µs ({project_cycle:.1f} - {project_sys:.1f}), floor {floor_cpu:.1f} µs "
+            f"({floor_cycle:.1f} - {floor_sys:.1f}), ratio {project_cpu / floor_cpu:.2f}x; median over {batches} "
+            f"batches of {batch} cycles" + (" (target: project <= 5 µs)" if form is StepForm.SCALAR else "")
+        )
+    lines.append(
+        f"run-time step alone, tight loop: scalar form {steps[StepForm.SCALAR]:.2f} µs, "
+        f"array form {steps[StepForm.ARRAYS]:.2f} µs (the cycle runs the scalar form: cold, in real time, "
+        f"numpy's dispatch costs several times its warm figure); measured at {rt}"
     )
+    return lines
+
+
+def summary_line(batches: int = 50, batch: int = 100, rt_priority: int = 50) -> str:
+    """:func:`summary_lines` as one string."""
+    return "\n".join(summary_lines(batches, batch, rt_priority))
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--batches", type=int, default=50, help="batches (the median is the figure)")
     p.add_argument("--batch", type=int, default=100, help="cycles per batch")
+    p.add_argument("--rt-priority", type=int, default=50, help="SCHED_FIFO priority while measuring (0: none)")
     a = p.parse_args()
-    print(summary_line(a.batches, a.batch))
+    for line in summary_lines(a.batches, a.batch, a.rt_priority):
+        print(line)
 
 
 if __name__ == "__main__":

@@ -1,19 +1,35 @@
-"""Loop benchmark: real time against a separate emulator process over SLCAN, and lockstep speed.
+"""Loop benchmark: the real-time loop beside the floor on the same wire, the pure-CPU cycle, lockstep speed.
 
-1. Real time at 1 kHz and at 2 kHz, ``--seconds`` each (default 60): the
-   emulator runs as its own process (``gimbal-rig emulate --transport slcan
-   --realtime --config FILE --cpu LAST``: SCHED_FIFO, pinned to the last CPU,
-   its gyro on a pty), the loop runs here through a ``Session`` on a rig
-   file naming the SLCAN pty and the gyro pty, at SCHED_FIFO pinned to the
-   first CPU (``realtime=True``). Printed: the latency from datagram
-   arrival (decoded) to SYNC sent, p50 / p99 / p99.9 / max, from the loop's
-   per-sample record, and the missed samples (counter gaps the loop saw).
-   Targets at 2 kHz: p99 <= 200 µs, no missed sample.
-2. Lockstep speed at 2 kHz: simulated seconds per wall second of the whole
-   loop on the in-process emulator (target >= 10), the median of
-   ``--lockstep-runs`` runs. Uses ``benchmarks/bench_emulator.measure_lockstep_speed``.
+1. Real time at 1 kHz and at 2 kHz, ``--seconds`` each (default 60), two
+   clients one after the other, each against its own emulator process
+   (``gimbal-rig emulate --transport slcan --realtime --cpu LAST
+   --timing-out FILE``: SCHED_FIFO, pinned to the last CPU, its gyro on a
+   pty, the time of every datagram it writes saved):
 
-    python benchmarks/bench_loop.py [--seconds S] [--lockstep-seconds S] [--lockstep-runs N] [--rates 1000 2000]
+   - the project: the loop through a ``Session`` on a rig file naming the
+     SLCAN pty and the gyro pty, SCHED_FIFO pinned to the first CPU;
+   - the floor: ``benchmarks/loop_floor.py``, a minimal client of the same
+     cycle that shares no code with the project (raw ``os.read`` of the
+     gyro pty, CRC check, a fixed gain, both RPDOs and the SYNC from
+     LAWICEL tables in one ``os.write``), at the same priority, CPU and
+     waiting strategy.
+
+   Printed per rate, project | floor | ratio: p50, p99, p99.9 (and max) of
+   the latency from the datagram decoded to the SYNC sent, and end to end
+   from the emulator's write of the datagram to the SYNC sent (the kernel's
+   delivery included; same CLOCK_MONOTONIC in both processes), and the
+   missed samples (counter gaps). Targets: p50 and p99 within 1.5x the
+   floor, no missed sample.
+2. The pure-CPU cycle of both (``benchmarks/bench_cycle.py``). Target: the
+   project's <= 5 µs.
+3. Lockstep speed at 2 kHz: simulated seconds per wall second of the whole
+   loop on the in-process emulator (target >= 12), the median of
+   ``--lockstep-runs`` runs (``benchmarks/bench_emulator.measure_lockstep_speed``).
+
+The machine's other load shows in every figure; the ratios are measured
+within one run.
+
+    python benchmarks/bench_loop.py [--seconds S] [--rates 1000 2000] [--lockstep-seconds S] [--lockstep-runs N]
 """
 
 from __future__ import annotations
@@ -32,7 +48,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))  # the sibling benchmark module, run as a script
 
-from rig.config.rigfile import default_config_text, load_config  # noqa: E402
+from rig.config.rigfile import RigConfig, default_config_text, load_config  # noqa: E402
 from rig.jobs.design import design_to_directory  # noqa: E402
 from rig.jobs.run import run_controller  # noqa: E402
 from rig.realtime import default_cpus  # noqa: E402
@@ -94,7 +110,9 @@ def end_to_end_s(writes_s: np.ndarray, decoded_s: np.ndarray, counters: np.ndarr
     last one written before it was decoded with the sample's counter.
     CLOCK_MONOTONIC is the same clock in both processes.
     """
-    last = np.searchsorted(writes_s, decoded_s, side="right") - 1
+    # 1 ms of slack: a write stamped after its reader decoded it still matches
+    # (writes of one counter are 256 samples apart)
+    last = np.searchsorted(writes_s, decoded_s + 1e-3, side="right") - 1
     index = last - ((last - counters.astype(np.int64)) & 0xFF)
     ok = index >= 0
     return sent_s[ok] - writes_s[index[ok]]
@@ -232,7 +250,8 @@ def main() -> None:
     )
 
 
-def load_config_text(text: str, path: Path):  # type: ignore[no-untyped-def]
+def load_config_text(text: str, path: Path) -> RigConfig:
+    """The rig file ``text``, written to ``path`` and loaded."""
     path.write_text(text)
     return load_config(path)
 

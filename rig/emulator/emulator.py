@@ -478,10 +478,10 @@ class Emulator:
             data = gyro.encode(rate[0], rate[1])
             while clock() < deadline:
                 pass
+            if times is not None:  # the write's time: stamped as it starts (a fast reader may decode before it ends)
+                times.append(clock())
             if data is not None:
                 gyro.write(data)
-            if times is not None:
-                times.append(clock())
             k += 1
             late = clock() - (start + k * T)
             if late > 20 * T:  # a stall: skip (counted) rather than burst for long
