@@ -23,6 +23,7 @@ import math
 import threading
 import time
 import traceback
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -102,6 +103,19 @@ class StopReason(enum.Enum):
     SATURATION = "current saturated too long"
     ENABLE_FAILED = "drives could not be enabled"
     EXCEPTION = "exception in the loop"
+
+
+class _StatsBuffers:
+    """The cycle's running figures in ``array.array`` buffers and the numpy views
+    of them that :class:`LoopStats` publishes."""
+
+    def __init__(self, n_latencies: int) -> None:
+        self.sum_sq = array("d", (0.0, 0.0))
+        self.last_rate = array("d", (0.0, 0.0))
+        self.latencies = array("d", bytes(8 * n_latencies))
+        self.sum_sq_array = np.frombuffer(self.sum_sq)
+        self.last_rate_array = np.frombuffer(self.last_rate)
+        self.latencies_array = np.frombuffer(self.latencies)
 
 
 class ScheduledAction:
@@ -321,8 +335,13 @@ class ControlLoop:
         stopped. The safe stop runs in a ``finally``.
         """
         n_samples = math.inf if duration_s is None else round(duration_s / self.settings.sample_time_s)
-        latencies = np.zeros(max(1, int(min(n_samples, LATENCY_WINDOW))))
-        self.stats = LoopStats(latencies_s=latencies)
+        # The stats' arrays are numpy views of array.array buffers: the cycle
+        # writes the buffers (no numpy dispatch), readers see the arrays.
+        buffers = _StatsBuffers(max(1, int(min(n_samples, LATENCY_WINDOW))))
+        latencies = buffers.latencies_array
+        self.stats = LoopStats(
+            sum_sq_error_rad_s=buffers.sum_sq_array, last_rate_rad_s=buffers.last_rate_array, latencies_s=latencies
+        )
         self.finished.clear()
         reason, detail = StopReason.COMPLETED, ""
         t_start = time.monotonic()
@@ -337,7 +356,7 @@ class ControlLoop:
             gc.disable()
             if self._discard_stale is not None:  # after the collection: it takes a while too
                 self._discard_stale()
-            self._cycle_all(n_samples, latencies)
+            self._cycle_all(n_samples, buffers)
             if self._stop.is_set():
                 reason = StopReason.REQUESTED
         except _SafetyTripError as exc:
@@ -392,7 +411,7 @@ class ControlLoop:
             ok = False
         return ok
 
-    def _cycle_all(self, n_samples: float, latencies: np.ndarray) -> None:
+    def _cycle_all(self, n_samples: float, buffers: _StatsBuffers) -> None:
         cfg = self.settings
         gyro, amps, ctrl, rec = self.gyro, self.amplifiers, self.controller, self.recorder
         az, el = self.az, self.el
@@ -400,15 +419,16 @@ class ControlLoop:
         error = np.zeros(2)
         # the controller's float interface, where it has one (RuntimeController)
         step_values = getattr(ctrl, "step_values", None)
-        sum_sq = stats.sum_sq_error_rad_s
+        sum_sq = buffers.sum_sq
         sq_az, sq_el = sum_sq.tolist()
-        last_rate = stats.last_rate_rad_s
+        last_rate = buffers.last_rate
+        latencies = buffers.latencies
         max_sat = max(1, round(cfg.max_saturation_s / cfg.sample_time_s))
         max_lost = cfg.max_lost_samples
         saturated_run = 0
         stop = self._stop
         monotonic = time.monotonic
-        n_lat = latencies.size
+        n_lat = len(latencies)
         # Prime: the first SYNC (with zero current). A lockstep emulator
         # answers it with the first datagram; a free-running gyro ignores it.
         amps.send_currents(0.0, 0.0)
@@ -455,7 +475,10 @@ class ControlLoop:
                 u_az, u_el = ctrl.step(error).tolist()
             amps.send_currents(u_az, u_el)
             latency = monotonic() - t_sample
-            hand_over_gil()  # after the command has left
+            if wait is None:
+                # after the command has left; in real time the poll before
+                # each sample releases the GIL (wait_for_input)
+                hand_over_gil()
             sat_az, sat_el = ctrl.saturated_values if step_values is not None else ctrl.saturated.tolist()  # type: ignore[attr-defined]
             if sat_az or sat_el:
                 stats.saturated_samples += 1

@@ -16,8 +16,9 @@ One directory per session, ``<root>/<YYYYmmdd-HHMMSS>-<label>``, holding
 - ``summary.json``: RMS rate error per axis, latency statistics, saturation
   time and the reason the loop stopped.
 
-The control loop stores its row tuple into a preallocated float block (one
-C-level conversion of 19 values, about 0.7 µs, after the command has left);
+The control loop stores its row tuple into a preallocated float block (an
+``array.array`` of doubles: one C-level conversion of 19 values, half of a
+numpy row assignment, after the command has left);
 the writer thread only writes a full block: the ``.npy`` header (made once
 per block length) and the block's bytes, which are the named fields' rows
 as they lie in memory, so that it holds the GIL for microseconds (the
@@ -35,6 +36,7 @@ import io
 import os
 import queue
 import threading
+from array import array
 from pathlib import Path
 
 import numpy as np
@@ -108,15 +110,17 @@ class SampleRecorder:
         self.dir = Path(run_dir) / "samples"
         self.dir.mkdir(parents=True, exist_ok=True)
         self.block_rows = int(block_rows)
-        self._free: queue.Queue[np.ndarray] = queue.Queue()
+        self._width = len(COLUMNS)
+        self._free: queue.Queue[array[float]] = queue.Queue()
         for _ in range(2):
             self._free.put(self._new_block())
         self._current = self._new_block()
         self._row = 0
+        self._at = 0  # the current row's first value in the block
         self._block_index = 0
         self.rows_written = 0
         self.extra_buffers = 0  # the writer fell behind this many times
-        self._full: queue.Queue[tuple[int, np.ndarray, int] | None] = queue.Queue()
+        self._full: queue.Queue[tuple[int, array[float], int] | None] = queue.Queue()
         self._headers: dict[int, bytes] = {}
         self._writer_cpus = writer_cpus
         self.error: BaseException | None = None
@@ -133,13 +137,15 @@ class SampleRecorder:
             self._headers[rows] = header
         return header
 
-    def _new_block(self) -> np.ndarray:
-        return np.zeros((self.block_rows, len(COLUMNS)))
+    def _new_block(self) -> array[float]:
+        return array("d", bytes(8 * self.block_rows * len(COLUMNS)))
 
     def record(self, values: tuple[float, ...]) -> None:
-        row = self._row
-        self._current[row] = values
-        self._row = row = row + 1
+        at = self._at
+        end = at + self._width
+        self._current[at:end] = array("d", values)
+        self._at = end
+        self._row = row = self._row + 1
         if row == self.block_rows:
             self._hand_over()
 
@@ -154,6 +160,7 @@ class SampleRecorder:
             self._current = self._new_block()
             self.extra_buffers += 1
         self._row = 0
+        self._at = 0
 
     def _write_loop(self) -> None:
         if self._writer_cpus is not None:
@@ -171,7 +178,7 @@ class SampleRecorder:
                 tmp = self.dir / f".block-{index:06d}.npy.tmp"
                 with open(tmp, "wb", buffering=0) as fh:
                     _write_all(fh, memoryview(self._header(rows)))
-                    _write_all(fh, memoryview(buf[:rows].data).cast("B"))
+                    _write_all(fh, memoryview(buf).cast("B")[: rows * DTYPE.itemsize])
                     os.fsync(fh.fileno())
                 os.replace(tmp, path)
                 self.rows_written += rows
@@ -192,6 +199,7 @@ class SampleRecorder:
             self._full.put((self._block_index, self._current, self._row))
             self._block_index += 1
             self._row = 0
+            self._at = 0
         self._full.put(None)
         self._writer.join()
         if self.error is not None:
