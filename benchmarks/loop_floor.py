@@ -16,8 +16,9 @@ do for the project), and then, for every gyro datagram:
 5. what the adapter sent back (acknowledgements, TPDOs) read and dropped.
 
 It runs at SCHED_FIFO, pinned to a CPU, with its memory locked, as the
-project's loop does. Per sample it keeps the time the datagram was decoded,
-the time the frames were written and the datagram counter, and saves them
+project's loop does. Per sample it keeps the time the datagram was decoded
+(datagrams read together share the first one's, as the project's samples
+do), the time the frames were written and the datagram counter, and saves them
 (``--out FILE.npz``: ``t_decoded_s``, ``t_sent_s``, ``counter``, and the
 missed samples counted from counter gaps).
 
@@ -148,6 +149,7 @@ def cycle(
                 raise TimeoutError("no gyro datagram") from None
             continue
         data = pending + chunk if pending else chunk
+        now = 0.0
         while len(data) >= _DATAGRAM:
             if data[0] != _ID:
                 data = data[1:]
@@ -157,7 +159,8 @@ def cycle(
                 data = data[1:]
                 continue
             dg, data = data[:_DATAGRAM], data[_DATAGRAM:]
-            now = clock()
+            if not now:  # datagrams read together share their decoding time, as the project's do
+                now = clock()
             counter = dg[11]
             if last >= 0:
                 missed += (counter - last - 1) & 0xFF
