@@ -28,7 +28,6 @@ __all__ = [
     "default_cpus",
     "other_cpus",
     "threads_below",
-    "threads_on",
 ]
 
 # <sys/mman.h>
@@ -67,31 +66,6 @@ def other_cpus(cpu: int) -> frozenset[int] | None:
     """The CPUs of this process's affinity set other than ``cpu``; None if there is none."""
     others = frozenset(os.sched_getaffinity(0)) - {cpu}
     return others or None
-
-
-@contextlib.contextmanager
-def threads_on(cpus: frozenset[int] | None) -> Iterator[None]:
-    """While the block runs, the calling thread may run on ``cpus`` only, so that
-    the threads it starts there inherit that set (and keep it); then its own
-    set is back. ``None``: nothing changes.
-
-    A real-time loop starts its helpers (the sample writer, the status line,
-    the master heartbeat's watch) this way, off its own CPU.
-    """
-    if cpus is None:
-        yield
-        return
-    before = os.sched_getaffinity(0)
-    try:
-        os.sched_setaffinity(0, cpus)
-    except OSError:
-        yield  # not allowed: they share the loop's CPU as before
-        return
-    try:
-        yield
-    finally:
-        with contextlib.suppress(OSError):
-            os.sched_setaffinity(0, before)
 
 
 @contextlib.contextmanager

@@ -4,6 +4,7 @@ Public API
 ----------
 codec : pure wire formats (RPDO1, TPDO1, EMCY, statusword, current scaling)
 bringup : discovery and configuration of one drive (what it has, then what to write)
+cyclic : the cycle's frames per transport (SLCAN text, SocketCAN frames, python-can's send), built in place
 scaling : the basis of 0x6071 and its cross-checks (``build_scaling``)
 AmplifierConfig, DriveAxisConfig, TorqueBasis : frozen configuration
 Cia402Drive : one node; CurrentAmplifierPair : both axes (``drivers.roles.CurrentAmplifiers``)

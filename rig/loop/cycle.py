@@ -9,8 +9,9 @@ Each cycle::
       -> log row into a preallocated block
 
 The command leaves as soon as the datagram is decoded: no logging I/O, no
-allocation beyond the frames' bytes and Python floats, and the garbage
-collector frozen for the run. Every exit path (end of the run, a safety
+numpy on the way to the SYNC (a ``RuntimeController`` is stepped in floats,
+``step_values``), no allocation beyond Python floats and small lists, and
+the garbage collector frozen for the run. Every exit path (end of the run, a safety
 condition, Ctrl-C, any exception) ends in the safe stop: zero current,
 drives disabled, the master heartbeat stopped, the reason recorded.
 """

@@ -211,23 +211,10 @@ def test_threads_started_below_the_loop_run_one_priority_lower_and_the_caller_ge
         assert policy == os.SCHED_OTHER  # refused: normal priority, still below a loop at 20
 
 
-def test_threads_started_on_other_cpus_keep_them_and_the_caller_its_own() -> None:
-    from rig.realtime import other_cpus, threads_on
+def test_other_cpus_are_the_affinity_set_without_the_loops() -> None:
+    from rig.realtime import other_cpus
 
-    cpu = default_cpus()[0]
+    allowed = os.sched_getaffinity(0)
+    cpu = min(allowed)
     others = other_cpus(cpu)
-    if others is None:
-        pytest.skip("one CPU: no other CPU to start threads on")
-
-    def started_on() -> tuple[set[int], set[int]]:
-        seen: list[set[int]] = []
-        before = os.sched_getaffinity(0)
-        with threads_on(others):
-            t = threading.Thread(target=lambda: seen.append(os.sched_getaffinity(0)))
-            t.start()
-            t.join()
-        assert os.sched_getaffinity(0) == before
-        return seen[0], before
-
-    seen, _ = in_thread(started_on)
-    assert seen == set(others) and cpu not in seen
+    assert (others or frozenset()) == frozenset(allowed - {cpu})
