@@ -229,7 +229,7 @@ class Session:
         with _session_log(run_dir), self._pinned() as pin_line, open_rig(self.cfg, self.time_mode) as hw:
             log.info("session %s on %s", run_dir.name, hw.description)
             # Real time: nothing but the loop at its priority on its CPU. The
-            # sample writer's file work goes to the other CPUs; the master
+            # sample writer is a process on the other CPUs; the master
             # heartbeat's watch (started here, enable() finds it running)
             # stays on the loop's CPU one priority below it, and the status
             # line at normal priority. A thread of this process on a CPU

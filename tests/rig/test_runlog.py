@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -73,7 +74,7 @@ def test_a_block_file_is_byte_for_byte_what_np_save_writes(tmp_path: Path) -> No
     microseconds): the file is the .npy np.save makes of the same rows."""
     import io
 
-    rec = SampleRecorder(tmp_path, block_rows=5, writer_cpus=frozenset(os.sched_getaffinity(0)))
+    rec = SampleRecorder(tmp_path, block_rows=5)
     for k in range(7):
         rec.record(row(k))
     rec.close()
@@ -82,3 +83,48 @@ def test_a_block_file_is_byte_for_byte_what_np_save_writes(tmp_path: Path) -> No
         out = io.BytesIO()
         np.save(out, part)
         assert (tmp_path / "samples" / name).read_bytes() == out.getvalue()
+
+
+def test_a_real_time_sessions_writer_process_writes_the_same_files(tmp_path: Path) -> None:
+    """With writer_cpus the blocks go through a shared file to a writer process:
+    the same files, every row, in order (more blocks than the shared slots)."""
+    import io
+
+    rec = SampleRecorder(tmp_path / "p", block_rows=5, writer_cpus=frozenset(os.sched_getaffinity(0)))
+    threads = set(threading.enumerate())
+    time.sleep(1.0)  # the writer's start (an interpreter)
+    for k in range(103):  # 21 blocks: beyond the 16 slots, so slots come back and are reused
+        rec.record(row(k))
+        if k % 5 == 4:
+            time.sleep(0.02)  # a block every 20 ms: the writer keeps up
+    assert set(threading.enumerate()) == threads  # no thread: a process
+    rec.close()
+    assert rec.rows_written == 103 and rec.extra_buffers == 0
+    expected = np.array([row(k) for k in range(103)], dtype=float).view(DTYPE).reshape(103)
+    assert np.array_equal(read_samples(tmp_path / "p"), expected)
+    out = io.BytesIO()
+    np.save(out, expected[100:])
+    assert (tmp_path / "p" / "samples" / "block-000020.npy").read_bytes() == out.getvalue()
+
+
+def test_the_writer_process_failing_is_reported_by_close(tmp_path: Path) -> None:
+    import shutil
+
+    import pytest
+
+    rec = SampleRecorder(tmp_path / "q", block_rows=2, writer_cpus=frozenset(os.sched_getaffinity(0)))
+    shutil.rmtree(tmp_path / "q" / "samples")  # nowhere to write
+    for k in range(4):
+        rec.record(row(k))
+    with pytest.raises(OSError, match="sample log in"):
+        rec.close()
+
+
+def test_rows_the_writer_process_is_too_far_behind_for_are_written_by_the_loop_and_counted(tmp_path: Path) -> None:
+    rec = SampleRecorder(tmp_path, block_rows=2, writer_cpus=frozenset(os.sched_getaffinity(0)))
+    for k in range(60):  # 30 blocks at once: more than the 16 slots before the writer has started
+        rec.record(row(k))
+    rec.close()
+    assert rec.extra_buffers > 0 and rec.rows_written == 60
+    expected = np.array([row(k) for k in range(60)], dtype=float).view(DTYPE).reshape(60)
+    assert np.array_equal(read_samples(tmp_path), expected)
