@@ -20,8 +20,6 @@ import struct
 import sys
 from pathlib import Path
 
-from rig.session.runlog import DTYPE, npy_header, write_block
-
 _COMMAND = struct.Struct("<iii")
 _REPLY = struct.Struct("<ii")
 
@@ -38,9 +36,10 @@ def _read_exactly(fd: int, n: int) -> bytes:
 
 def main(argv: list[str]) -> int:
     shared, directory, block_bytes, cpus = argv[0], Path(argv[1]), int(argv[2]), argv[3]
-    if cpus:
+    if cpus:  # first (the parent started it there already): numpy's import is not the loop CPU's work
         with contextlib.suppress(OSError):
             os.sched_setaffinity(0, {int(c) for c in cpus.split(",")})
+    from rig.session.runlog import DTYPE, npy_header, write_block
     fd = os.open(shared, os.O_RDONLY)
     # open here and mapped by the parent: the name is not needed any more, and
     # nothing is left in /dev/shm whatever ends either process

@@ -311,11 +311,20 @@ class _WriterProcess:
         self.path = path
         self._block_bytes = block_bytes
         self.free = list(range(n_slots - 1, -1, -1))
-        self._proc = subprocess.Popen(
-            [sys.executable, "-m", "rig.session.block_writer", path, str(directory), str(block_bytes),
-             ",".join(str(c) for c in sorted(cpus))],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-        )  # fmt: skip
+        # started from this thread on the writer's CPUs (a child inherits them):
+        # its interpreter's start is not the loop CPU's work either
+        before = os.sched_getaffinity(0)
+        with contextlib.suppress(OSError):
+            os.sched_setaffinity(0, cpus)
+        try:
+            self._proc = subprocess.Popen(
+                [sys.executable, "-m", "rig.session.block_writer", path, str(directory), str(block_bytes),
+                 ",".join(str(c) for c in sorted(cpus))],
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            )  # fmt: skip
+        finally:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, before)
         assert self._proc.stdin is not None and self._proc.stdout is not None
         self._to = self._proc.stdin.fileno()
         self._from = self._proc.stdout.fileno()
