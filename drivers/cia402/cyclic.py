@@ -44,9 +44,11 @@ from drivers.cia402.slcan import SlcanBus
 
 __all__ = [
     "CyclicLink",
+    "FrameTrace",
     "GenericCyclic",
     "SlcanCyclic",
     "SocketcanCyclic",
+    "TracedLink",
     "cyclic_link",
     "lawicel_text",
     "socketcan_frame",
@@ -66,6 +68,16 @@ CAN_SFF_MASK = 0x000007FF
 CAN_FRAME = struct.Struct("=IBxxB8s")
 _CAN_ID = struct.Struct("=I")
 _CANFD_MTU = 72
+
+
+#: flags of a traced frame
+TRACE_RX, TRACE_REMOTE = 1, 2
+
+
+class FrameTrace(Protocol):
+    """Where the cycle's frames are copied for the run's CAN trace (cheap: a pack into a ring)."""
+
+    def record(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None: ...
 
 
 class CyclicLink(Protocol):
@@ -295,6 +307,45 @@ class GenericCyclic:
             msg = recv(0.0)
 
 
+class TracedLink:
+    """A link whose frames are also recorded in a trace: each frame sent, after
+    it left, and each frame handed on (the subscribed identifiers: on the cycle
+    the frames of other nodes and the adapter's acknowledgements are not
+    decoded, so they are not in the trace either)."""
+
+    def __init__(
+        self,
+        link: CyclicLink,
+        frames: Sequence[can.Message],
+        heartbeat_frames: Sequence[can.Message],
+        trace: FrameTrace,
+    ) -> None:
+        self._link = link
+        self._plain = tuple(frames)
+        self._all = (*frames, *heartbeat_frames)
+        self._record = trace.record
+
+    def send(self, heartbeat: bool) -> None:
+        self._link.send(heartbeat)
+        t, record = time.monotonic(), self._record
+        for m in self._all if heartbeat else self._plain:
+            record(t, m.arbitration_id, m.data, TRACE_REMOTE if m.is_remote_frame else 0)
+
+    def receive(self) -> None:
+        self._link.receive()
+
+
+def traced_notify(notify: Notify, trace: FrameTrace) -> Notify:
+    """``notify`` that also records each frame it is handed, as received."""
+    record, monotonic = trace.record, time.monotonic
+
+    def notify_and_record(can_id: int, data: bytearray, timestamp: float) -> None:
+        record(monotonic(), can_id, data, TRACE_RX)
+        notify(can_id, data, timestamp)
+
+    return notify_and_record
+
+
 def _is_socketcan(bus: can.BusABC) -> bool:
     try:
         from can.interfaces.socketcan import SocketcanBus
@@ -310,14 +361,18 @@ def cyclic_link(
     variable: Collection[int],
     notify: Notify,
     subscribers: Mapping[int, object],
+    trace: FrameTrace | None = None,
 ) -> CyclicLink:
-    """The fastest :class:`CyclicLink` the bus allows.
+    """The fastest :class:`CyclicLink` the bus allows (recording into ``trace`` if given).
 
     An :class:`~drivers.cia402.slcan.SlcanBus` on a file descriptor takes
     :class:`SlcanCyclic`; python-can's ``socketcan`` bus :class:`SocketcanCyclic`;
     anything else (``virtual``, an in-process link, vendor interfaces, an
     SLCAN adapter on a pyserial URL) :class:`GenericCyclic`.
     """
+    if trace is not None:
+        inner = cyclic_link(bus, frames, heartbeat_frames, variable, traced_notify(notify, trace), subscribers)
+        return TracedLink(inner, frames, heartbeat_frames, trace)
     if isinstance(bus, SlcanBus) and bus.fileno_or_none() is not None:
         return SlcanCyclic(bus, frames, heartbeat_frames, variable, notify, subscribers)
     sock = getattr(bus, "socket", None)

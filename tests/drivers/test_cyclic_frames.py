@@ -259,3 +259,41 @@ def test_generic_cycle_on_python_cans_virtual_bus() -> None:
     finally:
         a.shutdown()
         b.shutdown()
+
+
+# --- the trace ----------------------------------------------------------------
+class Trace:
+    def __init__(self) -> None:
+        self.frames: list[tuple[int, bytes, int]] = []
+
+    def record(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
+        assert timestamp_s > 0
+        self.frames.append((can_id, bytes(data), flags))
+
+
+def test_a_traced_slcan_cycle_records_each_frame_as_it_left_and_each_frame_handed_on(
+    adapter: tuple[int, SlcanBus],
+) -> None:
+    master, bus = adapter
+    az, el = rpdo(1, 0x0F, 0), rpdo(2, 0x0F, 0)
+    trace, got = Trace(), Received()
+    link = cyclic_link(bus, (az, el, SYNC), (HEARTBEAT, GUARD), (0, 1), got, {0x181: []}, trace)
+    RPDO1_STRUCT.pack_into(az.data, 0, 0x0F, 300)
+    link.send(True)
+    assert _read_all(master) == b"".join(python_can_slcan(m) for m in (az, el, SYNC, HEARTBEAT, GUARD))  # unchanged
+    RPDO1_STRUCT.pack_into(az.data, 0, 0x0F, -300)
+    link.send(False)
+    os.write(master, b"z\rt18163712F401D200\rt1826371200000000\r")
+    link.receive()
+    assert trace.frames == [
+        (0x201, bytes.fromhex("0F002C01"), 0),  # 300 per mille, little-endian
+        (0x202, bytes.fromhex("0F000000"), 0),
+        (0x080, b"", 0),
+        (0x77F, b"\x05", 0),
+        (0x702, b"", 2),  # the guarding request is a remote frame
+        (0x201, bytes.fromhex("0F00D4FE"), 0),  # -300 per mille: the data of that cycle, not a later one
+        (0x202, bytes.fromhex("0F000000"), 0),
+        (0x080, b"", 0),
+        (0x181, bytes.fromhex("3712F401D200"), 1),  # received; 0x182 is not subscribed, so not decoded
+    ]
+    assert got.frames == [(0x181, bytes.fromhex("3712F401D200"))]
