@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 
 class Arrival(enum.IntEnum):
@@ -32,9 +32,11 @@ class Arrival(enum.IntEnum):
     BACKLOG = 2
 
 
-@dataclass(frozen=True, slots=True)
-class RateSample:
+class RateSample(NamedTuple):
     """One gyro sample mapped to the gimbal axes.
+
+    A named tuple: made once per sample on the cycle, it costs a third of a
+    frozen dataclass's construction.
 
     Attributes
     ----------

@@ -90,3 +90,34 @@ def test_an_adapter_that_hangs_up_is_a_receive_error_at_once_not_a_busy_wait() -
         with contextlib.suppress(Exception):
             bus.shutdown()
         os.close(slave)
+
+
+def test_the_cyclic_read_of_an_adapter_that_hangs_up_raises_within_three_cycles() -> None:
+    """The cycle's own read (``take_frame_lines``, no wait): a live line with nothing
+    waiting reads empty for ever without complaint; a hung-up one reads empty and is
+    readable, which the third cycle in a row reports."""
+    master, slave = os.openpty()
+    tty.setraw(master)
+    tty.setraw(slave)
+    bus = open_bus("slcan", os.ttyname(slave), 1_000_000)
+    assert isinstance(bus, SlcanBus)
+    try:
+        while select.select([master], [], [], 0.05)[0]:
+            os.read(master, 100)  # the opening sequence
+        for _ in range(10):
+            assert bus.take_frame_lines() == []  # nothing waiting, not a hang-up
+        os.write(master, b"z\rt1810\r")
+        time.sleep(0.01)
+        assert bus.take_frame_lines() == [b"t1810"]
+        os.close(master)
+        master = -1
+        assert bus.take_frame_lines() == []
+        assert bus.take_frame_lines() == []
+        with pytest.raises(can.CanOperationError, match="the adapter hung up"):
+            bus.take_frame_lines()
+    finally:
+        with contextlib.suppress(Exception):
+            bus.shutdown()
+        if master >= 0:
+            os.close(master)
+        os.close(slave)
