@@ -259,6 +259,9 @@ class Session:
         if self.realtime.enabled:
             settings = replace(settings, spin_before_sample_s=REALTIME_SPIN_S)
         started = time.time()
+        # before the pinning below: the CPUs other than the loop's are those of
+        # the affinity set as it was
+        helpers = self._helper_cpus()
         # SCHED_FIFO before the rig is opened: the threads it starts (the
         # notifier that answers the bring-up's SDOs, the sample writer) hold
         # the GIL at times, and at normal priority any busy process could
@@ -278,7 +281,6 @@ class Session:
             # where another real-time process runs (an emulator) can be
             # preempted holding the GIL, and the loop then waits for it: the
             # watch, awake every 10 ms, cost milliseconds at p99 there.
-            helpers = self._helper_cpus()
             recorder = SampleRecorder(run_dir, writer_cpus=helpers)
             if self.realtime.enabled and self.realtime.priority:
                 # a bus that refuses it now refuses enable() too: the loop reports it
