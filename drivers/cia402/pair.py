@@ -189,10 +189,14 @@ class CurrentAmplifierPair:
         with self._reception_lock:
             if self._notifier is None and not self._closed:
                 stop_on_error = _StopOnError()
-                notifier = can.Notifier(
-                    self._bus, [*self.network.listeners, stop_on_error], timeout=_NOTIFIER_POLL_S
-                )
+                # The bus is added (its thread started) only once the listener
+                # knows the notifier: on a dead adapter the thread's first recv
+                # fails at once, and at the session's SCHED_FIFO priority on its
+                # CPU it never yields to this thread to be told which notifier to
+                # stop; it spun until something else blocked it (up to 30 s).
+                notifier = can.Notifier([], [*self.network.listeners, stop_on_error], timeout=_NOTIFIER_POLL_S)
                 stop_on_error.notifier = notifier
+                notifier.add_bus(self._bus)
                 self._notifier = notifier
                 self.network.notifier = notifier
 

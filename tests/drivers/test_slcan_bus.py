@@ -121,3 +121,39 @@ def test_the_cyclic_read_of_an_adapter_that_hangs_up_raises_within_three_cycles(
         if master >= 0:
             os.close(master)
         os.close(slave)
+
+
+def test_the_notifier_on_a_bus_that_fails_at_once_ends_at_its_first_error() -> None:
+    """A dead adapter fails the notifier thread's first receive: the thread ends
+    there (one receive), not after spinning until the thread that started it ran
+    again (at SCHED_FIFO on one CPU that took up to 30 s)."""
+    from drivers.cia402.config import AmplifierConfig
+    from drivers.cia402.pair import CurrentAmplifierPair
+
+    class Dead(can.BusABC):
+        def __init__(self) -> None:
+            self.receives = 0
+            super().__init__(channel="dead")
+            self.channel_info = "dead adapter"
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            raise can.CanOperationError("Could not write to serial device: gone")
+
+        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+            self.receives += 1
+            raise can.CanOperationError("Could not read from serial device: the adapter hung up")
+
+    bus = Dead()
+    pair = CurrentAmplifierPair(bus, AmplifierConfig())
+    try:
+        notifier = pair.network.notifier
+        assert notifier is not None
+        deadline = time.monotonic() + 2.0
+        while any(t.is_alive() for t in notifier._readers if isinstance(t, threading.Thread)):
+            assert time.monotonic() < deadline, f"the notifier thread still runs after {bus.receives} receives"
+            time.sleep(0.01)
+        assert bus.receives == 1
+    finally:
+        with contextlib.suppress(Exception):
+            pair.close()
+        bus.shutdown()
