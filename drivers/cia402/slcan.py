@@ -40,6 +40,10 @@ __all__ = ["SlcanBus", "format_lawicel"]
 _FRAME_KINDS = frozenset(b"tTrR")
 #: select() said readable and nothing came this many times in a row: the line hung up.
 _HANGUPS_TO_FAIL = 3
+#: The cycle's read (take_frame_lines) asks select() only after this many empty
+#: reads in a row: a live line brings the acknowledgements every cycle or two,
+#: and select() costs about 2 µs, more than the read.
+_EMPTY_READS_BEFORE_LOOK = 4
 #: A pseudo-terminal needs no wait for an adapter's boot loader after opening.
 PTY_SLEEP_AFTER_OPEN_S = 0.0
 
@@ -90,6 +94,7 @@ class SlcanBus(slcanBus):
         self._frames: deque[can.Message] = deque()
         self._fd: int | None = None
         self._hangups = 0  # readable by select(), then nothing read: in a row
+        self._empty_reads = 0  # the cycle's reads that came back empty: in a row
         super().__init__(channel, *args, **kwargs)
         self.channel_info = f"SLCAN adapter {channel}"  # python-can leaves "unknown"; errors name it
         fd = getattr(self.serialPortOrig, "fd", None)
@@ -253,7 +258,12 @@ class SlcanBus(slcanBus):
                 raise can.CanOperationError(f"Could not read from serial device: {exc}") from exc
             if not chunk:
                 # nothing yet, or a hang-up (see _pump): only select() tells them
-                # apart, asked only here, so the cycle never waits on a dead line
+                # apart, asked here once the line has been empty for a few cycles
+                # (a dead line raises within _EMPTY_READS_BEFORE_LOOK +
+                # _HANGUPS_TO_FAIL - 1 cycles; the cycle never waits on it)
+                self._empty_reads += 1
+                if self._empty_reads < _EMPTY_READS_BEFORE_LOOK:
+                    return out
                 try:
                     readable = select.select([fd], [], [], 0.0)[0]
                 except (OSError, ValueError) as exc:  # closed under us
@@ -262,6 +272,7 @@ class SlcanBus(slcanBus):
                     self._hung_up_once()
                 return out
             self._hangups = 0
+            self._empty_reads = 0
             buf = self._rx_buffer
             if not buf and chunk.count(b"z\r") * 2 == len(chunk):
                 return out  # the usual cycle: the three acknowledgements only

@@ -92,10 +92,10 @@ def test_an_adapter_that_hangs_up_is_a_receive_error_at_once_not_a_busy_wait() -
         os.close(slave)
 
 
-def test_the_cyclic_read_of_an_adapter_that_hangs_up_raises_within_three_cycles() -> None:
+def test_the_cyclic_read_of_an_adapter_that_hangs_up_raises_within_six_cycles() -> None:
     """The cycle's own read (``take_frame_lines``, no wait): a live line with nothing
     waiting reads empty for ever without complaint; a hung-up one reads empty and is
-    readable, which the third cycle in a row reports."""
+    readable: after four empty reads each one asks, and the third such is reported."""
     master, slave = os.openpty()
     tty.setraw(master)
     tty.setraw(slave)
@@ -111,8 +111,8 @@ def test_the_cyclic_read_of_an_adapter_that_hangs_up_raises_within_three_cycles(
         assert bus.take_frame_lines() == [b"t1810"]
         os.close(master)
         master = -1
-        assert bus.take_frame_lines() == []
-        assert bus.take_frame_lines() == []
+        for _ in range(5):
+            assert bus.take_frame_lines() == []
         with pytest.raises(can.CanOperationError, match="the adapter hung up"):
             bus.take_frame_lines()
     finally:
