@@ -24,6 +24,10 @@ class SafetyStopError(RigError, RuntimeError):
     """The loop stopped for a safety reason (the reason is in the message)."""
 
 
+class IdentificationFailedError(RigError, RuntimeError):
+    """An identification gave no result (a filter diverged, the live consumer failed); the message says which axis and why."""
+
+
 class CompilerError(RigError, RuntimeError):
     """The C compiler refused the exported controller (its messages are in the message)."""
 

@@ -12,15 +12,21 @@ Schema ``gimbal-rig/plant-parameters`` version 1 (JSON)::
       }
     }
 
-Either axis may be missing (one identification session excites one axis);
-the design step overrides only the axes present.
+``J_std_kgm2`` and ``B_v_std_Nms_per_rad`` are the filter's σ (measurement
+noise, the model taken as true). An identification adds, per parameter, the
+model-error estimate separately (``J_model_error_kgm2``, ...), the total
+stated uncertainty, the adequacy verdict, and under ``data.identification``
+the evidence (every number labelled with what it is).
+
+Either axis may be missing (a session may excite one axis); the design step
+overrides only the axes present.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -44,6 +50,7 @@ class AxisEstimate:
     B_v_std_Nms_per_rad: float
     data: dict[str, Any]
     versions: dict[str, str]
+    extra: dict[str, Any] = field(default_factory=dict)  # more top-level keys (model error, verdict, F_c)
 
     def document(self) -> dict[str, Any]:
         return {
@@ -51,6 +58,7 @@ class AxisEstimate:
             "J_std_kgm2": self.J_std_kgm2,
             "B_v_Nms_per_rad": self.B_v_Nms_per_rad,
             "B_v_std_Nms_per_rad": self.B_v_std_Nms_per_rad,
+            **self.extra,
             "data": self.data,
             "versions": self.versions,
         }
@@ -104,6 +112,7 @@ def load_plant_parameters(path: Path) -> dict[str, AxisEstimate]:
             values[key] = float(v)
         data = entry.get("data", {})
         versions = entry.get("versions", {})
+        extra = {k: v for k, v in entry.items() if k not in (*_NUMBERS, "data", "versions")}
         out[axis] = AxisEstimate(
             values["J_kgm2"],
             values["J_std_kgm2"],
@@ -111,6 +120,7 @@ def load_plant_parameters(path: Path) -> dict[str, AxisEstimate]:
             values["B_v_std_Nms_per_rad"],
             data if isinstance(data, dict) else {},
             versions if isinstance(versions, dict) else {},
+            extra,
         )
     return out
 

@@ -29,6 +29,7 @@ from controller.weights import (
 from drivers.cia402.codec import TorqueBasis
 from drivers.stim300 import AxisMapping
 from rig.config.acceptance import AcceptanceSection
+from rig.config.identification import IdentificationSection
 from rig.config.schema import build, section, setting, to_toml
 from rig.emulator.profiles import PROFILES, profile_named
 from rig.errors import ConfigError
@@ -317,6 +318,9 @@ class RigConfig:
     gyro: GyroSection = section(GyroSection, "rate gyro (STIM300 family)")
     emulator: EmulatorSection = section(
         EmulatorSection, "the built-in plant emulator (used when [gyro] port is empty): the truth, not the nominal model"
+    )
+    identification: IdentificationSection = section(
+        IdentificationSection, "the identification session: excitation, EKF model, convergence"
     )
     acceptance: AcceptanceSection = section(AcceptanceSection, "the acceptance test: method, limits, verdict policy, records")
     source: str = field(default="built-in default", compare=False, metadata={"internal": True})

@@ -1,18 +1,29 @@
-"""`gimbal-rig identify`: excite one axis at 4 Hz in open loop, estimate J and B_v.
+"""`gimbal-rig identify`: J and B_v (F_c) of one or both axes, estimated live while they move.
 
-A session (paper §3): open the rig the file describes (the built-in emulator
-by default), run the control loop with :class:`rig.procedures.excitation.SineExcitation`
-in the controller's place (so the safe stop, heartbeat, bounds and sample log
-are the loop's own), then — after the run, from the recorded log — feed the
-applied current reference ``applied_<axis>_A`` and the gyro rate
-``rate_<axis>_rad_s`` of each sample to the CD-EKF of eq 15
-(:func:`identification.online.identify_axis`). Row k of the log holds the rate
-measured before the command of row k acts, which is the EKF's convention.
+One session (:meth:`rig.session.session.Session.run`: the real-time policy,
+status line, run directory, sample log and safe stop of every job) in open
+loop: the controller commands zero and the identification procedure
+(:mod:`rig.procedures.identification`) injects a current sine on each
+excited axis, each at its own frequency (the paper's 4 Hz on azimuth, §3).
+The loop's rows stream to a consumer process (:mod:`rig.jobs.identify_live`)
+in which each axis has its own CD-EKF (eq 15,
+:class:`identification.online.OnlineIdentifier`), fed row k's applied
+current ``applied_<axis>_A`` and gyro rate ``rate_<axis>_rad_s`` (the rate
+measured before that current acts, the filter's convention). The status line
+shows J and B_v ± σ as they converge; the procedure ends when every axis has
+converged (the rig file's ``[identification]`` criterion) or at the
+duration limit, and the scheduler's final step takes the current to zero.
 
-Writes into its run directory ``<runs>/<stamp>-identify-<axis>/``, beside
-the session's files (resolved rig file, samples, log, summary):
-``plant-parameters.json`` and ``identification-<axis>.png`` (J and B_v vs
-time with ±2 sigma, as Figure 4).
+Written into the run directory, beside the session's files:
+
+- ``identification.json``: per axis the model, each estimate with its filter
+  σ and model error apart, the adequacy verdict and its evidence, when it
+  converged; what the consumer did (how far behind it ran). Always, also
+  when there is no result (the evidence);
+- ``identification.png``: Figure 4, the estimates over a log time axis with
+  ±2σ, the guess, the final value and, on the built-in emulator, the truth;
+- ``plant-parameters.json`` (or merged into ``--plant FILE``): only if no
+  axis' model was found inadequate.
 """
 
 from __future__ import annotations
@@ -20,154 +31,379 @@ from __future__ import annotations
 import math
 import platform
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-
-import numpy as np
-from matplotlib.figure import Figure
+from typing import Any
 
 from controller.artifact import package_versions
-from identification.ekf import AxisModel, EkfTuning
+from identification.consistency import Adequacy
+from identification.ekf import EkfTuning
 from identification.errors import IdentificationError
-from identification.online import IdentificationResult, identify_axis
+from identification.model import AxisModel, DelayModel, ModelStructure
+from identification.online import ConvergenceCriterion, IdentificationResult
+from rig.config.files import write_json
 from rig.config.plant_file import AxisEstimate, write_plant_parameters
-from rig.errors import ConfigError, SafetyStopError
-from rig.loop.cycle import LoopResult
-from rig.procedures.excitation import SineExcitation
-from rig.session.runlog import read_samples
+from rig.config.rigfile import RigConfig
+from rig.errors import ConfigError, IdentificationFailedError
+from rig.jobs.identify_live import AxisPlan, LiveIdentification, LiveOutcome, LivePlan
+from rig.jobs.run import open_loop_controller
+from rig.loop.cycle import LoopResult, StopReason
+from rig.procedures.identification import (
+    AXES,
+    AxisExcitation,
+    check_excitations,
+    identification_procedure,
+)
+from rig.reports.identification_figure import AxisPanel, identification_figure
+from rig.session.hardware import uses_builtin_emulator
 from rig.session.session import Session
 
-Progress = Callable[[str], None]
+__all__ = ["AxisOutcome", "IdentifyOutcome", "identify_session", "summary_lines", "truth_of"]
 
-MIN_DATA_S = 1.0
+#: The loop runs this much longer than the excitation, so that the
+#: procedure (not the loop's own limit) ends it, with its final safe step.
+LOOP_MARGIN_S = 1.0
+
+_KEYS = {
+    "J_kgm2": ("J", "kgm2"),
+    "B_v_Nms_per_rad": ("B_v", "Nms_per_rad"),
+    "F_c_Nm": ("F_c", "Nm"),
+}
+
+
+@dataclass(frozen=True)
+class AxisOutcome:
+    """One axis' identification."""
+
+    axis: str
+    excitation: AxisExcitation
+    initial_guess: tuple[float, float, float]
+    result: IdentificationResult
+    estimate: AxisEstimate
+    truth: dict[str, float] | None
+
+    @property
+    def verdict(self) -> Adequacy:
+        assert self.result.consistency is not None
+        return self.result.consistency.verdict
 
 
 @dataclass(frozen=True)
 class IdentifyOutcome:
-    """What a session produced."""
+    """What a session produced.
 
-    axis: str
-    estimate: AxisEstimate
-    result: IdentificationResult
+    Attributes
+    ----------
+    axes : per excited axis, its result (empty if the filters gave none)
+    loop : the loop's result
+    live : what the consumer did and sent
+    run_dir : the run directory (samples, log, summary, identification.json, the plot)
+    plant_path : the plant-parameters file written (None: not written, see ``problem``)
+    plot_path : Figure 4 (None without results)
+    problem : why no result was written ('' if one was)
+    """
+
+    axes: dict[str, AxisOutcome]
     loop: LoopResult
+    live: LiveOutcome
     run_dir: Path
-    plant_path: Path
-    plot_path: Path
+    plant_path: Path | None
+    plot_path: Path | None
+    problem: str = ""
+    notes: list[str] = field(default_factory=list)
+    sample_period_s: float = 0.0
+
+    @property
+    def written(self) -> bool:
+        return self.plant_path is not None
+
+
+def truth_of(cfg: RigConfig, axis: str) -> dict[str, float] | None:
+    """The built-in emulator's truth of ``axis`` (None on any other rig)."""
+    if not uses_builtin_emulator(cfg):
+        return None
+    e = getattr(cfg.emulator, axis)
+    return {
+        "J_kgm2": e.inertia_kgm2,
+        "B_v_Nms_per_rad": e.viscous_friction_Nms_per_rad,
+        "F_c_Nm": e.coulomb_friction_Nm,
+    }
+
+
+def _guess(cfg: RigConfig, axis: str, given: Sequence[float] | None) -> tuple[float, float, float]:
+    values = (
+        tuple(given) if given is not None else getattr(cfg.identification, f"initial_guess_{axis}")
+    )
+    if not values:
+        section = getattr(cfg.axes, axis)
+        values = (section.inertia_kgm2, section.viscous_friction_Nms_per_rad)
+    if len(values) not in (2, 3):
+        raise ConfigError(f"initial guess of {axis} {list(values)} must be J B_v or J B_v F_c")
+    J, B, *rest = (float(v) for v in values)
+    F = rest[0] if rest else 0.0
+    if not (
+        math.isfinite(J) and J > 0 and math.isfinite(B) and B > 0 and math.isfinite(F) and F >= 0
+    ):
+        raise ConfigError(
+            f"initial guess of {axis} (J, B_v, F_c) = ({J:g}, {B:g}, {F:g}): J and B_v must be > 0, F_c >= 0"
+        )
+    return J, B, F
 
 
 def identify_session(
     session: Session,
-    axis: str = "az",
-    duration_s: float = 10.0,
-    amplitude_A: float = 0.5,
-    frequency_hz: float = 4.0,
-    initial_guess: tuple[float, float] | None = None,
-    tuning: EkfTuning | None = None,
+    axes: Sequence[str] = AXES,
+    duration_s: float | None = None,
+    amplitude_A: float | None = None,
+    frequencies_hz: Mapping[str, float] | None = None,
+    initial_guesses: Mapping[str, Sequence[float]] | None = None,
+    delay_model: DelayModel | None = None,
+    coulomb: bool | None = None,
+    criterion: ConvergenceCriterion | None = None,
     plant_path: Path | None = None,
 ) -> IdentifyOutcome:
-    """Excite ``axis`` with a current sine, run the EKF on the log, write the results.
+    """Excite ``axes`` with current sines, identify each live, write the results.
+
+    Every argument left None takes the rig file's ``[identification]`` value
+    (the guesses: ``initial_guess_<axis>``, else ``[axes.<axis>]``).
 
     Parameters
     ----------
-    session : the rig, its real-time policy and where run directories go;
-        ``plant-parameters.json`` and the plot go into the run directory
-    axis : "az" or "el"
-    duration_s : length of the excitation
-    amplitude_A, frequency_hz : the sine of the current reference
-    initial_guess : (J, B_v) the EKF starts from; default: the rig file's axis values
-    plant_path : the plant-parameters file to write, or to merge this axis
-        into if it exists (default: ``plant-parameters.json`` in the run directory)
-    tuning : the EKF's noise model (default :class:`EkfTuning`)
+    session : the rig, its real-time policy, status stream and run root
+    axes : "az", "el" or both (one session, each at its own frequency)
+    duration_s : the excitation's limit; it ends earlier on convergence
+    amplitude_A : the sines' amplitude
+    frequencies_hz : per axis
+    initial_guesses : per axis (J, B_v) or (J, B_v, F_c)
+    delay_model, coulomb : the EKF's model
+    criterion : when the estimates count as converged
+    plant_path : the plant-parameters file to write or merge into
+        (default: ``plant-parameters.json`` in the run directory)
+
+    Returns
+    -------
+    IdentifyOutcome
+        With ``plant_path`` None when no result was written: an axis' model
+        was inadequate, the loop stopped on a fault or was interrupted
+        (``problem`` says which; the evidence stays in the run directory).
 
     Raises
     ------
     ConfigError
-        Bad arguments (axis, amplitude above the current limit, frequency
-        above Nyquist, duration, initial guess), before anything is enabled.
-    SafetyStopError
-        The loop stopped for a safety reason with less than 1 s of data.
+        Bad arguments (unknown axis, an amplitude above the current limit,
+        a frequency above Nyquist, two harmonic frequencies, a bad duration,
+        guess or criterion), before anything is enabled.
+    IdentificationFailedError
+        A filter diverged, or the live consumer failed (nothing written as
+        a result; the run directory keeps the evidence).
     BusError, GyroPortError
         The rig cannot be opened.
     """
     cfg = session.cfg
-    progress = session.progress or (lambda _: None)
+    ic = cfg.identification
     T = cfg.rig.sample_time_s
-    excitation = SineExcitation(axis, amplitude_A, frequency_hz, T, cfg.rig.limits.current_limit_A)
-    if not (math.isfinite(duration_s) and duration_s >= MIN_DATA_S):
-        raise ConfigError(f"duration {duration_s!r} s must be at least {MIN_DATA_S:g} s")
-    section = getattr(cfg.axes, axis)
-    guess = initial_guess or (section.inertia_kgm2, section.viscous_friction_Nms_per_rad)
-    if not all(math.isfinite(g) and g > 0 for g in guess):
-        raise ConfigError(f"initial guess (J, B_v) = {guess!r} must be finite and > 0")
-
-    progress(f"exciting {axis} with {amplitude_A:g} A at {frequency_hz:g} Hz for {duration_s:g} s, open loop")
-    # SineExcitation is a rig.loop.cycle.StepController: it stands in the controller's place.
-    run = session.run(
-        excitation, label=f"identify-{axis}", duration_s=duration_s,
-        summary={"excited_axis": axis, "amplitude_A": amplitude_A, "frequency_hz": frequency_hz},
-    )  # fmt: skip
-    run_dir, loop_result = run.run_dir, run.result
-    rig_description = str(run.summary["rig"])
-    progress(f"run ended ({loop_result.reason.value}) after {loop_result.samples} samples; run directory {run_dir}")
-
-    samples = read_samples(run_dir)
-    if samples.size * T < MIN_DATA_S:
-        raise SafetyStopError(
-            f"identification run stopped after {samples.size * T:.3f} s ({loop_result.reason.value}"
-            f"{': ' + loop_result.detail if loop_result.detail else ''}); at least {MIN_DATA_S:g} s of data are needed"
-        )
-    u = np.asarray(samples[f"applied_{axis}_A"], dtype=float)
-    y = np.asarray(samples[f"rate_{axis}_rad_s"], dtype=float)
-    model = AxisModel.from_axis_parameters(cfg.axis_parameters(axis))
-    n = u.size
-
-    def ekf_progress(k: int, total: int) -> None:
-        progress(f"EKF {k * T:6.2f} / {total * T:.2f} s of data")
-
-    progress(f"CD-EKF (eq 15) on {n} samples from J = {guess[0]:g} kg m^2, B_v = {guess[1]:g} Nm s/rad")
+    for axis in axes:
+        if axis not in AXES:
+            raise ConfigError(f"axis {axis!r} is unknown: must be 'az' or 'el'")
+    axes = tuple(a for a in AXES if a in axes)
+    duration_s = ic.duration_s if duration_s is None else duration_s
+    amplitude_A = ic.amplitude_A if amplitude_A is None else amplitude_A
+    freqs = {"az": ic.frequency_az_hz, "el": ic.frequency_el_hz, **(frequencies_hz or {})}
+    excitations = [AxisExcitation(a, amplitude_A, freqs[a]) for a in axes]  # type: ignore[arg-type]
+    check_excitations(excitations, T, cfg.rig.limits.current_limit_A)
     try:
-        result = identify_axis(model, T, u, y, guess[0], guess[1], tuning, ekf_progress, progress_every=round(2.0 / T))
+        criterion = criterion or ConvergenceCriterion(
+            ic.relative_std, ic.relative_drift, ic.drift_window_s, ic.min_time_s
+        )
     except IdentificationError as exc:
-        raise ConfigError(f"identification of {axis}: {exc}") from exc
-
-    estimate = AxisEstimate(
-        J_kgm2=result.final_inertia_kgm2,
-        J_std_kgm2=result.final_inertia_std_kgm2,
-        B_v_Nms_per_rad=result.final_viscous_friction_Nms_per_rad,
-        B_v_std_Nms_per_rad=result.final_viscous_friction_std_Nms_per_rad,
-        data={
-            "run_dir": str(run_dir),
-            "rig": rig_description,
-            "rig_file": cfg.source,
-            "samples": int(n),
-            "sample_rate_hz": cfg.rig.sample_rate_hz,
-            "duration_s": n * T,
-            "lost_samples": int(loop_result.lost_samples),
-            "stop_reason": loop_result.reason.value,
-            "excitation": {"kind": "sine", "amplitude_A": amplitude_A, "frequency_hz": frequency_hz},
-            "columns": [f"applied_{axis}_A", f"rate_{axis}_rad_s"],
-            "initial_guess": {"J_kgm2": guess[0], "B_v_Nms_per_rad": guess[1]},
-            "known": {
-                "K_a_A_per_A": model.amplifier_gain_A_per_A,
-                "K_t_Nm_per_A": model.torque_constant_Nm_per_A,
-                "w_g_rad_s": model.gyro_natural_frequency_rad_s,
-                "xi_g": model.gyro_damping,
-                "d_s": model.gyro_delay_s,
-            },
-            "innovation_rms_rad_s": float(np.sqrt(np.mean(result.innovation_rad_s[n // 2 :] ** 2))),
-            "method": "CD-EKF on the model of eq 15 (first-order lag of eq 12, gain K_a K_t), after the run",
-            "identification": result.document(),
-            "identified_unix_s": time.time(),
-        },
-        versions=_versions(),
+        raise ConfigError(str(exc)) from None
+    if not (math.isfinite(duration_s) and duration_s > criterion.min_time_s):
+        raise ConfigError(
+            f"duration {duration_s!r} s must be longer than the convergence criterion's minimum time {criterion.min_time_s:g} s"
+        )
+    structure = ModelStructure(
+        ic.delay_model if delay_model is None else delay_model,
+        ic.coulomb if coulomb is None else coulomb,
     )
-    plant_path = plant_path if plant_path is not None else run_dir / "plant-parameters.json"
-    write_plant_parameters(plant_path, {axis: estimate})
-    plot_path = run_dir / f"identification-{axis}.png"
-    write_identification_plot(result, axis, plot_path)
-    return IdentifyOutcome(axis, estimate, result, loop_result, run_dir, plant_path, plot_path)
+    tuning = EkfTuning(measurement_std_rad_s=ic.measurement_std_rad_s)
+    guesses = {a: _guess(cfg, a, (initial_guesses or {}).get(a)) for a in axes}
+    plans = tuple(
+        AxisPlan(
+            a,
+            AxisModel.from_axis_parameters(cfg.axis_parameters(a)),
+            guesses[a],
+            structure,
+            tuning,
+            criterion,
+        )
+        for a in axes
+    )
+    for p in plans:  # the filter's own checks of the guesses, now rather than in the consumer
+        try:
+            p.identifier(T, 0.1)
+        except IdentificationError as exc:
+            raise ConfigError(f"initial guess of {p.axis}: {exc}") from None
+    max_rows = round(duration_s / T)
+    plan = LivePlan(plans, T, max_rows)
+    progress = session.progress or (lambda _: None)
+    label = "identify-" + "-".join(axes)
+    progress(
+        "exciting "
+        + ", ".join(
+            f"{e.axis} with {e.amplitude_A:g} A at {e.frequency_hz:g} Hz" for e in excitations
+        )
+        + f", open loop, until converged (at most {duration_s:g} s); EKF model {structure.label}"
+    )
+    with LiveIdentification(plan, max_rows + round(LOOP_MARGIN_S / T) + 1) as live:
+        procedure = identification_procedure(excitations, T, live.done, max_rows)
+        run = session.run(
+            open_loop_controller(T), label=label, duration_s=duration_s + LOOP_MARGIN_S, procedure=procedure,
+            stream=live.stream, status_detail=live.status_text,
+            summary={"excitation": [e.__dict__ for e in excitations], "model": structure.label},
+        )  # fmt: skip
+        outcome = live.finish(timeout_s=60.0 + max_rows * T * 2)
+    run_dir, loop = run.run_dir, run.result
+    live_doc = outcome.document(T)
+    progress(
+        f"run ended ({loop.reason.value}) after {loop.samples} samples; the EKF fed {outcome.fed}"
+        + (f", fell behind {outcome.behind_episodes} time(s) by up to {live_doc['max_backlog_s'] * 1e3:.0f} ms and caught up"
+           if outcome.behind_episodes else "")
+    )  # fmt: skip
+    summary = dict(run.summary)
+    summary["identification"] = live_doc
+    write_json(run_dir / "summary.json", summary)
+
+    evidence: dict[str, Any] = {
+        "rig": summary.get("rig"),
+        "rig_file": cfg.source,
+        "run_dir": str(run_dir),
+        "stop_reason": loop.reason.value,
+        "live": live_doc,
+        "axes": {},
+    }
+    if outcome.error:
+        evidence["error"] = outcome.error
+        write_json(run_dir / "identification.json", evidence)
+        what = "a filter diverged" if outcome.diverged else "no result"
+        raise IdentificationFailedError(
+            f"{outcome.error} ({what}; nothing written as a result; evidence in {run_dir})"
+        )
+
+    results: dict[str, AxisOutcome] = {}
+    for e in excitations:
+        r = outcome.results[e.axis]
+        estimate = _estimate(cfg, e, r, guesses[e.axis], loop, run_dir, summary, outcome)
+        results[e.axis] = AxisOutcome(
+            e.axis, e, guesses[e.axis], r, estimate, truth_of(cfg, e.axis)
+        )
+        evidence["axes"][e.axis] = estimate.document()
+    write_json(run_dir / "identification.json", evidence)
+    plot_path = run_dir / "identification.png"
+    panels = [
+        AxisPanel(o.axis, o.result, o.result.initial_guess, o.truth) for o in results.values()
+    ]
+    identification_figure(panels).savefig(plot_path, dpi=110)
+
+    problem, notes = _problems(results, loop, duration_s)
+    written: Path | None = None
+    if not problem:
+        written = plant_path if plant_path is not None else run_dir / "plant-parameters.json"
+        write_plant_parameters(written, {a: o.estimate for a, o in results.items()})
+    return IdentifyOutcome(results, loop, outcome, run_dir, written, plot_path, problem, notes, T)
+
+
+def _problems(
+    results: dict[str, AxisOutcome], loop: LoopResult, duration_s: float
+) -> tuple[str, list[str]]:
+    """Why the result must not be written ('' if it may), and what to say beside it."""
+    notes: list[str] = []
+    if loop.reason is StopReason.INTERRUPTED:
+        return "interrupted before the end: the estimates are not a result", notes
+    if loop.fault:
+        return f"the loop stopped on a fault ({loop.reason.value}: {loop.detail})", notes
+    bad = [o for o in results.values() if o.verdict is Adequacy.INADEQUATE]
+    if bad:
+        reasons = "; ".join(
+            f"{o.axis}: {o.result.consistency.reasons[0]}" for o in bad if o.result.consistency
+        )
+        return (
+            f"the model ({bad[0].result.structure.label}) does not fit the data of {', '.join(o.axis for o in bad)} ({reasons})",
+            notes,
+        )
+    for o in results.values():
+        if o.verdict is Adequacy.INCONCLUSIVE and o.result.consistency is not None:
+            notes.append(
+                f"{o.axis}: the model's fit is inconclusive ({o.result.consistency.reasons[0]})"
+            )
+        if o.result.converged_at_s is None:
+            notes.append(
+                f"{o.axis}: not converged within {duration_s:g} s (the criterion's sigma and drift not met)"
+            )
+    return "", notes
+
+
+def _estimate(
+    cfg: RigConfig,
+    e: AxisExcitation,
+    r: IdentificationResult,
+    guess: tuple[float, float, float],
+    loop: LoopResult,
+    run_dir: Path,
+    summary: Mapping[str, object],
+    live: LiveOutcome,
+) -> AxisEstimate:
+    assert r.inertia is not None and r.viscous_friction is not None and r.consistency is not None
+    extra: dict[str, Any] = {}
+    for p in r.parameters:
+        stem, unit = _KEYS[p.name]
+        if p.name == "F_c_Nm":  # J and B_v with their sigma are the file's own fields
+            extra["F_c_Nm"], extra["F_c_std_Nm"] = p.value, p.filter_std
+        extra[f"{stem}_model_error_{unit}"] = None if math.isnan(p.model_error) else p.model_error
+        extra[f"{stem}_total_uncertainty_{unit}"] = p.total_uncertainty
+    extra["std_is"] = (
+        "the *_std_* values are the EKF's sigma (measurement noise, the model taken as true)"
+    )
+    extra["model_error_is"] = (
+        f"|estimate - estimate of the '{r.reference_structure.label if r.reference_structure else ''}' model on the "
+        "same data|, a bias bound, not a sigma"
+    )
+    extra["total_uncertainty_is"] = (
+        f"{r.inertia.coverage_factor:g} x std + model_error (half-width)"
+    )
+    extra["adequacy"] = r.consistency.verdict.value
+    T = r.sample_period_s
+    data = {
+        "run_dir": str(run_dir),
+        "rig": summary.get("rig"),
+        "rig_file": cfg.source,
+        "samples": int(r.time_s.size),
+        "sample_rate_hz": cfg.rig.sample_rate_hz,
+        "duration_s": r.time_s.size * T,
+        "lost_samples": int(live.lost_samples),
+        "stop_reason": loop.reason.value,
+        "stopped_on_convergence": live.stopped_on_convergence,
+        "excitation": {
+            "kind": "current sine",
+            "amplitude_A": e.amplitude_A,
+            "frequency_hz": e.frequency_hz,
+        },
+        "columns": [f"applied_{e.axis}_A", f"rate_{e.axis}_rad_s"],
+        "initial_guess": dict(r.initial_guess),
+        "method": f"CD-EKF (eq 15) live beside the loop, model {r.structure.label}",
+        "identification": r.document(),
+        "identified_unix_s": time.time(),
+    }
+    return AxisEstimate(
+        J_kgm2=r.inertia.value,
+        J_std_kgm2=r.inertia.filter_std,
+        B_v_Nms_per_rad=r.viscous_friction.value,
+        B_v_std_Nms_per_rad=r.viscous_friction.filter_std,
+        data=data,
+        versions=_versions(),
+        extra=extra,
+    )
 
 
 def _versions() -> dict[str, str]:
@@ -179,46 +415,33 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def write_identification_plot(result: IdentificationResult, axis: str, path: Path) -> Path:
-    """J and B_v estimates vs time with ±2 sigma bands (as the paper's Figure 4)."""
-    fig = Figure(figsize=(10, 4.2))
-    t = result.time_s
-    panels = (
-        (result.inertia_kgm2, result.inertia_std_kgm2, "J, kg m²", "a  inertia estimation"),
-        (
-            result.viscous_friction_Nms_per_rad,
-            result.viscous_friction_std_Nms_per_rad,
-            "B_v, Nm/(rad/s)",
-            "b  viscous friction constant estimation",
-        ),
-    )
-    for i, (est, std, ylabel, title) in enumerate(panels):
-        ax = fig.add_subplot(1, 2, i + 1)
-        ax.fill_between(t, est - 2 * std, est + 2 * std, alpha=0.25, label="±2σ")
-        ax.plot(t, est, lw=1.2, label="estimate")
-        final = float(est[-1])
-        ax.axhline(final, color="k", lw=0.6, ls="--", label=f"final {final:.4g}")
-        # the start is far off: zoom on the converged part, keep the approach visible
-        spread = max(float(np.max(np.abs(est[t >= min(1.0, t[-1] / 2)] - final))), 4 * float(std[-1]), 0.02 * final)
-        ax.set_ylim(final - 8 * spread, final + 8 * spread)
-        ax.set_xlabel("time, s")
-        ax.set_ylabel(ylabel)
-        ax.set_title(f"{axis}: {title}", fontsize=10)
-        ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    return path
-
-
 def summary_lines(outcome: IdentifyOutcome) -> list[str]:
-    """What the CLI prints at the end."""
-    e = outcome.estimate
-    return [
-        f"{outcome.axis}: J = {e.J_kgm2:.5g} ± {e.J_std_kgm2:.2g} kg m^2, "
-        f"B_v = {e.B_v_Nms_per_rad:.5g} ± {e.B_v_std_Nms_per_rad:.2g} Nm/(rad/s) (1 sigma)",
-        f"loop: {outcome.loop.reason.value}, {outcome.loop.samples} samples, {outcome.loop.lost_samples} lost",
-    ]
-
-
-__all__ = ["IdentifyOutcome", "identify_session", "summary_lines", "write_identification_plot"]
+    """What the CLI prints at the end: per axis the estimates with both uncertainties, the verdict."""
+    lines = []
+    for o in outcome.axes.values():
+        r = o.result
+        conv = (
+            f"converged at {r.converged_at_s:.2f} s"
+            if r.converged_at_s is not None
+            else "not converged"
+        )
+        assert r.consistency is not None
+        lines.append(
+            f"{o.axis}: {conv}, model {r.structure.label}, fit {r.consistency.verdict.value}"
+        )
+        for p in r.parameters:
+            me = "n/a" if math.isnan(p.model_error) else f"{p.model_error:.2g}"
+            lines.append(
+                f"  {p.name} = {p.value:.6g} ± {p.total_uncertainty:.2g} (sigma {p.filter_std:.2g}, model error {me})"
+            )
+    L, live = outcome.loop, outcome.live
+    lines.append(
+        f"loop: {L.reason.value}, {L.samples} samples, {L.lost_samples} lost; EKF fed {live.fed} samples"
+    )
+    if live.behind_episodes:
+        lines.append(
+            f"the EKF fell behind the loop {live.behind_episodes} time(s), by up to "
+            f"{live.max_backlog_rows * outcome.sample_period_s * 1e3:.0f} ms of data, and caught up"
+        )
+    lines.extend(outcome.notes)
+    return lines

@@ -4,6 +4,7 @@ Each cycle::
 
     datagram -> rates [rad/s] -> y_fb = rate + d          (eq 8, eq 26)
       -> e = r - y_fb -> controller step (clamp, slew, anti-windup)
+      -> + injected current (identification), clamped again
       -> both RPDOs + SYNC                                  (sent at once)
       -> receive what the drives sent (TPDO, EMCY)          (after the command)
       -> log row into a preallocated block
@@ -150,6 +151,9 @@ class LoopSettings:
     #: due until as long after (0: just block in the read). See
     #: ``Stim300Gyro.wait_for_input``; the loop needs ``wait_for_input`` then.
     spin_before_sample_s: float = 0.0
+    #: The clamp of a command with an injected current in it (the
+    #: controller clamps its own output; the sum is clamped here).
+    current_limit_A: float = math.inf
 
 
 @dataclass
@@ -408,6 +412,7 @@ class ControlLoop:
         wait = self._wait_for_input
         spin_s = cfg.spin_before_sample_s
         T = cfg.sample_time_s
+        i_limit = cfg.current_limit_A
         due = 0.0  # when the next sample is expected (set after the first)
         k = 0
         while k < n_samples and not stop.is_set():
@@ -441,10 +446,19 @@ class ControlLoop:
             # Python floats from here on: numpy scalars cost more in the
             # drivers' scaling and in the log row than the one tolist().
             u_az, u_el = ctrl.step(error).tolist()
+            i_az = az.current.next_value()
+            i_el = el.current.next_value()
+            if i_az or i_el:  # an injected current (identification), clamped with the controller's
+                u_az, clamp_az = _clamped(u_az + i_az, i_limit)
+                u_el, clamp_el = _clamped(u_el + i_el, i_limit)
+            else:
+                clamp_az = clamp_el = False
             amps.send_currents(u_az, u_el)
             latency = monotonic() - t_sample
             hand_over_gil()  # after the command has left
             sat_az, sat_el = ctrl.saturated.tolist()
+            sat_az = sat_az or clamp_az
+            sat_el = sat_el or clamp_el
             if sat_az or sat_el:
                 stats.saturated_samples += 1
                 saturated_run += 1
@@ -496,3 +510,12 @@ class ControlLoop:
             # What the drives sent, after this sample's row is logged: the
             # command that preceded a fault or an EMCY is in the record.
             amps.receive()
+
+
+def _clamped(value_A: float, limit_A: float) -> tuple[float, bool]:
+    """``value_A`` within +-``limit_A``, and whether it was limited."""
+    if value_A > limit_A:
+        return limit_A, True
+    if value_A < -limit_A:
+        return -limit_A, True
+    return value_A, False

@@ -1,8 +1,10 @@
 """Sample-exact injection signals for the procedures (eq 26–27).
 
 Per axis the loop adds an output disturbance d to the measured rate
-(y_fb = rate + d, the swept-sine input of eq 27) and takes a rate reference
-r. Each is a ``Signal``: a generator evaluated once per sample, changed only
+(y_fb = rate + d, the swept-sine input of eq 27), takes a rate reference
+r, and adds an injected current to the controller's output (an
+identification's excitation, §3; clamped to the rig's current limit). Each
+is a ``Signal``: a generator evaluated once per sample, changed only
 at sample boundaries (the loop swaps signals between two samples, never
 inside one).
 
@@ -112,19 +114,24 @@ class Samples:
 
 
 class AxisInjection:
-    """The disturbance and reference of one axis, swapped at sample boundaries.
+    """The disturbance, reference and injected current of one axis, swapped at sample boundaries.
 
-    ``set_disturbance``/``set_reference`` may be called from a scheduler at
-    any time; the new signal is picked up at the next sample (a plain
-    attribute swap, atomic under the GIL).
+    ``set_disturbance``/``set_reference``/``set_current`` may be called from
+    a scheduler at any time; the new signal is picked up at the next sample
+    (a plain attribute swap, atomic under the GIL).
     """
 
     def __init__(self) -> None:
         self.disturbance: Signal = Zero()
         self.reference: Signal = Zero()
+        self.current: Signal = Zero()
 
     def set_disturbance(self, signal: Signal) -> None:
         self.disturbance = signal
 
     def set_reference(self, signal: Signal) -> None:
         self.reference = signal
+
+    def set_current(self, signal: Signal) -> None:
+        """A current [A] added to the controller's output from the next sample on."""
+        self.current = signal

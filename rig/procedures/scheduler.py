@@ -10,6 +10,9 @@ generator that yields steps::
         yield Retune(sine, 2.0)
         ...
 
+An identification injects a current (``SetCurrent``) and holds until a
+live estimate has converged (``WaitUntil``).
+
 The :class:`Scheduler` runs the loop in the calling thread and the procedure
 in a thread of its own. Every change is made by the loop at a sample
 boundary (:meth:`ControlLoop.at_sample`), and the steps are placed on the
@@ -73,6 +76,15 @@ class SetReference:
 
 
 @dataclass(frozen=True)
+class SetCurrent:
+    """From the next boundary on, ``signal`` [A] is added to the current command of ``axis``
+    (clamped to the rig's current limit with the controller's output)."""
+
+    axis: Axis
+    signal: Signal
+
+
+@dataclass(frozen=True)
 class Retune:
     """A new frequency (and amplitude) of a running sine, phase kept (a stepped sine's step)."""
 
@@ -90,6 +102,23 @@ class Dwell:
 
 
 @dataclass(frozen=True)
+class WaitUntil:
+    """Hold everything until ``condition()`` is true, at most ``max_samples`` samples.
+
+    The condition is asked from the procedure's thread every few ms while
+    the loop runs (never in the loop), so the hold ends within that poll
+    after it became true; the step is answered with the :class:`SampleWindow`
+    of the samples it held, which ends at the sample the loop was at then
+    (or at ``max_samples``). A live consumer's verdict (an identification
+    that converged) ends a procedure this way.
+    """
+
+    condition: Callable[[], bool]
+    max_samples: int
+    label: Hashable = None
+
+
+@dataclass(frozen=True)
 class Collect:
     """The recorded rows of samples ``start`` to ``stop`` (exclusive), sent
     back into the procedure once the loop has passed them (the scheduler
@@ -102,7 +131,7 @@ class Collect:
     stop: int
 
 
-Step = SetDisturbance | SetReference | Retune | Dwell | Collect
+Step = SetDisturbance | SetReference | SetCurrent | Retune | Dwell | WaitUntil | Collect
 Procedure = Generator[Step, "SampleWindow | np.ndarray | None", None]
 
 
@@ -259,6 +288,12 @@ class Scheduler:
                 if isinstance(step, Collect):
                     reply = self._collect(step)
                     continue
+                if isinstance(step, WaitUntil):
+                    reply = window = self._wait_until(step, at)
+                    windows.append(window)
+                    last_label = step.label
+                    at = window.stop
+                    continue
                 if not isinstance(step, Dwell):
                     if isinstance(step, Retune):  # refused here, not as an exception in the loop
                         step.sine.check_frequency(step.frequency_hz)
@@ -311,6 +346,7 @@ class Scheduler:
         for axis in (self.loop.az, self.loop.el):
             axis.set_disturbance(Zero())
             axis.set_reference(Zero())
+            axis.set_current(Zero())
 
     def _collect(self, step: Collect) -> np.ndarray:
         """The rows of ``step``, once the loop has recorded them."""
@@ -325,6 +361,26 @@ class Scheduler:
                 raise _AbortedError(f"the loop stopped before sample {step.stop}")
             self.loop.finished.wait(_POLL_S / 10)
         return tap.rows(step.start, step.stop)
+
+    def _wait_until(self, step: WaitUntil, at: int) -> SampleWindow:
+        """Hold from sample ``at`` until the condition holds or ``step.max_samples`` have passed."""
+        self._wait_for_sample(at)
+        end = at + int(step.max_samples)
+        if self._progress is not None:
+            self._announcements.append((at, f"{step.label} (from {at * self.loop.settings.sample_time_s:.2f} s)"))
+        while True:
+            reached = self.loop.stats.samples
+            if reached >= end:
+                return SampleWindow(step.label, at, end)
+            if step.condition():
+                return SampleWindow(step.label, at, max(reached, at))
+            if self._abort.is_set():
+                raise _AbortedError("aborted")
+            if self.loop.finished.is_set():
+                raise _AbortedError(f"the loop stopped before sample {end}")
+            # at most the time to the end, so that the window ends on it
+            remaining_s = (end - reached) * self.loop.settings.sample_time_s
+            self.loop.finished.wait(min(_POLL_S / 4, max(remaining_s, 1e-4)))
 
     def _wait_while_paused(self) -> None:
         while not self._running.wait(_POLL_S):
@@ -370,6 +426,9 @@ def _action(loop: ControlLoop, step: Step) -> Callable[[], None]:
     if isinstance(step, SetReference):
         injection = loop.az if step.axis == "az" else loop.el
         return lambda: injection.set_reference(step.signal)
+    if isinstance(step, SetCurrent):
+        injection = loop.az if step.axis == "az" else loop.el
+        return lambda: injection.set_current(step.signal)
     if isinstance(step, Retune):
         return lambda: step.sine.retune(step.frequency_hz, step.amplitude)
     raise TypeError(f"not a procedure step: {step!r}")
@@ -383,7 +442,9 @@ __all__ = [
     "Retune",
     "SampleWindow",
     "Scheduler",
+    "SetCurrent",
     "SetDisturbance",
     "SetReference",
     "Step",
+    "WaitUntil",
 ]

@@ -43,13 +43,21 @@ from rig.config.files import write_json
 from rig.config.rigfile import RigConfig
 from rig.config.schema import to_toml
 from rig.emulator.config import TimeMode
-from rig.loop.cycle import ControlLoop, LoopResult, LoopSettings, StepController, latency_statistics
+from rig.loop.cycle import (
+    ControlLoop,
+    LoopResult,
+    LoopSettings,
+    Recorder,
+    StepController,
+    latency_statistics,
+)
 from rig.procedures.scheduler import Procedure, ProcedureOutcome, Scheduler
 from rig.procedures.tap import SampleTap
 from rig.realtime import apply_realtime, default_cpus
 from rig.session.hardware import RigHardware, bus_load, open_rig, uses_builtin_emulator
 from rig.session.runlog import DTYPE, SampleRecorder, new_run_directory, read_samples
 from rig.session.status import StatusLine
+from rig.session.stream import SampleStream
 
 __all__ = [
     "REALTIME_SPIN_S",
@@ -106,7 +114,10 @@ class RealtimePolicy:
 def loop_settings(cfg: RigConfig) -> LoopSettings:
     """The loop's limits from the rig file's ``[rig.limits]``."""
     lim = cfg.rig.limits
-    return LoopSettings(cfg.rig.sample_time_s, lim.gyro_timeout_s, lim.max_lost_samples, lim.max_saturation_s)
+    return LoopSettings(
+        cfg.rig.sample_time_s, lim.gyro_timeout_s, lim.max_lost_samples, lim.max_saturation_s,
+        current_limit_A=lim.current_limit_A,
+    )  # fmt: skip
 
 
 @contextlib.contextmanager
@@ -190,6 +201,8 @@ class Session:
         run_dir: Path | None = None,
         summary: Mapping[str, object] | None = None,
         prepare: Callable[[ControlLoop, RigHardware], None] | None = None,
+        stream: SampleStream | None = None,
+        status_detail: Callable[[], str] | None = None,
     ) -> RunOutcome:
         """One loop run on the rig; returns its run directory and result.
 
@@ -209,6 +222,11 @@ class Session:
         summary : entries the job adds to ``summary.json``
         prepare : called with the loop and the opened rig before the loop
             starts (tests set injections or fault triggers there)
+        stream : every recorded row also goes into this shared-memory stream,
+            on its way to the sample log, for a consumer in another process
+            (a live identification); the loop only writes a row into it
+        status_detail : the status line's figures after the time and the
+            drives' states (default: the loop's rates, errors and latency)
 
         Never raises for what the loop handles (the result says why it
         stopped).
@@ -228,11 +246,12 @@ class Session:
         with _session_log(run_dir), self._pinned() as pin_line, open_rig(self.cfg, self.time_mode) as hw:
             log.info("session %s on %s", run_dir.name, hw.description)
             recorder = SampleRecorder(run_dir)
+            sink: Recorder = recorder if stream is None else stream.tee(recorder)
             tap = None
             if procedure is not None and duration_s is not None:
-                tap = SampleTap(DTYPE, round(duration_s / settings.sample_time_s) + 1, recorder)
+                tap = SampleTap(DTYPE, round(duration_s / settings.sample_time_s) + 1, sink)
             loop = ControlLoop(
-                hw.gyro, hw.amplifiers, controller, settings, recorder if tap is None else tap,
+                hw.gyro, hw.amplifiers, controller, settings, sink if tap is None else tap,
                 hw.gyro.discard_input, hw.gyro.wait_for_input,
             )  # fmt: skip
             if prepare is not None:
@@ -241,7 +260,7 @@ class Session:
             try:
                 with terminate_as_interrupt(), contextlib.ExitStack() as stack:
                     if self.status is not None:
-                        stack.enter_context(StatusLine(loop, hw.amplifiers, self.status))
+                        stack.enter_context(StatusLine(loop, hw.amplifiers, self.status, detail=status_detail))
                     fifo_line = stack.enter_context(self._fifo())
                     rt_line = ", ".join(x for x in (fifo_line, pin_line) if x) or None
                     if rt_line is not None:
@@ -255,6 +274,8 @@ class Session:
                         outcome = Scheduler(loop, self.progress, tap).run(procedure, duration_s)
                         result = outcome.loop
             finally:
+                if stream is not None:
+                    stream.end()
                 recorder.close()
             log.info("loop stopped: %s %s", result.reason.value, result.detail)
             doc: dict[str, object] = {

@@ -13,6 +13,8 @@ not since the start, so a change shows at once::
   out) over the window;
 - ``lost``: gyro samples lost since the start; ``sat``: the share of the
   window's samples in which the current was limited;
+- with a job's own figures (``detail``: an identification's live J and B_v)
+  they follow the time and the states in place of the rates and errors;
 - first the drives' CiA 402 states (OE: operation enabled, SOD: switch-on
   disabled, NRDY: not ready to switch on, RTSO: ready to switch on, SO:
   switched on, QS: quick stop active, FLT: fault, ?: not known yet).
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import threading
+from collections.abc import Callable
 from typing import Protocol, TextIO
 
 import numpy as np
@@ -58,10 +61,22 @@ class _Pair(Protocol):
 
 
 class StatusLine:
-    """Writes the loop's state every ``period_s`` on ``stream`` (a thread; a context manager)."""
+    """Writes the loop's state every ``period_s`` on ``stream`` (a thread; a context manager).
 
-    def __init__(self, loop: ControlLoop, amplifiers: _Pair, stream: TextIO, period_s: float = 0.5) -> None:
+    ``detail``, if given, is called for the rest of the line after the time
+    and the drives' states (in place of the rates, errors and latency).
+    """
+
+    def __init__(
+        self,
+        loop: ControlLoop,
+        amplifiers: _Pair,
+        stream: TextIO,
+        period_s: float = 0.5,
+        detail: Callable[[], str] | None = None,
+    ) -> None:
         self.loop, self.amplifiers, self.stream = loop, amplifiers, stream
+        self.detail = detail
         self._tty = bool(getattr(stream, "isatty", lambda: False)())
         self.period_s = period_s if self._tty else max(period_s, 5.0)
         self._stop = threading.Event()
@@ -99,6 +114,8 @@ class StatusLine:
         else:
             rms, p99, sat_pct = "-/-", "-", "-"
         states = "/".join(_state(d.statusword) for d in (self.amplifiers.az, self.amplifiers.el))
+        if self.detail is not None:
+            return f"t {n * T:.1f}s {states} {self.detail()}"[:MAX_WIDTH]
         # the most important first: a line cut at the width loses the least
         text = (
             f"t {n * T:.1f}s {states} az {rate[0]:+.4g} el {rate[1]:+.4g} rms {rms} mrad/s "

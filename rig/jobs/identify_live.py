@@ -1,0 +1,444 @@
+"""The identification EKF live beside the loop: a consumer process of the sample stream.
+
+The loop writes each row into a :class:`rig.session.stream.SampleStream`
+(shared memory) and goes on; a process of its own feeds the rows, in blocks,
+to one :class:`identification.online.OnlineIdentifier` per excited axis.
+It is a process, not a thread, because a thread would share the loop's
+interpreter lock: whenever the loop's sample arrived while the filter
+computed, the cycle would wait for the lock (up to the interpreter's switch
+interval, 5 ms, ten samples at 2 kHz). As a process it costs the loop one
+row copy per sample and never delays the cycle; with real time the loop's
+SCHED_FIFO thread takes its CPU before it.
+
+The consumer feeds whole 10 ms chunks (the convergence check's period) and
+stops feeding at the first chunk after which every axis has converged, so
+what it estimates depends on the data only, not on how far behind the loop
+it ran: in lockstep a session's estimates are reproducible. If it falls
+behind (the rows waiting for it exceed :data:`BEHIND_S`), it catches up by
+feeding everything waiting, and counts and reports it.
+
+It publishes, after each chunk, into a small shared array that the session
+reads without locks (the status line, the procedure's stop condition):
+samples fed, the largest backlog, and per axis J, B_v (F_c) with their
+filter σ and the convergence flag. At the end it sends each axis's
+:class:`~identification.online.IdentificationResult` (or why there is none)
+through a pipe.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import multiprocessing
+import multiprocessing.connection
+import os
+import time
+import traceback
+from dataclasses import dataclass, field
+from multiprocessing import shared_memory
+from typing import Any
+
+import numpy as np
+
+from identification.consistency import ConsistencySettings
+from identification.ekf import EkfTuning
+from identification.errors import FilterDivergedError, IdentificationError
+from identification.model import AxisModel, ModelStructure
+from identification.online import ConvergenceCriterion, IdentificationResult, OnlineIdentifier
+from rig.errors import IdentificationFailedError
+from rig.session.runlog import COLUMN
+from rig.session.stream import SampleStream, StreamReader
+
+__all__ = ["BEHIND_S", "AxisPlan", "LiveIdentification", "LiveOutcome", "LivePlan", "State"]
+
+#: The consumer counts itself behind when more rows than this wait for it.
+BEHIND_S = 0.05
+#: Rows fed between convergence checks and publications: 10 ms at 2 kHz.
+CHUNK_S = 0.01
+_IDLE_S = 0.001
+
+_GLOBAL = 8  # fed, seen, max backlog, behind episodes, state, lost samples, ready, -
+_PER_AXIS = (
+    10  # J, J sigma, B_v, B_v sigma, F_c, F_c sigma, converged, converged at (s), released, -
+)
+
+
+class State:
+    """The consumer's state, as published (a float in shared memory)."""
+
+    RUNNING = 0.0
+    CONVERGED = 1.0  # every axis converged: nothing more is fed
+    DATA_ENDED = 2.0  # the loop ended (or the duration's rows were fed) first
+    FAILED = 3.0  # a filter diverged, or the consumer failed
+
+
+@dataclass(frozen=True)
+class AxisPlan:
+    """One axis' filter: what the consumer builds an :class:`OnlineIdentifier` from."""
+
+    axis: str
+    model: AxisModel
+    initial_guess: tuple[float, float, float]  # J, B_v, F_c
+    structure: ModelStructure
+    tuning: EkfTuning
+    criterion: ConvergenceCriterion
+    consistency: ConsistencySettings = field(default_factory=ConsistencySettings)
+
+    def identifier(self, sample_period_s: float, capacity_s: float) -> OnlineIdentifier:
+        J, B, F = self.initial_guess
+        return OnlineIdentifier(
+            self.model, sample_period_s, J, B, structure=self.structure, tuning=self.tuning,
+            criterion=self.criterion, consistency=self.consistency, initial_coulomb_Nm=F, capacity_s=capacity_s,
+        )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class LivePlan:
+    """What the consumer does: the axes' filters, the sample period, how many rows at most."""
+
+    axes: tuple[AxisPlan, ...]
+    sample_period_s: float
+    max_rows: int
+
+
+@dataclass(frozen=True)
+class LiveOutcome:
+    """What the consumer sent back at its end.
+
+    Attributes
+    ----------
+    results : per axis, the identification (absent for an axis that failed)
+    error : why there is no result ('' if every axis has one): a diverged
+        filter (named), or the consumer's own failure
+    diverged : the error is a filter's divergence
+    fed : rows fed to the filters
+    stopped_on_convergence : it stopped feeding because every axis had converged
+    max_backlog_rows : the most rows that waited for it at once
+    behind_episodes : how often the backlog exceeded :data:`BEHIND_S` (and it caught up)
+    lost_samples : gyro samples lost within the fed rows (the filters assume none)
+    cpu_s : the consumer's CPU time
+    """
+
+    results: dict[str, IdentificationResult]
+    error: str
+    diverged: bool
+    fed: int
+    stopped_on_convergence: bool
+    max_backlog_rows: int
+    behind_episodes: int
+    lost_samples: int
+    cpu_s: float
+
+    def document(self, sample_period_s: float) -> dict[str, Any]:
+        """For ``summary.json``."""
+        return {
+            "fed_samples": self.fed,
+            "stopped_on_convergence": self.stopped_on_convergence,
+            "max_backlog_s": self.max_backlog_rows * sample_period_s,
+            "fell_behind": self.behind_episodes,
+            "lost_samples_in_data": self.lost_samples,
+            "cpu_s": self.cpu_s,
+            "error": self.error or None,
+        }
+
+
+def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, conn: Any) -> None:
+    """The consumer process's body (module level: the forkserver pickles it by name)."""
+    reader = StreamReader(stream_name, capacity)
+    status_shm = shared_memory.SharedMemory(name=status_name)
+    status = np.ndarray((_GLOBAL + _PER_AXIS * len(plan.axes),), np.float64, status_shm.buf)
+    T = plan.sample_period_s
+    chunk = max(1, round(CHUNK_S / T))
+    behind_rows = max(chunk, round(BEHIND_S / T))
+    fed = max_backlog = behind_episodes = lost = 0
+    behind = False
+    converged = False
+    error, diverged = "", False
+    results: dict[str, IdentificationResult] = {}
+    columns = [(COLUMN[f"applied_{a.axis}_A"], COLUMN[f"rate_{a.axis}_rad_s"]) for a in plan.axes]
+    lost_column = COLUMN["lost_samples"]
+    cpu0 = time.process_time()
+    try:
+        idents = [a.identifier(T, plan.max_rows * T) for a in plan.axes]
+        parent = os.getppid()
+        status[6] = 1.0  # ready: the session may start the loop
+        while True:
+            seen = min(reader.count, plan.max_rows)
+            ended = reader.ended or seen >= plan.max_rows
+            backlog = seen - fed
+            max_backlog = max(max_backlog, backlog)
+            if backlog > behind_rows and not behind:
+                behind_episodes += 1
+            behind = backlog > behind_rows
+            # whole chunks only, the last part once the data have ended
+            stop = fed + (backlog // chunk) * chunk if not ended else seen
+            if stop <= fed:
+                if ended:
+                    break
+                if os.getppid() != parent:  # the session is gone
+                    return
+                time.sleep(_IDLE_S)
+                continue
+            rows = reader.rows(fed, stop)
+            lost += int(np.count_nonzero(rows[:, lost_column]))
+            for start in range(0, rows.shape[0], chunk):
+                block = rows[start : start + chunk]
+                for i, (ident, (cu, cy)) in enumerate(zip(idents, columns, strict=True)):
+                    try:
+                        ident.feed_block(block[:, cu], block[:, cy])
+                    except FilterDivergedError as exc:
+                        raise _AxisDivergedError(plan.axes[i].axis, exc) from exc
+                fed += block.shape[0]
+                _publish(status, idents, fed, seen, max_backlog, behind_episodes, lost)
+                if all(ident.converged_at_s is not None for ident in idents):
+                    converged = True
+                    break
+            if converged:
+                break
+        status[4] = State.CONVERGED if converged else State.DATA_ENDED
+        for a, ident in zip(plan.axes, idents, strict=True):
+            try:
+                results[a.axis] = ident.result()
+            except FilterDivergedError as exc:
+                raise _AxisDivergedError(a.axis, exc) from exc
+    except _AxisDivergedError as exc:
+        error, diverged = f"{exc.axis}: {exc.cause}", True
+        status[4] = State.FAILED
+    except (IdentificationError, ValueError, ArithmeticError) as exc:
+        error = f"the live identification failed: {exc}"
+        status[4] = State.FAILED
+    except Exception as exc:  # the consumer's own failure, reported, never a result
+        error = (
+            "the live identification failed: "
+            + "".join(traceback.format_exception_only(type(exc), exc)).strip()
+        )
+        status[4] = State.FAILED
+    status[0], status[2], status[3], status[5] = fed, max_backlog, behind_episodes, lost
+    outcome = LiveOutcome(
+        results if not error else {}, error, diverged, fed, converged, max_backlog, behind_episodes, lost,
+        time.process_time() - cpu0,
+    )  # fmt: skip
+    with contextlib.suppress(BrokenPipeError, OSError):
+        conn.send(outcome)
+    del status
+    reader.close()
+    with contextlib.suppress(BufferError):
+        status_shm.close()
+
+
+class _AxisDivergedError(Exception):
+    def __init__(self, axis: str, cause: FilterDivergedError) -> None:
+        super().__init__(f"{axis}: {cause}")
+        self.axis, self.cause = axis, cause
+
+
+def _publish(
+    status: np.ndarray,
+    idents: list[OnlineIdentifier],
+    fed: int,
+    seen: int,
+    backlog: int,
+    behind: int,
+    lost: int,
+) -> None:
+    for i, ident in enumerate(idents):
+        base = _GLOBAL + _PER_AXIS * i
+        est = ident.estimate()
+        F = est.coulomb_friction
+        status[base : base + _PER_AXIS] = (
+            est.inertia.value, est.inertia.filter_std,
+            est.viscous_friction.value, est.viscous_friction.filter_std,
+            math.nan if F is None else F.value, math.nan if F is None else F.filter_std,
+            1.0 if est.converged_at_s is not None else 0.0,
+            math.nan if est.converged_at_s is None else est.converged_at_s,
+            1.0 if est.parameters_released_at_s is not None else 0.0,
+            0.0,
+        )  # fmt: skip
+    status[1], status[2], status[3], status[5] = seen, backlog, behind, lost
+    status[0] = fed  # last: a reader that sees it sees the rest
+
+
+@dataclass(frozen=True)
+class AxisSnapshot:
+    """One axis as last published."""
+
+    axis: str
+    J_kgm2: float
+    J_std_kgm2: float
+    B_v_Nms_per_rad: float
+    B_v_std_Nms_per_rad: float
+    F_c_Nm: float
+    F_c_std_Nm: float
+    converged: bool
+    converged_at_s: float
+    released: bool
+
+
+class LiveIdentification:
+    """The session's side of the consumer: its stream, its process, its published state.
+
+    Use as a context manager around the session run: ``stream`` goes to
+    :meth:`rig.session.session.Session.run`, :meth:`done` is the procedure's
+    stop condition, :meth:`status_text` the status line's figures, and
+    :meth:`finish` (after the run) the results.
+
+    Parameters
+    ----------
+    plan : the filters and the data's length
+    capacity_rows : rows the stream keeps (the loop's longest run)
+    """
+
+    def __init__(self, plan: LivePlan, capacity_rows: int) -> None:
+        self.plan = plan
+        self.stream = SampleStream(capacity_rows)
+        n = _GLOBAL + _PER_AXIS * len(plan.axes)
+        self._status_shm = shared_memory.SharedMemory(create=True, size=8 * n)
+        self._status = np.ndarray((n,), np.float64, self._status_shm.buf)
+        self._status[:] = 0.0
+        ctx = multiprocessing.get_context("forkserver")
+        # the server (started once per process) imports the filter's modules once
+        ctx.set_forkserver_preload(["rig.jobs.identify_live"])
+        self._conn, child = ctx.Pipe(duplex=False)
+        self._process = ctx.Process(
+            target=_consume, args=(plan, self.stream.name, self.stream.capacity, self._status_shm.name, child),
+            name="identification-ekf", daemon=True,
+        )  # fmt: skip
+        self._child = child
+        self._outcome: LiveOutcome | None = None
+
+    def __enter__(self) -> LiveIdentification:
+        self._process.start()
+        self._child.close()
+        try:
+            self._wait_ready()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _wait_ready(self, timeout_s: float = 120.0) -> None:
+        """Until the consumer has built its filters (the first start imports them: seconds)."""
+        deadline = time.monotonic() + timeout_s
+        while not self._status[6]:
+            if self.state == State.FAILED or not self._process.is_alive():
+                message = self.finish(1.0).error if self._process.exitcode is None or self._conn.poll() else ""
+                raise IdentificationFailedError(
+                    message or f"the live identification process ended (exit code {self._process.exitcode}) before it was ready"
+                )
+            if time.monotonic() > deadline:
+                raise IdentificationFailedError(f"the live identification process was not ready within {timeout_s:g} s")
+            time.sleep(0.01)
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- read while the loop runs (any thread, never blocks) -----------------------
+
+    @property
+    def fed(self) -> int:
+        """Rows the filters have consumed."""
+        return int(self._status[0])
+
+    @property
+    def state(self) -> float:
+        return float(self._status[4])
+
+    def done(self) -> bool:
+        """Every axis converged, or the consumer failed or died: the excitation may end."""
+        return self.state in (State.CONVERGED, State.FAILED) or not self._process.is_alive()
+
+    def snapshot(self) -> list[AxisSnapshot]:
+        """Each axis as last published (fields can be one chunk apart: a status line's read)."""
+        out = []
+        for i, a in enumerate(self.plan.axes):
+            v = self._status[_GLOBAL + _PER_AXIS * i : _GLOBAL + _PER_AXIS * (i + 1)].tolist()
+            out.append(
+                AxisSnapshot(
+                    a.axis, v[0], v[1], v[2], v[3], v[4], v[5], bool(v[6]), v[7], bool(v[8])
+                )
+            )
+        return out
+
+    def status_text(self) -> str:
+        """J and B_v (F_c) ± filter σ per axis, a * once converged (fits the status line)."""
+        lag_s = (self.stream.count - self.fed) * self.plan.sample_period_s
+        parts = [
+            _axis_text(s, self.plan.axes[i].structure.coulomb)
+            for i, s in enumerate(self.snapshot())
+        ]
+        text = " ".join(parts)
+        if lag_s > BEHIND_S:
+            text += f" lag {lag_s * 1e3:.0f}ms"
+        return text
+
+    # -- after the run -------------------------------------------------------------
+
+    def finish(self, timeout_s: float = 60.0) -> LiveOutcome:
+        """Wait for the consumer's results (it finishes what it has after the loop ended).
+
+        Raises
+        ------
+        TimeoutError
+            It sent nothing within ``timeout_s`` beyond what its backlog needs.
+        """
+        if self._outcome is not None:
+            return self._outcome
+        deadline = time.monotonic() + timeout_s
+        while not self._conn.poll(0.05):
+            if not self._process.is_alive() and not self._conn.poll(0.05):
+                self._outcome = _failed(
+                    f"the live identification process ended (exit code {self._process.exitcode}) without a result"
+                )
+                return self._outcome
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"the live identification sent no result within {timeout_s:g} s")
+        try:
+            self._outcome = self._conn.recv()
+        except EOFError:
+            self._outcome = _failed("the live identification process ended without a result")
+        assert self._outcome is not None
+        return self._outcome
+
+    def close(self) -> None:
+        """End the process (if it still runs) and release the shared memory."""
+        if self._process.is_alive():
+            self._process.terminate()
+        with contextlib.suppress(Exception):
+            self._process.join(timeout=5.0)
+        self._conn.close()
+        del self._status
+        with contextlib.suppress(BufferError):
+            self._status_shm.close()
+        with contextlib.suppress(FileNotFoundError):
+            self._status_shm.unlink()
+        self.stream.close()
+
+
+def _failed(error: str) -> LiveOutcome:
+    return LiveOutcome({}, error, False, 0, False, 0, 0, 0, 0.0)
+
+
+def _axis_text(s: AxisSnapshot, coulomb: bool) -> str:
+    """``az J .17361±.02% B 1.1502±.05%*``: the value and its filter σ in % of it."""
+    if not s.released:
+        return f"{s.axis} waiting for motion"
+    mark = "*" if s.converged else ""
+    items = [("J", s.J_kgm2, s.J_std_kgm2), ("B", s.B_v_Nms_per_rad, s.B_v_std_Nms_per_rad)]
+    if coulomb:
+        items.append(("F", s.F_c_Nm, s.F_c_std_Nm))
+    digits = 5 if not coulomb else 4
+    fields = " ".join(f"{name} {_num(v, digits)}±{_pct(sd, v)}" for name, v, sd in items)
+    return f"{s.axis} {fields}{mark}"
+
+
+def _num(value: float, digits: int) -> str:
+    text = f"{value:.{digits}g}"
+    return text[1:] if text.startswith("0.") else text.replace("-0.", "-.")
+
+
+def _pct(std: float, value: float) -> str:
+    if not (math.isfinite(std) and math.isfinite(value)) or value == 0.0:
+        return "?"
+    p = 100.0 * std / abs(value)
+    text = f"{p:.1g}%" if p < 10 else f"{p:.0f}%"
+    return text[1:] if text.startswith("0.") else text
