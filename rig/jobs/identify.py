@@ -46,6 +46,7 @@ from identification.online import ConvergenceCriterion, IdentificationResult
 from rig.config.files import write_json
 from rig.config.plant_file import AxisEstimate, write_plant_parameters
 from rig.config.rigfile import RigConfig
+from rig.emulator.config import TimeMode
 from rig.errors import ConfigError, IdentificationFailedError
 from rig.jobs.identify_live import AxisPlan, LiveIdentification, LiveOutcome, LivePlan
 from rig.jobs.run import open_loop_controller
@@ -256,7 +257,8 @@ def identify_session(
         )
         + f", open loop, until converged (at most {duration_s:g} s); EKF model {structure.label}"
     )
-    with LiveIdentification(plan, max_rows + round(LOOP_MARGIN_S / T) + 1) as live:
+    lockstep = uses_builtin_emulator(cfg) and (session.time_mode or TimeMode(cfg.emulator.time_mode)) is TimeMode.LOCKSTEP
+    with LiveIdentification(plan, max_rows + round(LOOP_MARGIN_S / T) + 1, lockstep) as live:
         procedure = identification_procedure(excitations, T, live.done, max_rows)
         run = session.run(
             open_loop_controller(T), label=label, duration_s=duration_s + LOOP_MARGIN_S, procedure=procedure,
@@ -272,7 +274,7 @@ def identify_session(
            if outcome.behind_episodes else "")
     )  # fmt: skip
     summary = dict(run.summary)
-    summary["identification"] = live_doc
+    summary["identification"] = _json_safe(live_doc)
     write_json(run_dir / "summary.json", summary)
 
     evidence: dict[str, Any] = {
@@ -285,7 +287,7 @@ def identify_session(
     }
     if outcome.error:
         evidence["error"] = outcome.error
-        write_json(run_dir / "identification.json", evidence)
+        write_json(run_dir / "identification.json", _json_safe(evidence))
         what = "a filter diverged" if outcome.diverged else "no result"
         raise IdentificationFailedError(
             f"{outcome.error} ({what}; nothing written as a result; evidence in {run_dir})"
@@ -299,7 +301,7 @@ def identify_session(
             e.axis, e, guesses[e.axis], r, estimate, truth_of(cfg, e.axis)
         )
         evidence["axes"][e.axis] = estimate.document()
-    write_json(run_dir / "identification.json", evidence)
+    write_json(run_dir / "identification.json", _json_safe(evidence))
     plot_path = run_dir / "identification.png"
     panels = [
         AxisPanel(o.axis, o.result, o.result.initial_guess, o.truth) for o in results.values()
@@ -400,10 +402,21 @@ def _estimate(
         J_std_kgm2=r.inertia.filter_std,
         B_v_Nms_per_rad=r.viscous_friction.value,
         B_v_std_Nms_per_rad=r.viscous_friction.filter_std,
-        data=data,
+        data=_json_safe(data),
         versions=_versions(),
-        extra=extra,
+        extra=_json_safe(extra),
     )
+
+
+def _json_safe(obj: Any) -> Any:
+    """``obj`` with NaN and infinities as None (JSON has neither; a statistic of too few samples is NaN)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
 
 
 def _versions() -> dict[str, str]:

@@ -49,7 +49,16 @@ from rig.errors import IdentificationFailedError
 from rig.session.runlog import COLUMN
 from rig.session.stream import SampleStream, StreamReader
 
-__all__ = ["BEHIND_S", "AxisPlan", "LiveIdentification", "LiveOutcome", "LivePlan", "State"]
+__all__ = [
+    "BEHIND_S",
+    "AxisPlan",
+    "AxisSnapshot",
+    "LiveIdentification",
+    "LiveOutcome",
+    "LivePlan",
+    "State",
+    "status_text",
+]
 
 #: The consumer counts itself behind when more rows than this wait for it.
 BEHIND_S = 0.05
@@ -190,11 +199,13 @@ def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, 
                         raise _AxisDivergedError(plan.axes[i].axis, exc) from exc
                 fed += block.shape[0]
                 _publish(status, idents, fed, seen, max_backlog, behind_episodes, lost)
+                reader.consumed(fed)
                 if all(ident.converged_at_s is not None for ident in idents):
                     converged = True
                     break
             if converged:
                 break
+        reader.done()
         status[4] = State.CONVERGED if converged else State.DATA_ENDED
         for a, ident in zip(plan.axes, idents, strict=True):
             try:
@@ -213,6 +224,7 @@ def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, 
             + "".join(traceback.format_exception_only(type(exc), exc)).strip()
         )
         status[4] = State.FAILED
+    reader.done()
     status[0], status[2], status[3], status[5] = fed, max_backlog, behind_episodes, lost
     outcome = LiveOutcome(
         results if not error else {}, error, diverged, fed, converged, max_backlog, behind_episodes, lost,
@@ -286,11 +298,15 @@ class LiveIdentification:
     ----------
     plan : the filters and the data's length
     capacity_rows : rows the stream keeps (the loop's longest run)
+    lockstep : the rig runs in lockstep: the loop is held back while the
+        consumer is more than :data:`BEHIND_S` behind (see
+        :class:`~rig.session.stream.SampleStream`); never in real time
     """
 
-    def __init__(self, plan: LivePlan, capacity_rows: int) -> None:
+    def __init__(self, plan: LivePlan, capacity_rows: int, lockstep: bool = False) -> None:
         self.plan = plan
-        self.stream = SampleStream(capacity_rows)
+        hold = max(1, round(BEHIND_S / plan.sample_period_s)) if lockstep else None
+        self.stream = SampleStream(capacity_rows, hold)
         n = _GLOBAL + _PER_AXIS * len(plan.axes)
         self._status_shm = shared_memory.SharedMemory(create=True, size=8 * n)
         self._status = np.ndarray((n,), np.float64, self._status_shm.buf)
@@ -345,7 +361,12 @@ class LiveIdentification:
 
     def done(self) -> bool:
         """Every axis converged, or the consumer failed or died: the excitation may end."""
-        return self.state in (State.CONVERGED, State.FAILED) or not self._process.is_alive()
+        if self.state in (State.CONVERGED, State.FAILED):
+            return True
+        if not self._process.is_alive():
+            self.stream.release()  # a lockstep loop must not wait for a consumer that is gone
+            return True
+        return False
 
     def snapshot(self) -> list[AxisSnapshot]:
         """Each axis as last published (fields can be one chunk apart: a status line's read)."""
@@ -362,14 +383,7 @@ class LiveIdentification:
     def status_text(self) -> str:
         """J and B_v (F_c) ± filter σ per axis, a * once converged (fits the status line)."""
         lag_s = (self.stream.count - self.fed) * self.plan.sample_period_s
-        parts = [
-            _axis_text(s, self.plan.axes[i].structure.coulomb)
-            for i, s in enumerate(self.snapshot())
-        ]
-        text = " ".join(parts)
-        if lag_s > BEHIND_S:
-            text += f" lag {lag_s * 1e3:.0f}ms"
-        return text
+        return status_text(self.snapshot(), self.plan.axes[0].structure.coulomb, lag_s)
 
     # -- after the run -------------------------------------------------------------
 
@@ -418,19 +432,38 @@ def _failed(error: str) -> LiveOutcome:
     return LiveOutcome({}, error, False, 0, False, 0, 0, 0, 0.0)
 
 
-def _axis_text(s: AxisSnapshot, coulomb: bool) -> str:
-    """``az J .17361±.02% B 1.1502±.05%*``: the value and its filter σ in % of it."""
+#: What the status line has after its time and the drives' states
+#: ("t 12.5s OE/OE ": 15 characters up to 99.9 s).
+STATUS_WIDTH = 79 - 15
+
+
+def status_text(snapshots: list[AxisSnapshot], coulomb: bool, lag_s: float = 0.0, width: int = STATUS_WIDTH) -> str:
+    """``az J .17361±.02% B 1.1502±.05%* el ...``: each value and its filter σ in % of it.
+
+    As many digits as fit in ``width`` (5, 4, then 3; then F_c without σ);
+    the consumer's lag behind the loop follows when it exceeds
+    :data:`BEHIND_S` and there is room.
+    """
+    text = ""
+    for digits, f_sigma in ((5, True), (4, True), (3, True), (3, False)):
+        text = " ".join(_axis_text(s, coulomb, digits, f_sigma) for s in snapshots)
+        if len(text) <= width:
+            break
+    if lag_s > BEHIND_S:
+        lag = f" lag {lag_s * 1e3:.0f}ms" if lag_s < 10 else f" lag {lag_s:.0f}s"
+        if len(text) + len(lag) <= width:
+            text += lag
+    return text[:width]
+
+
+def _axis_text(s: AxisSnapshot, coulomb: bool, digits: int, f_sigma: bool) -> str:
     if not s.released:
         return f"{s.axis} waiting for motion"
-    mark = "*" if s.converged else ""
-    items = [("J", s.J_kgm2, s.J_std_kgm2), ("B", s.B_v_Nms_per_rad, s.B_v_std_Nms_per_rad)]
+    items = [("J", s.J_kgm2, s.J_std_kgm2, True), ("B", s.B_v_Nms_per_rad, s.B_v_std_Nms_per_rad, True)]
     if coulomb:
-        items.append(("F", s.F_c_Nm, s.F_c_std_Nm))
-    digits = 5 if not coulomb else 4
-    fields = " ".join(f"{name} {_num(v, digits)}±{_pct(sd, v)}" for name, v, sd in items)
-    return f"{s.axis} {fields}{mark}"
-
-
+        items.append(("F", s.F_c_Nm, s.F_c_std_Nm, f_sigma))
+    fields = " ".join(f"{name} {_num(v, digits)}" + (f"±{_pct(sd, v)}" if sigma else "") for name, v, sd, sigma in items)
+    return f"{s.axis} {fields}{'*' if s.converged else ''}"
 def _num(value: float, digits: int) -> str:
     text = f"{value:.{digits}g}"
     return text[1:] if text.startswith("0.") else text.replace("-0.", "-.")

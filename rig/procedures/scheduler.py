@@ -51,6 +51,9 @@ Axis = Literal["az", "el"]
 
 #: Steps are queued at most this far ahead of the loop (1 s at 2 kHz).
 LOOKAHEAD_SAMPLES = 2000
+#: A WaitUntil stops asking its condition this many samples before its end,
+#: and the step after it (the final safe step) is planned on that end.
+WAIT_MARGIN_SAMPLES = 100
 #: After a pause, the next step comes this many samples after the loop's present one.
 RESUME_MARGIN_SAMPLES = 500
 #: How long the final safe step waits for the loop's next boundary before
@@ -109,7 +112,8 @@ class WaitUntil:
     the loop runs (never in the loop), so the hold ends within that poll
     after it became true; the step is answered with the :class:`SampleWindow`
     of the samples it held, which ends at the sample the loop was at then
-    (or at ``max_samples``). A live consumer's verdict (an identification
+    (or exactly at ``max_samples``: the condition is not asked in the last
+    ``WAIT_MARGIN_SAMPLES``, so that the next step is planned on the end). A live consumer's verdict (an identification
     that converged) ends a procedure this way.
     """
 
@@ -370,17 +374,15 @@ class Scheduler:
             self._announcements.append((at, f"{step.label} (from {at * self.loop.settings.sample_time_s:.2f} s)"))
         while True:
             reached = self.loop.stats.samples
-            if reached >= end:
-                return SampleWindow(step.label, at, end)
             if step.condition():
                 return SampleWindow(step.label, at, max(reached, at))
+            if reached >= end - WAIT_MARGIN_SAMPLES:  # the end is planned, so that the final step lands on it
+                return SampleWindow(step.label, at, end)
             if self._abort.is_set():
                 raise _AbortedError("aborted")
             if self.loop.finished.is_set():
                 raise _AbortedError(f"the loop stopped before sample {end}")
-            # at most the time to the end, so that the window ends on it
-            remaining_s = (end - reached) * self.loop.settings.sample_time_s
-            self.loop.finished.wait(min(_POLL_S / 4, max(remaining_s, 1e-4)))
+            self.loop.finished.wait(_POLL_S / 4)
 
     def _wait_while_paused(self) -> None:
         while not self._running.wait(_POLL_S):

@@ -1,92 +1,287 @@
-"""`gimbal-rig identify` on the built-in emulator, the plant file, and `design --plant`.
+"""`gimbal-rig identify`: both axes in one session on the built-in emulator, the EKF live, the files.
 
-Figure: a 4 s identification of azimuth on an emulator whose truth (J 0.2,
-B_v 0.9) is not the rig file's (0.1736, 1.15: the EKF's initial guess) recovers
-the truth within 2 % (measured: J and B_v about 0.6-0.8 % low, the cost of the
-lag of eq 12 against the emulator's exact delay).
+The emulator is the truth (:mod:`rig.emulator.plant`: an exact transport
+delay, the gyro's dynamics, optional Coulomb friction with sticking) with a
+STIM300-class gyro: angle random walk 0.15 deg/sqrt(h) (1.95e-3 rad/s a
+sample at 2 kHz) and the 0x90 datagram's 2^-14 deg/s quantization. In
+lockstep the data are the same sample for sample whatever the machine does,
+and the consumer's estimates depend on the data only (it stops feeding at
+the first 10 ms chunk after which every axis converged), so these figures
+are reproducible.
+
+Figures (seed 0; 1 A at 4 Hz on az, 3.3 Hz on el): the lag model within
+0.65 % (az J) of truth, the delay-consistent one within 0.02 %; both converge
+at 0.5-1.5 s of data; the truth inside the stated total uncertainty.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
+import math
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from controller.artifact import load_artifact
+from identification.consistency import Adequacy
+from identification.model import DelayModel
+from identification.online import ConvergenceCriterion
 from rig.cli.main import main
 from rig.config.plant_file import load_plant_parameters, with_plant_parameters
 from rig.config.rigfile import DEFAULT, RigConfig
-from rig.errors import ConfigError
-from rig.jobs.identify import identify_session
-from rig.procedures.excitation import SineExcitation
+from rig.emulator.config import TimeMode
+from rig.errors import ConfigError, IdentificationFailedError
+from rig.jobs.identify import IdentifyOutcome, identify_session
+from rig.jobs.identify_live import AxisSnapshot, status_text
+from rig.loop.cycle import StopReason
 from rig.session.runlog import read_samples
 from rig.session.session import Session
+from rig.session.status import MAX_WIDTH
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+STIM300_ARW_DEG_SQRT_H = 0.15
+PAPER = {"az": (0.1736, 1.15), "el": (0.063, 0.61)}
+HEAVY = {"az": (0.25, 1.5), "el": (0.1, 0.8)}
+#: A rig file must state the identified plant parameters of both axes.
+AXES_TEXT = (
+    "[axes.az]\ninertia_kgm2 = 0.1736\nviscous_friction_Nms_per_rad = 1.15\n"
+    "[axes.el]\ninertia_kgm2 = 0.063\nviscous_friction_Nms_per_rad = 0.61\nnode_id = 2\n"
+)
+GUESSES = {"0.5x": (0.5, 0.5), "2x": (2.0, 2.0), "J 0.5x B 2x": (0.5, 2.0), "J 2x B 0.5x": (2.0, 0.5)}
 
 
-def with_truth(cfg: RigConfig, axis: str, J: float, B: float) -> RigConfig:
+def emulator(truth: dict[str, tuple[float, float]], coulomb_az_Nm: float = 0.0, cfg: RigConfig = DEFAULT) -> RigConfig:
+    """The rig with the emulator's truth ``truth`` and a STIM300-class gyro on both axes."""
     e = cfg.emulator
-    section = dataclasses.replace(getattr(e, axis), inertia_kgm2=J, viscous_friction_Nms_per_rad=B)
-    return dataclasses.replace(cfg, emulator=dataclasses.replace(e, **{axis: section}))
+    axes = {}
+    for axis, (J, B) in truth.items():
+        axes[axis] = dataclasses.replace(
+            getattr(e, axis), inertia_kgm2=J, viscous_friction_Nms_per_rad=B, gyro_arw_deg_sqrt_h=STIM300_ARW_DEG_SQRT_H,
+            coulomb_friction_Nm=coulomb_az_Nm if axis == "az" else 0.0,
+        )  # fmt: skip
+    return dataclasses.replace(cfg, emulator=dataclasses.replace(e, **axes))
 
 
-def test_identify_on_the_emulator_recovers_its_truth(tmp_path: Path) -> None:
-    cfg = with_truth(DEFAULT, "az", 0.2, 0.9)
-    messages: list[str] = []
-    out = identify_session(Session(cfg, tmp_path, progress=messages.append), "az", 4.0, 0.5, 4.0)
-    e = out.estimate
-    assert abs(e.J_kgm2 / 0.2 - 1) < 0.02, e
-    assert abs(e.B_v_Nms_per_rad / 0.9 - 1) < 0.02, e
-    # started from the rig file's values, far from the truth
-    assert out.result.inertia_kgm2[0] == pytest.approx(0.1736, rel=0.05)
-    assert e.J_std_kgm2 < out.result.inertia_std_kgm2[0] / 100
-    assert out.loop.reason.value == "completed" and out.loop.samples == 8000
-    # the log fed to the EKF: the sine on az, nothing on el
-    samples = read_samples(out.run_dir)
-    t = np.arange(samples.size) / 2000
-    np.testing.assert_allclose(samples["applied_az_A"], 0.5 * np.sin(2 * np.pi * 4.0 * t), atol=1e-12)
-    assert not samples["applied_el_A"].any()
+def session(cfg: RigConfig, root: Path, **kw: object) -> Session:
+    return Session(cfg, root, TimeMode.LOCKSTEP, **kw)  # type: ignore[arg-type]
+
+
+def relative_error(value: float, truth: float) -> float:
+    return abs(value / truth - 1.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model", [DelayModel.LAG, DelayModel.SAMPLES], ids=["lag", "samples"])
+@pytest.mark.parametrize("truth", [PAPER, HEAVY], ids=["paper", "heavy"])
+@pytest.mark.parametrize("guess", list(GUESSES), ids=list(GUESSES))
+def test_both_axes_in_one_session_converge_to_the_truth_and_stop(
+    tmp_path: Path, model: DelayModel, truth: dict[str, tuple[float, float]], guess: str
+) -> None:
+    fJ, fB = GUESSES[guess]
+    guesses = {a: (J * fJ, B * fB) for a, (J, B) in truth.items()}
+    out = identify_session(session(emulator(truth), tmp_path), duration_s=5.0, initial_guesses=guesses, delay_model=model)
+    bound = 0.01 if model is DelayModel.LAG else 0.001
+    assert out.written and out.problem == "", out.problem
+    assert sorted(out.axes) == ["az", "el"]
+    for axis, o in out.axes.items():
+        r = o.result
+        J, B = truth[axis]
+        assert r.inertia is not None and r.viscous_friction is not None
+        assert relative_error(r.inertia.value, J) < bound, (axis, r.inertia)
+        assert relative_error(r.viscous_friction.value, B) < bound, (axis, r.viscous_friction)
+        # the truth inside the stated total uncertainty (k sigma + model error)
+        assert abs(r.inertia.value - J) <= r.inertia.total_uncertainty, (axis, r.inertia)
+        assert abs(r.viscous_friction.value - B) <= r.viscous_friction.total_uncertainty, (axis, r.viscous_friction)
+        assert o.verdict is Adequacy.ADEQUATE, r.consistency
+        assert r.converged_at_s is not None and r.converged_at_s <= 3.0
+        assert r.initial_guess == {"J_kgm2": guesses[axis][0], "B_v_Nms_per_rad": guesses[axis][1]}
+    # the session stopped on convergence: the procedure ended it, long before the limit
+    assert out.live.stopped_on_convergence and out.live.error == ""
+    assert out.loop.reason is StopReason.REQUESTED and out.loop.lost_samples == 0
+    last = max(o.result.converged_at_s or 0 for o in out.axes.values())
+    assert out.live.fed == round(last * 2000)
+    # in lockstep the loop is held within 50 ms of the consumer: it stops soon after the last axis converged
+    assert out.loop.samples * 5e-4 <= min(last + 0.3, 3.0)
+
+
+def test_the_session_writes_the_result_with_both_uncertainties_and_the_evidence(tmp_path: Path) -> None:
+    status = _Terminal()
+    cfg = emulator(HEAVY)
+    out = identify_session(session(cfg, tmp_path, status=status), duration_s=5.0)
+    assert out.written and out.plant_path == out.run_dir / "plant-parameters.json"
     doc = json.loads(out.plant_path.read_text())
-    assert list(doc["axes"]) == ["az"]
-    assert doc["axes"]["az"]["J_kgm2"] == e.J_kgm2
-    assert doc["axes"]["az"]["data"]["samples"] == 8000
-    assert doc["axes"]["az"]["data"]["columns"] == ["applied_az_A", "rate_az_rad_s"]
-    assert "filterpy" in doc["axes"]["az"]["versions"]
-    assert out.plot_path.read_bytes().startswith(PNG_SIGNATURE)
-    assert any(m.startswith("EKF") for m in messages)
+    for axis in ("az", "el"):
+        entry = doc["axes"][axis]
+        r = out.axes[axis].result
+        assert r.inertia is not None and r.viscous_friction is not None
+        assert entry["J_kgm2"] == r.inertia.value and entry["J_std_kgm2"] == r.inertia.filter_std
+        assert entry["J_model_error_kgm2"] == r.inertia.model_error > 5 * r.inertia.filter_std  # the lag's bias
+        assert entry["B_v_model_error_Nms_per_rad"] == r.viscous_friction.model_error
+        assert entry["J_total_uncertainty_kgm2"] == pytest.approx(3 * r.inertia.filter_std + r.inertia.model_error)
+        assert entry["adequacy"] == "adequate"
+        ident = entry["data"]["identification"]
+        assert ident["model"]["delay"] == "lag" and ident["consistency"]["verdict"] == "adequate"
+        assert "measurement noise" in ident["estimates"]["J_kgm2"]["filter_std_is"]
+        assert "bias bound" in ident["estimates"]["J_kgm2"]["model_error_is"]
+        assert entry["data"]["excitation"]["frequency_hz"] == {"az": 4.0, "el": 3.3}[axis]
+        assert entry["data"]["stopped_on_convergence"] is True
+    # the file is what design reads
+    loaded = load_plant_parameters(out.plant_path)
+    assert loaded["el"].J_kgm2 == out.axes["el"].result.inertia.value  # type: ignore[union-attr]
+    # the excitation in the log: a sine on each axis at its own frequency, zero after the final step
+    data = read_samples(out.run_dir)
+    t = np.arange(data.size) / 2000
+    n = out.axes["az"].result.time_s.size
+    np.testing.assert_allclose(data["applied_az_A"][:n], np.sin(2 * np.pi * 4.0 * t[:n]), atol=1e-12)
+    np.testing.assert_allclose(data["applied_el_A"][:n], np.sin(2 * np.pi * 3.3 * t[:n]), atol=1e-12)
+    assert not data["command_az_A"].any()  # the controller's own output: open loop
+    assert data["applied_az_A"][-1] == 0.0 and data["applied_el_A"][-1] == 0.0
+    summary = json.loads((out.run_dir / "summary.json").read_text())
+    assert summary["identification"]["stopped_on_convergence"] is True
+    assert summary["procedure"]["completed"] is True
+    evidence = json.loads((out.run_dir / "identification.json").read_text())
+    assert sorted(evidence["axes"]) == ["az", "el"]
+    assert (out.run_dir / "identification.png").read_bytes().startswith(PNG_SIGNATURE)
+    # the status line (every 0.5 s on a terminal: a short session may end before the first)
+    for line in status.getvalue().replace("\r", "\n").splitlines():
+        if line.strip():
+            assert len(line) <= MAX_WIDTH and re.match(r"t [\d.]+s OE/OE az (waiting|J )", line), line
+
+
+def snapshot(axis: str, J: float, B: float, F: float = math.nan, converged: bool = False) -> AxisSnapshot:
+    return AxisSnapshot(axis, J, J * 2e-4, B, B * 5e-4, F, 0.01, converged, math.nan, True)
+
+
+def test_the_status_line_shows_each_axis_with_sigma_within_79_columns() -> None:
+    text = status_text([snapshot("az", 0.17361, 1.1502, converged=True), snapshot("el", 0.063, 0.61)], False)
+    assert text == "az J .17361±.02% B 1.1502±.05%* el J .063±.02% B .61±.05%"
+    # behind the loop: it says so
+    assert status_text([snapshot("az", 0.17361, 1.1502)], False, lag_s=0.25).endswith(" lag 250ms")
+    # the longest (both axes with F_c, a lag): fewer digits, within the line
+    wide = [snapshot("az", 0.1736123, 11.502345, -0.2012345), snapshot("el", 0.0630123, 0.6101234, 0.1512345)]
+    for text in (status_text(wide, True), status_text(wide, True, lag_s=3.0)):
+        line = f"t 99.9s OE/OE {text}"
+        assert len(line) <= MAX_WIDTH, line
+        assert re.search(r"az J [.\d]+±[.\d]+% B [.\d]+±[.\d]+% F -?[.\d]+", text), text
+    held = AxisSnapshot("el", 0.063, 1.0, 0.61, 1.0, math.nan, math.nan, False, math.nan, False)
+    assert status_text([held], False) == "el waiting for motion"
+
+
+class _Terminal(io.StringIO):
+    """A stream that says it is a terminal: the status line every 0.5 s."""
+
+    def isatty(self) -> bool:
+        return True
+
+
+def test_one_axis_at_a_time_and_merging_into_a_plant_file(tmp_path: Path) -> None:
+    cfg, plant = emulator(PAPER), tmp_path / "plant-parameters.json"
+    first = identify_session(session(cfg, tmp_path), ("el",), duration_s=3.0, plant_path=plant)
+    second = identify_session(session(cfg, tmp_path), ("az",), duration_s=3.0, plant_path=plant)
+    assert list(first.axes) == ["el"] and list(second.axes) == ["az"]
+    assert first.plant_path == second.plant_path == plant and first.run_dir != second.run_dir
+    data = read_samples(first.run_dir)
+    assert not data["applied_az_A"].any() and data["applied_el_A"].any()
+    both = load_plant_parameters(plant)
+    assert sorted(both) == ["az", "el"]
+    assert both["el"].J_kgm2 == first.axes["el"].estimate.J_kgm2
+
+
+def test_coulomb_friction_is_flagged_by_the_default_model_and_not_written(tmp_path: Path) -> None:
+    cfg = emulator(PAPER, coulomb_az_Nm=0.2)
+    out = identify_session(session(cfg, tmp_path), duration_s=3.0)
+    assert not out.written and out.plant_path is None
+    assert "does not fit the data of az" in out.problem
+    assert out.axes["az"].verdict is Adequacy.INADEQUATE
+    assert out.axes["el"].verdict is Adequacy.ADEQUATE  # the clean axis is not blamed
+    assert not (out.run_dir / "plant-parameters.json").exists()
+    evidence = json.loads((out.run_dir / "identification.json").read_text())
+    consistency = evidence["axes"]["az"]["data"]["identification"]["consistency"]
+    assert consistency["verdict"] == "inadequate" and consistency["reasons"]
+    assert evidence["axes"]["az"]["adequacy"] == "inadequate"
+
+
+def test_with_the_coulomb_term_J_B_v_and_F_c_come_within_5_percent(tmp_path: Path) -> None:
+    cfg = emulator(PAPER, coulomb_az_Nm=0.2)
+    # B_v and F_c are nearly collinear at one frequency: a looser criterion for a 5 % requirement
+    out = identify_session(
+        session(cfg, tmp_path), ("az",), duration_s=5.0, coulomb=True,
+        criterion=ConvergenceCriterion(relative_std=5e-3, relative_drift=5e-3),
+    )  # fmt: skip
+    assert out.written, out.problem
+    r = out.axes["az"].result
+    assert r.inertia is not None and r.viscous_friction is not None and r.coulomb_friction is not None
+    assert relative_error(r.inertia.value, 0.1736) < 0.05
+    assert relative_error(r.viscous_friction.value, 1.15) < 0.05
+    assert relative_error(r.coulomb_friction.value, 0.2) < 0.05
+    assert out.axes["az"].verdict is not Adequacy.INADEQUATE
+    assert r.converged_at_s is not None and out.live.stopped_on_convergence
+    doc = json.loads(out.plant_path.read_text())  # type: ignore[union-attr]
+    assert doc["axes"]["az"]["F_c_Nm"] == r.coulomb_friction.value
+    assert doc["axes"]["az"]["F_c_std_Nm"] == r.coulomb_friction.filter_std
+    assert "F_c_model_error_Nm" in doc["axes"]["az"]
+
+
+def test_a_diverging_filter_is_one_error_and_no_result(tmp_path: Path) -> None:
+    # a guess 20 times the truth: the truth lies below the filter's 0.1x bound, the estimate ends on it
+    with pytest.raises(IdentificationFailedError, match=r"^az: the filter .* diverged") as info:
+        identify_session(session(emulator(PAPER), tmp_path), ("az",), duration_s=2.0, initial_guesses={"az": (3.5, 1.15)})
+    assert "\n" not in str(info.value)
+    (run_dir,) = tmp_path.glob("*-identify-az")
+    assert not (run_dir / "plant-parameters.json").exists()
+    evidence = json.loads((run_dir / "identification.json").read_text())
+    assert evidence["error"].startswith("az: the filter")
+    assert json.loads((run_dir / "summary.json").read_text())["safe_stop_ok"] is True
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"amplitude_A": 5.0}, r"excitation amplitude 5 A on az would exceed the rig's current limit 4 A"),
+        ({"axes": ("roll",)}, r"axis 'roll' is unknown: must be 'az' or 'el'"),
+        ({"frequencies_hz": {"el": 8.0}}, r"frequencies 4 and 8 Hz are harmonics of each other \(8 = 2 x 4\)"),
+        ({"frequencies_hz": {"el": 4.0}}, r"frequencies 4 and 4 Hz are equal"),
+        ({"frequencies_hz": {"az": 1500.0}}, r"below the Nyquist frequency 1000 Hz"),
+        ({"duration_s": 0.3}, r"duration 0.3 s must be longer than .* minimum time 0.5 s"),
+        ({"initial_guesses": {"el": (0.06, -1.0)}}, r"initial guess of el .* must be > 0"),
+        ({"initial_guesses": {"el": (0.06,)}}, r"initial guess of el \[0.06\] must be J B_v or J B_v F_c"),
+    ],
+)
+def test_bad_input_is_refused_before_anything_runs(tmp_path: Path, kwargs: dict[str, object], message: str) -> None:
+    with pytest.raises(ConfigError, match=message) as info:
+        identify_session(Session(DEFAULT, tmp_path / "runs"), **kwargs)  # type: ignore[arg-type]
+    assert "\n" not in str(info.value)
+    assert not (tmp_path / "runs").exists()
 
 
 def test_cli_identify_then_design_reads_the_plant_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "runs"
-    assert main(["identify", "--axis", "el", "--duration", "1.5", "--runs", str(out)]) == 0
+    assert main(["identify", "--axis", "el", "--duration", "3", "--lockstep", "--model", "samples",
+                 "--guess-el", "0.1", "0.4", "--runs", str(out)]) == 0  # fmt: skip
     stdout = capsys.readouterr().out
-    assert stdout.startswith("gimbal-rig identify el on the built-in default rig\nel: J = ")
+    assert stdout.startswith("gimbal-rig identify el on the built-in default rig\nel: converged at ")
+    assert "model samples" in stdout and "J_kgm2 = " in stdout and "model error" in stdout
     (run_dir,) = out.glob("*-identify-el")
     plant = run_dir / "plant-parameters.json"
     estimates = load_plant_parameters(plant)
     assert list(estimates) == ["el"]
     el = estimates["el"]
-    assert abs(el.J_kgm2 / 0.063 - 1) < 0.02 and abs(el.B_v_Nms_per_rad / 0.61 - 1) < 0.02
-    assert (run_dir / "identification-el.png").read_bytes().startswith(PNG_SIGNATURE)
+    # the built-in rig's emulator has no gyro noise: the truth within 0.1 % from a guess far off
+    assert abs(el.J_kgm2 / 0.063 - 1) < 1e-3 and abs(el.B_v_Nms_per_rad / 0.61 - 1) < 1e-3
+    assert el.data["initial_guess"] == {"J_kgm2": 0.1, "B_v_Nms_per_rad": 0.4}
+    assert (run_dir / "identification.png").read_bytes().startswith(PNG_SIGNATURE)
 
-    # a second session on the other axis keeps the first one's entry
     doc = json.loads(plant.read_text())
     doc["axes"]["az"] = {**doc["axes"]["el"], "J_kgm2": 0.25, "B_v_Nms_per_rad": 1.5}
     plant.write_text(json.dumps(doc))
     cfg = with_plant_parameters(DEFAULT, plant)
     spec = cfg.design_spec()
     assert (spec.azimuth.inertia_kgm2, spec.azimuth.viscous_friction_Nms_per_rad) == (0.25, 1.5)
-    assert (spec.elevation.inertia_kgm2, spec.elevation.viscous_friction_Nms_per_rad) == (
-        el.J_kgm2,
-        el.B_v_Nms_per_rad,
-    )
-    assert cfg.axes.az.node_id == DEFAULT.axes.az.node_id
-    assert "plant parameters (az+el)" in cfg.source
-
+    assert (spec.elevation.inertia_kgm2, spec.elevation.viscous_friction_Nms_per_rad) == (el.J_kgm2, el.B_v_Nms_per_rad)
     design = tmp_path / "design"
     assert main(["design", "--plant", str(plant), "--out", str(design), "--no-plots"]) == 0
     inputs = load_artifact(design / "controller.json").design_inputs
@@ -94,49 +289,85 @@ def test_cli_identify_then_design_reads_the_plant_file(tmp_path: Path, capsys: p
     assert inputs["elevation"]["viscous_friction_Nms_per_rad"] == el.B_v_Nms_per_rad
 
 
-def test_a_session_merges_into_an_existing_plant_file(tmp_path: Path) -> None:
-    session, plant = Session(DEFAULT, tmp_path), tmp_path / "plant-parameters.json"
-    first = identify_session(session, "el", 1.0, 0.5, 4.0, plant_path=plant)
-    second = identify_session(session, "az", 1.0, 0.5, 4.0, plant_path=plant)
-    assert first.plant_path == second.plant_path == plant
-    assert first.run_dir != second.run_dir
-    both = load_plant_parameters(second.plant_path)
-    assert sorted(both) == ["az", "el"]
-    assert both["el"].J_kgm2 == first.estimate.J_kgm2
+def test_cli_an_inadequate_session_exits_1_with_the_evidence_kept(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rig = tmp_path / "rig.toml"
+    rig.write_text(AXES_TEXT + "[emulator.az]\ncoulomb_friction_Nm = 0.2\ngyro_arw_deg_sqrt_h = 0.15\n")
+    runs = tmp_path / "runs"
+    assert main(["identify", "--config", str(rig), "--axis", "az", "--duration", "2", "--lockstep", "--runs", str(runs)]) == 1
+    stdout = capsys.readouterr().out
+    assert "az: converged" in stdout or "az: not converged" in stdout
+    assert "NOT written as a result: the model (lag) does not fit the data of az" in stdout
+    (run_dir,) = runs.glob("*-identify-az")
+    assert not (run_dir / "plant-parameters.json").exists()
+    assert (run_dir / "identification.json").exists() and (run_dir / "identification.png").exists()
 
 
 @pytest.mark.parametrize(
-    ("content", "message"),
+    ("argv", "message"),
     [
+        (["--amplitude-A", "5"], "would exceed the rig's current limit 4 A"),
+        (["--axis", "roll"], "--axis 'roll': must be az, el or both"),
+        (["--frequency-el-hz", "1500"], "below the Nyquist frequency 1000 Hz"),
+        (["--guess-az", "0.2"], "initial guess of az [0.2] must be J B_v or J B_v F_c"),
+    ],
+)
+def test_cli_bad_input_is_one_line_and_nothing_written(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
+) -> None:
+    out = tmp_path / "out"
+    assert main(["identify", *argv, "--runs", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_the_identification_section_of_the_rig_file_is_validated(tmp_path: Path) -> None:
+    from rig.config.rigfile import load_config
+
+    for text, message in [
+        ("[identification]\ninitial_guess_az = [0.2]\n", r"initial_guess_az = \[0.2\] must be empty, \[J, B_v\] or \[J, B_v, F_c\]"),
+        ("[identification]\nrelative_std = 0\n", r"relative_std = 0.* out of range: must be > 0 and < 1"),
+        ("[identification]\ndelay_model = 'pade9'\n", r"delay_model = 'pade9' has the wrong type: must be one of 'lag', 'pade2', 'samples'"),
+        ("[identification]\nmin_time_s = 20\n", r"min_time_s = 20.0 must be below duration_s = 10.0"),
+    ]:  # fmt: skip
+        path = tmp_path / "rig.toml"
+        path.write_text(AXES_TEXT + text)
+        with pytest.raises(ConfigError, match=message):
+            load_config(path)
+
+
+def test_guesses_model_and_criterion_come_from_the_rig_file(tmp_path: Path) -> None:
+    cfg = emulator(PAPER)
+    ic = dataclasses.replace(
+        cfg.identification, initial_guess_el=(0.1, 0.3), delay_model=DelayModel.SAMPLES, relative_std=1e-3,
+        relative_drift=1e-3, min_time_s=0.3, frequency_el_hz=5.3,
+    )  # fmt: skip
+    out: IdentifyOutcome = identify_session(session(dataclasses.replace(cfg, identification=ic), tmp_path), ("el",), 3.0)
+    r = out.axes["el"].result
+    assert r.initial_guess == {"J_kgm2": 0.1, "B_v_Nms_per_rad": 0.3}
+    assert r.structure.delay is DelayModel.SAMPLES
+    assert r.converged_at_s is not None and 0.3 <= r.converged_at_s < 0.5
+    assert out.axes["el"].excitation.frequency_hz == 5.3
+    assert r.inertia is not None and relative_error(r.inertia.value, 0.063) < 1e-3
+    assert math.isfinite(r.inertia.model_error)
+
+
+def test_a_malformed_plant_file_is_one_clear_error(tmp_path: Path) -> None:
+    path = tmp_path / "plant.json"
+    for content, message in [
         ("not json", "not valid JSON"),
         ('{"schema": "gimbal-rig/controller"}', "schema is 'gimbal-rig/controller'"),
         ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2}', "schema_version is 2, expected 1"),
         ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {}}', "'axes' must be a table"),
-        (
-            '{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"roll": {}}}',
-            "unknown axis 'roll'",
-        ),
-        (
-            '{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"az": {"J_kgm2": 0.2}}}',
-            "axes.az.J_std_kgm2 is missing",
-        ),
-        (
-            '{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"el": {"J_kgm2": -0.2, '
-            '"J_std_kgm2": 0, "B_v_Nms_per_rad": 1, "B_v_std_Nms_per_rad": 0}}}',
-            r"axes.el.J_kgm2 = -0.2 must be a finite number > 0",
-        ),
-        (
-            '{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"el": {"J_kgm2": 0.2, '
-            '"J_std_kgm2": 0, "B_v_Nms_per_rad": "1", "B_v_std_Nms_per_rad": 0}}}',
-            r"axes.el.B_v_Nms_per_rad = '1' must be a finite number > 0",
-        ),
-    ],
-)
-def test_a_malformed_plant_file_is_one_clear_error(tmp_path: Path, content: str, message: str) -> None:
-    path = tmp_path / "plant.json"
-    path.write_text(content)
-    with pytest.raises(ConfigError, match=message):
-        with_plant_parameters(DEFAULT, path)
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"roll": {}}}', "unknown axis 'roll'"),
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"az": {"J_kgm2": 0.2}}}',
+         "axes.az.J_std_kgm2 is missing"),
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"el": {"J_kgm2": -0.2, '
+         '"J_std_kgm2": 0, "B_v_Nms_per_rad": 1, "B_v_std_Nms_per_rad": 0}}}', r"axes.el.J_kgm2 = -0.2 must be a finite number > 0"),
+    ]:  # fmt: skip
+        path.write_text(content)
+        with pytest.raises(ConfigError, match=re.escape(message) if "\\" not in message else message):
+            with_plant_parameters(DEFAULT, path)
 
 
 def test_design_with_a_malformed_plant_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -145,39 +376,3 @@ def test_design_with_a_malformed_plant_file_is_one_line(tmp_path: Path, capsys: 
     assert main(["design", "--plant", str(path), "--out", str(tmp_path / "o"), "--no-plots"]) == 2
     assert capsys.readouterr().err == f"gimbal-rig design: plant file {path}: axes.az must be a table\n"
     assert not (tmp_path / "o").exists()
-    missing = tmp_path / "nope.json"
-    assert main(["design", "--plant", str(missing), "--no-plots"]) == 2
-    assert "cannot be read" in capsys.readouterr().err
-
-
-def test_identify_refuses_bad_arguments_before_enabling_anything(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    out = tmp_path / "out"
-    assert main(["identify", "--amplitude-A", "5", "--runs", str(out)]) == 2
-    assert "at most the rig's current limit 4 A" in capsys.readouterr().err
-    assert main(["identify", "--frequency-hz", "1500", "--runs", str(out)]) == 2
-    assert "below the Nyquist frequency 1000 Hz" in capsys.readouterr().err
-    assert main(["identify", "--duration", "0.2", "--runs", str(out)]) == 2
-    assert "at least 1 s" in capsys.readouterr().err
-    assert not out.exists()
-
-
-def test_the_excitation_is_a_sine_on_one_axis_clamped() -> None:
-    x = SineExcitation("el", 1.0, 4.0, 1 / 2000, current_limit_A=4.0)
-    u = np.array([x.step(np.zeros(2)).copy() for _ in range(500)])
-    t = np.arange(500) / 2000
-    np.testing.assert_allclose(u[:, 1], np.sin(2 * np.pi * 4 * t), atol=1e-12)
-    assert not u[:, 0].any() and not x.saturated.any()
-    x = SineExcitation("az", 2.0, 4.0, 1 / 2000, current_limit_A=2.0)
-    x.current_limit_A = 1.0  # e.g. a limit lowered after construction: the clamp holds
-    applied, computed, saturated = [], [], []
-    for _ in range(500):
-        applied.append(x.step(np.zeros(2))[0])
-        computed.append(x.u[0])
-        saturated.append(bool(x.saturated[0]))
-    assert max(applied) == 1.0 and min(applied) == -1.0
-    assert max(computed) == pytest.approx(2.0, rel=1e-3)  # ``u`` is the unclamped command, as logged
-    assert saturated == [abs(c) > 1.0 for c in computed] and any(saturated)
-    with pytest.raises(ConfigError, match="'roll' must be 'az' or 'el'"):
-        SineExcitation("roll", 1.0, 4.0, 1 / 2000, 4.0)

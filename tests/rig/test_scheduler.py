@@ -28,8 +28,10 @@ from rig.procedures.scheduler import (
     Retune,
     SampleWindow,
     Scheduler,
+    SetCurrent,
     SetDisturbance,
     SetReference,
+    WaitUntil,
 )
 from rig.procedures.tap import SampleTap
 from rig.session.hardware import open_rig
@@ -102,6 +104,61 @@ def test_a_retuned_sine_keeps_its_phase_across_the_frequency_step(tmp_path: Path
     phase = np.where(k < 150, 2 * np.pi * 10 * k * T_S, 2 * np.pi * (10 * 150 + 40 * (k - 150)) * T_S)
     expected = np.where(k < 150, 1.0, 0.5) * np.sin(phase)
     np.testing.assert_allclose(d[:250], expected, atol=1e-12)
+
+
+def test_an_injected_current_adds_to_the_command_and_is_clamped_at_the_limit(tmp_path: Path) -> None:
+    limit = DEFAULT.rig.limits.current_limit_A
+
+    def procedure() -> Iterator:
+        yield SetCurrent("el", Constant(1.5))
+        yield Dwell(200, "inside")
+        yield SetCurrent("el", Constant(limit + 1.0))
+        yield SetCurrent("az", Constant(-limit - 2.0))
+        yield Dwell(100, "beyond")
+
+    outcome, data = scheduled(procedure(), tmp_path)
+    assert outcome.completed and outcome.loop.reason is StopReason.REQUESTED
+    applied_az, applied_el = data["applied_az_A"], data["applied_el_A"]
+    assert np.all(data["command_el_A"][:300] == 0.0)  # the controller's own output: zero, open loop
+    assert np.all(applied_el[:200] == 1.5) and np.all(applied_az[:200] == 0.0)
+    assert not data["saturated_el"][:200].any()
+    # beyond the limit: the sum is clamped, and counted as saturated
+    assert np.all(applied_el[200:300] == limit) and np.all(applied_az[200:300] == -limit)
+    assert data["saturated_el"][200:300].all() and data["saturated_az"][200:300].all()
+    # the final safe step takes the injected current away too
+    assert np.all(applied_az[300:] == 0.0) and np.all(applied_el[300:] == 0.0)
+
+
+def test_wait_until_holds_until_the_condition_then_the_final_step(tmp_path: Path) -> None:
+    seen: list[int] = []
+    loop_samples: list[int] = []
+
+    def procedure() -> Iterator:
+        yield SetCurrent("az", Constant(0.5))
+        window = yield WaitUntil(lambda: len(loop_samples) > 0 and loop_samples[0] >= 600, 4000, "until")
+        seen.append(window.stop)
+
+    def watch(scheduler: Scheduler) -> None:
+        in_thread_when(scheduler, 600, lambda: loop_samples.append(scheduler.loop.stats.samples))
+
+    outcome, data = scheduled(procedure(), tmp_path, before=watch)
+    assert outcome.completed, outcome.error
+    (window,) = outcome.windows
+    assert window.label == "until" and window.start == 0 and 600 <= window.stop == seen[0] < 4000
+    applied = data["applied_az_A"]
+    assert np.all(applied[: window.stop] == 0.5)
+    assert np.all(applied[window.stop + 20 :] == 0.0)  # zero within a few samples of the hold's end
+    assert outcome.loop.samples < 4000
+
+    # and with a condition that never holds: the window is max_samples long
+    def never() -> Iterator:
+        yield SetCurrent("az", Constant(0.5))
+        yield WaitUntil(lambda: False, 300, "max")
+
+    (tmp_path / "b").mkdir()
+    outcome, data = scheduled(never(), tmp_path / "b")
+    assert outcome.completed and outcome.windows == [SampleWindow("max", 0, 300)]
+    assert np.all(data["applied_az_A"][:300] == 0.5) and np.all(data["applied_az_A"][300:] == 0.0)
 
 
 def in_thread_when(scheduler: Scheduler, sample: int, action: Callable[[], None]) -> None:
