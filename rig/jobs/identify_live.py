@@ -151,8 +151,23 @@ class LiveOutcome:
         }
 
 
+def _yield_to_everything() -> None:
+    """The consumer yields the CPU to whatever runs at normal priority.
+
+    Not only the loop (SCHED_FIFO wins anyway): the kernel's workers that move
+    the gyro's bytes through a serial port or pseudo-terminal run at normal
+    priority, and a busy consumer beside them delayed datagrams by
+    milliseconds. SCHED_BATCH (no wakeup preemption) at nice 10.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    with contextlib.suppress(OSError):
+        os.nice(10)
+
+
 def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, conn: Any) -> None:
     """The consumer process's body (module level: the forkserver pickles it by name)."""
+    _yield_to_everything()
     reader = StreamReader(stream_name, capacity)
     status_shm = shared_memory.SharedMemory(name=status_name)
     status = np.ndarray((_GLOBAL + _PER_AXIS * len(plan.axes),), np.float64, status_shm.buf)

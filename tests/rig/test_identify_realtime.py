@@ -1,0 +1,88 @@
+"""A real-time identification session against a separate emulator process over SLCAN.
+
+``gimbal-rig emulate --transport slcan --realtime`` (SCHED_FIFO where the
+system allows it, the last CPU) with a STIM300-class gyro, and ``gimbal-rig
+identify`` in another process at its default real-time policy: both axes at
+2 kHz, the EKF live in its consumer process. What must hold on any machine:
+no gyro sample missed (the counter steps by one), the session stopped by
+the procedure on convergence before the limit, the estimates near the truth
+(the lag model's bias is below 1 %; 2 % leaves room for a loaded machine).
+
+Whether the model is found adequate depends on the machine: on a shared
+2-core machine the emulator's gyro clock can stall for milliseconds and then
+catch up, so that some commands act samples late, and the whiteness test
+sees it (a true misfit of that data). Then nothing may be written as a
+result, and the command must say so; that is checked too.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+
+from rig.config.rigfile import default_config_text
+from rig.session.runlog import read_samples
+
+ROOT = Path(__file__).resolve().parents[2]
+CLI = [sys.executable, "-m", "rig.cli.main"]
+TRUTH = {"az": (0.1736, 1.15), "el": (0.063, 0.61)}
+
+
+def rig(can: str = "", gyro: str = "") -> dict:
+    text = tomllib.loads(default_config_text())
+    for axis in ("az", "el"):
+        text["emulator"][axis]["gyro_arw_deg_sqrt_h"] = 0.15
+    if can:
+        text["can"]["interface"], text["can"]["channel"], text["gyro"]["port"] = "slcan", can, gyro
+    return text
+
+
+@pytest.mark.slow
+def test_a_real_time_identification_over_slcan_misses_no_sample_and_stops_on_convergence(tmp_path: Path) -> None:
+    emu_file = tmp_path / "emulator.toml"
+    emu_file.write_text(tomli_w.dumps(rig()))
+    emulator = subprocess.Popen(
+        [*CLI, "emulate", "--transport", "slcan", "--realtime", "--config", str(emu_file)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )  # fmt: skip
+    try:
+        assert emulator.stdout is not None
+        endpoints = json.loads(emulator.stdout.readline())
+        rig_file = tmp_path / "rig.toml"
+        rig_file.write_text(tomli_w.dumps(rig(endpoints["can"]["channel"], endpoints["gyro"])))
+        runs = tmp_path / "runs"
+        proc = subprocess.run(
+            [*CLI, "identify", "--config", str(rig_file), "--duration", "10", "--runs", str(runs)],
+            cwd=ROOT, capture_output=True, text=True, timeout=240,
+        )  # fmt: skip
+    finally:
+        emulator.send_signal(signal.SIGTERM)
+        emulator.wait(timeout=10)
+    (run_dir,) = runs.glob("*-identify-az-el")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    data = read_samples(run_dir)
+    # no missed sample: none lost, the gyro counter steps by one throughout
+    assert summary["lost_samples"] == 0 and np.all(np.diff(data["counter"]) % 256 == 1), summary
+    assert summary["safe_stop_ok"] is True and summary["stop_reason"] == "requested", summary
+    live = summary["identification"]
+    assert live["stopped_on_convergence"] is True and live["error"] is None, live
+    assert data.size < 10 * 2000  # stopped by the procedure on convergence, not at the limit
+    evidence = json.loads((run_dir / "identification.json").read_text())
+    for axis, (J, B) in TRUTH.items():
+        entry = evidence["axes"][axis]
+        assert abs(entry["J_kgm2"] / J - 1) < 0.02 and abs(entry["B_v_Nms_per_rad"] / B - 1) < 0.02, entry
+    verdicts = {a: evidence["axes"][a]["adequacy"] for a in TRUTH}
+    if "inadequate" in verdicts.values():
+        assert proc.returncode == 1 and "NOT written as a result: the model (lag) does not fit" in proc.stdout
+        assert not (run_dir / "plant-parameters.json").exists()
+    else:
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert (run_dir / "plant-parameters.json").exists()
