@@ -6,9 +6,9 @@ paper's gimbal and a STIM300-class gyro (0.15 deg/sqrt(h), the datagram's
 quantization); ``gimbal-rig identify`` runs here as its own process too, on
 a rig file naming the SLCAN pty and the gyro pty, with its default real-time
 policy (SCHED_FIFO for the loop's thread, the first CPU), both axes at 2 kHz.
-For comparison, in the same run, ``gimbal-rig run`` open loop... is not the
-same work, so the comparison is the identification session itself against
-a plain open-loop session (``--compare``) of the same length.
+With ``--compare``, a plain ``gimbal-rig run`` session of the same rig time
+follows on a fresh emulator, so that the latency with and without the
+live EKF can be compared in the same run (the machine may be shared).
 
 Printed, per session: samples, missed samples (gyro counter gaps), the
 latency datagram -> SYNC (p50, p99, p99.9, max) from the per-sample record,
@@ -123,11 +123,9 @@ def main() -> None:
             res = session_over_slcan(Path(d), ["identify", "--duration", str(a.duration)], f"identify-{i}")
             _print("identify (both axes, lag model)", res)
             if a.compare:
-                live = res.get("live") or {}
                 rig_s = int(res["samples"]) / 2000  # type: ignore[call-overload]
                 plain = session_over_slcan(Path(d), ["run", "--duration", f"{rig_s:.2f}"], f"run-{i}")
                 _print(f"run ({rig_s:.2f} s, the same rig time, no EKF)", plain)
-                del live
 
 
 def _print(name: str, res: dict[str, object]) -> None:

@@ -29,7 +29,16 @@ from rig.jobs.identify import identify_session
 from rig.jobs.report import report_run
 from rig.jobs.run import open_loop_controller, run_controller, runtime_controller
 from rig.loop.injection import Constant, Multisine, Sine
-from rig.procedures.scheduler import Collect, Dwell, Procedure, Retune, SetDisturbance, SetReference
+from rig.procedures.scheduler import (
+    Collect,
+    Dwell,
+    Procedure,
+    Retune,
+    SetCurrent,
+    SetDisturbance,
+    SetReference,
+    WaitUntil,
+)
 from rig.reports.frd_file import load_frd
 from rig.session.runs import Run, open_run
 from rig.session.session import RealtimePolicy, RunOutcome, Session
@@ -50,10 +59,12 @@ __all__ = [
     "Run",
     "RunOutcome",
     "Session",
+    "SetCurrent",
     "SetDisturbance",
     "SetReference",
     "Sine",
     "VerdictPolicy",
+    "WaitUntil",
     "design_to_directory",
     "identify_session",
     "load_config",
