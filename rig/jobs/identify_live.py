@@ -32,6 +32,7 @@ import math
 import multiprocessing
 import multiprocessing.connection
 import os
+import signal
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -163,6 +164,9 @@ def _yield_to_everything() -> None:
         os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
     with contextlib.suppress(OSError):
         os.nice(10)
+    # Ctrl-C at the terminal reaches this process too: the session stops the
+    # loop through its safe stop, and this one finishes the data it has.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, conn: Any) -> None:

@@ -376,3 +376,39 @@ def test_design_with_a_malformed_plant_file_is_one_line(tmp_path: Path, capsys: 
     assert main(["design", "--plant", str(path), "--out", str(tmp_path / "o"), "--no-plots"]) == 2
     assert capsys.readouterr().err == f"gimbal-rig design: plant file {path}: axes.az must be a table\n"
     assert not (tmp_path / "o").exists()
+
+
+def test_ctrl_c_ends_in_the_safe_stop_and_nothing_is_written(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    rig = tmp_path / "rig.toml"
+    rig.write_text(AXES_TEXT + "[identification]\nduration_s = 60\nmin_time_s = 50\n")  # never converges before the signal
+    runs = tmp_path / "runs"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli.main", "identify", "--config", str(rig), "--lockstep", "--runs", str(runs)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list(runs.glob("*/samples/block-*.npy")):
+            time.sleep(0.05)
+        # the whole process group, as a terminal's Ctrl-C: the consumer process gets it too
+        os.killpg(proc.pid, signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, out + err
+    (run_dir,) = runs.glob("*-identify-az-el")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["stop_reason"] == "interrupted" and summary["safe_stop_ok"] is True
+    for axis in ("az", "el"):
+        drive = summary["emulated_drives_after_stop"][axis]
+        assert drive["state"] != "OPERATION_ENABLED" and drive["current_ref_A"] == 0.0
+    assert not (run_dir / "plant-parameters.json").exists()
+    assert "NOT written as a result: interrupted" in out
+    assert "Traceback" not in err, err
