@@ -10,6 +10,12 @@ interval, 5 ms, ten samples at 2 kHz). As a process it costs the loop one
 row copy per sample and never delays the cycle; with real time the loop's
 SCHED_FIFO thread takes its CPU before it.
 
+Live it runs each axis' filter alone; the second filter that gives the
+model error (another representation of the delay,
+:func:`identification.online.reference_structure_for`) runs once the live
+ones are done, over the same rows (the stream keeps them), so the consumer
+has half the work to keep up with.
+
 The consumer feeds whole 10 ms chunks (the convergence check's period) and
 stops feeding at the first chunk after which every axis has converged, so
 what it estimates depends on the data only, not on how far behind the loop
@@ -35,7 +41,7 @@ import os
 import signal
 import time
 import traceback
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing import shared_memory
 from typing import Any
 
@@ -45,7 +51,13 @@ from identification.consistency import ConsistencySettings
 from identification.ekf import EkfTuning
 from identification.errors import FilterDivergedError, IdentificationError
 from identification.model import AxisModel, ModelStructure
-from identification.online import ConvergenceCriterion, IdentificationResult, OnlineIdentifier
+from identification.online import (
+    ConvergenceCriterion,
+    IdentificationResult,
+    OnlineIdentifier,
+    ParameterEstimate,
+    reference_structure_for,
+)
 from rig.errors import IdentificationFailedError
 from rig.session.runlog import COLUMN
 from rig.session.stream import SampleStream, StreamReader
@@ -94,11 +106,15 @@ class AxisPlan:
     criterion: ConvergenceCriterion
     consistency: ConsistencySettings = field(default_factory=ConsistencySettings)
 
-    def identifier(self, sample_period_s: float, capacity_s: float) -> OnlineIdentifier:
+    def identifier(
+        self, sample_period_s: float, capacity_s: float, structure: ModelStructure | None = None
+    ) -> OnlineIdentifier:
+        """The axis' filter (``structure``: another model on the same data, for the model error)."""
         J, B, F = self.initial_guess
         return OnlineIdentifier(
-            self.model, sample_period_s, J, B, structure=self.structure, tuning=self.tuning,
+            self.model, sample_period_s, J, B, structure=structure or self.structure, tuning=self.tuning,
             criterion=self.criterion, consistency=self.consistency, initial_coulomb_Nm=F, capacity_s=capacity_s,
+            estimate_model_error=False,
         )  # fmt: skip
 
 
@@ -226,9 +242,16 @@ def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, 
                 break
         reader.done()
         status[4] = State.CONVERGED if converged else State.DATA_ENDED
-        for a, ident in zip(plan.axes, idents, strict=True):
+        # The model error's filter runs now, over the same rows, not beside the
+        # live one: it halves what the consumer must keep up with, and the
+        # same rows give the same numbers.
+        rows = reader.rows(0, fed)
+        for a, ident, (cu, cy) in zip(plan.axes, idents, columns, strict=True):
             try:
-                results[a.axis] = ident.result()
+                live = ident.result()
+                ref = a.identifier(T, fed * T, reference_structure_for(a.structure))
+                ref.feed_block(rows[:, cu], rows[:, cy])
+                results[a.axis] = _with_model_error(live, ref.result())
             except FilterDivergedError as exc:
                 raise _AxisDivergedError(a.axis, exc) from exc
     except _AxisDivergedError as exc:
@@ -255,6 +278,21 @@ def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, 
     reader.close()
     with contextlib.suppress(BufferError):
         status_shm.close()
+
+
+def _with_model_error(result: IdentificationResult, reference: IdentificationResult) -> IdentificationResult:
+    """``result`` with each estimate's model error: its difference to the reference model's on the same data."""
+    assert reference.structure is not None
+    ref = {p.name: p.value for p in reference.parameters}
+    label = reference.structure.label
+
+    def err(p: ParameterEstimate | None) -> ParameterEstimate | None:
+        return None if p is None else replace(p, model_error=abs(p.value - ref[p.name]), model_error_source=label)
+
+    return replace(
+        result, inertia=err(result.inertia), viscous_friction=err(result.viscous_friction),
+        coulomb_friction=err(result.coulomb_friction), reference_structure=reference.structure,
+    )  # fmt: skip
 
 
 class _AxisDivergedError(Exception):

@@ -412,3 +412,30 @@ def test_ctrl_c_ends_in_the_safe_stop_and_nothing_is_written(tmp_path: Path) -> 
     assert not (run_dir / "plant-parameters.json").exists()
     assert "NOT written as a result: interrupted" in out
     assert "Traceback" not in err, err
+
+
+def test_the_model_error_run_after_the_live_filter_is_the_identifiers_own() -> None:
+    """The consumer runs the model error's filter after the live one, over the same rows:
+    the same numbers as :class:`OnlineIdentifier` running both side by side."""
+    from identification import AxisModel, OnlineIdentifier
+    from identification.ekf import EkfTuning
+    from identification.model import ModelStructure
+    from identification.online import reference_structure_for
+    from rig.jobs.identify_live import AxisPlan, _with_model_error
+    from tests.identification.truth import measured_rates, sine
+
+    u = sine(1.0)
+    y = measured_rates(u, seed=3)
+    structure, criterion = ModelStructure(), ConvergenceCriterion()
+    both = OnlineIdentifier(AxisModel(), 5e-4, 0.3, 0.6, structure=structure, criterion=criterion, capacity_s=1.0)
+    both.feed_block(u, y)
+    expected = both.result()
+    plan = AxisPlan("az", AxisModel(), (0.3, 0.6, 0.0), structure, EkfTuning(), criterion)
+    live, ref = plan.identifier(5e-4, 1.0), plan.identifier(5e-4, 1.0, reference_structure_for(structure))
+    live.feed_block(u, y)
+    ref.feed_block(u, y)
+    got = _with_model_error(live.result(), ref.result())
+    assert got.reference_structure == expected.reference_structure
+    for p, q in zip(got.parameters, expected.parameters, strict=True):
+        assert (p.name, p.value, p.filter_std, p.model_error_source) == (q.name, q.value, q.filter_std, q.model_error_source)
+        assert p.model_error == pytest.approx(q.model_error, rel=1e-12, abs=1e-15)

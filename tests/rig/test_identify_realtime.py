@@ -4,15 +4,16 @@
 system allows it, the last CPU) with a STIM300-class gyro, and ``gimbal-rig
 identify`` in another process at its default real-time policy: both axes at
 2 kHz, the EKF live in its consumer process. What must hold on any machine:
-no gyro sample missed (the counter steps by one), the session stopped by
-the procedure on convergence before the limit, the estimates near the truth
-(the lag model's bias is below 1 %; 2 % leaves room for a loaded machine).
+no gyro sample missed (the counter steps by one), and the session stopped
+by the procedure on convergence before the limit.
 
 Whether the model is found adequate depends on the machine: on a shared
 2-core machine the emulator's gyro clock can stall for milliseconds and then
-catch up, so that some commands act samples late, and the whiteness test
-sees it (a true misfit of that data). Then nothing may be written as a
-result, and the command must say so; that is checked too.
+catch up, so that some commands act samples late, and the consistency tests
+see it (a true misfit of those data). Then nothing may be written as a
+result, and the command must say so. If the data fit, the result written
+must be near the truth (the lag's bias is below 1 %) and the truth inside
+its stated uncertainty.
 """
 
 from __future__ import annotations
@@ -76,13 +77,15 @@ def test_a_real_time_identification_over_slcan_misses_no_sample_and_stops_on_con
     assert live["stopped_on_convergence"] is True and live["error"] is None, live
     assert data.size < 10 * 2000  # stopped by the procedure on convergence, not at the limit
     evidence = json.loads((run_dir / "identification.json").read_text())
-    for axis, (J, B) in TRUTH.items():
-        entry = evidence["axes"][axis]
-        assert abs(entry["J_kgm2"] / J - 1) < 0.02 and abs(entry["B_v_Nms_per_rad"] / B - 1) < 0.02, entry
     verdicts = {a: evidence["axes"][a]["adequacy"] for a in TRUTH}
     if "inadequate" in verdicts.values():
+        # the data do not fit the model (on a loaded machine: commands that acted late): no result
         assert proc.returncode == 1 and "NOT written as a result: the model (lag) does not fit" in proc.stdout
         assert not (run_dir / "plant-parameters.json").exists()
-    else:
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        assert (run_dir / "plant-parameters.json").exists()
+        return
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    plant = json.loads((run_dir / "plant-parameters.json").read_text())
+    for axis, (J, B) in TRUTH.items():
+        entry = plant["axes"][axis]
+        assert abs(entry["J_kgm2"] / J - 1) < 0.02 and abs(entry["B_v_Nms_per_rad"] / B - 1) < 0.02, entry
+        assert abs(entry["J_kgm2"] - J) <= entry["J_total_uncertainty_kgm2"], entry
