@@ -145,8 +145,9 @@ def _print(name: str, res: dict[str, object]) -> None:
         print(
             f"    converged at (data) {res['converged_at_s']}; loop stopped at {int(res['samples']) / 2000:.2f} s "  # type: ignore[call-overload]
             f"of rig time; EKF fed {live['fed_samples']} samples, fell behind {live['fell_behind']} time(s), "
-            f"largest backlog {live['max_backlog_s'] * 1e3:.0f} ms, CPU {live['cpu_s']:.2f} s "
-            f"({live['cpu_s'] / max(live['fed_samples'], 1) * 1e6:.0f} µs a sample, both axes)",
+            f"largest backlog {live['max_backlog_s'] * 1e3:.0f} ms; CPU feeding the live filters "
+            f"{live['feed_cpu_s']:.2f} s ({live['feed_cpu_s'] / max(live['fed_samples'], 1) * 1e6:.0f} µs a sample, "
+            f"both axes), with the model error's pass after it {live['cpu_s']:.2f} s",
             flush=True,
         )
     if res["exit"] != 0:

@@ -57,6 +57,7 @@ from rig.procedures.identification import (
     check_excitations,
     identification_procedure,
 )
+from rig.realtime import default_cpus
 from rig.reports.identification_figure import AxisPanel, identification_figure
 from rig.session.hardware import uses_builtin_emulator
 from rig.session.session import Session
@@ -247,7 +248,9 @@ def identify_session(
         except IdentificationError as exc:
             raise ConfigError(f"initial guess of {p.axis}: {exc}") from None
     max_rows = round(duration_s / T)
-    plan = LivePlan(plans, T, max_rows)
+    rt = session.realtime
+    loop_cpu = (rt.cpu if rt.cpu is not None else default_cpus()[0]) if rt.enabled else None
+    plan = LivePlan(plans, T, max_rows, idle_only=rt.enabled, avoid_cpu=loop_cpu)
     progress = session.progress or (lambda _: None)
     label = "identify-" + "-".join(axes)
     progress(

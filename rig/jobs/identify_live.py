@@ -120,11 +120,14 @@ class AxisPlan:
 
 @dataclass(frozen=True)
 class LivePlan:
-    """What the consumer does: the axes' filters, the sample period, how many rows at most."""
+    """What the consumer does: the axes' filters, the sample period, how many rows at most,
+    and how it runs beside a real-time loop (idle CPU only, not on the loop's CPU)."""
 
     axes: tuple[AxisPlan, ...]
     sample_period_s: float
     max_rows: int
+    idle_only: bool = False
+    avoid_cpu: int | None = None
 
 
 @dataclass(frozen=True)
@@ -143,6 +146,7 @@ class LiveOutcome:
     behind_episodes : how often the backlog exceeded :data:`BEHIND_S` (and it caught up)
     lost_samples : gyro samples lost within the fed rows (the filters assume none)
     cpu_s : the consumer's CPU time
+    feed_cpu_s : of which feeding the live filters (what has to keep up with the loop)
     """
 
     results: dict[str, IdentificationResult]
@@ -154,6 +158,7 @@ class LiveOutcome:
     behind_episodes: int
     lost_samples: int
     cpu_s: float
+    feed_cpu_s: float = 0.0
 
     def document(self, sample_period_s: float) -> dict[str, Any]:
         """For ``summary.json``."""
@@ -164,20 +169,30 @@ class LiveOutcome:
             "fell_behind": self.behind_episodes,
             "lost_samples_in_data": self.lost_samples,
             "cpu_s": self.cpu_s,
+            "feed_cpu_s": self.feed_cpu_s,
             "error": self.error or None,
         }
 
 
-def _yield_to_everything() -> None:
-    """The consumer yields the CPU to whatever runs at normal priority.
+def _yield_to_everything(plan: LivePlan) -> None:
+    """The consumer yields the CPU to whatever else wants it.
 
     Not only the loop (SCHED_FIFO wins anyway): the kernel's workers that move
-    the gyro's bytes through a serial port or pseudo-terminal run at normal
-    priority, and a busy consumer beside them delayed datagrams by
-    milliseconds. SCHED_BATCH (no wakeup preemption) at nice 10.
+    the gyro's bytes and the CAN frames through a serial port or
+    pseudo-terminal run at normal priority, and a busy consumer beside them
+    delayed datagrams by milliseconds (tens of ms on a loaded machine, and the
+    drives' heartbeat consumers tripped). With a real-time loop it takes idle
+    CPU only (SCHED_IDLE), off the loop's CPU; otherwise SCHED_BATCH (no
+    wakeup preemption) at nice 10.
     """
+    if plan.avoid_cpu is not None:
+        with contextlib.suppress(OSError, AttributeError):
+            others = os.sched_getaffinity(0) - {plan.avoid_cpu}
+            if others:
+                os.sched_setaffinity(0, others)
+    policy = os.SCHED_IDLE if plan.idle_only else os.SCHED_BATCH
     with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        os.sched_setscheduler(0, policy, os.sched_param(0))
     with contextlib.suppress(OSError):
         os.nice(10)
     # Ctrl-C at the terminal reaches this process too: the session stops the
@@ -187,7 +202,7 @@ def _yield_to_everything() -> None:
 
 def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, conn: Any) -> None:
     """The consumer process's body (module level: the forkserver pickles it by name)."""
-    _yield_to_everything()
+    _yield_to_everything(plan)
     reader = StreamReader(stream_name, capacity)
     status_shm = shared_memory.SharedMemory(name=status_name)
     status = np.ndarray((_GLOBAL + _PER_AXIS * len(plan.axes),), np.float64, status_shm.buf)
@@ -202,6 +217,7 @@ def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, 
     columns = [(COLUMN[f"applied_{a.axis}_A"], COLUMN[f"rate_{a.axis}_rad_s"]) for a in plan.axes]
     lost_column = COLUMN["lost_samples"]
     cpu0 = time.process_time()
+    feed_cpu = 0.0
     try:
         idents = [a.identifier(T, plan.max_rows * T) for a in plan.axes]
         parent = os.getppid()
@@ -242,6 +258,7 @@ def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, 
                 break
         reader.done()
         status[4] = State.CONVERGED if converged else State.DATA_ENDED
+        feed_cpu = time.process_time() - cpu0
         # The model error's filter runs now, over the same rows, not beside the
         # live one: it halves what the consumer must keep up with, and the
         # same rows give the same numbers.
@@ -270,7 +287,7 @@ def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, 
     status[0], status[2], status[3], status[5] = fed, max_backlog, behind_episodes, lost
     outcome = LiveOutcome(
         results if not error else {}, error, diverged, fed, converged, max_backlog, behind_episodes, lost,
-        time.process_time() - cpu0,
+        time.process_time() - cpu0, feed_cpu,
     )  # fmt: skip
     with contextlib.suppress(BrokenPipeError, OSError):
         conn.send(outcome)
