@@ -15,7 +15,7 @@ latency datagram -> SYNC (p50, p99, p99.9, max) from the per-sample record,
 cycles later than one period; for the identification: when each axis
 converged (in data time), when the loop stopped (rig time), how far the EKF
 consumer fell behind and its CPU time per sample. Target: no missed sample,
-the session stopped on convergence.
+the session stopped on convergence (the exit status is 1 otherwise).
 
     python benchmarks/bench_identify.py [--duration S] [--runs N] [--compare]
 """
@@ -116,16 +116,21 @@ def main() -> None:
     p.add_argument("--compare", action="store_true", help="also an open-loop run session of the same rig time")
     p.add_argument("--keep", type=Path, default=None, help="keep the run directories under this directory")
     a = p.parse_args()
+    failed = False
     with tempfile.TemporaryDirectory(prefix="bench-identify-") as tmp:
         d = str(a.keep) if a.keep is not None else tmp
         Path(d).mkdir(parents=True, exist_ok=True)
         for i in range(a.runs):
             res = session_over_slcan(Path(d), ["identify", "--duration", str(a.duration)], f"identify-{i}")
             _print("identify (both axes, lag model)", res)
+            live = res.get("live") or {}
+            assert isinstance(live, dict)
+            failed |= res["missed"] != 0 or res["counter_gaps"] != 0 or not live.get("stopped_on_convergence")
             if a.compare:
                 rig_s = int(res["samples"]) / 2000  # type: ignore[call-overload]
                 plain = session_over_slcan(Path(d), ["run", "--duration", f"{rig_s:.2f}"], f"run-{i}")
                 _print(f"run ({rig_s:.2f} s, the same rig time, no EKF)", plain)
+    sys.exit(1 if failed else 0)
 
 
 def _print(name: str, res: dict[str, object]) -> None:

@@ -1,19 +1,18 @@
-"""A real-time identification session against a separate emulator process over SLCAN.
+"""An identification session against a separate emulator process over SLCAN.
 
-``gimbal-rig emulate --transport slcan --realtime`` (SCHED_FIFO where the
-system allows it, the last CPU) with a STIM300-class gyro, and ``gimbal-rig
-identify`` in another process at its default real-time policy: both axes at
-2 kHz, the EKF live in its consumer process. What must hold on any machine:
-no gyro sample missed (the counter steps by one), and the session stopped
-by the procedure on convergence before the limit.
+``gimbal-rig emulate --transport slcan --lockstep`` with a STIM300-class gyro,
+and ``gimbal-rig identify`` in another process, both axes at 2 kHz, the EKF
+live in its consumer process: the whole path across processes (SLCAN on a
+pseudo-terminal, the gyro's pty, the shared-memory stream, the consumer),
+reproducible because the emulator waits for each SYNC. What must hold: no
+gyro sample missed (the counter steps by one), the session stopped by the
+procedure on convergence long before its limit, the model adequate, the
+estimates within the lag's 1 % of the truth and the truth inside the
+stated uncertainty.
 
-Whether the model is found adequate depends on the machine: on a shared
-2-core machine the emulator's gyro clock can stall for milliseconds and then
-catch up, so that some commands act samples late, and the consistency tests
-see it (a true misfit of those data). Then nothing may be written as a
-result, and the command must say so. If the data fit, the result written
-must be near the truth (the lag's bias is below 1 %) and the truth inside
-its stated uncertainty.
+The same session in real time (``--realtime``: SCHED_FIFO, the consumer on
+idle CPU) is ``benchmarks/bench_identify.py``: on a shared machine its timing
+depends on the other load, so it prints its figures rather than assert them.
 """
 
 from __future__ import annotations
@@ -47,11 +46,11 @@ def rig(can: str = "", gyro: str = "") -> dict:
 
 
 @pytest.mark.slow
-def test_a_real_time_identification_over_slcan_misses_no_sample_and_stops_on_convergence(tmp_path: Path) -> None:
+def test_an_identification_over_slcan_misses_no_sample_and_stops_on_convergence(tmp_path: Path) -> None:
     emu_file = tmp_path / "emulator.toml"
     emu_file.write_text(tomli_w.dumps(rig()))
     emulator = subprocess.Popen(
-        [*CLI, "emulate", "--transport", "slcan", "--realtime", "--config", str(emu_file)],
+        [*CLI, "emulate", "--transport", "slcan", "--lockstep", "--config", str(emu_file)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
     )  # fmt: skip
     try:
@@ -61,7 +60,7 @@ def test_a_real_time_identification_over_slcan_misses_no_sample_and_stops_on_con
         rig_file.write_text(tomli_w.dumps(rig(endpoints["can"]["channel"], endpoints["gyro"])))
         runs = tmp_path / "runs"
         proc = subprocess.run(
-            [*CLI, "identify", "--config", str(rig_file), "--duration", "10", "--runs", str(runs)],
+            [*CLI, "identify", "--config", str(rig_file), "--duration", "30", "--no-rt", "--runs", str(runs)],
             cwd=ROOT, capture_output=True, text=True, timeout=240,
         )  # fmt: skip
     finally:
@@ -75,17 +74,13 @@ def test_a_real_time_identification_over_slcan_misses_no_sample_and_stops_on_con
     assert summary["safe_stop_ok"] is True and summary["stop_reason"] == "requested", summary
     live = summary["identification"]
     assert live["stopped_on_convergence"] is True and live["error"] is None, live
-    assert data.size < 10 * 2000  # stopped by the procedure on convergence, not at the limit
-    evidence = json.loads((run_dir / "identification.json").read_text())
-    verdicts = {a: evidence["axes"][a]["adequacy"] for a in TRUTH}
-    if "inadequate" in verdicts.values():
-        # the data do not fit the model (on a loaded machine: commands that acted late): no result
-        assert proc.returncode == 1 and "NOT written as a result: the model (lag) does not fit" in proc.stdout
-        assert not (run_dir / "plant-parameters.json").exists()
-        return
+    assert data.size < 5 * 2000  # stopped by the procedure on convergence, not at the 30 s limit
     assert proc.returncode == 0, proc.stdout + proc.stderr
     plant = json.loads((run_dir / "plant-parameters.json").read_text())
     for axis, (J, B) in TRUTH.items():
         entry = plant["axes"][axis]
-        assert abs(entry["J_kgm2"] / J - 1) < 0.02 and abs(entry["B_v_Nms_per_rad"] / B - 1) < 0.02, entry
+        assert entry["adequacy"] == "adequate", entry["data"]["identification"]["consistency"]
+        assert abs(entry["J_kgm2"] / J - 1) < 0.01 and abs(entry["B_v_Nms_per_rad"] / B - 1) < 0.01, entry
         assert abs(entry["J_kgm2"] - J) <= entry["J_total_uncertainty_kgm2"], entry
+        assert abs(entry["B_v_Nms_per_rad"] - B) <= entry["B_v_total_uncertainty_Nms_per_rad"], entry
+        assert entry["data"]["identification"]["converged_at_s"] <= 3.0
