@@ -47,7 +47,7 @@ from rig.config.files import write_json
 from rig.config.plant_file import AxisEstimate, write_plant_parameters
 from rig.config.rigfile import RigConfig
 from rig.emulator.config import TimeMode
-from rig.errors import ConfigError, IdentificationFailedError
+from rig.errors import ConfigError, IdentificationFailedError, SafetyStopError
 from rig.jobs.identify_live import AxisPlan, LiveIdentification, LiveOutcome, LivePlan
 from rig.jobs.run import open_loop_controller
 from rig.loop.cycle import LoopResult, StopReason
@@ -200,6 +200,9 @@ def identify_session(
     IdentificationFailedError
         A filter diverged, or the live consumer failed (nothing written as
         a result; the run directory keeps the evidence).
+    SafetyStopError
+        The loop stopped on a fault before there was any result (e.g. the
+        drives could not be enabled).
     BusError, GyroPortError
         The rig cannot be opened.
     """
@@ -291,6 +294,11 @@ def identify_session(
     if outcome.error:
         evidence["error"] = outcome.error
         write_json(run_dir / "identification.json", _json_safe(evidence))
+        if loop.fault and not outcome.diverged:  # the loop's reason is the one to tell
+            raise SafetyStopError(
+                f"the loop stopped on a fault ({loop.reason.value}: {loop.detail}) before the identification had a "
+                f"result; evidence in {run_dir}"
+            )
         what = "a filter diverged" if outcome.diverged else "no result"
         raise IdentificationFailedError(
             f"{outcome.error} ({what}; nothing written as a result; evidence in {run_dir})"

@@ -439,3 +439,16 @@ def test_the_model_error_run_after_the_live_filter_is_the_identifiers_own() -> N
     for p, q in zip(got.parameters, expected.parameters, strict=True):
         assert (p.name, p.value, p.filter_std, p.model_error_source) == (q.name, q.value, q.filter_std, q.model_error_source)
         assert p.model_error == pytest.approx(q.model_error, rel=1e-12, abs=1e-15)
+
+
+def test_drives_that_cannot_be_enabled_are_the_error_not_the_identification(tmp_path: Path) -> None:
+    from rig.errors import SafetyStopError
+
+    # an EPOS4-like drive refuses the 500 us cycle: the loop never runs
+    cfg = dataclasses.replace(DEFAULT, emulator=dataclasses.replace(DEFAULT.emulator, drive_profile="epos4"))
+    with pytest.raises(SafetyStopError, match=r"drives could not be enabled: node 1: the drive refuses a cycle of 500 µs") as info:
+        identify_session(session(cfg, tmp_path), duration_s=2.0)
+    assert "\n" not in str(info.value)
+    (run_dir,) = tmp_path.glob("*-identify-az-el")
+    assert not (run_dir / "plant-parameters.json").exists()
+    assert json.loads((run_dir / "identification.json").read_text())["error"]

@@ -71,7 +71,7 @@ def test_an_identification_over_slcan_misses_no_sample_and_stops_on_convergence(
     data = read_samples(run_dir)
     # no missed sample: none lost, the gyro counter steps by one throughout
     assert summary["lost_samples"] == 0 and np.all(np.diff(data["counter"]) % 256 == 1), summary
-    assert summary["safe_stop_ok"] is True and summary["stop_reason"] == "requested", summary
+    assert summary["safe_stop_ok"] is True and summary["stop_reason"] == "requested", summary["stop_detail"]
     live = summary["identification"]
     assert live["stopped_on_convergence"] is True and live["error"] is None, live
     assert data.size < 5 * 2000  # stopped by the procedure on convergence, not at the 30 s limit
