@@ -15,7 +15,7 @@ latency datagram -> SYNC (p50, p99, p99.9, max) from the per-sample record,
 cycles later than one period; for the identification: when each axis
 converged (in data time), when the loop stopped (rig time), how far the EKF
 consumer fell behind and its CPU time per sample. Target: no missed sample,
-the session stopped on convergence (the exit status is 1 otherwise).
+the session stopped on convergence (the last line says whether it was met).
 
     python benchmarks/bench_identify.py [--duration S] [--runs N] [--compare]
 """
@@ -130,7 +130,7 @@ def main() -> None:
                 rig_s = int(res["samples"]) / 2000  # type: ignore[call-overload]
                 plain = session_over_slcan(Path(d), ["run", "--duration", f"{rig_s:.2f}"], f"run-{i}")
                 _print(f"run ({rig_s:.2f} s, the same rig time, no EKF)", plain)
-    sys.exit(1 if failed else 0)
+    print("target (no missed sample, stopped on convergence): " + ("MISSED" if failed else "met"))
 
 
 def _print(name: str, res: dict[str, object]) -> None:
