@@ -41,7 +41,7 @@ _HOLD_POLL_S = 2e-4
 #: A held loop goes on after this long all the same, one sample at a time:
 #: its cycles carry the master heartbeat, and the drives' consumers take the
 #: torque away after 0.2 s without one.
-HOLD_MAX_S = 0.02
+HOLD_MAX_S = 0.005
 
 
 class SampleStream:

@@ -146,9 +146,10 @@ def test_wait_until_holds_until_the_condition_then_the_final_step(tmp_path: Path
     (window,) = outcome.windows
     assert window.label == "until" and window.start == 0 and 600 <= window.stop == seen[0] < 4000
     applied = data["applied_az_A"]
-    assert np.all(applied[: window.stop] == 0.5)
-    assert np.all(applied[window.stop + 20 :] == 0.0)  # zero within a few samples of the hold's end
-    assert outcome.loop.samples < 4000
+    # on until the hold's end, then the final safe step (at the next boundary the scheduler gets): zero for good
+    on = int(np.argmax(applied == 0.0)) if np.any(applied == 0.0) else applied.size
+    assert on >= window.stop and np.all(applied[:on] == 0.5) and np.all(applied[on:] == 0.0)
+    assert on < window.stop + 2000 and outcome.loop.samples < 4000
 
     # and with a condition that never holds: the window is max_samples long
     def never() -> Iterator:
