@@ -51,9 +51,9 @@ Axis = Literal["az", "el"]
 
 #: Steps are queued at most this far ahead of the loop (1 s at 2 kHz).
 LOOKAHEAD_SAMPLES = 2000
-#: A WaitUntil stops asking its condition this many samples before its end,
-#: and the step after it (the final safe step) is planned on that end.
-WAIT_MARGIN_SAMPLES = 100
+#: A WaitUntil stops asking its condition this many samples before its end
+#: (the lookahead of a dwell), and the step after it is planned on that end.
+WAIT_MARGIN_SAMPLES = LOOKAHEAD_SAMPLES
 #: After a pause, the next step comes this many samples after the loop's present one.
 RESUME_MARGIN_SAMPLES = 500
 #: How long the final safe step waits for the loop's next boundary before
@@ -113,7 +113,8 @@ class WaitUntil:
     after it became true; the step is answered with the :class:`SampleWindow`
     of the samples it held, which ends at the sample the loop was at then
     (or exactly at ``max_samples``: the condition is not asked in the last
-    ``WAIT_MARGIN_SAMPLES``, so that the next step is planned on the end). A live consumer's verdict (an identification
+    ``WAIT_MARGIN_SAMPLES``, a dwell's lookahead, so that the next step is
+    planned on the end; a shorter hold is a dwell). A live consumer's verdict (an identification
     that converged) ends a procedure this way.
     """
 
