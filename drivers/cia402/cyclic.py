@@ -40,6 +40,7 @@ from typing import Protocol
 
 import can
 
+from drivers.cia402 import lawicel
 from drivers.cia402.slcan import SlcanBus
 
 __all__ = [
@@ -50,7 +51,6 @@ __all__ = [
     "SocketcanCyclic",
     "TracedLink",
     "cyclic_link",
-    "lawicel_text",
     "socketcan_frame",
 ]
 
@@ -104,15 +104,6 @@ class CyclicLink(Protocol):
         ...
 
 
-def lawicel_text(msg: can.Message) -> bytes:
-    """One classic frame as a LAWICEL command with its CR (``t``/``T``/``r``/``R``)."""
-    if msg.is_extended_id:
-        head = b"%s%08X%d" % (b"R" if msg.is_remote_frame else b"T", msg.arbitration_id, msg.dlc)
-    else:
-        head = b"%s%03X%d" % (b"r" if msg.is_remote_frame else b"t", msg.arbitration_id, msg.dlc)
-    return head + (b"" if msg.is_remote_frame else bytes(msg.data).hex().upper().encode("ascii")) + b"\r"
-
-
 def socketcan_frame(msg: can.Message) -> bytes:
     """One classic frame as Linux's 16-byte ``struct can_frame``."""
     can_id = msg.arbitration_id | (CAN_EFF_FLAG if msg.is_extended_id else 0)
@@ -157,10 +148,10 @@ class SlcanCyclic:
         for i, m in enumerate(frames):
             if i in variable:
                 slots.append((m.data, len(text) + 5))  # "tIIIL" then the data digits
-            text += lawicel_text(m)
+            text += lawicel.encode_message(m)
         self._n_plain = len(text)
         for m in heartbeat_frames:
-            text += lawicel_text(m)
+            text += lawicel.encode_message(m)
         self._text = text
         view = memoryview(text)
         self._plain = view[: self._n_plain]
@@ -197,18 +188,13 @@ class SlcanCyclic:
                 if line.arbitration_id in subscribers:
                     notify(line.arbitration_id, line.data, line.timestamp)
                 continue
-            extended = line[0] in b"TR"
-            n_id = 8 if extended else 3
             try:
-                can_id = int(line[1 : 1 + n_id], 16)
-                if can_id not in subscribers:
+                if lawicel.identifier(line) not in subscribers:
                     continue
-                dlc = int(line[1 + n_id : 2 + n_id])
-                data = bytearray() if line[0] in b"rR" else bytearray(binascii.unhexlify(line[2 + n_id :]))
-            except (ValueError, binascii.Error):
+                frame = lawicel.decode(line)
+            except lawicel.LawicelError:
                 continue  # a garbled line: dropped, as python-can's path drops it
-            if dlc > 8 or (line[0] in b"tT" and len(data) != dlc):
-                continue
+            can_id, data = frame.can_id, bytearray(frame.data)
             notify(can_id, data, time.time())
 
 

@@ -30,9 +30,9 @@ from drivers.cia402.cyclic import (
     SlcanCyclic,
     SocketcanCyclic,
     cyclic_link,
-    lawicel_text,
     socketcan_frame,
 )
+from drivers.cia402.lawicel import encode_message as lawicel_text
 from drivers.cia402.slcan import SlcanBus
 
 
