@@ -13,13 +13,22 @@ are to share the policy and the core.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import errno
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 
-__all__ = ["RealtimeOutcome", "apply_realtime", "current_cpu", "default_cpus"]
+__all__ = [
+    "RealtimeOutcome",
+    "apply_realtime",
+    "current_cpu",
+    "default_cpus",
+    "other_cpus",
+    "threads_below",
+]
 
 # <sys/mman.h>
 _MCL_CURRENT = 1
@@ -51,6 +60,34 @@ def default_cpus() -> tuple[int, int]:
     """
     allowed = sorted(os.sched_getaffinity(0))
     return allowed[0], allowed[-1]
+
+
+def other_cpus(cpu: int) -> frozenset[int] | None:
+    """The CPUs of this process's affinity set other than ``cpu``; None if there is none."""
+    others = frozenset(os.sched_getaffinity(0)) - {cpu}
+    return others or None
+
+
+@contextlib.contextmanager
+def threads_below(priority: int) -> Iterator[None]:
+    """While the block runs, the calling thread is at SCHED_FIFO ``priority - 1``
+    (at normal priority for ``priority`` 1 or a refusal), so that the threads
+    it starts inherit that: above every normal thread, below the loop (which
+    preempts them, and is never kept waiting by them at its own priority);
+    then its own policy is back.
+    """
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    below = priority - 1
+    try:
+        if below >= os.sched_get_priority_min(os.SCHED_FIFO) and below > 0:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(below))
+    except OSError:
+        pass  # not allowed: normal priority, still below the loop
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, policy, param)
 
 
 def current_cpu() -> int | None:

@@ -10,8 +10,9 @@ Each cycle::
       -> log row into a preallocated block
 
 The command leaves as soon as the datagram is decoded: no logging I/O, no
-allocation beyond the frames' bytes and Python floats, and the garbage
-collector frozen for the run. Every exit path (end of the run, a safety
+numpy on the way to the SYNC (a ``RuntimeController`` is stepped in floats,
+``step_values``), no allocation beyond Python floats and small lists, and
+the garbage collector frozen for the run. Every exit path (end of the run, a safety
 condition, Ctrl-C, any exception) ends in the safe stop: zero current,
 drives disabled, the master heartbeat stopped, the reason recorded.
 """
@@ -24,6 +25,7 @@ import math
 import threading
 import time
 import traceback
+from array import array
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -75,10 +77,17 @@ class Recorder(Protocol):
 
 class StepController(Protocol):
     """What the loop needs of a controller: ``controller.runtime.RuntimeController``,
-    or an excitation source in its place (identification)."""
+    or an excitation source in its place (identification).
 
-    u: np.ndarray  # the computed (unlimited) output of the last step
-    saturated: np.ndarray  # which axes the last step limited
+    A controller that also has ``step_values(errors) -> applied`` (lists of
+    floats) with ``computed_values`` and ``saturated_values`` (as
+    ``RuntimeController`` has) is stepped through those: no array on the cycle.
+    """
+
+    @property
+    def u(self) -> np.ndarray: ...  # the computed (unlimited) output of the last step
+    @property
+    def saturated(self) -> np.ndarray: ...  # which axes the last step limited
 
     def step(self, error_rad_s: np.ndarray) -> np.ndarray: ...
 
@@ -96,6 +105,19 @@ class StopReason(enum.Enum):
     SATURATION = "current saturated too long"
     ENABLE_FAILED = "drives could not be enabled"
     EXCEPTION = "exception in the loop"
+
+
+class _StatsBuffers:
+    """The cycle's running figures in ``array.array`` buffers and the numpy views
+    of them that :class:`LoopStats` publishes."""
+
+    def __init__(self, n_latencies: int) -> None:
+        self.sum_sq = array("d", (0.0, 0.0))
+        self.last_rate = array("d", (0.0, 0.0))
+        self.latencies = array("d", bytes(8 * n_latencies))
+        self.sum_sq_array = np.frombuffer(self.sum_sq)
+        self.last_rate_array = np.frombuffer(self.last_rate)
+        self.latencies_array = np.frombuffer(self.latencies)
 
 
 class ScheduledAction:
@@ -318,8 +340,13 @@ class ControlLoop:
         stopped. The safe stop runs in a ``finally``.
         """
         n_samples = math.inf if duration_s is None else round(duration_s / self.settings.sample_time_s)
-        latencies = np.zeros(max(1, int(min(n_samples, LATENCY_WINDOW))))
-        self.stats = LoopStats(latencies_s=latencies)
+        # The stats' arrays are numpy views of array.array buffers: the cycle
+        # writes the buffers (no numpy dispatch), readers see the arrays.
+        buffers = _StatsBuffers(max(1, int(min(n_samples, LATENCY_WINDOW))))
+        latencies = buffers.latencies_array
+        self.stats = LoopStats(
+            sum_sq_error_rad_s=buffers.sum_sq_array, last_rate_rad_s=buffers.last_rate_array, latencies_s=latencies
+        )
         self.finished.clear()
         reason, detail = StopReason.COMPLETED, ""
         t_start = time.monotonic()
@@ -334,7 +361,7 @@ class ControlLoop:
             gc.disable()
             if self._discard_stale is not None:  # after the collection: it takes a while too
                 self._discard_stale()
-            self._cycle_all(n_samples, latencies)
+            self._cycle_all(n_samples, buffers)
             if self._stop.is_set():
                 reason = StopReason.REQUESTED
         except _SafetyTripError as exc:
@@ -389,21 +416,24 @@ class ControlLoop:
             ok = False
         return ok
 
-    def _cycle_all(self, n_samples: float, latencies: np.ndarray) -> None:
+    def _cycle_all(self, n_samples: float, buffers: _StatsBuffers) -> None:
         cfg = self.settings
         gyro, amps, ctrl, rec = self.gyro, self.amplifiers, self.controller, self.recorder
         az, el = self.az, self.el
         stats = self.stats
         error = np.zeros(2)
-        sum_sq = stats.sum_sq_error_rad_s
+        # the controller's float interface, where it has one (RuntimeController)
+        step_values = getattr(ctrl, "step_values", None)
+        sum_sq = buffers.sum_sq
         sq_az, sq_el = sum_sq.tolist()
-        last_rate = stats.last_rate_rad_s
+        last_rate = buffers.last_rate
+        latencies = buffers.latencies
         max_sat = max(1, round(cfg.max_saturation_s / cfg.sample_time_s))
         max_lost = cfg.max_lost_samples
         saturated_run = 0
         stop = self._stop
         monotonic = time.monotonic
-        n_lat = latencies.size
+        n_lat = len(latencies)
         # Prime: the first SYNC (with zero current). A lockstep emulator
         # answers it with the first datagram; a free-running gyro ignores it.
         amps.send_currents(0.0, 0.0)
@@ -441,11 +471,14 @@ class ControlLoop:
             rate_el = sample.rate_el_rad_s
             e_az = r_az - (rate_az + d_az)
             e_el = r_el - (rate_el + d_el)
-            error[0] = e_az
-            error[1] = e_el
             # Python floats from here on: numpy scalars cost more in the
-            # drivers' scaling and in the log row than the one tolist().
-            u_az, u_el = ctrl.step(error).tolist()
+            # drivers' scaling and in the log row than a tolist().
+            if step_values is not None:
+                u_az, u_el = step_values([e_az, e_el])
+            else:
+                error[0] = e_az
+                error[1] = e_el
+                u_az, u_el = ctrl.step(error).tolist()
             i_az = az.current.next_value()
             i_el = el.current.next_value()
             if i_az or i_el:  # an injected current (identification), clamped with the controller's
@@ -455,8 +488,11 @@ class ControlLoop:
                 clamp_az = clamp_el = False
             amps.send_currents(u_az, u_el)
             latency = monotonic() - t_sample
-            hand_over_gil()  # after the command has left
-            sat_az, sat_el = ctrl.saturated.tolist()
+            if wait is None:
+                # after the command has left; in real time the poll before
+                # each sample releases the GIL (wait_for_input)
+                hand_over_gil()
+            sat_az, sat_el = ctrl.saturated_values if step_values is not None else ctrl.saturated.tolist()  # type: ignore[attr-defined]
             sat_az = sat_az or clamp_az
             sat_el = sat_el or clamp_el
             if sat_az or sat_el:
@@ -481,7 +517,7 @@ class ControlLoop:
             stats.last_latency_s = latency
             latencies[k % n_lat] = latency
             if rec is not None:
-                cmd_az, cmd_el = ctrl.u.tolist()
+                cmd_az, cmd_el = ctrl.computed_values if step_values is not None else ctrl.u.tolist()  # type: ignore[attr-defined]
                 rec.record(
                     (
                         t_sample,

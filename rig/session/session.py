@@ -39,6 +39,7 @@ from typing import TextIO
 
 import numpy as np
 
+from drivers.errors import BusError
 from rig.config.files import write_json
 from rig.config.rigfile import RigConfig
 from rig.config.schema import to_toml
@@ -53,7 +54,7 @@ from rig.loop.cycle import (
 )
 from rig.procedures.scheduler import Procedure, ProcedureOutcome, Scheduler
 from rig.procedures.tap import SampleTap
-from rig.realtime import apply_realtime, default_cpus
+from rig.realtime import apply_realtime, default_cpus, other_cpus, threads_below
 from rig.session.hardware import RigHardware, bus_load, open_rig, uses_builtin_emulator
 from rig.session.runlog import DTYPE, SampleRecorder, new_run_directory, read_samples
 from rig.session.status import StatusLine
@@ -245,8 +246,21 @@ class Session:
         started = time.time()
         with _session_log(run_dir), self._pinned() as pin_line, open_rig(self.cfg, self.time_mode) as hw:
             log.info("session %s on %s", run_dir.name, hw.description)
-            recorder = SampleRecorder(run_dir)
+            # Real time: nothing but the loop at its priority on its CPU. The
+            # sample writer is a process on the other CPUs; the master
+            # heartbeat's watch (started here, enable() finds it running)
+            # stays on the loop's CPU one priority below it, and the status
+            # line at normal priority. A thread of this process on a CPU
+            # where another real-time process runs (an emulator) can be
+            # preempted holding the GIL, and the loop then waits for it: the
+            # watch, awake every 10 ms, cost milliseconds at p99 there.
+            helpers = self._helper_cpus()
+            recorder = SampleRecorder(run_dir, writer_cpus=helpers)
             sink: Recorder = recorder if stream is None else stream.tee(recorder)
+            if self.realtime.enabled and self.realtime.priority:
+                # a bus that refuses it now refuses enable() too: the loop reports it
+                with threads_below(self.realtime.priority), contextlib.suppress(BusError):
+                    hw.amplifiers.start_heartbeat()
             tap = None
             if procedure is not None and duration_s is not None:
                 tap = SampleTap(DTYPE, round(duration_s / settings.sample_time_s) + 1, sink)
@@ -304,6 +318,12 @@ class Session:
             doc.update(summary or {})
         write_json(run_dir / "summary.json", doc)
         return RunOutcome(run_dir, result, doc, outcome)
+
+    def _helper_cpus(self) -> frozenset[int] | None:
+        """Real time: the CPUs other than the loop's, for its helper threads (None: none, or not real time)."""
+        if not self.realtime.enabled:
+            return None
+        return other_cpus(self.realtime.cpu if self.realtime.cpu is not None else default_cpus()[0])
 
     @contextlib.contextmanager
     def _pinned(self) -> Iterator[str | None]:
