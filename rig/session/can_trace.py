@@ -19,7 +19,6 @@ length and the data (zero-padded).
 
 from __future__ import annotations
 
-import enum
 import os
 import struct
 import sys
@@ -29,21 +28,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
+from rig.config.run_records import TraceFormat
+
 MAGIC = b"GRCANTR1"
 HEADER = struct.Struct("<8sd")
 RECORD = struct.Struct("<dIBB2x8s")
 RX, REMOTE, ERROR = 1, 2, 4
-
-
-class TraceFormat(enum.Enum):
-    BLF = "blf"
-    ASC = "asc"
-    LOG = "log"  # candump -l text
-    OFF = "off"
-
-    @property
-    def suffix(self) -> str:
-        return "." + self.value
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,8 @@ from pathlib import Path
 import can
 import pytest
 
-from rig.session.can_trace import RX, CanTrace, TraceFormat, read_raw
+from rig.config.run_records import TraceFormat
+from rig.session.can_trace import RX, CanTrace, read_raw
 
 
 def _traffic(trace: CanTrace, t0: float) -> None:
