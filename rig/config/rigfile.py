@@ -34,6 +34,7 @@ from drivers.stim300 import RATE_DATAGRAM_LENGTH, AxisMapping
 from rig.config.acceptance import AcceptanceSection
 from rig.config.busload import MAX_BUS_LOAD, bus_load
 from rig.config.files import read_text_file
+from rig.config.identification import IdentificationSection
 from rig.config.schema import build, section, setting, to_toml
 from rig.emulator.faults import parse_faults
 from rig.emulator.profiles import PROFILES, profile_named
@@ -410,6 +411,9 @@ class RigConfig:
     gyro: GyroSection = section(GyroSection, "rate gyro (STIM300 family)")
     emulator: EmulatorSection = section(
         EmulatorSection, "the built-in plant emulator (used when [gyro] port is empty): the truth, not the nominal model"
+    )
+    identification: IdentificationSection = section(
+        IdentificationSection, "the identification session: excitation, EKF model, convergence"
     )
     acceptance: AcceptanceSection = section(AcceptanceSection, "the acceptance test: method, limits, verdict policy, records")
     source: str = field(default="built-in default", compare=False, metadata={"internal": True})

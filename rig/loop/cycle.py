@@ -4,6 +4,7 @@ Each cycle::
 
     datagram -> rates [rad/s] -> y_fb = rate + d          (eq 8, eq 26)
       -> e = r - y_fb -> controller step (clamp, slew, anti-windup)
+      -> + injected current (identification), clamped again
       -> both RPDOs + SYNC                                  (sent at once)
       -> receive what the drives sent (TPDO, EMCY)          (after the command)
       -> log row into a preallocated block
@@ -215,6 +216,9 @@ class LoopSettings:
     spin_before_sample_s: float = 0.0
     status_stop: frozenset[str] = frozenset(("system_integrity", "startup", "overload", "channel_error"))
     used_channels: tuple[int, ...] = (0, 1, 2)
+    #: The clamp of a command with an injected current in it (the
+    #: controller clamps its own output; the sum is clamped here).
+    current_limit_A: float = math.inf
 
     @property
     def max_lost_samples(self) -> int:
@@ -584,6 +588,7 @@ class ControlLoop:
         wait = self._wait_for_input
         newer_waiting = self._input_waiting
         spin_s = cfg.spin_before_sample_s
+        i_limit = cfg.current_limit_A
         due = 0.0  # when the next sample is expected (set after the first)
         t_prev = math.inf  # the previous sample's arrival (none yet: no bound from it)
         behind = False  # in a stall: the previous sample was stale
@@ -670,6 +675,13 @@ class ControlLoop:
                 error[0] = e_az
                 error[1] = e_el
                 u_az, u_el = ctrl.step(error).tolist()
+            i_az = az.current.next_value()
+            i_el = el.current.next_value()
+            if i_az or i_el:  # an injected current (identification), clamped with the controller's
+                u_az, clamp_az = _clamped(u_az + i_az, i_limit)
+                u_el, clamp_el = _clamped(u_el + i_el, i_limit)
+            else:
+                clamp_az = clamp_el = False
             amps.send_currents(u_az, u_el)
             latency = monotonic() - t_sample
             if wait is None:
@@ -677,6 +689,8 @@ class ControlLoop:
                 # each sample releases the GIL (wait_for_input)
                 hand_over_gil()
             sat_az, sat_el = ctrl.saturated_values if step_values is not None else ctrl.saturated.tolist()  # type: ignore[attr-defined]
+            sat_az = sat_az or clamp_az
+            sat_el = sat_el or clamp_el
             if sat_az or sat_el:
                 stats.saturated_samples += 1
                 if sat_since < 0:
@@ -763,3 +777,11 @@ class ControlLoop:
 _NAN = math.nan
 _WAITED = int(Arrival.WAITED)
 _WAITING = int(Arrival.WAITING)
+
+def _clamped(value_A: float, limit_A: float) -> tuple[float, bool]:
+    """``value_A`` within +-``limit_A``, and whether it was limited."""
+    if value_A > limit_A:
+        return limit_A, True
+    if value_A < -limit_A:
+        return -limit_A, True
+    return value_A, False

@@ -51,6 +51,7 @@ from rig.loop.cycle import (
     ControlLoop,
     LoopResult,
     LoopSettings,
+    Recorder,
     StepController,
     StopReason,
     latency_statistics,
@@ -62,6 +63,7 @@ from rig.realtime import apply_realtime, default_cpus, other_cpus, threads_below
 from rig.session.hardware import RigHardware, bus_load, open_rig, uses_builtin_emulator
 from rig.session.runlog import DTYPE, SampleRecorder, new_run_directory, read_samples
 from rig.session.status import StatusLine
+from rig.session.stream import SampleStream
 
 __all__ = [
     "REALTIME_SPIN_S",
@@ -130,6 +132,7 @@ def loop_settings(cfg: RigConfig) -> LoopSettings:
         max_stall_s=lim.max_stall_s,
         status_stop=stop,
         used_channels=(int(mapping.az), int(mapping.el)),
+        current_limit_A=lim.current_limit_A,
     )
 
 
@@ -224,6 +227,8 @@ class Session:
         run_dir: Path | None = None,
         summary: Mapping[str, object] | None = None,
         prepare: Callable[[ControlLoop, RigHardware], None] | None = None,
+        stream: SampleStream | None = None,
+        status_detail: Callable[[], str] | None = None,
     ) -> RunOutcome:
         """One loop run on the rig; returns its run directory and result.
 
@@ -243,6 +248,11 @@ class Session:
         summary : entries the job adds to ``summary.json``
         prepare : called with the loop and the opened rig before the loop
             starts (tests set injections or fault triggers there)
+        stream : every recorded row also goes into this shared-memory stream,
+            on its way to the sample log, for a consumer in another process
+            (a live identification); the loop only writes a row into it
+        status_detail : the status line's figures after the time and the
+            drives' states (default: the loop's rates, errors and latency)
 
         Never raises for what the loop handles (the result says why it
         stopped).
@@ -282,15 +292,16 @@ class Session:
             # preempted holding the GIL, and the loop then waits for it: the
             # watch, awake every 10 ms, cost milliseconds at p99 there.
             recorder = SampleRecorder(run_dir, writer_cpus=helpers)
+            sink: Recorder = recorder if stream is None else stream.tee(recorder)
             if self.realtime.enabled and self.realtime.priority:
                 # a bus that refuses it now refuses enable() too: the loop reports it
                 with threads_below(self.realtime.priority), contextlib.suppress(BusError):
                     hw.amplifiers.start_heartbeat()
             tap = None
             if procedure is not None and duration_s is not None:
-                tap = SampleTap(DTYPE, round(duration_s / settings.sample_time_s) + 1, recorder)
+                tap = SampleTap(DTYPE, round(duration_s / settings.sample_time_s) + 1, sink)
             loop = ControlLoop(
-                hw.gyro, hw.amplifiers, controller, settings, recorder if tap is None else tap,
+                hw.gyro, hw.amplifiers, controller, settings, sink if tap is None else tap,
                 hw.gyro.discard_input, hw.gyro.wait_for_input,
             )  # fmt: skip
             # Not recording is not running blind: the writer's first error stops the loop.
@@ -303,7 +314,7 @@ class Session:
             try:
                 with terminate_as_interrupt(), contextlib.ExitStack() as stack:
                     if self.status is not None:
-                        stack.enter_context(StatusLine(loop, hw.amplifiers, self.status))
+                        stack.enter_context(StatusLine(loop, hw.amplifiers, self.status, detail=status_detail))
                     rt_line = ", ".join(x for x in (fifo_line, pin_line) if x) or None
                     if rt_line is not None:
                         log.info("real time: %s", rt_line)
@@ -316,6 +327,8 @@ class Session:
                         outcome = Scheduler(loop, self.progress, tap).run(procedure, duration_s)
                         result = outcome.loop
             finally:
+                if stream is not None:
+                    stream.end()
                 record_error = None
                 try:
                     recorder.close()
