@@ -19,7 +19,7 @@ from drivers.cia402.codec import (
     decode_state,
 )
 from drivers.cia402.config import AmplifierConfig
-from drivers.cia402.cyclic import CyclicLink, GenericCyclic, cyclic_link
+from drivers.cia402.cyclic import CyclicLink, FrameTrace, GenericCyclic, cyclic_link
 from drivers.cia402.drive import Cia402Drive
 from drivers.errors import AmplifierConfigError, AmplifierError, BusError
 from drivers.roles import DriveStop, StopReport
@@ -108,6 +108,7 @@ class CurrentAmplifierPair:
 
     def __init__(self, bus: can.BusABC, config: AmplifierConfig) -> None:
         self._bus = bus
+        self._trace: FrameTrace | None = None
         self._config = config
         self._channel = str(getattr(bus, "channel_info", bus))
         self.network = canopen.Network(bus)
@@ -145,6 +146,11 @@ class CurrentAmplifierPair:
         self.clamped_az = False
         self.clamped_el = False
         self._stop_report: StopReport | None = None  # the last disable's, until the next enable
+
+    def record_frames(self, trace: FrameTrace | None) -> None:
+        """Copy the cyclic phase's frames (sent, and those handed on) into ``trace``
+        from the next :meth:`enable` on (the run's CAN trace); None: no more."""
+        self._trace = trace
 
     @property
     def config(self) -> AmplifierConfig:
@@ -338,8 +344,9 @@ class CurrentAmplifierPair:
             drive.enable()
         self._frames_hb = (*self._frames, self._heartbeat_msg, *self._guard_frames())
         self._link = cyclic_link(
-            self._bus, self._frames, self._frames_hb[3:], (0, 1), self.network.notify, self.network.subscribers
-        )
+            self._bus, self._frames, self._frames_hb[3:], (0, 1), self.network.notify, self.network.subscribers,
+            self._trace,
+        )  # fmt: skip
         self._hb_countdown = 1
         self._heartbeats_at_enable = self._cyclic_heartbeats
         self._enabled_at = time.monotonic()

@@ -35,6 +35,7 @@ from rig.config.acceptance import AcceptanceSection
 from rig.config.busload import MAX_BUS_LOAD, bus_load
 from rig.config.files import read_text_file
 from rig.config.identification import IdentificationSection
+from rig.config.run_records import RecordsSection
 from rig.config.schema import build, section, setting, to_toml
 from rig.emulator.faults import parse_faults
 from rig.emulator.profiles import PROFILES, profile_named
@@ -416,6 +417,7 @@ class RigConfig:
         IdentificationSection, "the identification session: excitation, EKF model, convergence"
     )
     acceptance: AcceptanceSection = section(AcceptanceSection, "the acceptance test: method, limits, verdict policy, records")
+    records: RecordsSection = section(RecordsSection, "what each run keeps beside its samples")
     source: str = field(default="built-in default", compare=False, metadata={"internal": True})
 
     def axis_parameters(self, axis: str) -> AxisParameters:

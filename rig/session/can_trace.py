@@ -99,7 +99,7 @@ class CanTrace:
         self._writer = threading.Thread(target=self._write_loop, name="can-trace-writer", daemon=True)
         self._writer.start()
 
-    def record(self, timestamp_s: float, can_id: int, data: bytes, flags: int = 0) -> None:
+    def record(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
         """One frame (real-time thread): a pack into the ring, or a count if it is full."""
         head = self._head
         if head - self._tail >= self._capacity:

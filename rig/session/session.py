@@ -36,7 +36,7 @@ from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import FrameType
-from typing import TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -44,6 +44,7 @@ from drivers.errors import BusError
 from rig.config.emulator import emulator_config
 from rig.config.files import write_json
 from rig.config.rigfile import RigConfig, StatusReaction
+from rig.config.run_records import TraceFormat
 from rig.config.schema import to_toml
 from rig.emulator.config import TimeMode
 from rig.errors import ConfigError, RecordError
@@ -60,6 +61,7 @@ from rig.loop.gyro_status import FLAGS
 from rig.procedures.scheduler import Procedure, ProcedureOutcome, Scheduler
 from rig.procedures.tap import SampleTap
 from rig.realtime import apply_realtime, default_cpus, other_cpus, threads_below
+from rig.session.can_trace import CanTrace
 from rig.session.hardware import RigHardware, bus_load, open_rig, uses_builtin_emulator
 from rig.session.runlog import DTYPE, SampleRecorder, new_run_directory, read_samples
 from rig.session.status import StatusLine
@@ -272,6 +274,42 @@ class Session:
         # before the pinning below: the CPUs other than the loop's are those of
         # the affinity set as it was
         helpers = self._helper_cpus()
+        # The trace's writer thread starts here, before the priority and the
+        # pinning below: it must not run at the loop's priority; it holds the
+        # GIL only between its writes (one every 50 ms).
+        fmt = self.cfg.records.can_trace
+        trace = None if fmt is TraceFormat.OFF else CanTrace(
+            run_dir, fmt, self.cfg.records.can_trace_ring_frames, converter_cpus=set(helpers) if helpers else None
+        )  # fmt: skip
+        try:
+            outcome_doc = self._run_traced(
+                run_dir, controller, settings, started, helpers, trace, duration_s, procedure,
+                artifact_path, summary, prepare, stream, status_detail,
+            )  # fmt: skip
+        finally:
+            trace_summary = trace.close() if trace is not None else None
+        result, doc, outcome = outcome_doc
+        if trace_summary is not None:
+            doc["can_trace"] = trace_summary.document()
+            if trace_summary.error:
+                log.warning("CAN trace: %s", trace_summary.error)
+        try:
+            write_json(run_dir / "summary.json", doc)
+        except OSError as exc:
+            raise RecordError(
+                f"summary.json could not be written to {run_dir}: {_os_error_text(exc)}; the loop stopped: "
+                f"{result.reason.value}{': ' + result.detail if result.detail else ''}, "
+                f"safe stop {'confirmed' if result.safe_stop_ok else 'NOT confirmed'}"
+            ) from exc
+        return RunOutcome(run_dir, result, doc, outcome)
+
+    def _run_traced(
+        self, run_dir: Path, controller: StepController, settings: LoopSettings, started: float,
+        helpers: frozenset[int] | None, trace: CanTrace | None, duration_s: float | None,
+        procedure: Procedure | None, artifact_path: Path | None, summary: Mapping[str, object] | None,
+        prepare: Any, stream: Any, status_detail: Any,
+    ) -> tuple[LoopResult, dict[str, object], ProcedureOutcome | None]:
+        """The rig opened, the loop run, the rig closed (the drives safe); the summary's document."""
         # SCHED_FIFO before the rig is opened: the threads it starts (the
         # notifier that answers the bring-up's SDOs, the sample writer) hold
         # the GIL at times, and at normal priority any busy process could
@@ -283,6 +321,7 @@ class Session:
             open_rig(self.cfg, self.time_mode) as hw,
         ):
             log.info("session %s on %s", run_dir.name, hw.description)
+            hw.amplifiers.record_frames(trace)
             # Real time: nothing but the loop at its priority on its CPU. The
             # sample writer is a process on the other CPUs; the master
             # heartbeat's watch (started here, enable() finds it running)
@@ -361,15 +400,7 @@ class Session:
                     "late_steps": outcome.late_steps,
                 }
             doc.update(summary or {})
-        try:
-            write_json(run_dir / "summary.json", doc)
-        except OSError as exc:
-            raise RecordError(
-                f"summary.json could not be written to {run_dir}: {_os_error_text(exc)}; the loop stopped: "
-                f"{result.reason.value}{': ' + result.detail if result.detail else ''}, "
-                f"safe stop {'confirmed' if result.safe_stop_ok else 'NOT confirmed'}"
-            ) from exc
-        return RunOutcome(run_dir, result, doc, outcome)
+        return result, doc, outcome
 
     def _helper_cpus(self) -> frozenset[int] | None:
         """Real time: the CPUs other than the loop's, for its helper threads (None: none, or not real time)."""

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 from rig.config.run_records import TraceFormat
@@ -107,3 +108,61 @@ def test_the_raw_trace_converts_again_from_the_command_line(tmp_path: Path) -> N
         capture_output=True, text=True, timeout=60,
     )
     assert bad.returncode == 1 and "not a gimbal-rig raw CAN trace" in bad.stderr
+
+
+# --- a run's trace, whole system ------------------------------------------------
+def _stabilizing_run(tmp_path: Path, trace_format: TraceFormat):  # type: ignore[no-untyped-def]
+    import dataclasses
+
+    from controller.artifact import load_artifact
+    from controller.runtime import AntiWindup
+    from rig.config.rigfile import DEFAULT
+    from rig.jobs.demo import with_demo_base_motion
+    from rig.jobs.design import design_to_directory
+    from rig.jobs.run import runtime_controller
+    from rig.session.session import Session
+
+    # base motion at 1, 5 and 20 Hz, so that the loop commands currents
+    cfg = with_demo_base_motion(
+        dataclasses.replace(DEFAULT, records=dataclasses.replace(DEFAULT.records, can_trace=trace_format))
+    )
+    session = Session(cfg, tmp_path / "runs")
+    design = design_to_directory(cfg, tmp_path / "design", plots=False)
+    controller = runtime_controller(cfg, load_artifact(design.controller_path), AntiWindup.OBSERVER)
+    return session.run(controller, label="traced", duration_s=0.5, artifact_path=design.controller_path)
+
+
+def test_a_run_keeps_its_cycle_traffic_as_blf_that_python_can_reads_frame_for_sample(tmp_path: Path) -> None:
+    from rig.session.runlog import read_samples
+
+    out = _stabilizing_run(tmp_path, TraceFormat.BLF)
+    doc = out.summary["can_trace"]
+    assert doc["converted"] and doc["error"] is None and doc["frames_dropped"] == 0
+    assert doc["path"] == str(out.run_dir / "can-trace.blf")
+    messages = list(can.BLFReader(doc["path"]))
+    assert len(messages) == doc["frames"]
+    samples = read_samples(out.run_dir)
+    sent = [m for m in messages if not m.is_rx]
+    rpdo_az = [m for m in sent if m.arbitration_id == 0x201]
+    syncs = [m for m in sent if m.arbitration_id == 0x080]
+    # one RPDO1 per axis and one SYNC per sample acted on, after the cycle
+    # that enable() sends with zero torque (decoded here from CiA 301/402:
+    # RPDO1 = 0x200 + node, controlword u16 then target torque i16)
+    assert len(rpdo_az) == len(syncs) == samples.size + 1 == 1001
+    controlword, first_torque = struct.unpack_from("<Hh", bytes(rpdo_az[0].data))
+    assert (controlword & 0x0F, first_torque) == (0x0F, 0)  # enable operation, no torque yet
+    torque_az = np.array([struct.unpack_from("<Hh", bytes(m.data))[1] for m in rpdo_az[1:]])
+    command = np.asarray(samples["applied_az_A"])
+    strong = np.abs(command) > 0.05
+    assert strong.sum() > 100
+    assert np.all(np.sign(torque_az[strong]) == np.sign(command[strong]))
+    # one scale (units of 0x6071 per ampere of command) fits every frame to its rounding
+    scale = float(torque_az @ command / (command @ command))
+    assert np.max(np.abs(torque_az - scale * command)) <= 0.51
+    assert {0x181, 0x182} <= {m.arbitration_id for m in messages if m.is_rx}  # the drives' TPDO1s
+
+
+def test_a_run_with_the_trace_off_has_none(tmp_path: Path) -> None:
+    out = _stabilizing_run(tmp_path, TraceFormat.OFF)
+    assert "can_trace" not in out.summary
+    assert not list(out.run_dir.glob("can-trace.*"))

@@ -117,7 +117,9 @@ def test_default_text_states_ranges_and_marks_required_keys() -> None:
 
 def test_default_text_is_plain_toml_with_every_section() -> None:
     table = tomllib.loads(default_config_text())
-    assert set(table) == {"rig", "plant", "axes", "design", "can", "gyro", "emulator", "identification", "acceptance"}
+    assert set(table) == {
+        "rig", "plant", "axes", "design", "can", "gyro", "emulator", "identification", "acceptance", "records",
+    }  # fmt: skip
     assert table["design"]["uncertainty"]["azimuth_denominator"] == [1.0, 650.35, 572624.0]
 
 
@@ -246,7 +248,7 @@ def test_unknown_top_level_key(tmp_path: Path) -> None:
     path = write(tmp_path, "colour = 'red'\n" + AXES)
     assert config_error(path) == (
         f"rig file {path}: unknown key 'colour' in top level; "
-        "allowed: acceptance, axes, can, design, emulator, gyro, identification, plant, rig"
+        "allowed: acceptance, axes, can, design, emulator, gyro, identification, plant, records, rig"
     )
 
 
