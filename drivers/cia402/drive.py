@@ -73,6 +73,8 @@ _NMT_NAMES = {0x00: "boot-up", 0x04: "stopped", 0x05: "operational", 0x7F: "pre-
 _ACTUAL_JUDGE_MIN_UNITS = 20
 #: ... stops after this many consecutive mismatches (one is noise).
 _ACTUAL_MISMATCHES_TO_STOP = 3
+#: Cycles of target torque kept for it.
+_TARGET_HISTORY = 32
 #: Bounded list of warning EMCYs kept for the report.
 _MAX_WARNINGS = 32
 
@@ -147,8 +149,10 @@ class Cia402Drive:
         self._torque_at = 1
         self._current_at = 2
         self._tpdo_cob_id = TPDO1_COB_BASE + axis.node_id
-        # the targets of the RPDO1 at the two previous actual checks (TPDOs)
-        self._targets_at_checks = (0, 0)
+        # the target torques of the last cycles (a ring): the actual check
+        # judges a TPDO1 only against a command steady over the cycles it may answer
+        self._recent_targets = [0] * _TARGET_HISTORY
+        self._cycles_packed = 0
         self._tpdos_since_enable = 0
         self._follow_grace_tpdo = 1
         self._actual_tpdos_left = 0
@@ -184,6 +188,7 @@ class Cia402Drive:
         if self._current_at:
             self.current_actual_permille = values[self._current_at]
         self.tpdo_count += 1
+        syncs_before = self._syncs_since_tpdo
         self._syncs_since_tpdo = 0
         if not self._armed:
             return
@@ -199,7 +204,7 @@ class Cia402Drive:
             return  # not following: the actual values say nothing about the scaling
         if self._actual_tpdos_left:
             self._actual_tpdos_left -= 1
-            self._check_actual()
+            self._check_actual(syncs_before)
 
     def _trip(self, text: str, cls: type[AmplifierError] = AmplifierFaultError) -> None:
         self._armed = False
@@ -220,8 +225,11 @@ class Cia402Drive:
                 f"0x60C2 matches the cycle ({round(self._config.cycle_period_s * 1e6)} µs)"
             )
 
-    def _check_actual(self) -> None:
-        """In the first cycles: does the drive make the current (torque) it is told?"""
+    def _check_actual(self, syncs_before: int) -> None:
+        """In the first cycles: does the drive make the current (torque) it is told?
+
+        ``syncs_before``: the SYNCs sent between the previous TPDO1 and this one.
+        """
         scaling = self.scaling
         if scaling is None:
             return
@@ -238,16 +246,22 @@ class Cia402Drive:
         else:
             self._actual_tpdos_left = 0  # nothing to compare with
             return
-        # The command in the RPDO1 buffer (this cycle's, or a later one's when
-        # the TPDO came in late), judged only when it is the same, within 5 %,
-        # as at the two TPDOs before: a command steady over two TPDO intervals,
-        # so that which cycle the actual value belongs to does not matter. The
-        # cyclic path keeps no history for this check.
-        target = RPDO1_STRUCT.unpack_from(self.rpdo.data)[1]
-        older, previous = self._targets_at_checks
-        self._targets_at_checks = (previous, target)
+        # A TPDO1 on time (the cadence's SYNCs since the previous one, or one
+        # more when it came in after the next cycle's send) answers one of the
+        # last cadence + 2 cycles: it is judged only when the command was the
+        # same, within 5 %, over all of them, so that which cycle the actual
+        # value belongs to does not matter. A late TPDO1, or a backlog taken in
+        # at once (after a stall, on a loaded machine), may answer a command
+        # long gone: it is not judged (this is a scaling check, not a watchdog).
+        every = self._config.tpdo_every_n_sync
+        if syncs_before not in (every, every + 1):
+            return
+        n = min(every + 2, _TARGET_HISTORY, self._cycles_packed)
+        ring, newest = self._recent_targets, self._cycles_packed - 1
+        window = [ring[(newest - i) % _TARGET_HISTORY] for i in range(n)]
+        target = window[0]
         band = 0.05 * abs(target)
-        if abs(target) < _ACTUAL_JUDGE_MIN_UNITS or abs(target - previous) > band or abs(target - older) > band:
+        if abs(target) < _ACTUAL_JUDGE_MIN_UNITS or max(window) - min(window) > band:
             return  # too small, or changing: not a fair comparison
         expected = target * per_unit
         tolerance = 2 * self._config.scaling_tolerance * abs(expected) + 2.0
@@ -387,6 +401,9 @@ class Cia402Drive:
         torque, clamped = current_to_target_torque(current_A, scaling)
         RPDO1_STRUCT.pack_into(self.rpdo.data, 0, 0x0F, torque)
         self._syncs_since_tpdo += 1
+        k = self._cycles_packed
+        self._recent_targets[k % _TARGET_HISTORY] = torque
+        self._cycles_packed = k + 1
         return clamped
 
     # --- SDO helpers (bringup.SdoAccess) -------------------------------------
@@ -621,7 +638,7 @@ class Cia402Drive:
         self._follow_grace_tpdo = -(-cfg.follow_grace_sync // cfg.tpdo_every_n_sync)
         self._actual_tpdos_left = -(-cfg.actual_check_sync // cfg.tpdo_every_n_sync)
         self._actual_mismatches = 0
-        self._targets_at_checks = (0, 0)
+        self._cycles_packed = 0
         self._block = None
         self._armed = True
 

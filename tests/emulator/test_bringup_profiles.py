@@ -8,6 +8,7 @@ cannot drive correctly must be refused before it is enabled, with the reason.
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -235,5 +236,40 @@ def test_the_sdo_abort_of_a_cob_id_names_node_object_value_and_hint() -> None:
             b.pair.az.sdo_write(0x1400, 1, struct.Struct("<I"), 0x8000_0201)
         b.pair.enable()  # the master's own read-modify-write keeps bit 30
         b.cycles(20)
+    finally:
+        close_bench(b)
+
+
+def test_a_backlog_of_tpdos_under_a_moving_command_is_no_false_mismatch() -> None:
+    """The actual-current check judges a TPDO1 only against the commands it can
+    answer: a backlog taken in at once (a stalled or loaded master) holds actual
+    values of commands long gone, while the RPDO buffer holds the latest."""
+    b = open_bench("generic")
+    try:
+        b.pair.enable()
+        period_s = 1e-3
+        for k in range(1000):  # 1 s of a 1 A (motor 2 A) sine at 4 Hz, the TPDO1s taken in every 60 cycles
+            current_A = 1.0 * math.sin(2 * math.pi * 4.0 * k * period_s)
+            b.pair.send_currents(current_A, -current_A)
+            if k % 60 == 59:
+                b.pair.receive()
+            b.gyro.read(1.0)
+        b.pair.receive()
+        b.pair.send_currents(0.0, 0.0)  # raises if a mismatch had blocked the cyclic path
+    finally:
+        close_bench(b)
+
+
+def test_the_check_still_judges_on_time_tpdos_under_a_moving_command() -> None:
+    """Near the sine's crests the command is steady over the cycles a TPDO1 can answer."""
+    b = open_bench("rated-current", torque_basis=TorqueBasis.VENDOR, vendor_A_per_unit=0.004)
+    try:
+        b.pair.enable()
+        with pytest.raises(AmplifierFaultError, match=r"node 1: the drive reports current actual 0x6078 .*\+25.0 %"):
+            for k in range(2000):
+                current_A = 1.0 * math.sin(2 * math.pi * 4.0 * k * 1e-3)
+                b.pair.send_currents(current_A, -current_A)
+                b.pair.receive()
+                b.gyro.read(1.0)
     finally:
         close_bench(b)
