@@ -144,7 +144,7 @@ def _median_interval_us(t: np.ndarray) -> float:
 def project_cycle_us(batches: int, batch: int, form: StepForm = StepForm.AUTO) -> tuple[float, float]:
     """The project's cycle (median µs) and its system calls alone (median µs), the step in ``form``."""
     cfg = DEFAULT
-    amp_cfg = replace(amplifier_config(cfg), tpdo_loss_limit_sync=0)  # the bench sends no TPDO
+    amp_cfg = replace(amplifier_config(cfg), tpdo_timeout_s=0.0)  # the bench sends no TPDO
     adapter = SlcanAdapter("bench-cycle")
     adapter.start()
     emu = Emulator(EmulatorConfig(), bus=can.Bus(interface="virtual", channel="bench-cycle", ignore_config=True))

@@ -62,9 +62,14 @@ def _replace_once(text: str, old: str, new: str) -> str:
     return text.replace(old, new)
 
 
+#: the loop's CAN trace (``--can-trace``): the rig file's default, or as asked
+CAN_TRACE = {"format": "blf"}
+
+
 def rig_text(rate_hz: float, slcan: str = "", gyro: str = "") -> str:
     """The default rig file at ``rate_hz``; with endpoints: the separate emulator's."""
     text = _replace_once(default_config_text(), "sample_rate_hz = 2000.0", f"sample_rate_hz = {rate_hz:.1f}")
+    text = _replace_once(text, 'can_trace = "blf"', f'can_trace = "{CAN_TRACE["format"]}"')
     if slcan:
         text = _replace_once(text, 'interface = "virtual"', 'interface = "slcan"')
         text = _replace_once(text, 'channel = "gimbal-rig"', f'channel = "{slcan}"')
@@ -235,7 +240,9 @@ def main() -> None:
     p.add_argument("--lockstep-runs", type=int, default=5, help="lockstep runs (the median is the figure)")
     p.add_argument("--rates", type=float, nargs="*", default=[1000.0, 2000.0], help="real-time rates, Hz (none: lockstep only)")
     p.add_argument("--rt-priority", type=int, default=50, help="SCHED_FIFO priority of every side")
+    p.add_argument("--can-trace", choices=("blf", "asc", "log", "off"), default="blf", help="the loop's CAN trace (default blf)")
     a = p.parse_args()
+    CAN_TRACE["format"] = a.can_trace
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as d:
         work = Path(d)
         for rate in a.rates:

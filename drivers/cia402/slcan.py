@@ -33,7 +33,9 @@ from typing import Any
 import can
 from can.interfaces.slcan import slcanBus
 
-__all__ = ["SlcanBus", "format_lawicel"]
+from drivers.cia402 import lawicel
+
+__all__ = ["SlcanBus"]
 
 # Replies of the adapter that are not received frames: OK (CR alone), the
 # acknowledgements of a transmitted frame (z, Z) and BEL (error).
@@ -48,37 +50,18 @@ _EMPTY_READS_BEFORE_LOOK = 4
 PTY_SLEEP_AFTER_OPEN_S = 0.0
 
 
-def format_lawicel(msg: can.Message) -> bytes:
-    """A classic CAN frame as a LAWICEL command line, CR included."""
-    if msg.is_extended_id:
-        head = f"{'R' if msg.is_remote_frame else 'T'}{msg.arbitration_id:08X}{msg.dlc:d}"
-    else:
-        head = f"{'r' if msg.is_remote_frame else 't'}{msg.arbitration_id:03X}{msg.dlc:d}"
-    if msg.is_remote_frame:
-        return (head + "\r").encode("ascii")
-    return (head + msg.data.hex().upper() + "\r").encode("ascii")
-
-
 def _parse(line: bytes) -> can.Message | None:
-    kind = line[0]
-    extended = kind in b"TR"
-    n_id = 8 if extended else 3
     try:
-        can_id = int(line[1 : 1 + n_id], 16)
-        dlc = int(line[1 + n_id : 2 + n_id])
-        remote = kind in b"rR"
-        data = b"" if remote else bytes.fromhex(line[2 + n_id : 2 + n_id + 2 * dlc].decode("ascii"))
-    except (ValueError, UnicodeDecodeError):
+        frame = lawicel.decode(line)
+    except lawicel.LawicelError:
         return None  # a garbled line: dropped
-    if dlc > 8 or (not remote and len(data) != dlc):
-        return None
     return can.Message(
         timestamp=time.time(),
-        arbitration_id=can_id,
-        is_extended_id=extended,
-        is_remote_frame=remote,
-        dlc=dlc,
-        data=data,
+        arbitration_id=frame.can_id,
+        is_extended_id=frame.extended,
+        is_remote_frame=frame.remote,
+        dlc=frame.dlc,
+        data=frame.data,
     )
 
 
@@ -199,7 +182,7 @@ class SlcanBus(slcanBus):
             return
         if timeout != self.serialPortOrig.write_timeout:
             self.serialPortOrig.write_timeout = timeout
-        self._write_bytes(format_lawicel(msg))
+        self._write_bytes(lawicel.encode_message(msg))
 
     def send_frames(self, msgs: Sequence[can.Message]) -> None:
         """Send classic CAN frames in one ``write`` (the adapter keeps their order).
@@ -213,7 +196,7 @@ class SlcanBus(slcanBus):
             for m in msgs:
                 super().send(m)
             return
-        self._write_bytes(b"".join([format_lawicel(m) for m in msgs]))
+        self._write_bytes(b"".join([lawicel.encode_message(m) for m in msgs]))
 
     # --- the cyclic path (drivers.cia402.cyclic.SlcanCyclic) -------------------------
     def fileno_or_none(self) -> int | None:

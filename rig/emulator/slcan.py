@@ -22,6 +22,8 @@ import tty
 
 import can
 
+from drivers.cia402 import lawicel
+
 __all__ = ["SlcanAdapter", "format_frame", "parse_frame"]
 
 _OK = b"\r"
@@ -29,37 +31,25 @@ _ERR = b"\a"
 
 
 def parse_frame(line: str) -> can.Message:
-    """A LAWICEL frame command (``t``, ``T``, ``r``, ``R``) as a python-can message.
+    """A LAWICEL frame command (``t``, ``T``, ``r``, ``R``) as a python-can message
+    (the drivers' codec, ``drivers.cia402.lawicel``: one definition of the format).
 
     Raises
     ------
     ValueError
         a malformed command
     """
-    kind = line[0]
-    extended = kind in "TR"
-    n_id = 8 if extended else 3
-    can_id = int(line[1 : 1 + n_id], 16)
-    dlc = int(line[1 + n_id])
-    if dlc > 8:
-        raise ValueError(f"DLC {dlc} > 8")
-    remote = kind in "rR"
-    data = b"" if remote else bytes.fromhex(line[2 + n_id : 2 + n_id + 2 * dlc])
-    if not remote and len(data) != dlc:
-        raise ValueError(f"{len(data)} data bytes for DLC {dlc}")
+    frame = lawicel.decode(line.encode("ascii", errors="replace"))
     return can.Message(
-        arbitration_id=can_id, is_extended_id=extended, is_remote_frame=remote, dlc=dlc, data=data
+        arbitration_id=frame.can_id,
+        is_extended_id=frame.extended,
+        is_remote_frame=frame.remote,
+        dlc=frame.dlc,
+        data=frame.data,
     )
 
 
-def format_frame(msg: can.Message) -> bytes:
-    """A python-can message as a LAWICEL frame line (with its CR)."""
-    if msg.is_extended_id:
-        head = f"{'R' if msg.is_remote_frame else 'T'}{msg.arbitration_id:08X}{msg.dlc:d}"
-    else:
-        head = f"{'r' if msg.is_remote_frame else 't'}{msg.arbitration_id:03X}{msg.dlc:d}"
-    body = "" if msg.is_remote_frame else bytes(msg.data).hex().upper()
-    return (head + body).encode("ascii") + _OK
+format_frame = lawicel.encode_message
 
 
 class SlcanAdapter:

@@ -19,6 +19,7 @@ length and the data (zero-padded).
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
 import sys
@@ -69,6 +70,11 @@ class CanTrace:
         the default holds 6.5 s of traffic, far beyond the writer's period.
     flush_interval_s : how often the writer thread empties the ring.
     converter_cpus : CPUs the converter process may use (None: any).
+    writer_cpu : the CPU of the writer thread (None: any). In real time, the
+        loop's: at normal priority there it runs only while the loop waits,
+        and when it holds the GIL the loop takes it back within microseconds;
+        on another CPU a real-time process (an emulator) can preempt it
+        holding the GIL, and the loop then waits for that process.
     """
 
     def __init__(
@@ -78,6 +84,7 @@ class CanTrace:
         capacity_frames: int = 65536,
         flush_interval_s: float = 0.05,
         converter_cpus: set[int] | None = None,
+        writer_cpu: int | None = None,
     ) -> None:
         if trace_format is TraceFormat.OFF:
             raise ValueError("a trace that is off is no CanTrace; do not create one")
@@ -95,6 +102,7 @@ class CanTrace:
         os.write(self._fd, HEADER.pack(MAGIC, time.time() - time.monotonic()))
         self._stop = threading.Event()
         self._interval_s = float(flush_interval_s)
+        self._writer_cpu = writer_cpu
         self._converter = _Converter(self.raw_path, self.path, converter_cpus)
         self._writer = threading.Thread(target=self._write_loop, name="can-trace-writer", daemon=True)
         self._writer.start()
@@ -125,6 +133,9 @@ class CanTrace:
         self._tail = head
 
     def _write_loop(self) -> None:
+        if self._writer_cpu is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, {self._writer_cpu})  # this thread only
         while not self._stop.wait(self._interval_s):
             try:
                 self._flush()

@@ -274,12 +274,15 @@ class Session:
         # before the pinning below: the CPUs other than the loop's are those of
         # the affinity set as it was
         helpers = self._helper_cpus()
-        # The trace's writer thread starts here, before the priority and the
-        # pinning below: it must not run at the loop's priority; it holds the
-        # GIL only between its writes (one every 50 ms).
+        # The trace's writer thread starts here, before the priority below: it
+        # must not run at the loop's priority; in real time it moves itself to
+        # the loop's CPU (see CanTrace) and holds the GIL only between its
+        # writes (one every 50 ms).
         fmt = self.cfg.records.can_trace
+        loop_cpu = (self.realtime.cpu if self.realtime.cpu is not None else default_cpus()[0]) if self.realtime.enabled else None
         trace = None if fmt is TraceFormat.OFF else CanTrace(
-            run_dir, fmt, self.cfg.records.can_trace_ring_frames, converter_cpus=set(helpers) if helpers else None
+            run_dir, fmt, self.cfg.records.can_trace_ring_frames,
+            converter_cpus=set(helpers) if helpers else None, writer_cpu=loop_cpu,
         )  # fmt: skip
         try:
             outcome_doc = self._run_traced(

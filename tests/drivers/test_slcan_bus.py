@@ -14,7 +14,8 @@ import can
 import pytest
 
 from drivers.cia402 import open_bus
-from drivers.cia402.slcan import SlcanBus, format_lawicel
+from drivers.cia402.lawicel import encode_message as format_lawicel
+from drivers.cia402.slcan import SlcanBus
 
 
 @pytest.fixture
