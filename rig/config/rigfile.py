@@ -64,9 +64,10 @@ class LoopLimits:
     )
     gyro_timeout_s: float = setting(
         0.05,
-        "safe stop when no gyro sample arrives for this long, s (at least 4 and at most 255 sample periods)",
+        "safe stop when no gyro sample arrives for this long, s (at least 4 sample periods; in real time "
+        "at most 255)",
         gt=0.0,
-        le=10.0,
+        le=60.0,
     )
     max_sample_age_s: float = setting(
         0.001,
@@ -497,12 +498,11 @@ class RigConfig:
         T = self.rig.sample_time_s
         lim = self.rig.limits
         rate = self.rig.sample_rate_hz
-        if not 4 * T <= lim.gyro_timeout_s <= 255 * T:
-            # below: a sample a little late would stop the loop; above: a
-            # silence of 256 samples or more aliases in the u8 counter
+        if lim.gyro_timeout_s < 4 * T:
+            # a sample a little late would stop the loop
             raise ValueError(
-                f"[rig.limits] gyro_timeout_s = {lim.gyro_timeout_s} must be 4 to 255 sample periods "
-                f"at {rate:g} Hz: {4 * T:.6g}..{255 * T:.6g} s"
+                f"[rig.limits] gyro_timeout_s = {lim.gyro_timeout_s} must be at least 4 sample periods "
+                f"at {rate:g} Hz ({4 * T:.6g} s)"
             )
         if lim.max_stall_s <= 2 * T:
             raise ValueError(
@@ -546,6 +546,26 @@ class RigConfig:
 
 
 DEFAULT = RigConfig()
+
+
+def check_real_time_limits(cfg: RigConfig) -> None:
+    """The limits that only a free-running gyro needs (a lockstep emulator
+    loses no sample: its next waits for the master's SYNC).
+
+    Raises
+    ------
+    ConfigError
+        gyro_timeout_s beyond 255 sample periods: a silence of 256 samples or
+        more aliases in the datagram's u8 counter, and the lost samples it
+        hides would not be counted.
+    """
+    T = cfg.rig.sample_time_s
+    timeout = cfg.rig.limits.gyro_timeout_s
+    if timeout > 255 * T:
+        raise ConfigError(
+            f"{cfg.source}: [rig.limits] gyro_timeout_s = {timeout} must be at most 255 sample periods in real time "
+            f"at {cfg.rig.sample_rate_hz:g} Hz ({255 * T:.6g} s; a lockstep emulator allows up to 60 s)"
+        )
 
 
 def load_config(path: Path | None) -> RigConfig:

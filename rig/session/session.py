@@ -43,7 +43,7 @@ import numpy as np
 from drivers.errors import BusError
 from rig.config.emulator import emulator_config
 from rig.config.files import write_json
-from rig.config.rigfile import RigConfig, StatusReaction
+from rig.config.rigfile import RigConfig, StatusReaction, check_real_time_limits
 from rig.config.run_records import TraceFormat
 from rig.config.schema import to_toml
 from rig.emulator.config import TimeMode
@@ -208,6 +208,9 @@ class Session:
         self.cfg = cfg
         self.runs_root = Path(runs_root)
         self.time_mode = time_mode
+        builtin_mode = TimeMode(cfg.emulator.time_mode) if uses_builtin_emulator(cfg) else TimeMode.REALTIME
+        if (time_mode or builtin_mode) is not TimeMode.LOCKSTEP:
+            check_real_time_limits(cfg)  # before any run directory or device
         self.realtime = realtime
         self.status = status
         self.progress = progress

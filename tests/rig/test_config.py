@@ -348,8 +348,8 @@ def test_out_of_range_integer_names_both_bounds(tmp_path: Path) -> None:
         ("[can]\ntpdo_timeout_s = 0.001\n", "[can] tpdo_timeout_s = 0.001 must be at least four cycles (0.002 s at 2000 Hz)"),
         ("[can]\nmaster_node_id = 2\n", "[can] master_node_id = 2 is also [axes.el] node_id: the master needs its own node id"),
         ("[gyro]\nbaudrate = 115200\n", "[gyro] baudrate = 115200 cannot carry 2000 datagrams/s of 18 bytes (360000 bit/s needed)"),
-        ("[rig.limits]\ngyro_timeout_s = 0.001\n", "gyro_timeout_s = 0.001 must be 4 to 255 sample periods at 2000 Hz: 0.002..0.1275 s"),
-        ("[rig.limits]\ngyro_timeout_s = 0.2\n", "gyro_timeout_s = 0.2 must be 4 to 255 sample periods"),
+        ("[rig.limits]\ngyro_timeout_s = 0.001\n", "gyro_timeout_s = 0.001 must be at least 4 sample periods at 2000 Hz (0.002 s)"),
+        ("[rig.limits]\ngyro_timeout_s = 61\n", "gyro_timeout_s = 61.0 is out of range: must be > 0 and <= 60"),
         ("[rig.limits]\nmax_stall_s = 0.001\n", "[rig.limits] max_stall_s = 0.001 must exceed max_sample_age_s = 0.001"),
         ("[rig]\nsample_rate_hz = 125.0\n[rig.limits]\nmax_stall_s = 0.01\nmax_sample_age_s = 0.001\n",
          "max_stall_s = 0.01 must exceed two sample periods (0.016 s at 125 Hz)"),
@@ -498,3 +498,20 @@ def test_a_partial_elevation_section_is_the_elevation_axis(tmp_path: Path) -> No
     cfg = load_config(write(tmp_path, AXES + "\n[emulator.el]\ncoulomb_friction_Nm = 0.1\n"))
     assert cfg.emulator.el == dataclasses.replace(DEFAULT.emulator.el, coulomb_friction_Nm=0.1)
     assert load_config(write(tmp_path, AXES.replace("node_id = 2\n", ""))).axes.el.node_id == 2
+
+
+def test_a_gyro_timeout_beyond_255_periods_is_refused_in_real_time_only(tmp_path: Path) -> None:
+    """A silence of 256 samples aliases in the u8 counter of a free-running gyro;
+    a lockstep emulator loses none (a slow guest or debugger may need the time)."""
+    import dataclasses
+
+    from rig.emulator.config import TimeMode
+    from rig.errors import ConfigError as _ConfigError
+    from rig.session.session import Session
+
+    limits = dataclasses.replace(DEFAULT.rig.limits, gyro_timeout_s=0.2)
+    cfg = dataclasses.replace(DEFAULT, rig=dataclasses.replace(DEFAULT.rig, limits=limits))
+    Session(cfg, tmp_path)  # the built-in emulator, lockstep
+    with pytest.raises(_ConfigError, match=r"gyro_timeout_s = 0.2 must be at most 255 sample periods in real time at 2000 Hz \(0.1275 s"):
+        Session(cfg, tmp_path, TimeMode.REALTIME)
+    assert not list(tmp_path.iterdir())  # refused before any run directory

@@ -66,8 +66,8 @@ def _rig_file(path: Path) -> None:
     # Beyond that, a guest that this machine's other work starves stalls for
     # seconds at a time (a 5 s gyro timeout was seen to expire): lockstep
     # does not mind a stall, so the timeouts only bound a hang.
-    rig["can"].update(consumer_timeout_s=30.0, state_timeout_s=30.0, sdo_timeout_s=10.0)
-    rig["rig"]["limits"]["gyro_timeout_s"] = 30.0
+    rig["can"].update(consumer_timeout_s=30.0, state_timeout_s=30.0, sdo_timeout_s=10.0, tpdo_timeout_s=10.0)
+    rig["rig"]["limits"]["gyro_timeout_s"] = 30.0  # allowed in lockstep only (run --lockstep)
     path.write_text(tomli_w.dumps(rig))
 
 
