@@ -53,7 +53,10 @@ mkdir -p "$R/dev/pts" "$R/dev/shm"
 # A private devpts: the emulator's pseudo-terminals (/dev/ptmx finds it as its sibling "pts").
 mount -t devpts -o newinstance,ptmxmode=0666,mode=0620 devpts "$R/dev/pts"
 mount -t tmpfs tmpfs "$R/dev/shm"
-for d in run tmp; do mkdir -p "$R/$d" && mount -t tmpfs tmpfs "$R/$d"; done
+# /run private (lock files of the host's sessions mean nothing here); /tmp
+# stays the host's through the overlay, so that a checkout or a work folder
+# under /tmp is visible in the guest (writes go to the overlay's tmpfs).
+mkdir -p "$R/run" && mount -t tmpfs tmpfs "$R/run"
 kver="$(uname -r)"
 mkdir -p "$R/lib/modules/$kver" && mount --bind "/lib/modules/$kver" "$R/lib/modules/$kver"
 mkdir -p "$R$WORK"
