@@ -95,7 +95,13 @@ def test_the_command_line_says_so_in_one_line(tmp_path: Path) -> None:
     )  # fmt: skip
     try:
         run_dir = wait_for_blocks(runs, 1)
-        shutil.rmtree(run_dir)
+        # the run keeps writing (sample blocks, its CAN trace) while the tree
+        # is removed: a file made between rmtree's listing and its rmdir
+        # leaves the directory; remove again until it is gone
+        deadline = time.monotonic() + 10.0
+        while run_dir.exists() and time.monotonic() < deadline:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        assert not run_dir.exists()
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
