@@ -98,6 +98,7 @@ class CanTrace:
         self._tail = 0  # frames written to the file; by the writer only
         self.frames_dropped = 0
         self._error: str | None = None
+        self.summary: TraceSummary | None = None  # what close() found
         self._fd = os.open(self.raw_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
         os.write(self._fd, HEADER.pack(MAGIC, time.time() - time.monotonic()))
         self._stop = threading.Event()
@@ -158,7 +159,7 @@ class CanTrace:
         converted, problem = self._converter.finish(timeout_s)
         if not converted and self._error is None:
             self._error = f"converting to {self.path.name} failed ({problem})"
-        return TraceSummary(
+        self.summary = TraceSummary(
             str(self.path) if converted else None,
             str(self.raw_path),
             self._head,
@@ -166,6 +167,7 @@ class CanTrace:
             converted,
             self._error,
         )
+        return self.summary
 
 
 class _Converter:

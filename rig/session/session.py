@@ -36,7 +36,7 @@ from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from types import FrameType
-from typing import Any, TextIO
+from typing import TextIO
 
 import numpy as np
 
@@ -277,51 +277,13 @@ class Session:
         # before the pinning below: the CPUs other than the loop's are those of
         # the affinity set as it was
         helpers = self._helper_cpus()
-        # The trace's writer thread starts here, before the priority below: it
-        # must not run at the loop's priority; in real time it moves itself to
-        # the loop's CPU (see CanTrace) and holds the GIL only between its
-        # writes (one every 50 ms).
-        fmt = self.cfg.records.can_trace
-        loop_cpu = (self.realtime.cpu if self.realtime.cpu is not None else default_cpus()[0]) if self.realtime.enabled else None
-        trace = None if fmt is TraceFormat.OFF else CanTrace(
-            run_dir, fmt, self.cfg.records.can_trace_ring_frames,
-            converter_cpus=set(helpers) if helpers else None, writer_cpu=loop_cpu,
-        )  # fmt: skip
-        try:
-            outcome_doc = self._run_traced(
-                run_dir, controller, settings, started, helpers, trace, duration_s, procedure,
-                artifact_path, summary, prepare, stream, status_detail,
-            )  # fmt: skip
-        finally:
-            trace_summary = trace.close() if trace is not None else None
-        result, doc, outcome = outcome_doc
-        if trace_summary is not None:
-            doc["can_trace"] = trace_summary.document()
-            if trace_summary.error:
-                log.warning("CAN trace: %s", trace_summary.error)
-        try:
-            write_json(run_dir / "summary.json", doc)
-        except OSError as exc:
-            raise RecordError(
-                f"summary.json could not be written to {run_dir}: {_os_error_text(exc)}; the loop stopped: "
-                f"{result.reason.value}{': ' + result.detail if result.detail else ''}, "
-                f"safe stop {'confirmed' if result.safe_stop_ok else 'NOT confirmed'}"
-            ) from exc
-        return RunOutcome(run_dir, result, doc, outcome)
-
-    def _run_traced(
-        self, run_dir: Path, controller: StepController, settings: LoopSettings, started: float,
-        helpers: frozenset[int] | None, trace: CanTrace | None, duration_s: float | None,
-        procedure: Procedure | None, artifact_path: Path | None, summary: Mapping[str, object] | None,
-        prepare: Any, stream: Any, status_detail: Any,
-    ) -> tuple[LoopResult, dict[str, object], ProcedureOutcome | None]:
-        """The rig opened, the loop run, the rig closed (the drives safe); the summary's document."""
         # SCHED_FIFO before the rig is opened: the threads it starts (the
         # notifier that answers the bring-up's SDOs, the sample writer) hold
         # the GIL at times, and at normal priority any busy process could
         # preempt them holding it, and so delay the master heartbeat.
         with (
             _session_log(run_dir),
+            self._can_trace(run_dir, helpers) as trace,
             self._pinned() as pin_line,
             self._fifo() as fifo_line,
             open_rig(self.cfg, self.time_mode) as hw,
@@ -406,7 +368,41 @@ class Session:
                     "late_steps": outcome.late_steps,
                 }
             doc.update(summary or {})
-        return result, doc, outcome
+        if trace is not None and trace.summary is not None:  # closed once the drives were safe
+            doc["can_trace"] = trace.summary.document()
+            if trace.summary.error:
+                log.warning("CAN trace: %s", trace.summary.error)
+        try:
+            write_json(run_dir / "summary.json", doc)
+        except OSError as exc:
+            raise RecordError(
+                f"summary.json could not be written to {run_dir}: {_os_error_text(exc)}; the loop stopped: "
+                f"{result.reason.value}{': ' + result.detail if result.detail else ''}, "
+                f"safe stop {'confirmed' if result.safe_stop_ok else 'NOT confirmed'}"
+            ) from exc
+        return RunOutcome(run_dir, result, doc, outcome)
+
+    @contextlib.contextmanager
+    def _can_trace(self, run_dir: Path, helpers: frozenset[int] | None) -> Iterator[CanTrace | None]:
+        """The run's CAN trace (None when the rig file turns it off), closed on the way out.
+
+        Entered before the real-time policy, so that its writer thread does not
+        run at the loop's priority; in real time the thread moves itself to the
+        loop's CPU (see CanTrace) and holds the GIL only between its writes.
+        """
+        fmt = self.cfg.records.can_trace
+        if fmt is TraceFormat.OFF:
+            yield None
+            return
+        loop_cpu = (self.realtime.cpu if self.realtime.cpu is not None else default_cpus()[0]) if self.realtime.enabled else None
+        trace = CanTrace(
+            run_dir, fmt, self.cfg.records.can_trace_ring_frames,
+            converter_cpus=set(helpers) if helpers else None, writer_cpu=loop_cpu,
+        )  # fmt: skip
+        try:
+            yield trace
+        finally:
+            trace.close()
 
     def _helper_cpus(self) -> frozenset[int] | None:
         """Real time: the CPUs other than the loop's, for its helper threads (None: none, or not real time)."""
