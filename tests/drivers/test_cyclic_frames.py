@@ -20,7 +20,6 @@ from typing import Any
 
 import can
 import pytest
-from can.interfaces.slcan import slcanBus
 from can.interfaces.socketcan.socketcan import build_can_frame
 
 from drivers.cia402 import open_bus
@@ -34,6 +33,7 @@ from drivers.cia402.cyclic import (
 )
 from drivers.cia402.lawicel import encode_message as lawicel_text
 from drivers.cia402.slcan import SlcanBus
+from tests.drivers.python_can_peer import python_can_slcan
 
 
 def rpdo(node: int, controlword: int, torque: int) -> can.Message:
@@ -45,27 +45,6 @@ HEARTBEAT = can.Message(arbitration_id=0x77F, data=b"\x05", is_extended_id=False
 GUARD = can.Message(arbitration_id=0x702, is_remote_frame=True, dlc=1, is_extended_id=False)
 EXTENDED = can.Message(arbitration_id=0x1ABCDE01, data=b"\x01\x02\x03", is_extended_id=True)
 EXTENDED_RTR = can.Message(arbitration_id=0x00000123, is_remote_frame=True, dlc=2, is_extended_id=True)
-
-
-class _Capture:
-    """What python-can's slcanBus.send needs of its instance: the line it writes."""
-
-    class _Port:
-        write_timeout: float | None = None
-
-    def __init__(self) -> None:
-        self.serialPortOrig = self._Port()
-        self.lines: list[str] = []
-
-    def _write(self, string: str) -> None:
-        self.lines.append(string)
-
-
-def python_can_slcan(msg: can.Message) -> bytes:
-    """python-can's own LAWICEL encoding of ``msg`` (slcanBus.send), CR included."""
-    capture = _Capture()
-    slcanBus.send(capture, msg)  # type: ignore[arg-type]
-    return capture.lines[0].encode("ascii") + b"\r"
 
 
 def linux_can_frame(can_id: int, data: bytes, *, extended: bool = False, remote: bool = False, dlc: int | None = None) -> bytes:

@@ -16,24 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers.cia402.lawicel import Frame, LawicelError, decode, encode, encode_message, identifier
-
-
-class _Capture:
-    class _Port:
-        write_timeout: float | None = None
-
-    def __init__(self) -> None:
-        self.serialPortOrig = self._Port()
-        self.lines: list[str] = []
-
-    def _write(self, string: str) -> None:
-        self.lines.append(string)
-
-
-def python_can_encoding(msg: can.Message) -> bytes:
-    capture = _Capture()
-    slcanBus.send(capture, msg)  # type: ignore[arg-type]
-    return capture.lines[0].encode("ascii") + b"\r"
+from tests.drivers.python_can_peer import python_can_slcan
 
 
 @pytest.fixture(scope="module")
@@ -122,7 +105,7 @@ frames = st.one_of(
 @given(frames)
 def test_the_codec_and_python_cans_slcan_agree_both_ways(peer: slcanBus, msg: can.Message) -> None:
     line = encode_message(msg)
-    assert line == python_can_encoding(msg)
+    assert line == python_can_slcan(msg)
     frame = decode(line[:-1])
     assert (frame.can_id, frame.extended, frame.remote, frame.dlc) == (
         msg.arbitration_id, msg.is_extended_id, msg.is_remote_frame, msg.dlc,
