@@ -368,18 +368,23 @@ class Session:
                     "late_steps": outcome.late_steps,
                 }
             doc.update(summary or {})
+        trace_error = None
         if trace is not None and trace.summary is not None:  # closed once the drives were safe
             doc["can_trace"] = trace.summary.document()
-            if trace.summary.error:
-                log.warning("CAN trace: %s", trace.summary.error)
+            trace_error = trace.summary.error
         try:
             write_json(run_dir / "summary.json", doc)
         except OSError as exc:
+            # one message for all that was lost (a run directory removed
+            # mid-run takes the trace with it): no separate warning before it
             raise RecordError(
                 f"summary.json could not be written to {run_dir}: {_os_error_text(exc)}; the loop stopped: "
                 f"{result.reason.value}{': ' + result.detail if result.detail else ''}, "
                 f"safe stop {'confirmed' if result.safe_stop_ok else 'NOT confirmed'}"
+                + (f"; CAN trace: {trace_error}" if trace_error else "")
             ) from exc
+        if trace_error:
+            log.warning("CAN trace: %s", trace_error)
         return RunOutcome(run_dir, result, doc, outcome)
 
     @contextlib.contextmanager

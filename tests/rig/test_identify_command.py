@@ -295,8 +295,8 @@ def test_cli_an_inadequate_session_exits_1_with_the_evidence_kept(tmp_path: Path
     runs = tmp_path / "runs"
     assert main(["identify", "--config", str(rig), "--axis", "az", "--duration", "2", "--lockstep", "--runs", str(runs)]) == 1
     stdout = capsys.readouterr().out
-    assert "az: converged" in stdout or "az: not converged" in stdout
-    assert "NOT written as a result: the model (lag) does not fit the data of az" in stdout
+    assert "az: converged" in stdout or "az: not converged" in stdout, stdout
+    assert "NOT written as a result: the model (lag) does not fit the data of az" in stdout, stdout
     (run_dir,) = runs.glob("*-identify-az")
     assert not (run_dir / "plant-parameters.json").exists()
     assert (run_dir / "identification.json").exists() and (run_dir / "identification.png").exists()
