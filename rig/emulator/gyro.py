@@ -67,6 +67,8 @@ class GyroLine:
         self._lock = threading.Lock()
         self._drop = 0
         self._corrupt = 0
+        #: the counters of the datagrams sent corrupted (what a test checks the stop against)
+        self.corrupted_counters: list[int] = []
         self.stopped = False
         self.status = 0
         self.sent = 0
@@ -121,6 +123,7 @@ class GyroLine:
         if self._corrupt:
             with self._lock:
                 self._corrupt -= 1
+            self.corrupted_counters.append(counter)
             buf = bytearray(data)
             buf[5] ^= 0x5A
             return bytes(buf)

@@ -161,16 +161,24 @@ def test_master_heartbeat_runs_only_while_the_loop_is_alive(discrete, tmp_path):
 def test_corrupt_gyro_stream_in_real_time_is_a_safe_stop_on_lost_samples(discrete, tmp_path):
     cfg = dataclasses.replace(DEFAULT, emulator=dataclasses.replace(DEFAULT.emulator, time_mode="realtime"))
 
+    emulators = []
+
     def prepare(loop, hw):
+        emulators.append(hw.emulator)
         loop.el.set_disturbance(Trigger(400, lambda: hw.emulator.corrupt_datagrams(20)))
 
-    result, _, drives = run_loop(cfg, controller_from(discrete), 3.0, tmp_path, prepare)
+    result, samples, drives = run_loop(cfg, controller_from(discrete), 3.0, tmp_path, prepare)
     assert result.reason is StopReason.LOST_SAMPLES, result.detail
-    # the first valid datagram after the 20 corrupt ones stops the loop
-    assert result.detail.startswith("20 consecutive gyro samples lost"), result.detail
-    # the datagrams already on their way when the fault was injected (the
-    # emulator free-runs: a few at 2 kHz, more on a loaded machine) still count
-    assert 400 <= result.samples <= 410
+    corrupted = emulators[0].gyro.corrupted_counters
+    assert corrupted == [(corrupted[0] + i) & 0xFF for i in range(20)]
+    # the first valid datagram after the 20 corrupt ones stops the loop; the
+    # datagrams on their way when the fault was injected (the emulator
+    # free-runs: a few at 2 kHz, more on a loaded machine) are taken before
+    assert result.detail.startswith(
+        f"20 consecutive gyro samples lost before counter {(corrupted[-1] + 1) & 0xFF} "
+    ), result.detail
+    assert result.samples >= 400
+    assert int(samples["counter"][-1]) % 256 == (corrupted[0] - 1) & 0xFF
     assert disabled_at_zero(drives)
 
 
