@@ -23,6 +23,9 @@ of the gyro, a write and a read on the CAN pty) are timed alone on the same
 descriptors and subtracted: what is left is the pure-CPU cycle. Target: the
 project's <= 5 µs. The project's cycle runs with its step in each form
 (``controller.runtime.StepForm``), and the step alone is timed in both.
+Also printed: the latency from the datagram decoded to the SYNC sent within
+the cycle, the same span the real-time figures of ``bench_loop.py`` measure,
+without the machine's wake-ups in it.
 
     python benchmarks/bench_cycle.py [--batches N] [--batch N]
 """
@@ -141,8 +144,9 @@ def _median_interval_us(t: np.ndarray) -> float:
     return float(np.median(np.diff(t))) * 1e6
 
 
-def project_cycle_us(batches: int, batch: int, form: StepForm = StepForm.AUTO) -> tuple[float, float]:
-    """The project's cycle (median µs) and its system calls alone (median µs), the step in ``form``."""
+def project_cycle_us(batches: int, batch: int, form: StepForm = StepForm.AUTO) -> tuple[float, float, float]:
+    """The project's cycle, its system calls alone, and its datagram decoded -> SYNC sent
+    (median µs each), the step in ``form``."""
     cfg = DEFAULT
     amp_cfg = replace(amplifier_config(cfg), tpdo_timeout_s=0.0)  # the bench sends no TPDO
     adapter = SlcanAdapter("bench-cycle")
@@ -175,7 +179,9 @@ def project_cycle_us(batches: int, batch: int, form: StepForm = StepForm.AUTO) -
             if result.reason is not StopReason.COMPLETED:
                 raise RuntimeError(f"project cycle: {result.reason.value}: {result.detail}")
         recorder.close()
-        t = np.asarray(read_samples(Path(d))["time_s"])
+        samples = read_samples(Path(d))
+        t = np.asarray(samples["time_s"])
+        latency_us = float(np.median(np.asarray(samples["latency_s"]))) * 1e6
     for b in range(batches):
         intervals.append(_median_interval_us(t[b * batch + 1 : (b + 1) * batch]))
     syscalls = _syscalls_us(w, r, bus.fileno_or_none(), adapter_end, batch)  # type: ignore[attr-defined]
@@ -185,11 +191,12 @@ def project_cycle_us(batches: int, batch: int, form: StepForm = StepForm.AUTO) -
     os.close(adapter_end)
     w.close()
     gyro.close()
-    return statistics.median(intervals), syscalls
+    return statistics.median(intervals), syscalls, latency_us
 
 
-def floor_cycle_us(batches: int, batch: int) -> tuple[float, float]:
-    """The floor's cycle (median µs) and the same system calls alone (median µs)."""
+def floor_cycle_us(batches: int, batch: int) -> tuple[float, float, float]:
+    """The floor's cycle, the same system calls alone, and its datagram decoded -> SYNC
+    sent (median µs each)."""
     master, slave = os.openpty()
     tty.setraw(master)
     tty.setraw(slave)
@@ -197,17 +204,19 @@ def floor_cycle_us(batches: int, batch: int) -> tuple[float, float]:
         os.set_blocking(fd, False)
     w, r = _gyro_pair(batch)
     intervals = []
+    latencies: list[np.ndarray] = []
     for b in range(batches):
         _fill(w, batch, b * batch)
-        t_decoded, _, _, _ = loop_floor.cycle(slave, r.fileno(), 2000.0, batch)
+        t_decoded, t_sent, _, _ = loop_floor.cycle(slave, r.fileno(), 2000.0, batch)
         _drain(master)
         intervals.append(_median_interval_us(np.frombuffer(t_decoded)[1:]))
+        latencies.append(np.frombuffer(t_sent) - np.frombuffer(t_decoded))
     syscalls = _syscalls_us(w, r, slave, master, batch)
     for fd in (master, slave):
         os.close(fd)
     w.close()
     r.close()
-    return statistics.median(intervals), syscalls
+    return statistics.median(intervals), syscalls, float(np.median(np.concatenate(latencies))) * 1e6
 
 
 def _syscalls_us(w: socket.socket, r: socket.socket, can_fd: int | None, can_other_end: int, batch: int) -> float:
@@ -268,12 +277,12 @@ def _realtime(priority: int) -> Iterator[str]:
 def summary_lines(batches: int = 50, batch: int = 100, rt_priority: int = 50) -> list[str]:
     """The pure-CPU cycle of the project (its step in both forms) and of the floor, and the step alone."""
     with _realtime(rt_priority) as rt:
-        floor_cycle, floor_sys = floor_cycle_us(batches, batch)
+        floor_cycle, floor_sys, floor_latency = floor_cycle_us(batches, batch)
         projects = {form: project_cycle_us(batches, batch, form) for form in (StepForm.SCALAR, StepForm.ARRAYS)}
         steps = {form: step_us(form) for form in (StepForm.SCALAR, StepForm.ARRAYS)}
     floor_cpu = floor_cycle - floor_sys
     lines = []
-    for form, (project_cycle, project_sys) in projects.items():
+    for form, (project_cycle, project_sys, _) in projects.items():
         project_cpu = project_cycle - project_sys
         lines.append(
             f"pure-CPU cycle (cycle minus its system calls timed alone), step in {form.value} form: project "
@@ -281,6 +290,12 @@ def summary_lines(batches: int = 50, batch: int = 100, rt_priority: int = 50) ->
             f"({floor_cycle:.1f} - {floor_sys:.1f}), ratio {project_cpu / floor_cpu:.2f}x; median over {batches} "
             f"batches of {batch} cycles" + (" (target: project <= 5 µs)" if form is StepForm.SCALAR else "")
         )
+    project_latency = projects[StepForm.SCALAR][2]
+    lines.append(
+        f"datagram decoded -> SYNC sent within the cycle (the write included), step in scalar form: project "
+        f"{project_latency:.1f} µs, floor {floor_latency:.1f} µs, ratio {project_latency / floor_latency:.2f}x; "
+        f"median of every cycle"
+    )
     lines.append(
         f"run-time step alone, tight loop: scalar form {steps[StepForm.SCALAR]:.2f} µs, "
         f"array form {steps[StepForm.ARRAYS]:.2f} µs (the cycle runs the scalar form: cold, in real time, "

@@ -57,7 +57,7 @@ import numpy as np
 import scipy.linalg as la
 
 from controller.errors import DesignError
-from controller.scalar_step import ScalarAntiWindup, ScalarProducts, scalar_form
+from controller.scalar_step import ScalarBinary, ScalarUnary, scalar_form
 
 
 class AntiWindup(enum.Enum):
@@ -148,14 +148,24 @@ class RuntimeController:
                 "or a coefficient not finite); use StepForm.ARRAYS or AUTO"
             )
         self.form = StepForm.SCALAR if scalar is not None else StepForm.ARRAYS
-        self._products: ScalarProducts | None = scalar[0] if scalar is not None else None
-        self._aw: ScalarAntiWindup | None = scalar[1] if scalar is not None else None
+        self._scalar = scalar is not None
+        self._next_state: ScalarBinary | None = scalar.next_state if scalar is not None else None
+        self._output_of_state: ScalarUnary | None = scalar.output_of_state if scalar is not None else None
+        self._output_finish: ScalarBinary | None = scalar.output_finish if scalar is not None else None
+        self._aw: ScalarBinary | None = scalar.anti_windup if scalar is not None else None
         # the state and the outputs as floats (the scalar form's own; the
         # array form keeps them in arrays)
         self._xl: list[float] = [0.0] * n
         self._ul: list[float] = [0.0] * p
         self._ua: list[float] = [0.0] * p
         self._sat: list[bool] = [False] * p
+        # the scalar form's step in two halves: C x of the state (formed when
+        # the state is), the error of the step in progress and whether its
+        # output was limited, until update_state() forms the next state
+        self._cx: list[float] = [0.0] * p
+        self._e: list[float] = [0.0] * m_in
+        self._limited = False
+        self._pending = False
         # the clamp window of the next step, from the last applied output,
         # and the limits, as lists of floats (a handful of two-element ufunc
         # calls cost more than their arithmetic)
@@ -163,7 +173,7 @@ class RuntimeController:
         self._hi: list[float] = [0.0] * p
         self._step_l: list[float] = self.max_step_A.tolist()
         self._lim_l: list[float] = self.limit_A.tolist()
-        if self._products is None:
+        if not self._scalar:
             self._init_arrays()
         self._u_applied = np.zeros(p)
         self._saturated = np.zeros(p, dtype=bool)
@@ -205,13 +215,17 @@ class RuntimeController:
     # --- the state and the outputs, as arrays ----------------------------------
     @property
     def x(self) -> np.ndarray:
-        """The controller state after the last step."""
-        return np.array(self._xl) if self._products is not None else self._x_view
+        """The controller state after the last step (a step begun with
+        :meth:`output_values` is completed first)."""
+        if not self._scalar:
+            return self._x_view
+        self.update_state()
+        return np.array(self._xl)
 
     @property
     def u(self) -> np.ndarray:
         """The computed (unlimited) output of the last step [A]."""
-        return np.array(self._ul) if self._products is not None else self._u_view
+        return np.array(self._ul) if self._scalar else self._u_view
 
     @property
     def u_applied(self) -> np.ndarray:
@@ -226,7 +240,7 @@ class RuntimeController:
     @property
     def computed_values(self) -> list[float]:
         """The computed output of the last step as floats (the loop's record; do not modify)."""
-        return self._ul if self._products is not None else self._u_view.tolist()
+        return self._ul if self._scalar else self._u_view.tolist()
 
     @property
     def saturated_values(self) -> list[bool]:
@@ -241,7 +255,8 @@ class RuntimeController:
         """Zero the state and the output history."""
         n, p = self._n, self._p
         self._xl, self._ul, self._ua, self._sat = [0.0] * n, [0.0] * p, [0.0] * p, [False] * p
-        if self._products is None:
+        self._cx, self._limited, self._pending = [0.0] * p, False, False
+        if not self._scalar:
             for buf in self._buf:
                 buf[:] = 0.0
         self._u_applied[:] = 0.0
@@ -272,15 +287,32 @@ class RuntimeController:
     def step_values(self, error_rad_s: list[float]) -> list[float]:
         """:meth:`step` in floats: the errors in, the applied currents [A] out.
 
-        The cycle's form of the step: no array is read or written (the
-        arrays ``u_applied`` and ``saturated`` are not updated; read
-        :attr:`saturated_values` and :attr:`computed_values`). The list
-        returned is the controller's own, valid until the next call.
+        No array is read or written (the arrays ``u_applied`` and
+        ``saturated`` are not updated; read :attr:`saturated_values` and
+        :attr:`computed_values`). The list returned is the controller's own,
+        valid until the next call. The same as :meth:`output_values` followed
+        by :meth:`update_state`.
         """
-        products = self._products
-        if products is not None:
-            x_next, u_l = products(self._xl, error_rad_s)
+        ua_l = self.output_values(error_rad_s)
+        self.update_state()
+        return ua_l
+
+    def output_values(self, error_rad_s: list[float]) -> list[float]:
+        """The first half of :meth:`step_values`: the applied currents [A] of this sample.
+
+        ``u = C x + D e`` (``C x`` was formed with the state), clamped; the
+        next state is left to :meth:`update_state`, which the cycle calls
+        once the command has left. In the array form the whole step is done
+        here. ``error_rad_s`` is kept until then (do not modify it).
+        """
+        if self._pending:  # the previous step was never completed
+            self.update_state()
+        finish = self._output_finish
+        if finish is not None:
+            u_l = finish(self._cx, error_rad_s)
             self._ul = u_l
+            self._e = error_rad_s
+            self._pending = True
         else:
             z_col, e_slot, out, x_view, u_view = self._views[self._turn]
             self._turn ^= 1
@@ -312,16 +344,30 @@ class RuntimeController:
             hi = a + max_step
             lo_l[i] = -lim if lo < -lim or lim != lim else lo
             hi_l[i] = lim if hi > lim or lim != lim else hi
-        # x+ = A x + B e + H (u_applied - u); the term is zero unless limited
-        if products is not None:
-            if limited:
-                assert self._aw is not None
-                x_next = self._aw(x_next, [a - v for a, v in zip(ua_l, u_l, strict=True)])
-            self._xl = x_next
-        elif limited:
+        self._limited = limited
+        if finish is None and limited:
+            # x+ = A x + B e + H (u_applied - u), formed as the rows are
             x = self._x_view
             np.subtract(ua_l, u_l, out=self._du)
             np.multiply(self._Ht, self._du_col, out=self._h_prod)
             np.add.reduce(self._h_prod, axis=0, out=self._h_sum)
             np.add(x, self._h_sum, out=x)
         return ua_l
+
+    def update_state(self) -> None:
+        """The second half of :meth:`step_values`: ``x+ = A x + B e + H (u_applied - u)``.
+
+        Also forms ``C x+`` for the next sample's output. Does nothing when no
+        step is in progress (and always in the array form, whose
+        :meth:`output_values` does the whole step).
+        """
+        if not self._pending:
+            return
+        self._pending = False
+        assert self._next_state is not None and self._output_of_state is not None
+        x_next = self._next_state(self._xl, self._e)
+        if self._limited:  # the term is zero unless limited
+            assert self._aw is not None
+            x_next = self._aw(x_next, [a - v for a, v in zip(self._ua, self._ul, strict=True)])
+        self._xl = x_next
+        self._cx = self._output_of_state(x_next)

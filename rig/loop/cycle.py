@@ -3,15 +3,17 @@
 Each cycle::
 
     datagram -> rates [rad/s] -> y_fb = rate + d          (eq 8, eq 26)
-      -> e = r - y_fb -> controller step (clamp, slew, anti-windup)
+      -> e = r - y_fb -> controller output u = C x + D e (clamp, slew)
       -> + injected current (identification), clamped again
       -> both RPDOs + SYNC                                  (sent at once)
-      -> receive what the drives sent (TPDO, EMCY)          (after the command)
+      -> the controller's next state (anti-windup)          (after the command)
+      -> receive what the drives sent (TPDO, EMCY)
       -> log row into a preallocated block
 
 The command leaves as soon as the datagram is decoded: no logging I/O, no
 numpy on the way to the SYNC (a ``RuntimeController`` is stepped in floats,
-``step_values``), no allocation beyond Python floats and small lists, and the
+its output before the SYNC and its next state after it: ``output_values``,
+``update_state``), no allocation beyond Python floats and small lists, and the
 garbage collector collected before the drives are enabled and frozen for the
 run. Every exit path (end of the run, a safety condition, Ctrl-C, any
 exception) ends in the safe stop: zero current, drives disabled, the master
@@ -99,9 +101,10 @@ class StepController(Protocol):
     """What the loop needs of a controller: ``controller.runtime.RuntimeController``,
     or an excitation source in its place (identification).
 
-    A controller that also has ``step_values(errors) -> applied`` (lists of
-    floats) with ``computed_values`` and ``saturated_values`` (as
-    ``RuntimeController`` has) is stepped through those: no array on the cycle.
+    A controller that also has ``output_values(errors) -> applied`` and
+    ``update_state()`` (lists of floats) with ``computed_values`` and
+    ``saturated_values`` (as ``RuntimeController`` has) is stepped through
+    those, in two halves around the command: no array on the cycle.
     """
 
     @property
@@ -566,7 +569,8 @@ class ControlLoop:
         stats = self.stats
         error = np.zeros(2)
         # the controller's float interface, where it has one (RuntimeController)
-        step_values = getattr(ctrl, "step_values", None)
+        step_values = getattr(ctrl, "output_values", None)
+        update_state = getattr(ctrl, "update_state", None) if step_values is not None else None
         sum_sq = buffers.sum_sq
         sq_az, sq_el = sum_sq.tolist()
         last_rate = buffers.last_rate
@@ -684,6 +688,8 @@ class ControlLoop:
                 clamp_az = clamp_el = False
             amps.send_currents(u_az, u_el)
             latency = monotonic() - t_sample
+            if update_state is not None:
+                update_state()  # the controller's next state, once the command is out
             if wait is None:
                 # after the command has left; in real time the poll before
                 # each sample releases the GIL (wait_for_input)

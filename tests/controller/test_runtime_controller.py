@@ -190,6 +190,30 @@ def test_step_and_step_values_agree(kd):
         assert a.u.tolist() == b.computed_values
 
 
+@pytest.mark.parametrize("form", [StepForm.SCALAR, StepForm.ARRAYS])
+def test_the_step_in_two_halves_is_the_whole_step_bit_for_bit(kd, form):
+    """output_values before the command leaves, update_state after it (the
+    cycle's order): the same currents and states as step_values, with the
+    clamp, the slew limit and the anti-windup active; an update skipped is
+    made up for by the next output_values, and reading x completes a step."""
+    whole, halves = make(kd, limit=0.3, slew=400.0, form=form), make(kd, limit=0.3, slew=400.0, form=form)
+    rng = np.random.default_rng(11)
+    for k in range(400):
+        e = rng.normal(0.0, 0.5, size=2).tolist()
+        expected = list(whole.step_values(e))
+        got = list(halves.output_values(list(e)))
+        assert got == expected
+        assert halves.computed_values == whole.computed_values
+        assert halves.saturated_values == whole.saturated_values
+        if k % 7 == 3:
+            continue  # no update_state: the next output_values completes this step first
+        if k % 11 == 5:
+            assert halves.x.tolist() == whole.x.tolist()  # completes the step
+        halves.update_state()
+        halves.update_state()  # a second call is a no-op
+        assert halves.x.tolist() == whole.x.tolist()
+
+
 def test_a_nan_error_propagates_in_both_forms(kd):
     for form in (StepForm.SCALAR, StepForm.ARRAYS):
         c = make(kd, limit=0.5, form=form)

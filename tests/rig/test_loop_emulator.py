@@ -117,15 +117,15 @@ def test_safe_stop_on_emulator_faults(discrete, tmp_path, name, inject, reason, 
 
 class ControllerFailsAtK0(RuntimeController):
     """A controller whose step raises at sample K0 (a bug in the step; the
-    loop steps a RuntimeController through its float form, step_values)."""
+    loop steps a RuntimeController through its float form, output_values)."""
 
     calls = 0
 
-    def step_values(self, error_rad_s):
+    def output_values(self, error_rad_s):
         if self.calls == K0:
             raise ZeroDivisionError("controller blew up")
         self.calls += 1
-        return super().step_values(error_rad_s)
+        return super().output_values(error_rad_s)
 
 
 def test_safe_stop_on_an_exception_inside_the_step(discrete, tmp_path):
