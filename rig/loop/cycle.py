@@ -646,10 +646,13 @@ class ControlLoop:
                     # this one is outdated (never so in lockstep: the next
                     # sample waits for this one's SYNC)
                     stale, age = True, monotonic() - t_sample
-            d_az = az.disturbance.next_value()
-            d_el = el.disturbance.next_value()
-            r_az = az.reference.next_value()
-            r_el = el.reference.next_value()
+            if az.active or el.active:
+                d_az = az.disturbance.next_value()
+                d_el = el.disturbance.next_value()
+                r_az = az.reference.next_value()
+                r_el = el.reference.next_value()
+            else:  # no procedure's signal in place: zeros, without six calls
+                d_az = d_el = r_az = r_el = 0.0
             rate_az = sample.rate_az_rad_s
             rate_el = sample.rate_el_rad_s
             e_az = r_az - (rate_az + d_az)
@@ -679,8 +682,11 @@ class ControlLoop:
                 error[0] = e_az
                 error[1] = e_el
                 u_az, u_el = ctrl.step(error).tolist()
-            i_az = az.current.next_value()
-            i_el = el.current.next_value()
+            if az.active or el.active:
+                i_az = az.current.next_value()
+                i_el = el.current.next_value()
+            else:
+                i_az = i_el = 0.0
             if i_az or i_el:  # an injected current (identification), clamped with the controller's
                 u_az, clamp_az = _clamped(u_az + i_az, i_limit)
                 u_el, clamp_el = _clamped(u_el + i_el, i_limit)

@@ -116,15 +116,53 @@ class Samples:
 class AxisInjection:
     """The disturbance, reference and injected current of one axis, swapped at sample boundaries.
 
-    ``set_disturbance``/``set_reference``/``set_current`` may be called from
-    a scheduler at any time; the new signal is picked up at the next sample
-    (a plain attribute swap, atomic under the GIL).
+    ``set_disturbance``/``set_reference``/``set_current`` (or assigning the
+    attributes) may be called from a scheduler at any time; the new signal is
+    picked up at the next sample (a plain attribute swap, atomic under the
+    GIL). :attr:`active` is False while all three are :class:`Zero`: the
+    cycle then takes zeros without evaluating them (six calls a sample).
     """
 
     def __init__(self) -> None:
-        self.disturbance: Signal = Zero()
-        self.reference: Signal = Zero()
-        self.current: Signal = Zero()
+        self._disturbance: Signal = Zero()
+        self._reference: Signal = Zero()
+        self._current: Signal = Zero()
+        self.active = False
+
+    def _swap(self, name: str, signal: Signal) -> None:
+        # active goes up before a signal arrives and down after the last one
+        # left, so the cycle never skips a signal that is in place
+        if not isinstance(signal, Zero):
+            self.active = True
+        setattr(self, name, signal)
+        self.active = not all(isinstance(s, Zero) for s in (self._disturbance, self._reference, self._current))
+
+    @property
+    def disturbance(self) -> Signal:
+        """d [rad/s], added to the measured rate (y_fb = rate + d)."""
+        return self._disturbance
+
+    @disturbance.setter
+    def disturbance(self, signal: Signal) -> None:
+        self._swap("_disturbance", signal)
+
+    @property
+    def reference(self) -> Signal:
+        """r [rad/s], the rate reference."""
+        return self._reference
+
+    @reference.setter
+    def reference(self, signal: Signal) -> None:
+        self._swap("_reference", signal)
+
+    @property
+    def current(self) -> Signal:
+        """A current [A] added to the controller's output."""
+        return self._current
+
+    @current.setter
+    def current(self, signal: Signal) -> None:
+        self._swap("_current", signal)
 
     def set_disturbance(self, signal: Signal) -> None:
         self.disturbance = signal

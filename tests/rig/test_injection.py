@@ -64,3 +64,18 @@ def test_axis_injection_swaps_signals_between_samples():
     a.set_disturbance(Constant(2.0))
     a.set_reference(Samples([5.0]))
     assert a.disturbance.next_value() == 2.0 and a.reference.next_value() == 5.0
+
+
+def test_an_axis_is_active_while_any_of_its_signals_is_not_zero():
+    """The cycle skips the six evaluations while both axes are inactive."""
+    a = AxisInjection()
+    assert a.active is False
+    a.set_current(Constant(0.5))
+    assert a.active is True
+    a.disturbance = Sine(1e-3, 10.0, 5e-4)  # assigning is the same as set_disturbance
+    a.set_current(Zero())
+    assert a.active is True  # the disturbance is still there
+    a.disturbance = Zero()
+    assert a.active is False
+    a.reference = Constant(0.0)  # a constant 0 is a signal in place, not Zero
+    assert a.active is True
