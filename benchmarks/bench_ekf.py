@@ -46,7 +46,7 @@ J_TRUE, B_TRUE, FC_TRUE = 0.1736, 1.15, 0.2
 def truth_data(seconds: float, coulomb_Nm: float, seed: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """(u, y) from the emulator's truth, y_k before u_k acts."""
     u = np.sin(2 * np.pi * 4.0 * np.arange(round(seconds / T_S)) * T_S)
-    axis = AxisTruth(J_kgm2=J_TRUE, B_v_Nms=B_TRUE, coulomb_Nm=coulomb_Nm, gyro_arw_deg_sqrt_h=0.15)
+    axis = AxisTruth(inertia_kgm2=J_TRUE, viscous_friction_Nms_per_rad=B_TRUE, coulomb_Nm=coulomb_Nm, gyro_arw_deg_sqrt_h=0.15)
     plant = DiscreteTruth(GimbalTruth(az=axis), T_S)
     stepper = plant.stepper()
     rng = np.random.default_rng(seed)

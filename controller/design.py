@@ -38,13 +38,11 @@ from controller.delay_aware import (
 )
 from controller.errors import DesignError
 from controller.lqg_ltr import LqgLtrDesign, StateWeight, synthesize
-from controller.plant import AxisParameters, two_axis_plant
+from controller.plant import AZIMUTH, ELEVATION, AxisParameters, two_axis_plant
 from controller.reduction import balanced_truncation, hankel_singular_values, inverse_tustin, tustin
 from controller.robustness import RobustnessFigures, robustness_continuous, robustness_sampled
 from controller.sampled_data import LoopDelay
 from controller.weights import Weights, performance_weight, uncertainty_weight
-
-ELEVATION_DEFAULT = AxisParameters(inertia_kgm2=0.063, viscous_friction_Nms_per_rad=0.61)
 
 Progress = Callable[[str], None]
 
@@ -53,8 +51,8 @@ Progress = Callable[[str], None]
 class DesignSpec:
     """Everything a design depends on (the design inputs of the artifact)."""
 
-    azimuth: AxisParameters = field(default_factory=AxisParameters)
-    elevation: AxisParameters = ELEVATION_DEFAULT
+    azimuth: AxisParameters = AZIMUTH
+    elevation: AxisParameters = ELEVATION
     cross_coupling: float = 0.0
     weights: Weights = field(default_factory=Weights)
     design: int = 2

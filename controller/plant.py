@@ -20,7 +20,9 @@ is the model the identification EKF uses (eq 15).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+from types import MappingProxyType
 
 import control as ct
 import numpy as np
@@ -31,6 +33,9 @@ AXIS_NAMES = ("az", "el")
 @dataclass(frozen=True, slots=True)
 class AxisParameters:
     """Physical parameters of one gimbal axis (paper Tables 1 and 2).
+
+    No field has a default: the paper's values are :data:`AZIMUTH` and
+    :data:`ELEVATION`, so that no axis silently takes another's.
 
     Attributes
     ----------
@@ -43,13 +48,33 @@ class AxisParameters:
     gyro_delay_s : d, the gyro's transport delay
     """
 
-    amplifier_gain_A_per_A: float = 2.0
-    torque_constant_Nm_per_A: float = 2.18
-    inertia_kgm2: float = 0.1736
-    viscous_friction_Nms_per_rad: float = 1.15
-    gyro_natural_frequency_rad_s: float = 1646.0
-    gyro_damping: float = 0.8
-    gyro_delay_s: float = 4.5e-3
+    amplifier_gain_A_per_A: float
+    torque_constant_Nm_per_A: float
+    inertia_kgm2: float
+    viscous_friction_Nms_per_rad: float
+    gyro_natural_frequency_rad_s: float
+    gyro_damping: float
+    gyro_delay_s: float
+
+
+#: The paper's azimuth axis: Table 1 (shared by both axes) and Table 2.
+#: The one declaration of the paper's gimbal: the rig file's defaults, the
+#: emulator's truth and the design's defaults all refer to it.
+AZIMUTH = AxisParameters(
+    amplifier_gain_A_per_A=2.0,
+    torque_constant_Nm_per_A=2.18,
+    inertia_kgm2=0.1736,
+    viscous_friction_Nms_per_rad=1.15,
+    gyro_natural_frequency_rad_s=1646.0,
+    gyro_damping=0.8,
+    gyro_delay_s=4.5e-3,
+)
+
+#: The paper's elevation axis: Table 2's J and B_v, Table 1 as azimuth's.
+ELEVATION = replace(AZIMUTH, inertia_kgm2=0.063, viscous_friction_Nms_per_rad=0.61)
+
+#: Each axis' paper values by axis name.
+PAPER_AXES: Mapping[str, AxisParameters] = MappingProxyType({"az": AZIMUTH, "el": ELEVATION})
 
 
 def _tf(num: list[float], den: list[float]) -> ct.TransferFunction:

@@ -63,7 +63,7 @@ from enum import Enum
 
 import numpy as np
 
-from controller.plant import AxisParameters
+from controller.plant import AZIMUTH, AxisParameters
 from identification.errors import IdentificationError
 
 __all__ = [
@@ -83,7 +83,7 @@ __all__ = [
 
 @dataclass(frozen=True, slots=True)
 class AxisModel:
-    """The known parameters of one axis (paper Table 1).
+    """The known parameters of one axis (paper Table 1; defaults: :data:`controller.plant.AZIMUTH`'s).
 
     Attributes
     ----------
@@ -96,11 +96,11 @@ class AxisModel:
         :class:`DelayModel`
     """
 
-    amplifier_gain_A_per_A: float = 2.0
-    torque_constant_Nm_per_A: float = 2.18
-    gyro_natural_frequency_rad_s: float = 1646.0
-    gyro_damping: float = 0.8
-    gyro_delay_s: float = 4.5e-3
+    amplifier_gain_A_per_A: float = AZIMUTH.amplifier_gain_A_per_A
+    torque_constant_Nm_per_A: float = AZIMUTH.torque_constant_Nm_per_A
+    gyro_natural_frequency_rad_s: float = AZIMUTH.gyro_natural_frequency_rad_s
+    gyro_damping: float = AZIMUTH.gyro_damping
+    gyro_delay_s: float = AZIMUTH.gyro_delay_s
 
     def __post_init__(self) -> None:
         for name in (

@@ -31,7 +31,7 @@ from rig.emulator.plant import AxisTruth
 def rational_part(a: AxisTruth) -> ct.StateSpace:
     """K_a K_t / (J s + B_v) · gyro, without the delay (and no extras)."""
     s = ct.tf("s")
-    g = a.K_a * a.K_t / (a.J_kgm2 * s + a.B_v_Nms) * a.w_g_rad_s**2 / (
+    g = a.K_a * a.K_t / (a.inertia_kgm2 * s + a.viscous_friction_Nms_per_rad) * a.w_g_rad_s**2 / (
         s**2 + 2 * a.xi_g * a.w_g_rad_s * s + a.w_g_rad_s**2
     )
     return ct.ss(g)
@@ -45,16 +45,7 @@ def nominal_axis(p: AxisParameters) -> AxisTruth:
     z-transform below), so the nominal model discretized the way a unit's
     sampled response is measured keeps the delay exact.
     """
-    return AxisTruth(
-        K_a=p.amplifier_gain_A_per_A,
-        K_t=p.torque_constant_Nm_per_A,
-        J_kgm2=p.inertia_kgm2,
-        B_v_Nms=p.viscous_friction_Nms_per_rad,
-        w_g_rad_s=p.gyro_natural_frequency_rad_s,
-        xi_g=p.gyro_damping,
-        delay_s=p.gyro_delay_s,
-        gyro_quantization_deg_s=None,
-    )
+    return AxisTruth.of(p, gyro_quantization_deg_s=None)
 
 
 def _held_delayed(

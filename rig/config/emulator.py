@@ -14,8 +14,8 @@ def _axis_truth(a: EmulatedAxisSection) -> AxisTruth:
     return AxisTruth(
         K_a=a.amplifier_gain_A_per_A,
         K_t=a.torque_constant_Nm_per_A,
-        J_kgm2=a.inertia_kgm2,
-        B_v_Nms=a.viscous_friction_Nms_per_rad,
+        inertia_kgm2=a.inertia_kgm2,
+        viscous_friction_Nms_per_rad=a.viscous_friction_Nms_per_rad,
         w_g_rad_s=a.gyro_natural_frequency_rad_s,
         xi_g=a.gyro_damping,
         delay_s=a.delay_s,

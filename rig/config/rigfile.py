@@ -10,16 +10,18 @@ from __future__ import annotations
 import enum
 import math
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import ClassVar
+from types import MappingProxyType
+from typing import Any, ClassVar
 
 import numpy as np
 
 from controller.delay_aware import DesignMethod
 from controller.design import DesignSpec
 from controller.lqg_ltr import StateWeight
-from controller.plant import AxisParameters
+from controller.plant import AZIMUTH, PAPER_AXES, AxisParameters
 from controller.weights import (
     AZIMUTH_UNCERTAINTY,
     ELEVATION_UNCERTAINTY,
@@ -131,26 +133,40 @@ class RigSection:
 class PlantSection:
     """Table 1 (shared by both axes)."""
 
-    amplifier_gain_A_per_A: float = setting(2.0, "current amplifier gain K_a, A/A", gt=0.0, le=1e3)
-    torque_constant_Nm_per_A: float = setting(2.18, "motor torque constant K_t, Nm/A", gt=0.0, le=1e3)
-    gyro_natural_frequency_rad_s: float = setting(
-        1646.0, "rate gyro natural frequency w_g, rad/s", ge=1.0, le=1e6
+    amplifier_gain_A_per_A: float = setting(
+        AZIMUTH.amplifier_gain_A_per_A, "current amplifier gain K_a, A/A", gt=0.0, le=1e3
     )
-    gyro_damping: float = setting(0.8, "rate gyro damping xi", ge=1e-3, le=100.0)
-    gyro_delay_s: float = setting(4.5e-3, "gyro delay d, s", gt=0.0, lt=0.1)
+    torque_constant_Nm_per_A: float = setting(
+        AZIMUTH.torque_constant_Nm_per_A, "motor torque constant K_t, Nm/A", gt=0.0, le=1e3
+    )
+    gyro_natural_frequency_rad_s: float = setting(
+        AZIMUTH.gyro_natural_frequency_rad_s, "rate gyro natural frequency w_g, rad/s", ge=1.0, le=1e6
+    )
+    gyro_damping: float = setting(AZIMUTH.gyro_damping, "rate gyro damping xi", ge=1e-3, le=100.0)
+    gyro_delay_s: float = setting(AZIMUTH.gyro_delay_s, "gyro delay d, s", gt=0.0, lt=0.1)
     cross_coupling: float = setting(
         0.0, "off-diagonal gain of eq 16 (0 for a mass-balanced gimbal)", ge=-0.5, le=0.5
     )
 
 
+def inertia_setting(default: float, doc: str = "inertia J, kg m^2", *, required: bool = False) -> Any:
+    """The inertia J of an axis, kg m^2, as every file states it (rig file, emulated truth, plant file)."""
+    return setting(default, doc, ge=1e-6, le=1e4, required=required)
+
+
+def viscous_friction_setting(
+    default: float, doc: str = "viscous friction B_v, Nm/(rad/s)", *, required: bool = False
+) -> Any:
+    """The viscous friction B_v of an axis, Nm/(rad/s), as every file states it."""
+    return setting(default, doc, ge=1e-6, le=1e4, required=required)
+
+
 @dataclass(frozen=True)
 class AxisSection:
-    """Table 2 (one axis) and its drive."""
+    """Table 2 (one axis) and its drive (defaults: the azimuth's; :data:`AXIS_DEFAULTS` has each axis')."""
 
-    inertia_kgm2: float = setting(0.1736, "inertia J, kg m^2", ge=1e-6, le=1e4, required=True)
-    viscous_friction_Nms_per_rad: float = setting(
-        1.15, "viscous friction B_v, Nm/(rad/s)", ge=1e-6, le=1e4, required=True
-    )
+    inertia_kgm2: float = inertia_setting(AZIMUTH.inertia_kgm2, required=True)
+    viscous_friction_Nms_per_rad: float = viscous_friction_setting(AZIMUTH.viscous_friction_Nms_per_rad, required=True)
     node_id: int = setting(1, "CANopen node id of this axis' current amplifier", ge=1, le=127)
     torque_basis: TorqueBasis = setting(
         TorqueBasis.RATED_TORQUE,
@@ -172,13 +188,23 @@ class AxisSection:
             )
 
 
+#: Each axis' section when the rig file leaves it out, key by key: the
+#: paper's J and B_v of that axis (:data:`controller.plant.PAPER_AXES`) and
+#: distinct node ids.
+AXIS_DEFAULTS: Mapping[str, AxisSection] = MappingProxyType(
+    {
+        name: AxisSection(
+            inertia_kgm2=p.inertia_kgm2, viscous_friction_Nms_per_rad=p.viscous_friction_Nms_per_rad, node_id=node_id
+        )
+        for (name, p), node_id in zip(PAPER_AXES.items(), (1, 2), strict=True)
+    }
+)
+
+
 @dataclass(frozen=True)
 class AxesSection:
-    az: AxisSection = section(AxisSection, "azimuth axis")
-    el: AxisSection = section(
-        lambda: AxisSection(0.063, 0.61, 2),  # type: ignore[arg-type]
-        "elevation axis",
-    )
+    az: AxisSection = section(lambda: AXIS_DEFAULTS["az"], "azimuth axis")  # type: ignore[arg-type]
+    el: AxisSection = section(lambda: AXIS_DEFAULTS["el"], "elevation axis")  # type: ignore[arg-type]
 
     def validate(self) -> None:
         if self.az.node_id == self.el.node_id:
@@ -327,15 +353,17 @@ class GyroSection:
 class EmulatedAxisSection:
     """The truth of one axis (defaults: the paper's values, exact delay)."""
 
-    amplifier_gain_A_per_A: float = setting(2.0, "truth K_a, A/A", gt=0.0, le=1e3)
-    torque_constant_Nm_per_A: float = setting(2.18, "truth K_t, Nm/A", gt=0.0, le=1e3)
-    inertia_kgm2: float = setting(0.1736, "truth inertia J, kg m^2", ge=1e-6, le=1e4)
-    viscous_friction_Nms_per_rad: float = setting(
-        1.15, "truth viscous friction B_v, Nm/(rad/s)", ge=1e-6, le=1e4
+    amplifier_gain_A_per_A: float = setting(AZIMUTH.amplifier_gain_A_per_A, "truth K_a, A/A", gt=0.0, le=1e3)
+    torque_constant_Nm_per_A: float = setting(AZIMUTH.torque_constant_Nm_per_A, "truth K_t, Nm/A", gt=0.0, le=1e3)
+    inertia_kgm2: float = inertia_setting(AZIMUTH.inertia_kgm2, "truth inertia J, kg m^2")
+    viscous_friction_Nms_per_rad: float = viscous_friction_setting(
+        AZIMUTH.viscous_friction_Nms_per_rad, "truth viscous friction B_v, Nm/(rad/s)"
     )
-    gyro_natural_frequency_rad_s: float = setting(1646.0, "truth gyro natural frequency, rad/s", ge=1.0, le=1e6)
-    gyro_damping: float = setting(0.8, "truth gyro damping", ge=1e-3, le=100.0)
-    delay_s: float = setting(4.5e-3, "truth transport delay (exact, not a Pade), s", ge=0.0, lt=0.1)
+    gyro_natural_frequency_rad_s: float = setting(
+        AZIMUTH.gyro_natural_frequency_rad_s, "truth gyro natural frequency, rad/s", ge=1.0, le=1e6
+    )
+    gyro_damping: float = setting(AZIMUTH.gyro_damping, "truth gyro damping", ge=1e-3, le=100.0)
+    delay_s: float = setting(AZIMUTH.gyro_delay_s, "truth transport delay (exact, not a Pade), s", ge=0.0, lt=0.1)
     resonance_hz: float = setting(0.0, "structural resonance frequency, Hz (0 = none)", ge=0.0, le=1e4)
     resonance_damping: float = setting(0.05, "structural resonance damping", ge=1e-4, le=100.0)
     resonance_peak_gain: float = setting(
@@ -369,6 +397,24 @@ class EmulatedAxisSection:
                 raise ValueError(f"base_motion_amplitudes_rad_s contains {a!r}; amplitudes must be within +-100 rad/s")
 
 
+#: Each axis' emulated truth when the rig file leaves it out, key by key:
+#: the paper's axis (:data:`controller.plant.PAPER_AXES`), the delay exact.
+EMULATED_AXIS_DEFAULTS: Mapping[str, EmulatedAxisSection] = MappingProxyType(
+    {
+        name: EmulatedAxisSection(
+            amplifier_gain_A_per_A=p.amplifier_gain_A_per_A,
+            torque_constant_Nm_per_A=p.torque_constant_Nm_per_A,
+            inertia_kgm2=p.inertia_kgm2,
+            viscous_friction_Nms_per_rad=p.viscous_friction_Nms_per_rad,
+            gyro_natural_frequency_rad_s=p.gyro_natural_frequency_rad_s,
+            gyro_damping=p.gyro_damping,
+            delay_s=p.gyro_delay_s,
+        )
+        for name, p in PAPER_AXES.items()
+    }
+)
+
+
 @dataclass(frozen=True)
 class EmulatorSection:
     time_mode: str = setting("lockstep", "'lockstep' (one sample per SYNC) or 'realtime' (free-running)")
@@ -382,11 +428,8 @@ class EmulatorSection:
         "faults to inject, KIND[=VALUE]@SAMPLE or @SECONDSs after the first SYNC, e.g. 'gyro-status=0x80@1s'; "
         "kinds: gyro-corrupt, gyro-drop, gyro-stop, gyro-status, bus-silence, adapter-loss, stall, drive-fault, emcy",
     )
-    az: EmulatedAxisSection = section(EmulatedAxisSection, "truth of the azimuth axis")
-    el: EmulatedAxisSection = section(
-        lambda: EmulatedAxisSection(inertia_kgm2=0.063, viscous_friction_Nms_per_rad=0.61),  # type: ignore[arg-type]
-        "truth of the elevation axis",
-    )
+    az: EmulatedAxisSection = section(lambda: EMULATED_AXIS_DEFAULTS["az"], "truth of the azimuth axis")  # type: ignore[arg-type]
+    el: EmulatedAxisSection = section(lambda: EMULATED_AXIS_DEFAULTS["el"], "truth of the elevation axis")  # type: ignore[arg-type]
 
     drive_profile: str = setting(
         "lenient",

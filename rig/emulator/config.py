@@ -9,6 +9,7 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
+from controller.plant import AZIMUTH
 from drivers.stim300 import AxisMapping
 from rig.emulator.faults import FaultKind, FaultSpec
 from rig.emulator.plant import GimbalTruth
@@ -61,8 +62,8 @@ class DriveEmulation:
     """
 
     node_id: int
-    K_a_nominal: float = 2.0
-    K_t_nominal: float = 2.18
+    K_a_nominal: float = AZIMUTH.amplifier_gain_A_per_A
+    K_t_nominal: float = AZIMUTH.torque_constant_Nm_per_A
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,9 +28,12 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.linalg
+
+from controller.plant import AZIMUTH, ELEVATION, AxisParameters
 
 __all__ = [
     "AxisTruth",
@@ -62,12 +65,13 @@ class Resonance:
 
 @dataclass(frozen=True, slots=True)
 class AxisTruth:
-    """Truth parameters of one axis (defaults: the paper's azimuth, Tables 1 and 2).
+    """Truth parameters of one axis (defaults: the paper's azimuth,
+    :data:`controller.plant.AZIMUTH`; :meth:`of` makes one from any axis' parameters).
 
     Attributes
     ----------
     K_a : amplifier gain [A/A]; K_t : torque constant [Nm/A]
-    J_kgm2 : inertia; B_v_Nms : viscous friction [Nm/(rad/s)]
+    inertia_kgm2 : J; viscous_friction_Nms_per_rad : B_v [Nm/(rad/s)]
     w_g_rad_s, xi_g : gyro natural frequency and damping
     delay_s : transport delay of the current reference (exact, not a Padé)
     resonance : optional structural mode on the motor torque
@@ -79,13 +83,13 @@ class AxisTruth:
     gyro_quantization_deg_s : LSB of the gyro output (None = unquantized)
     """
 
-    K_a: float = 2.0
-    K_t: float = 2.18
-    J_kgm2: float = 0.1736
-    B_v_Nms: float = 1.15
-    w_g_rad_s: float = 1646.0
-    xi_g: float = 0.8
-    delay_s: float = 4.5e-3
+    K_a: float = AZIMUTH.amplifier_gain_A_per_A
+    K_t: float = AZIMUTH.torque_constant_Nm_per_A
+    inertia_kgm2: float = AZIMUTH.inertia_kgm2
+    viscous_friction_Nms_per_rad: float = AZIMUTH.viscous_friction_Nms_per_rad
+    w_g_rad_s: float = AZIMUTH.gyro_natural_frequency_rad_s
+    xi_g: float = AZIMUTH.gyro_damping
+    delay_s: float = AZIMUTH.gyro_delay_s
     resonance: Resonance | None = None
     coulomb_Nm: float = 0.0
     current_limit_A: float | None = None
@@ -96,7 +100,7 @@ class AxisTruth:
     gyro_quantization_deg_s: float | None = GYRO_LSB_DEG_S
 
     def __post_init__(self) -> None:
-        for name in ("K_a", "K_t", "J_kgm2", "B_v_Nms", "w_g_rad_s", "xi_g"):
+        for name in ("K_a", "K_t", "inertia_kgm2", "viscous_friction_Nms_per_rad", "w_g_rad_s", "xi_g"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"AxisTruth.{name} must be > 0, got {getattr(self, name)!r}")
         if self.delay_s < 0.0:
@@ -104,8 +108,20 @@ class AxisTruth:
         if self.coulomb_Nm < 0.0 or self.gyro_arw_deg_sqrt_h < 0.0:
             raise ValueError("AxisTruth.coulomb_Nm and gyro_arw_deg_sqrt_h must be >= 0")
 
-
-ELEVATION_DEFAULT = AxisTruth(J_kgm2=0.063, B_v_Nms=0.61)
+    @classmethod
+    def of(cls, p: AxisParameters, **extras: Any) -> AxisTruth:
+        """The truth whose linear part is ``p`` (the gyro delay exact), with ``extras``
+        (resonance, friction, limits, gyro errors) as given."""
+        return cls(
+            K_a=p.amplifier_gain_A_per_A,
+            K_t=p.torque_constant_Nm_per_A,
+            inertia_kgm2=p.inertia_kgm2,
+            viscous_friction_Nms_per_rad=p.viscous_friction_Nms_per_rad,
+            w_g_rad_s=p.gyro_natural_frequency_rad_s,
+            xi_g=p.gyro_damping,
+            delay_s=p.gyro_delay_s,
+            **extras,
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -166,8 +182,8 @@ class GimbalTruth:
     also acts on azimuth (and vice versa).
     """
 
-    az: AxisTruth = field(default_factory=AxisTruth)
-    el: AxisTruth = ELEVATION_DEFAULT
+    az: AxisTruth = field(default_factory=lambda: AxisTruth.of(AZIMUTH))
+    el: AxisTruth = field(default_factory=lambda: AxisTruth.of(ELEVATION))
     coupling_az_from_el: float = 0.0
     coupling_el_from_az: float = 0.0
     base: BaseMotion = field(default_factory=BaseMotion)
@@ -256,10 +272,10 @@ def _continuous(truth: GimbalTruth) -> tuple[np.ndarray, np.ndarray, list[_Layou
             B[r2, :] += v[n:]
             tau[r2] += 2 * (p.resonance.peak_gain - 1.0) * z * wr
         tau_rows[ax] = tau
-        A[lay.w, :] += tau[:n] / p.J_kgm2
-        B[lay.w, :] += tau[n:] / p.J_kgm2
-        A[lay.w, lay.w] -= p.B_v_Nms / p.J_kgm2
-        B[lay.w, uf] += 1.0 / p.J_kgm2
+        A[lay.w, :] += tau[:n] / p.inertia_kgm2
+        B[lay.w, :] += tau[n:] / p.inertia_kgm2
+        A[lay.w, lay.w] -= p.viscous_friction_Nms_per_rad / p.inertia_kgm2
+        B[lay.w, uf] += 1.0 / p.inertia_kgm2
         A[lay.theta, lay.w] = 1.0
         wg2 = p.w_g_rad_s**2
         A[lay.g1, lay.g2] = 1.0
@@ -472,10 +488,10 @@ class DiscreteTruth:
         axes = zip((self.truth.az, self.truth.el), self._layouts, strict=True)
         for ax, (p, lay) in enumerate(axes):
             w = x[lay.w]
-            tau = float(self._tau_rows[ax, :n] @ x + self._tau_rows[ax, n:] @ u6) - p.B_v_Nms * w
+            tau = float(self._tau_rows[ax, :n] @ x + self._tau_rows[ax, n:] @ u6) - p.viscous_friction_Nms_per_rad * w
             fric = 0.0
             if p.coulomb_Nm > 0.0:
-                if abs(w) > p.coulomb_Nm * self.h_s / p.J_kgm2:
+                if abs(w) > p.coulomb_Nm * self.h_s / p.inertia_kgm2:
                     fric = -p.coulomb_Nm * float(np.sign(w))
                 else:
                     # sticking: friction cancels the drive torque up to its breakaway value

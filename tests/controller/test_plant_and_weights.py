@@ -6,6 +6,9 @@ import numpy as np
 import pytest
 
 from controller.plant import (
+    AZIMUTH,
+    ELEVATION,
+    PAPER_AXES,
     AxisParameters,
     axis_plant,
     axis_plant_simplified,
@@ -20,8 +23,14 @@ from controller.weights import (
     Weights,
 )
 
-AZ = AxisParameters()
-EL = AxisParameters(inertia_kgm2=0.063, viscous_friction_Nms_per_rad=0.61)
+AZ, EL = AZIMUTH, ELEVATION
+
+
+def test_the_papers_axes_are_tables_1_and_2() -> None:
+    """The one declaration of the paper's gimbal, against the tables' numbers."""
+    assert AxisParameters(2.0, 2.18, 0.1736, 1.15, 1646.0, 0.8, 4.5e-3) == AZIMUTH
+    assert AxisParameters(2.0, 2.18, 0.063, 0.61, 1646.0, 0.8, 4.5e-3) == ELEVATION
+    assert dict(PAPER_AXES) == {"az": AZIMUTH, "el": ELEVATION}
 
 
 def response(sys, f_hz):

@@ -52,7 +52,7 @@ def db_deg(ratio: np.ndarray) -> tuple[float, float]:
 def exact_run() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     truth = GimbalTruth(
         az=AxisTruth(gyro_quantization_deg_s=None),
-        el=AxisTruth(J_kgm2=EL[0], B_v_Nms=EL[1], gyro_quantization_deg_s=None),
+        el=AxisTruth(inertia_kgm2=EL[0], viscous_friction_Nms_per_rad=EL[1], gyro_quantization_deg_s=None),
     )
     model = DiscreteTruth(truth, T_S, substeps=4)
     n = 3 * N_PERIOD + 1

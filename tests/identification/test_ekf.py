@@ -16,11 +16,13 @@ the guesses and models is in test_identification_truth.py.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import scipy.linalg
 
-from controller.plant import AxisParameters, axis_plant_simplified
+from controller.plant import AZIMUTH, AxisParameters, axis_plant_simplified
 from identification.ekf import (
     N_STATES,
     AxisModel,
@@ -67,7 +69,7 @@ def relative_errors(r: IdentificationResult, k: int, J: float, B: float) -> tupl
 @pytest.mark.parametrize("axis", ["az", "el"])
 def test_converges_on_the_simplified_model_from_wrong_guesses(axis: str) -> None:
     J, B = TABLE_2[axis]
-    p = AxisParameters(inertia_kgm2=J, viscous_friction_Nms_per_rad=B)
+    p = dataclasses.replace(AZIMUTH, inertia_kgm2=J, viscous_friction_Nms_per_rad=B)
     u = sine(4.0, amplitude_A=0.2)
     y = simulate_simplified(p, u, seed=11)
     r = identify_axis(AxisModel.from_axis_parameters(p), T_S, u, y, 1.5 * J, 0.5 * B)

@@ -26,8 +26,8 @@ def sine(seconds: float, amplitude_A: float = 1.0, frequency_hz: float = 4.0) ->
 
 def measured_rates(
     u: np.ndarray,
-    J_kgm2: float = 0.1736,
-    B_v_Nms: float = 1.15,
+    inertia_kgm2: float = 0.1736,
+    viscous_friction_Nms_per_rad: float = 1.15,
     coulomb_Nm: float = 0.0,
     delay_s: float = 4.5e-3,
     arw_deg_sqrt_h: float = STIM300_ARW_DEG_SQRT_H,
@@ -37,8 +37,8 @@ def measured_rates(
 ) -> np.ndarray:
     """The gyro rate y_k before u_k acts (the EKF's convention), on azimuth."""
     axis = AxisTruth(
-        J_kgm2=J_kgm2,
-        B_v_Nms=B_v_Nms,
+        inertia_kgm2=inertia_kgm2,
+        viscous_friction_Nms_per_rad=viscous_friction_Nms_per_rad,
         delay_s=delay_s,
         coulomb_Nm=coulomb_Nm,
         resonance=resonance,

@@ -44,7 +44,7 @@ def test_the_sampled_axis_state_space_is_the_modified_z_transform(delay_s: float
 
 def test_the_nominal_axis_keeps_the_parameters_and_the_exact_delay() -> None:
     a = nominal_axis(SPEC.elevation)
-    assert (a.J_kgm2, a.B_v_Nms, a.delay_s) == (0.063, 0.61, 4.5e-3)
+    assert (a.inertia_kgm2, a.viscous_friction_Nms_per_rad, a.delay_s) == (0.063, 0.61, 4.5e-3)
     assert a.gyro_quantization_deg_s is None
 
 
@@ -94,7 +94,7 @@ def test_a_long_window_needs_a_shorter_settle(controller: ct.StateSpace) -> None
 
 
 def test_an_unstable_predicted_loop_has_no_settle(controller: ct.StateSpace) -> None:
-    slow = (AxisTruth(delay_s=13.5e-3), AxisTruth(J_kgm2=0.063, B_v_Nms=0.61, delay_s=13.5e-3))
+    slow = (AxisTruth(delay_s=13.5e-3), AxisTruth(inertia_kgm2=0.063, viscous_friction_Nms_per_rad=0.61, delay_s=13.5e-3))
     model = LoopModel.of(sampled_plant(slow, T_S, 0), controller)
     assert not model.stable()
     X = model.state_response(20.0, 0)
