@@ -30,9 +30,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.artifact import load_artifact
 from rig.analysis.sampled_loop import emulated_sensitivity
 from rig.config.acceptance import Method, Verdict
+from rig.config.artifact_file import load_artifact
 from rig.config.emulator import emulator_config
 from rig.config.rigfile import DEFAULT, RigConfig
 from rig.jobs.accept import AcceptanceOptions, AcceptanceResult, run_acceptance

@@ -18,8 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from controller.artifact import load_artifact
 from controller.runtime import AntiWindup
+from rig.config.artifact_file import load_artifact
 from rig.config.rigfile import DEFAULT
 from rig.config.run_records import TraceFormat
 from rig.jobs.demo import with_demo_base_motion

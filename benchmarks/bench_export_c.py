@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     if compiler is None:
         print("no C compiler (cc, gcc, clang): nothing to measure")
         return 1
-    from controller.artifact import load_artifact
+    from rig.config.artifact_file import load_artifact
 
     print(f"compiler {compiler} {' '.join(C_FLAGS)}; medians of {args.runs} runs; shared machine, noisy")
     ok = True

@@ -1,4 +1,8 @@
-"""The controller artifact: the JSON file that ``run`` loads.
+"""The controller artifact: the designed controller and the JSON document that ``run`` loads.
+
+This module is the data model: the document's keys and how a design is
+serialized into them. Reading and validating a document from disk is
+:mod:`rig.config.artifact_file`'s, with the other files' schema machinery.
 
 Schema ``gimbal-rig/controller`` version 1::
 
@@ -35,10 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import json
 import math
-import os
-import stat
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -61,7 +62,7 @@ DESIGN_METHODS = tuple(m.value for m in DesignMethod)
 
 @dataclass(frozen=True)
 class ControllerArtifact:
-    """A loaded, validated controller artifact."""
+    """A controller artifact, validated (see :func:`rig.config.artifact_file.load_artifact`)."""
 
     sample_time_s: float
     discrete: ct.StateSpace
@@ -145,148 +146,6 @@ def artifact_document(
         "robustness": _to_jsonable(robustness),
         "versions": package_versions(),
     }
-
-
-def save_artifact(path: Path, document: dict[str, Any]) -> None:
-    """Write atomically (a crash leaves the old file or the new one)."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(document, indent=1, allow_nan=False) + "\n")
-    tmp.replace(path)
-
-
-def _matrix(doc: dict[str, Any], section: str, key: str, where: str) -> np.ndarray:
-    try:
-        raw = doc[section][key]
-    except (KeyError, TypeError):
-        raise ArtifactError(f"{where}: missing {section}.{key}") from None
-    try:
-        m = np.array(raw, dtype=float)
-    except (TypeError, ValueError):
-        raise ArtifactError(f"{where}: {section}.{key} is not a matrix of numbers") from None
-    if m.ndim != 2:
-        raise ArtifactError(f"{where}: {section}.{key} must be a list of rows, got {m.ndim} dimension(s)")
-    if not np.all(np.isfinite(m)):
-        raise ArtifactError(f"{where}: {section}.{key} has non-finite values")
-    return m
-
-
-def _state_space(doc: dict[str, Any], section: str, where: str, dt: float | None) -> ct.StateSpace:
-    A, B, C, D = (_matrix(doc, section, k, where) for k in ("A", "B", "C", "D"))
-    n = A.shape[0]
-    if A.shape != (n, n) or B.shape != (n, 2) or C.shape != (2, n) or D.shape != (2, 2):
-        raise ArtifactError(
-            f"{where}: {section} must be A n×n, B n×2, C 2×n, D 2×2 (2 rate errors in, "
-            f"2 currents out); got A {A.shape}, B {B.shape}, C {C.shape}, D {D.shape}"
-        )
-    poles = np.linalg.eigvals(A)
-    if dt is None and np.any(poles.real >= 0.0):
-        raise ArtifactError(f"{where}: {section} controller is unstable (pole at {poles[np.argmax(poles.real)]:.4g})")
-    if dt is not None and np.any(np.abs(poles) >= 1.0):
-        raise ArtifactError(f"{where}: {section} controller is unstable (|pole| = {np.abs(poles).max():.6g})")
-    return ct.ss(A, B, C, D, 0 if dt is None else dt)
-
-
-def parse_artifact(doc: Any, where: str = "controller artifact") -> ControllerArtifact:
-    """Validate a parsed JSON document.
-
-    Raises
-    ------
-    ArtifactError
-        Naming what is wrong: schema, version, a missing key, a matrix of the
-        wrong shape or with non-finite values, an unstable controller.
-    """
-    if not isinstance(doc, dict):
-        raise ArtifactError(f"{where}: expected a JSON object, got {type(doc).__name__}")
-    if doc.get("schema") != SCHEMA:
-        raise ArtifactError(f"{where}: schema is {doc.get('schema')!r}, expected {SCHEMA!r}")
-    if doc.get("schema_version") != SCHEMA_VERSION:
-        raise ArtifactError(
-            f"{where}: schema_version {doc.get('schema_version')!r} is not supported (this is {SCHEMA_VERSION})"
-        )
-    dt = doc.get("sample_time_s")
-    if not isinstance(dt, int | float) or isinstance(dt, bool) or not (0.0 < dt < 1.0):
-        raise ArtifactError(f"{where}: sample_time_s must be a number in (0, 1) s, got {dt!r}")
-    if doc.get("sign_convention") != SIGN_CONVENTION:
-        raise ArtifactError(
-            f"{where}: sign_convention {doc.get('sign_convention')!r}, expected {SIGN_CONVENTION!r}"
-        )
-    if doc.get("inputs") != list(INPUTS) or doc.get("outputs") != list(OUTPUTS):
-        raise ArtifactError(f"{where}: inputs/outputs must be {list(INPUTS)} -> {list(OUTPUTS)}")
-    delay = doc.get("computation_delay_samples")
-    if not isinstance(delay, int) or isinstance(delay, bool) or delay < 0:
-        raise ArtifactError(f"{where}: computation_delay_samples must be an integer >= 0, got {delay!r}")
-    method = doc.get("design_method", "paper")
-    if method not in DESIGN_METHODS:
-        raise ArtifactError(f"{where}: design_method {method!r} must be one of {list(DESIGN_METHODS)}")
-    fraction = doc.get("computation_delay_fraction", 0.0)
-    if not isinstance(fraction, int | float) or isinstance(fraction, bool) or not 0.0 <= fraction < 1.0:
-        raise ArtifactError(f"{where}: computation_delay_fraction must be a number in [0, 1), got {fraction!r}")
-    discrete = _state_space(doc, "discrete", where, float(dt))
-    continuous = _state_space(doc, "continuous", where, None)
-    if continuous.nstates != discrete.nstates:
-        raise ArtifactError(
-            f"{where}: continuous ({continuous.nstates} states) and discrete ({discrete.nstates}) differ in order"
-        )
-    return ControllerArtifact(
-        float(dt),
-        discrete,
-        continuous,
-        delay,
-        dict(doc.get("design_inputs") or {}),
-        dict(doc.get("robustness") or {}),
-        dict(doc.get("versions") or {}),
-        design_method=method,
-        computation_delay_fraction=float(fraction),
-    )
-
-
-def load_artifact(path: Path) -> ControllerArtifact:
-    """Read and validate ``path``.
-
-    Raises
-    ------
-    ArtifactError
-        If the file cannot be read, is not JSON, or fails validation.
-    """
-    where = f"controller artifact {path}"
-    text = _read_text(Path(path), where)
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ArtifactError(f"{where}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
-    except RecursionError:
-        raise ArtifactError(f"{where}: not valid JSON here (nested too deeply)") from None
-    return dataclasses.replace(parse_artifact(doc, where), path=Path(path))
-
-
-#: No artifact is this large (a 14-state controller is some 100 kB).
-MAX_ARTIFACT_BYTES = 16 << 20
-
-
-def _read_text(path: Path, where: str) -> str:
-    """A regular file of UTF-8 text, read without blocking (a FIFO is refused, not waited on)."""
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
-    except OSError as exc:
-        raise ArtifactError(f"{where}: cannot be read ({exc.strerror})") from None
-    try:
-        st = os.fstat(fd)
-        if stat.S_ISDIR(st.st_mode):
-            raise ArtifactError(f"{where}: cannot be read (Is a directory)")
-        if not stat.S_ISREG(st.st_mode):
-            raise ArtifactError(f"{where}: is not a regular file")
-        if st.st_size > MAX_ARTIFACT_BYTES:
-            raise ArtifactError(f"{where}: is {st.st_size} bytes; an artifact is at most {MAX_ARTIFACT_BYTES >> 20} MiB")
-        with os.fdopen(fd, "rb", closefd=False) as f:
-            data = f.read(MAX_ARTIFACT_BYTES + 1)
-    except OSError as exc:
-        raise ArtifactError(f"{where}: cannot be read ({exc.strerror})") from None
-    finally:
-        os.close(fd)
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise ArtifactError(f"{where}: is not UTF-8 text (byte 0x{data[exc.start]:02X} at offset {exc.start})") from None
 
 
 def check_fits(artifact: ControllerArtifact, sample_time_s: float, where: str = "rig") -> None:

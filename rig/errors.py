@@ -17,7 +17,8 @@ class RigError(Exception):
 
 
 class ConfigError(RigError, ValueError):
-    """A rig file that cannot be used; the message names key, value and what is allowed."""
+    """A user's file (rig file, controller artifact, plant-parameters file) that cannot be used;
+    the message names the file, the key, the value and what is allowed."""
 
 
 class RigInUseError(RigError, BlockingIOError):

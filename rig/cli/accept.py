@@ -87,7 +87,8 @@ def main(args: argparse.Namespace) -> int:
         )
         session = common.session(args, cfg)
         if args.controller is not None:  # a bad artifact is refused before a run directory is made
-            from controller.artifact import check_fits, load_artifact
+            from controller.artifact import check_fits
+            from rig.config.artifact_file import load_artifact
 
             check_fits(load_artifact(args.controller), cfg.rig.sample_time_s)
         result = run_acceptance(session, args.controller, options)

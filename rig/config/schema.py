@@ -1,9 +1,12 @@
-"""Declarative rig-file schema: frozen dataclasses whose fields carry their
-documentation and allowed range, a loader that validates a TOML table against
-them, and a writer that prints them as a commented TOML file.
+"""Declarative file schemas: frozen dataclasses whose fields carry their
+documentation and allowed range, a loader that validates a parsed table
+against them, and a writer that prints them as a commented TOML file.
 
-One declaration serves three purposes: the defaults, the validation message
-(key, value, what is allowed) and the comment ``gimbal-rig init`` writes.
+One machinery for every file a user keeps: the rig file (TOML), the
+controller artifact and the plant-parameters file (JSON). One declaration
+serves three purposes: the defaults, the validation message (key, value,
+what is allowed; unknown and renamed keys named) and the comment
+``gimbal-rig init`` writes.
 """
 
 from __future__ import annotations
@@ -40,14 +43,32 @@ def setting(
     forgets them must not silently describe the paper's gimbal).
     """
     meta = {"doc": doc, "gt": gt, "ge": ge, "lt": lt, "le": le, "required": required}
-    if isinstance(default, list | dict):
+    if isinstance(default, list):
         raise TypeError("use a tuple for sequence defaults")
+    if isinstance(default, dict):  # a free-form table (``dict[str, Any]``): each instance its own copy
+        return dataclasses.field(default_factory=lambda: dict(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
 
 
 def section(cls: type[T], doc: str) -> Any:
     """A nested section (a dataclass) with its documentation."""
     return dataclasses.field(default_factory=cls, metadata={"doc": doc})
+
+
+def optional_section(doc: str) -> Any:
+    """A nested section (typed ``Section | None``) that a file may leave out: then None."""
+    return dataclasses.field(default=None, metadata={"doc": doc})
+
+
+def _section_type(tp: Any) -> Any:
+    """The section class of a field typed ``Section`` or ``Section | None`` (None: a plain key)."""
+    if dataclasses.is_dataclass(tp):
+        return tp
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1 and dataclasses.is_dataclass(args[0]):
+            return args[0]
+    return None
 
 
 def _allowed(meta: Mapping[str, Any]) -> str:
@@ -67,8 +88,20 @@ def _type_name(tp: Any) -> str:
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         return "one of " + ", ".join(repr(m.value) for m in tp)
     if typing.get_origin(tp) is tuple:
-        return f"a list of {_type_name(typing.get_args(tp)[0])}s"
+        item = _type_name(typing.get_args(tp)[0])
+        return "a list of " + (item.split(" ", 1)[1] + "s" if item.startswith(("a ", "an ")) else item)
+    if typing.get_origin(tp) is dict:
+        return "a table"
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return f"{_type_name(args[0])} or null"
     return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(tp, str(tp))
+
+
+def shown(value: Any, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters: a message names a whole matrix by its start."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _check_number(key: str, value: Any, meta: Mapping[str, Any], where: str) -> None:
@@ -88,7 +121,7 @@ def _check_number(key: str, value: Any, meta: Mapping[str, Any], where: str) -> 
 
 def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any], where: str) -> Any:
     def wrong() -> ConfigError:
-        return ConfigError(f"{where}: {key} = {value!r} has the wrong type: must be {_type_name(tp)}")
+        return ConfigError(f"{where}: {key} = {shown(value)} has the wrong type: must be {_type_name(tp)}")
 
     if isinstance(tp, type) and issubclass(tp, enum.Enum):
         try:
@@ -103,7 +136,13 @@ def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any], where: str)
         return tuple(_convert(f"{key}[{i}]", v, item_tp, meta, where) for i, v in enumerate(value))
     if origin in (typing.Union, types.UnionType):
         args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None and len(args) < len(typing.get_args(tp)):
+            return None  # JSON's null where the schema allows it (TOML has none)
         return _convert(key, value, args[0], meta, where)
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise wrong()
+        return dict(value)
     if tp is bool:
         if not isinstance(value, bool):
             raise wrong()
@@ -136,19 +175,45 @@ def _has_required(cls: Any) -> bool:
     return False
 
 
-def build(cls: type[T], table: Any, where: str, prefix: str = "", default: T | None = None) -> T:
-    """Build the frozen dataclass ``cls`` from a TOML table, validating it.
+def check_document(doc: Any, where: str, schema: str, version: int, older: Mapping[int, str] | None = None) -> dict[str, Any]:
+    """The keys of a JSON document of ``schema`` version ``version``, before :func:`build`
+    checks them (the schema first: another program's file is named as such, not
+    as a list of unknown keys).
+
+    Raises
+    ------
+    ConfigError
+        Not a JSON object, another schema, or another version (``older``:
+        what to do with a file of an earlier version).
+    """
+    if not isinstance(doc, dict):
+        raise ConfigError(f"{where}: top level must be a table (a JSON object), got {type(doc).__name__}")
+    found = doc.get("schema")
+    if found != schema:
+        raise ConfigError(f"{where}: schema = {shown(found)} is another file's: must be {schema!r}")
+    got = doc.get("schema_version")
+    if got != version or isinstance(got, bool):
+        hint = f" ({older[got]})" if older and isinstance(got, int) and got in older else ""
+        raise ConfigError(f"{where}: schema_version = {shown(got)} is not supported: must be {version}{hint}")
+    return {k: v for k, v in doc.items() if k not in ("schema", "schema_version")}
+
+
+def build(
+    cls: type[T], table: Any, where: str, prefix: str = "", default: T | None = None, kind: str = "a rig file"
+) -> T:
+    """Build the frozen dataclass ``cls`` from a parsed table, validating it.
 
     Missing keys take their values from ``default`` (``cls()`` if None),
     key by key and section by section: a nested section's default is the
     enclosing default's value there, so a partial ``[axes.el]`` keeps the
     elevation axis' own defaults, never the azimuth's (the class's). Unknown
     keys, wrong types and values out of range raise ``ConfigError`` naming
-    the key (``[section] key``), the value and what is allowed.
+    the key (``[section] key``), the value and what is allowed; a missing
+    required key says that ``kind`` (the file) must state it.
     """
     label = f"[{prefix}]" if prefix else "top level"
     if not isinstance(table, dict):
-        raise ConfigError(f"{where}: {label} must be a table, got {table!r}")
+        raise ConfigError(f"{where}: {label} must be a table, got {shown(table)}")
     hints = typing.get_type_hints(cls)
     fields = {
         f.name: f
@@ -168,7 +233,7 @@ def build(cls: type[T], table: Any, where: str, prefix: str = "", default: T | N
     if missing:
         raise ConfigError(
             f"{where}: missing key {missing[0]!r} in {label} ({fields[missing[0]].metadata['doc']}); "
-            "a rig file must state it"
+            f"{kind} must state it"
         )
     base = default if default is not None else cls()
     kwargs: dict[str, Any] = {}
@@ -176,12 +241,12 @@ def build(cls: type[T], table: Any, where: str, prefix: str = "", default: T | N
         # an absent section that holds required keys is as missing as the keys
         tp = hints[name]
         if name not in table and dataclasses.is_dataclass(tp) and _has_required(tp):
-            build(tp, {}, where, f"{prefix}.{name}" if prefix else name, getattr(base, name))  # type: ignore[arg-type]  # raises
+            build(tp, {}, where, f"{prefix}.{name}" if prefix else name, getattr(base, name), kind)  # type: ignore[arg-type]  # raises
     for name, value in table.items():
-        tp = hints[name]
+        tp = _section_type(hints[name]) or hints[name]
         sub = f"{prefix}.{name}" if prefix else name
         if dataclasses.is_dataclass(tp):
-            kwargs[name] = build(tp, value, where, sub, getattr(base, name))  # type: ignore[arg-type]
+            kwargs[name] = build(tp, value, where, sub, getattr(base, name), kind)  # type: ignore[arg-type]
         else:
             key = f"{label} {name}" if prefix else name
             kwargs[name] = _convert(key, value, tp, fields[name].metadata, where)

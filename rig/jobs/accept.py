@@ -20,13 +20,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from controller.artifact import check_fits, load_artifact
+from controller.artifact import check_fits
 from controller.runtime import AntiWindup
 from controller.weights import performance_weight, uncertainty_weight
 from rig.analysis.frf import FrequencyResponse
 from rig.analysis.measurement import segments
 from rig.analysis.stability import StabilityEvidence, StabilityThresholds, stability_evidence
 from rig.config.acceptance import Check, Method, VerdictPolicy, policy_passes
+from rig.config.artifact_file import load_artifact
 from rig.config.records import StationRecord, collect_record
 from rig.jobs.accept_checks import Evaluation, Limits, evaluate, with_policy
 from rig.jobs.accept_plan import (

@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 from matplotlib.figure import Figure
 
-from controller.artifact import load_artifact
 from controller.runtime import AntiWindup
 from rig.analysis.sampled_loop import emulated_sensitivity, tone_amplitudes
+from rig.config.artifact_file import load_artifact
 from rig.config.emulator import emulator_config
 from rig.config.rigfile import RigConfig
 from rig.emulator.config import TimeMode

@@ -14,10 +14,11 @@ import json
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-from controller.artifact import artifact_document, save_artifact
+from controller.artifact import artifact_document
 from controller.delay_aware import DesignMethod
 from controller.design import DesignResult, Progress, run_design
 from controller.robustness import RobustnessFigures
+from rig.config.artifact_file import save_artifact
 from rig.config.files import make_directory
 from rig.config.rigfile import RigConfig
 from rig.reports.design_figures import write_design_plots

@@ -21,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.artifact import check_fits, load_artifact
+from controller.artifact import check_fits
 from controller.export_c import CExport, export_c, float_error_bound
 from controller.runtime import AntiWindup, RuntimeController
+from rig.config.artifact_file import load_artifact
 from rig.config.rigfile import RigConfig
 from rig.errors import CompilerError
 from rig.jobs.run import runtime_controller
@@ -45,9 +46,11 @@ def export_to_directory(cfg: RigConfig, controller_path: Path, out_dir: Path, pr
 
     Raises
     ------
+    ConfigError
+        If the artifact cannot be read or is malformed.
     ArtifactError
-        If the artifact is malformed or made for another sample rate than
-        the rig file's (the slew limit per sample depends on it).
+        If it was made for another sample rate than the rig file's (the
+        slew limit per sample depends on it).
     ExportError
         If the prefix is not a C identifier.
     """

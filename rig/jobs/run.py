@@ -11,8 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from controller.artifact import ControllerArtifact, check_fits, load_artifact
+from controller.artifact import ControllerArtifact, check_fits
 from controller.runtime import AntiWindup, RuntimeController
+from rig.config.artifact_file import load_artifact
 from rig.config.rigfile import RigConfig
 from rig.errors import ConfigError
 from rig.session.session import RunOutcome, Session

@@ -73,7 +73,7 @@ def independent_sensitivity(cfg: RigConfig, controller: ct.StateSpace, f_hz: np.
 
 def assert_within_the_accuracy(result: AcceptanceResult, cfg: RigConfig) -> tuple[float, float]:
     """0.3 dB and 2 degrees of the analytic S_o wherever |S_o| > -30 dB; the worst (dB, deg)."""
-    from controller.artifact import load_artifact
+    from rig.config.artifact_file import load_artifact
 
     m = result.measurement
     assert m is not None
@@ -318,8 +318,8 @@ def test_at_1_khz_the_delay_aware_controller_passes_with_rp_at_most_1_and_the_pa
     """NP < 1, RS < 1 and RP <= 1 (not the default 1.05) on the measured S_o;
     the paper's controller on the same rig misses RP <= 1, and its own
     certificate (1.033) no longer covers the set."""
-    from controller.artifact import load_artifact
     from controller.delay_aware import DesignMethod
+    from rig.config.artifact_file import load_artifact
     from rig.config.emulator import emulator_config
     from rig.config.rigfile import load_config
 

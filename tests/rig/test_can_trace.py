@@ -114,8 +114,8 @@ def test_the_raw_trace_converts_again_from_the_command_line(tmp_path: Path) -> N
 def _stabilizing_run(tmp_path: Path, trace_format: TraceFormat):  # type: ignore[no-untyped-def]
     import dataclasses
 
-    from controller.artifact import load_artifact
     from controller.runtime import AntiWindup
+    from rig.config.artifact_file import load_artifact
     from rig.config.rigfile import DEFAULT
     from rig.jobs.demo import with_demo_base_motion
     from rig.jobs.design import design_to_directory

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from controller.artifact import load_artifact
 from rig.cli.main import main
+from rig.config.artifact_file import load_artifact
 from rig.config.rigfile import DEFAULT, default_config_text, load_config
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

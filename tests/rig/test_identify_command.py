@@ -26,11 +26,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controller.artifact import load_artifact
 from identification.consistency import Adequacy
 from identification.model import DelayModel
 from identification.online import ConvergenceCriterion
 from rig.cli.main import main
+from rig.config.artifact_file import load_artifact
 from rig.config.plant_file import load_plant_parameters, with_plant_parameters
 from rig.config.rigfile import DEFAULT, RigConfig
 from rig.emulator.config import TimeMode

@@ -1,6 +1,6 @@
 """The controller artifact (controller.json) and the design report written by
 `design_to_directory`; `load_artifact` refuses every malformed artifact with
-one ArtifactError that names the problem."""
+one ConfigError, in the rig file's words: the key, the value, what is allowed."""
 
 from __future__ import annotations
 
@@ -12,16 +12,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from controller.artifact import (
-    SCHEMA,
-    SIGN_CONVENTION,
-    ControllerArtifact,
-    check_fits,
-    load_artifact,
-    parse_artifact,
-)
+from controller.artifact import SCHEMA, SIGN_CONVENTION, ControllerArtifact, check_fits
 from controller.errors import ArtifactError, ControllerError
+from rig.config.artifact_file import load_artifact, parse_artifact
 from rig.config.rigfile import DEFAULT
+from rig.errors import ConfigError
 from rig.jobs.design import DesignOutputs, design_to_directory
 
 FIGURE_KEYS = {
@@ -56,7 +51,7 @@ def doc(document: dict[str, Any]) -> dict[str, Any]:
 def artifact_error(tmp_path: Path, content: Any) -> str:
     path = tmp_path / "controller.json"
     path.write_text(content if isinstance(content, str) else json.dumps(content))
-    with pytest.raises(ArtifactError) as info:
+    with pytest.raises(ConfigError) as info:
         load_artifact(path)
     message = str(info.value)
     assert message.startswith(f"controller artifact {path}: ")
@@ -143,9 +138,13 @@ def test_an_artifact_from_before_the_design_method_is_the_papers(tmp_path: Path,
 @pytest.mark.parametrize(
     ("key", "value", "message"),
     [
-        ("design_method", "magic", "design_method 'magic' must be one of ['paper', 'delay-aware', 'pade-hold-delay']"),
-        ("computation_delay_fraction", 1.0, r"computation_delay_fraction must be a number in [0, 1), got 1.0"),
-        ("computation_delay_fraction", "0.5", r"computation_delay_fraction must be a number in [0, 1), got '0.5'"),
+        (
+            "design_method",
+            "magic",
+            "design_method = 'magic' has the wrong type: must be one of 'paper', 'delay-aware', 'pade-hold-delay'",
+        ),
+        ("computation_delay_fraction", 1.0, "computation_delay_fraction = 1.0 is out of range: must be >= 0 and < 1"),
+        ("computation_delay_fraction", "0.5", "computation_delay_fraction = '0.5' has the wrong type: must be a number"),
     ],
 )
 def test_a_bad_method_or_fraction_is_refused(
@@ -222,52 +221,56 @@ def test_not_json(tmp_path: Path) -> None:
 
 def test_unreadable(tmp_path: Path) -> None:
     path = tmp_path / "absent.json"
-    with pytest.raises(ArtifactError, match=r"absent\.json: cannot be read \(No such file or directory\)"):
+    with pytest.raises(ConfigError, match=r"absent\.json: cannot be read \(No such file or directory\)"):
         load_artifact(path)
 
 
 def test_not_an_object(tmp_path: Path) -> None:
-    assert artifact_error(tmp_path, [1, 2]) == "expected a JSON object, got list"
+    assert artifact_error(tmp_path, [1, 2]) == "top level must be a table (a JSON object), got list"
 
 
 def test_wrong_schema(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["schema"] = "someone-else/controller"
     assert artifact_error(tmp_path, doc) == (
-        "schema is 'someone-else/controller', expected 'gimbal-rig/controller'"
+        "schema = 'someone-else/controller' is another file's: must be 'gimbal-rig/controller'"
     )
 
 
 def test_wrong_schema_version(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["schema_version"] = 2
-    assert artifact_error(tmp_path, doc) == "schema_version 2 is not supported (this is 1)"
+    assert artifact_error(tmp_path, doc) == "schema_version = 2 is not supported: must be 1"
 
 
 def test_missing_discrete_a(tmp_path: Path, doc: dict[str, Any]) -> None:
     del doc["discrete"]["A"]
-    assert artifact_error(tmp_path, doc) == "missing discrete.A"
+    assert artifact_error(tmp_path, doc) == (
+        "missing key 'A' in [discrete] (state matrix A, n x n, a list of rows); a controller artifact must state it"
+    )
 
 
 def test_b_with_three_columns(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["discrete"]["B"] = [[*row, 0.0] for row in doc["discrete"]["B"]]
     assert artifact_error(tmp_path, doc) == (
-        "discrete must be A n×n, B n×2, C 2×n, D 2×2 (2 rate errors in, 2 currents out); "
+        "[discrete] must be A n×n, B n×2, C 2×n, D 2×2 (2 rate errors in, 2 currents out); "
         "got A (12, 12), B (12, 3), C (2, 12), D (2, 2)"
     )
 
 
 def test_ragged_matrix(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["continuous"]["C"][1] = doc["continuous"]["C"][1][:-1]
-    assert artifact_error(tmp_path, doc) == "continuous.C is not a matrix of numbers"
+    assert artifact_error(tmp_path, doc) == (
+        "[continuous] C has rows of [11, 12] numbers: a matrix has rows of one length"
+    )
 
 
 def test_nan_in_a_matrix(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["discrete"]["D"][0][1] = float("nan")
-    assert artifact_error(tmp_path, json.dumps(doc)) == "discrete.D has non-finite values"
+    assert artifact_error(tmp_path, json.dumps(doc)) == "[discrete] D[0][1] = nan is out of range: must be finite"
 
 
 def test_null_in_a_matrix(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["discrete"]["A"][3][4] = None
-    assert artifact_error(tmp_path, doc) == "discrete.A has non-finite values"
+    assert artifact_error(tmp_path, doc) == "[discrete] A[3][4] = None has the wrong type: must be a number"
 
 
 def test_unstable_discrete_controller(tmp_path: Path, doc: dict[str, Any]) -> None:
@@ -276,12 +279,12 @@ def test_unstable_discrete_controller(tmp_path: Path, doc: dict[str, Any]) -> No
     assert 0.99 < radius < 1.0
     doc["discrete"]["A"] = (a * 1.01 / radius).tolist()
     message = artifact_error(tmp_path, doc)
-    assert message.startswith("discrete controller is unstable (|pole| = 1.01")
+    assert message == "[discrete] the controller is unstable (|pole| = 1.01)"
 
 
 def test_unstable_continuous_controller(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["continuous"]["A"] = (-np.array(doc["continuous"]["A"])).tolist()
-    assert artifact_error(tmp_path, doc).startswith("continuous controller is unstable (pole at ")
+    assert artifact_error(tmp_path, doc).startswith("[continuous] the controller is unstable (pole at ")
 
 
 def test_mismatched_orders(tmp_path: Path, doc: dict[str, Any]) -> None:
@@ -291,32 +294,65 @@ def test_mismatched_orders(tmp_path: Path, doc: dict[str, Any]) -> None:
     )
 
 
-@pytest.mark.parametrize("dt", [0, -5e-4, 1.0, "0.0005", None, True])
-def test_bad_sample_time(tmp_path: Path, doc: dict[str, Any], dt: Any) -> None:
+@pytest.mark.parametrize(
+    ("dt", "message"),
+    [
+        (0, "sample_time_s = 0.0 is out of range: must be > 0 and < 1"),
+        (-5e-4, "sample_time_s = -0.0005 is out of range: must be > 0 and < 1"),
+        (1.0, "sample_time_s = 1.0 is out of range: must be > 0 and < 1"),
+        ("0.0005", "sample_time_s = '0.0005' has the wrong type: must be a number"),
+        (None, "sample_time_s = None has the wrong type: must be a number"),
+        (True, "sample_time_s = True has the wrong type: must be a number"),
+    ],
+)
+def test_bad_sample_time(tmp_path: Path, doc: dict[str, Any], dt: Any, message: str) -> None:
     doc["sample_time_s"] = dt
-    assert artifact_error(tmp_path, doc) == f"sample_time_s must be a number in (0, 1) s, got {dt!r}"
+    assert artifact_error(tmp_path, doc) == message
 
 
 def test_missing_sample_time(tmp_path: Path, doc: dict[str, Any]) -> None:
     del doc["sample_time_s"]
-    assert artifact_error(tmp_path, doc) == "sample_time_s must be a number in (0, 1) s, got None"
+    assert artifact_error(tmp_path, doc) == (
+        "missing key 'sample_time_s' in top level (the discrete controller's sample time, s); "
+        "a controller artifact must state it"
+    )
+
+
+def test_an_unknown_key_is_refused_as_in_a_rig_file(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["discrete"]["E"] = [[1.0]]
+    assert artifact_error(tmp_path, doc) == "unknown key 'E' in [discrete]; allowed: A, B, C, D, method, prewarp_hz"
+    del doc["discrete"]["E"]
+    doc["gain_scheduling"] = True
+    assert artifact_error(tmp_path, doc).startswith("unknown key 'gain_scheduling' in top level; allowed: computation_")
+
+
+def test_a_prewarp_frequency_is_a_positive_number_or_null(tmp_path: Path, doc: dict[str, Any]) -> None:
+    doc["discrete"]["prewarp_hz"] = -3
+    assert artifact_error(tmp_path, doc) == "[discrete] prewarp_hz = -3.0 is out of range: must be > 0"
+    doc["discrete"]["prewarp_hz"] = 30.0
+    path = tmp_path / "controller.json"
+    path.write_text(json.dumps(doc))
+    load_artifact(path)
 
 
 def test_wrong_sign_convention(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["sign_convention"] = "u = -K y"
     assert artifact_error(tmp_path, doc) == (
-        "sign_convention 'u = -K y', expected 'u = K e, e = r - y'"
+        "sign_convention = 'u = -K y' must be 'u = K e, e = r - y'"
     )
 
 
 def test_swapped_inputs(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["inputs"].reverse()
-    assert artifact_error(tmp_path, doc).startswith("inputs/outputs must be ")
+    assert artifact_error(tmp_path, doc) == (
+        "inputs = [{'name': 'e_el', 'unit': 'rad/s'}, {'name': 'e_az', 'unit': 'rad/s'}] "
+        "must be [{'name': 'e_az', 'unit': 'rad/s'}, {'name': 'e_el', 'unit': 'rad/s'}]"
+    )
 
 
 def test_parse_artifact_names_its_source(doc: dict[str, Any]) -> None:
     doc["schema_version"] = "1"
-    with pytest.raises(ArtifactError, match=r"^controller artifact: schema_version '1' is not supported"):
+    with pytest.raises(ConfigError, match=r"^controller artifact: schema_version = '1' is not supported: must be 1$"):
         parse_artifact(doc)
 
 
