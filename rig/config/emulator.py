@@ -11,14 +11,8 @@ from rig.emulator.plant import AxisTruth, BaseMotion, GimbalTruth, Resonance
 
 
 def _axis_truth(a: EmulatedAxisSection) -> AxisTruth:
-    return AxisTruth(
-        K_a=a.amplifier_gain_A_per_A,
-        K_t=a.torque_constant_Nm_per_A,
-        inertia_kgm2=a.inertia_kgm2,
-        viscous_friction_Nms_per_rad=a.viscous_friction_Nms_per_rad,
-        w_g_rad_s=a.gyro_natural_frequency_rad_s,
-        xi_g=a.gyro_damping,
-        delay_s=a.delay_s,
+    return AxisTruth.of(
+        a.parameters(),
         resonance=(
             Resonance(a.resonance_hz, a.resonance_damping, a.resonance_peak_gain) if a.resonance_hz > 0 else None
         ),

@@ -1,22 +1,26 @@
 """The plant-parameters file: J and B_v per axis from identification, read by design.
 
-Schema ``gimbal-rig/plant-parameters`` version 1 (JSON)::
+Schema ``gimbal-rig/plant-parameters`` version 2 (JSON)::
 
     {
-      "schema": "gimbal-rig/plant-parameters", "schema_version": 1,
+      "schema": "gimbal-rig/plant-parameters", "schema_version": 2,
       "axes": {
-        "az": {"J_kgm2": 0.1736, "J_std_kgm2": 1e-4,
-               "B_v_Nms_per_rad": 1.15, "B_v_std_Nms_per_rad": 1e-3,
+        "az": {"inertia_kgm2": 0.1736, "inertia_std_kgm2": 1e-4,
+               "viscous_friction_Nms_per_rad": 1.15, "viscous_friction_std_Nms_per_rad": 1e-3,
                "data": {...how it was measured...}, "versions": {...}},
         "el": {...}
       }
     }
 
-``J_std_kgm2`` and ``B_v_std_Nms_per_rad`` are the filter's σ (measurement
-noise, the model taken as true). An identification adds, per parameter, the
-model-error estimate separately (``J_model_error_kgm2``, ...), the total
-stated uncertainty, the adequacy verdict, and under ``data.identification``
-the evidence (every number labelled with what it is).
+The keys are the rig file's ``[axes.*]`` spelling (version 1 wrote ``J_kgm2``
+and ``B_v_Nms_per_rad``). ``*_std_*`` are the filter's σ (measurement noise,
+the model taken as true). An identification adds, per parameter, the
+model-error estimate separately (``inertia_model_error_kgm2``, ...), the
+total stated uncertainty, the adequacy verdict, and under
+``data.identification`` the evidence (every number labelled with what it is).
+The file is read with the rig file's schema machinery (:mod:`rig.config.schema`):
+the same one-line errors, ranges (J and B_v as a rig file may state them) and
+unknown-key handling.
 
 Either axis may be missing (a session may excite one axis); the design step
 overrides only the axes present.
@@ -25,52 +29,98 @@ overrides only the axes present.
 from __future__ import annotations
 
 import dataclasses
-import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
+from controller.plant import AZIMUTH
+from identification.consistency import Adequacy
 from rig.config.files import parse_json, read_text_file, write_json
-from rig.config.rigfile import AxisSection, RigConfig
-from rig.errors import ConfigError
+from rig.config.rigfile import RigConfig, inertia_setting, viscous_friction_setting
+from rig.config.schema import build, check_document, optional_section, setting
+
+__all__ = ["AXES", "AxisEstimate", "load_plant_parameters", "with_plant_parameters", "write_plant_parameters"]
 
 SCHEMA = "gimbal-rig/plant-parameters"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 AXES = ("az", "el")
-_NUMBERS = ("J_kgm2", "J_std_kgm2", "B_v_Nms_per_rad", "B_v_std_Nms_per_rad")
+
+_VERSION_1 = (
+    "version 1 spelled J_kgm2 and B_v_Nms_per_rad: identify again, or rename them inertia_kgm2 and "
+    "viscous_friction_Nms_per_rad, their _std_ keys the same, and set schema_version 2"
+)
 
 
-def _limits(name: str) -> tuple[float, float]:
-    meta = {f.name: f.metadata for f in dataclasses.fields(AxisSection)}[name]
-    return float(meta["ge"]), float(meta["le"])
-
-
-#: the identified values may be what a rig file may state, no more
-_LIMITS = {"J_kgm2": _limits("inertia_kgm2"), "B_v_Nms_per_rad": _limits("viscous_friction_Nms_per_rad")}
+def _uncertainty(doc: str) -> Any:
+    return setting(None, doc, ge=0.0)
 
 
 @dataclass(frozen=True)
 class AxisEstimate:
-    """One axis' identified parameters and how they were obtained."""
+    """One axis' identified parameters and how they were obtained (``axes.az``, ``axes.el``)."""
 
-    J_kgm2: float
-    J_std_kgm2: float
-    B_v_Nms_per_rad: float
-    B_v_std_Nms_per_rad: float
-    data: dict[str, Any]
-    versions: dict[str, str]
-    extra: dict[str, Any] = field(default_factory=dict)  # more top-level keys (model error, verdict, F_c)
+    #: version 1's keys: refused, naming the key to write
+    RENAMED: ClassVar[dict[str, str]] = {
+        f"{old}{suffix}": f"{new}{suffix}"
+        for old, new, unit in (
+            ("J", "inertia", "_kgm2"),
+            ("B_v", "viscous_friction", "_Nms_per_rad"),
+            ("F_c", "coulomb_friction", "_Nm"),
+        )
+        for suffix in (unit, f"_std{unit}", f"_model_error{unit}", f"_total_uncertainty{unit}")
+    }
+
+    inertia_kgm2: float = inertia_setting(AZIMUTH.inertia_kgm2, "identified inertia J, kg m^2", required=True)
+    inertia_std_kgm2: float = setting(0.0, "the filter's sigma of J, kg m^2", ge=0.0, required=True)
+    viscous_friction_Nms_per_rad: float = viscous_friction_setting(
+        AZIMUTH.viscous_friction_Nms_per_rad, "identified viscous friction B_v, Nm/(rad/s)", required=True
+    )
+    viscous_friction_std_Nms_per_rad: float = setting(
+        0.0, "the filter's sigma of B_v, Nm/(rad/s)", ge=0.0, required=True
+    )
+    coulomb_friction_Nm: float | None = setting(None, "identified Coulomb friction F_c, Nm (null: not estimated)")
+    coulomb_friction_std_Nm: float | None = _uncertainty("the filter's sigma of F_c, Nm")
+    inertia_model_error_kgm2: float | None = _uncertainty("|J - J of the reference model on the same data|, kg m^2")
+    inertia_total_uncertainty_kgm2: float | None = _uncertainty("the half-width J is stated with, kg m^2")
+    viscous_friction_model_error_Nms_per_rad: float | None = _uncertainty("the same for B_v, Nm/(rad/s)")
+    viscous_friction_total_uncertainty_Nms_per_rad: float | None = _uncertainty("the same for B_v, Nm/(rad/s)")
+    coulomb_friction_model_error_Nm: float | None = _uncertainty("the same for F_c, Nm")
+    coulomb_friction_total_uncertainty_Nm: float | None = _uncertainty("the same for F_c, Nm")
+    std_is: str = setting("", "what the *_std_* values are")
+    model_error_is: str = setting("", "what the *_model_error_* values are")
+    total_uncertainty_is: str = setting("", "what the *_total_uncertainty_* values are")
+    adequacy: Adequacy | None = setting(None, "the model-adequacy verdict of the identification")
+    data: dict[str, Any] = setting({}, "how it was measured")
+    versions: dict[str, Any] = setting({}, "the versions of the packages that identified it")
 
     def document(self) -> dict[str, Any]:
-        return {
-            "J_kgm2": self.J_kgm2,
-            "J_std_kgm2": self.J_std_kgm2,
-            "B_v_Nms_per_rad": self.B_v_Nms_per_rad,
-            "B_v_std_Nms_per_rad": self.B_v_std_Nms_per_rad,
-            **self.extra,
-            "data": self.data,
-            "versions": self.versions,
-        }
+        """The axis' JSON table (the keys above; those not stated left out)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is None or value == "":
+                continue
+            out[f.name] = value.value if isinstance(value, Adequacy) else value
+        return out
+
+
+@dataclass(frozen=True)
+class EstimatedAxes:
+    """``axes``: the identified axes, one or both."""
+
+    az: AxisEstimate | None = optional_section("the azimuth axis' estimate")
+    el: AxisEstimate | None = optional_section("the elevation axis' estimate")
+
+    def validate(self) -> None:
+        if self.az is None and self.el is None:
+            raise ValueError("must have 'az' and/or 'el'")
+
+
+@dataclass(frozen=True)
+class PlantParametersFile:
+    """The keys of a ``gimbal-rig/plant-parameters`` document."""
+
+    axes: EstimatedAxes = setting(None, "the identified axes", required=True)
 
 
 def load_plant_parameters(path: Path) -> dict[str, AxisEstimate]:
@@ -79,58 +129,17 @@ def load_plant_parameters(path: Path) -> dict[str, AxisEstimate]:
     Raises
     ------
     ConfigError
-        One message naming the file and what is wrong: unreadable, not JSON,
-        another schema or version, no axes, an unknown axis, a missing key or
-        a value that is not a finite number (> 0 for J and B_v, >= 0 for the
-        standard deviations).
+        One line naming the file, the key, the value and what is allowed:
+        unreadable, not JSON, another schema or version, no axes, an unknown
+        axis or key (a version-1 key names its new spelling), a missing key,
+        a value of the wrong type or out of range (J and B_v as a rig file's,
+        the standard deviations >= 0).
     """
     where = f"plant file {path}"
     doc = parse_json(read_text_file(Path(path), where), where)
-    if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
-        found = doc.get("schema") if isinstance(doc, dict) else type(doc).__name__
-        raise ConfigError(f"{where}: schema is {found!r}, expected {SCHEMA!r}")
-    if doc.get("schema_version") != SCHEMA_VERSION:
-        raise ConfigError(f"{where}: schema_version is {doc.get('schema_version')!r}, expected {SCHEMA_VERSION}")
-    axes = doc.get("axes")
-    if not isinstance(axes, dict) or not axes:
-        raise ConfigError(f"{where}: 'axes' must be a table with 'az' and/or 'el'")
-    out: dict[str, AxisEstimate] = {}
-    for axis, entry in axes.items():
-        if axis not in AXES:
-            raise ConfigError(f"{where}: unknown axis {axis!r} in 'axes' (allowed: 'az', 'el')")
-        if not isinstance(entry, dict):
-            raise ConfigError(f"{where}: axes.{axis} must be a table")
-        values: dict[str, float] = {}
-        for key in _NUMBERS:
-            if key not in entry:
-                raise ConfigError(f"{where}: axes.{axis}.{key} is missing")
-            v = entry[key]
-            std = key.endswith("_std_kgm2") or key.endswith("_std_Nms_per_rad")
-            ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v) and (v >= 0 if std else v > 0)
-            if not ok:
-                raise ConfigError(
-                    f"{where}: axes.{axis}.{key} = {v!r} must be a finite number {'>= 0' if std else '> 0'}"
-                )
-            limits = _LIMITS.get(key)
-            if limits is not None and not limits[0] <= v <= limits[1]:
-                raise ConfigError(
-                    f"{where}: axes.{axis}.{key} = {v!r} is out of range: must be {limits[0]:g}..{limits[1]:g} "
-                    "(as the rig file's)"
-                )
-            values[key] = float(v)
-        data = entry.get("data", {})
-        versions = entry.get("versions", {})
-        extra = {k: v for k, v in entry.items() if k not in (*_NUMBERS, "data", "versions")}
-        out[axis] = AxisEstimate(
-            values["J_kgm2"],
-            values["J_std_kgm2"],
-            values["B_v_Nms_per_rad"],
-            values["B_v_std_Nms_per_rad"],
-            data if isinstance(data, dict) else {},
-            versions if isinstance(versions, dict) else {},
-            extra,
-        )
-    return out
+    body = check_document(doc, where, SCHEMA, SCHEMA_VERSION, older={1: _VERSION_1})
+    axes = build(PlantParametersFile, body, where, kind="a plant file").axes
+    return {a: getattr(axes, a) for a in AXES if getattr(axes, a) is not None}
 
 
 def write_plant_parameters(path: Path, estimates: dict[str, AxisEstimate], merge: bool = True) -> None:
@@ -164,7 +173,9 @@ def with_plant_parameters(cfg: RigConfig, path: Path) -> RigConfig:
     estimates = load_plant_parameters(path)
     axes = cfg.axes
     for axis, e in estimates.items():
-        section = replace(getattr(axes, axis), inertia_kgm2=e.J_kgm2, viscous_friction_Nms_per_rad=e.B_v_Nms_per_rad)
+        section = replace(
+            getattr(axes, axis), inertia_kgm2=e.inertia_kgm2, viscous_friction_Nms_per_rad=e.viscous_friction_Nms_per_rad
+        )
         axes = replace(axes, **{axis: section})
     names = "+".join(a for a in AXES if a in estimates)
     return replace(cfg, axes=axes, source=f"{cfg.source} + plant parameters ({names}) from {path}")

@@ -383,6 +383,18 @@ class EmulatedAxisSection:
     base_motion_frequencies_hz: tuple[float, ...] = setting((), "base (platform) motion tones, Hz")
     base_motion_amplitudes_rad_s: tuple[float, ...] = setting((), "amplitude of each tone, rad/s")
 
+    def parameters(self) -> AxisParameters:
+        """The linear part of this truth as the plant's parameters (``delay_s`` as the gyro delay)."""
+        return AxisParameters(
+            self.amplifier_gain_A_per_A,
+            self.torque_constant_Nm_per_A,
+            self.inertia_kgm2,
+            self.viscous_friction_Nms_per_rad,
+            self.gyro_natural_frequency_rad_s,
+            self.gyro_damping,
+            self.delay_s,
+        )
+
     def validate(self) -> None:
         if len(self.base_motion_frequencies_hz) != len(self.base_motion_amplitudes_rad_s):
             raise ValueError(

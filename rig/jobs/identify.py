@@ -68,10 +68,11 @@ __all__ = ["AxisOutcome", "IdentifyOutcome", "identify_session", "summary_lines"
 #: procedure (not the loop's own limit) ends it, with its final safe step.
 LOOP_MARGIN_S = 1.0
 
+#: the identification's parameter -> its stem and unit in the plant file
 _KEYS = {
-    "J_kgm2": ("J", "kgm2"),
-    "B_v_Nms_per_rad": ("B_v", "Nms_per_rad"),
-    "F_c_Nm": ("F_c", "Nm"),
+    "J_kgm2": ("inertia", "kgm2"),
+    "B_v_Nms_per_rad": ("viscous_friction", "Nms_per_rad"),
+    "F_c_Nm": ("coulomb_friction", "Nm"),
 }
 
 
@@ -375,8 +376,8 @@ def _estimate(
     extra: dict[str, Any] = {}
     for p in r.parameters:
         stem, unit = _KEYS[p.name]
-        if p.name == "F_c_Nm":  # J and B_v with their sigma are the file's own fields
-            extra["F_c_Nm"], extra["F_c_std_Nm"] = p.value, p.filter_std
+        if p.name == "F_c_Nm":  # J and B_v with their sigma are stated below
+            extra["coulomb_friction_Nm"], extra["coulomb_friction_std_Nm"] = p.value, p.filter_std
         extra[f"{stem}_model_error_{unit}"] = None if math.isnan(p.model_error) else p.model_error
         extra[f"{stem}_total_uncertainty_{unit}"] = p.total_uncertainty
     extra["std_is"] = (
@@ -389,7 +390,7 @@ def _estimate(
     extra["total_uncertainty_is"] = (
         f"{r.inertia.coverage_factor:g} x std + model_error (half-width)"
     )
-    extra["adequacy"] = r.consistency.verdict.value
+    extra["adequacy"] = r.consistency.verdict
     T = r.sample_period_s
     data = {
         "run_dir": str(run_dir),
@@ -413,13 +414,13 @@ def _estimate(
         "identified_unix_s": time.time(),
     }
     return AxisEstimate(
-        J_kgm2=r.inertia.value,
-        J_std_kgm2=r.inertia.filter_std,
-        B_v_Nms_per_rad=r.viscous_friction.value,
-        B_v_std_Nms_per_rad=r.viscous_friction.filter_std,
+        inertia_kgm2=r.inertia.value,
+        inertia_std_kgm2=r.inertia.filter_std,
+        viscous_friction_Nms_per_rad=r.viscous_friction.value,
+        viscous_friction_std_Nms_per_rad=r.viscous_friction.filter_std,
         data=_json_safe(data),
         versions=_versions(),
-        extra=_json_safe(extra),
+        **_json_safe(extra),
     )
 
 

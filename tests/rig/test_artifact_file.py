@@ -378,3 +378,53 @@ def test_check_fits_refuses_a_1_khz_artifact_on_a_2_khz_rig(tmp_path: Path, doc:
         f"controller artifact {path} was discretized at 1 ms (1000 Hz) but the rig samples at "
         "0.5 ms (2000 Hz); run `gimbal-rig design` for this rig"
     )
+
+
+# --- one machinery: the three files' errors read alike -------------------------
+
+
+def test_the_rig_file_the_artifact_and_the_plant_file_word_a_mistake_alike(tmp_path: Path, doc: dict[str, Any]) -> None:
+    """The same mistake (a value out of range, an unknown key, a wrong type)
+    is the same one line in every file: where, the key, the value, what is allowed."""
+    from rig.config.plant_file import load_plant_parameters
+    from rig.config.rigfile import load_config
+
+    def error(load: Any, path: Path, text: str) -> str:
+        path.write_text(text)
+        with pytest.raises(ConfigError) as info:
+            load(path)
+        return str(info.value)
+
+    rig, plant, artifact = tmp_path / "rig.toml", tmp_path / "plant.json", tmp_path / "controller.json"
+    axes = "[axes.el]\ninertia_kgm2 = 0.063\nviscous_friction_Nms_per_rad = 0.61\n"
+    estimate = {"inertia_std_kgm2": 0.0, "viscous_friction_Nms_per_rad": 1.15, "viscous_friction_std_Nms_per_rad": 0.0}
+
+    def plant_text(**az: Any) -> str:
+        return json.dumps({"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"az": {**estimate, **az}}})
+
+    def rig_text(line: str) -> str:
+        return f"[axes.az]\nviscous_friction_Nms_per_rad = 1.15\n{line}\n{axes}"
+
+    out_of_range = "[axes.az] inertia_kgm2 = -0.2 is out of range: must be >= 1e-06 and <= 10000"
+    assert error(load_config, rig, rig_text("inertia_kgm2 = -0.2")) == f"rig file {rig}: {out_of_range}"
+    assert error(load_plant_parameters, plant, plant_text(inertia_kgm2=-0.2)) == f"plant file {plant}: {out_of_range}"
+    doc["computation_delay_samples"] = -1
+    assert error(load_artifact, artifact, json.dumps(doc)) == (
+        f"controller artifact {artifact}: computation_delay_samples = -1 is out of range: must be >= 0"
+    )
+    doc["computation_delay_samples"] = 1
+
+    wrong_type = "[axes.az] inertia_kgm2 = 'heavy' has the wrong type: must be a number"
+    assert error(load_config, rig, rig_text('inertia_kgm2 = "heavy"')) == f"rig file {rig}: {wrong_type}"
+    assert error(load_plant_parameters, plant, plant_text(inertia_kgm2="heavy")) == f"plant file {plant}: {wrong_type}"
+
+    assert error(load_config, rig, rig_text("inertia_kgm2 = 0.2\ninertia = 0.2")).startswith(
+        f"rig file {rig}: unknown key 'inertia' in [axes.az]; allowed: inertia_kgm2, node_id, "
+    )
+    assert error(load_plant_parameters, plant, plant_text(inertia_kgm2=0.2, inertia=0.2)).startswith(
+        f"plant file {plant}: unknown key 'inertia' in [axes.az]; allowed: adequacy, coulomb_friction_Nm, "
+    )
+    doc["discrete"]["inertia"] = 0.2
+    assert error(load_artifact, artifact, json.dumps(doc)) == (
+        f"controller artifact {artifact}: unknown key 'inertia' in [discrete]; allowed: A, B, C, D, method, prewarp_hz"
+    )

@@ -156,41 +156,55 @@ ARTIFACTS: dict[str, tuple[Callable[[], str | bytes], str]] = {
     "not-utf8": (lambda: b'{"schema": "\xff"}', "is not UTF-8 text (byte 0xFF at offset 12)"),
     "deep": (lambda: "[" * DEEP + "]" * DEEP, "nested too deeply"),
     "not-json": (lambda: "{schema: 1", "not valid JSON (line 1"),
-    "a-list": (lambda: "[1, 2]", "expected a JSON object, got list"),
-    "other-schema": (lambda: _artifact(_set("schema", "someone/else")), "schema is 'someone/else'"),
-    "version-2": (lambda: _artifact(_set("schema_version", 2)), "schema_version 2 is not supported"),
-    "dt-negative": (lambda: _artifact(_set("sample_time_s", -1.0)), "sample_time_s must be a number in (0, 1) s"),
-    "dt-string": (lambda: _artifact(_set("sample_time_s", "fast")), "sample_time_s must be a number in (0, 1) s"),
+    "a-list": (lambda: "[1, 2]", "top level must be a table (a JSON object), got list"),
+    "other-schema": (lambda: _artifact(_set("schema", "someone/else")), "schema = 'someone/else' is another file's: must be 'gimbal-rig/controller'"),
+    "version-2": (lambda: _artifact(_set("schema_version", 2)), "schema_version = 2 is not supported: must be 1"),
+    "dt-negative": (lambda: _artifact(_set("sample_time_s", -1.0)), "sample_time_s = -1.0 is out of range: must be > 0 and < 1"),
+    "dt-string": (lambda: _artifact(_set("sample_time_s", "fast")), "sample_time_s = 'fast' has the wrong type: must be a number"),
     "dt-1kHz": (lambda: _artifact(_set("sample_time_s", 0.001)), "was discretized at 1 ms (1000 Hz) but the rig samples at 0.5 ms"),
-    "A-nan": (lambda: _artifact(lambda d: d["discrete"]["A"][0].__setitem__(0, float("nan"))), "discrete.A has non-finite values"),
+    "A-nan": (lambda: _artifact(lambda d: d["discrete"]["A"][0].__setitem__(0, float("nan"))), "[discrete] A[0][0] = nan is out of range: must be finite"),
     "A-1e300": (lambda: _artifact(lambda d: d["discrete"]["A"][0].__setitem__(0, 1e300)), "controller is unstable"),
-    "A-strings": (lambda: _artifact(lambda d: d["discrete"].__setitem__("A", [["a"]])), "discrete.A is not a matrix of numbers"),
+    "A-strings": (lambda: _artifact(lambda d: d["discrete"].__setitem__("A", [["a"]])), "[discrete] A[0][0] = 'a' has the wrong type: must be a number"),
     "B-shape": (lambda: _artifact(lambda d: d["discrete"].__setitem__("B", [[1.0]])), "must be A n×n, B n×2"),
-    "no-C": (lambda: _artifact(lambda d: d["discrete"].pop("C")), "missing discrete.C"),
+    "no-C": (lambda: _artifact(lambda d: d["discrete"].pop("C")), "missing key 'C' in [discrete] (output matrix C, 2 x n, a list of rows); a controller artifact must state it"),
     "sign": (lambda: _artifact(_set("sign_convention", "u = -K e")), "sign_convention"),
-    "delay": (lambda: _artifact(_set("computation_delay_samples", -1)), "computation_delay_samples must be an integer >= 0"),
+    "delay": (lambda: _artifact(_set("computation_delay_samples", -1)), "computation_delay_samples = -1 is out of range: must be >= 0"),
 }
 PLANTS: dict[str, tuple[str | bytes, str]] = {
     "not-utf8": (b"\x80{}", "is not UTF-8 text (byte 0x80 at offset 0)"),
     "deep": ("{" * 1 + '"a": ' + "[" * DEEP + "]" * DEEP + "}", "nested too deeply"),
     "not-json": ("nope", "not valid JSON"),
-    "schema": ('{"schema": "x"}', "schema is 'x'"),
+    "schema": ('{"schema": "x"}', "schema = 'x' is another file's: must be 'gimbal-rig/plant-parameters'"),
+    "version-1": (
+        '{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"az": {"J_kgm2": 0.2}}}',
+        "schema_version = 1 is not supported: must be 2 (version 1 spelled J_kgm2 and B_v_Nms_per_rad: identify again, "
+        "or rename them inertia_kgm2 and viscous_friction_Nms_per_rad, their _std_ keys the same, and set schema_version 2)",
+    ),
 }
 
 
 def _plant(axis: dict[str, object]) -> str:
-    entry = {"J_kgm2": 0.17, "J_std_kgm2": 1e-4, "B_v_Nms_per_rad": 1.1, "B_v_std_Nms_per_rad": 1e-3, **axis}
-    return json.dumps({"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"az": entry}})
+    entry = {
+        "inertia_kgm2": 0.17,
+        "inertia_std_kgm2": 1e-4,
+        "viscous_friction_Nms_per_rad": 1.1,
+        "viscous_friction_std_Nms_per_rad": 1e-3,
+        **axis,
+    }
+    return json.dumps({"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"az": entry}})
 
 
 PLANTS.update(
     {
-        "J-1e300": (_plant({"J_kgm2": 1e300}), "axes.az.J_kgm2 = 1e+300 is out of range: must be 1e-06..10000"),
-        "J-nan": (_plant({"J_kgm2": float("nan")}), "axes.az.J_kgm2 = nan must be a finite number > 0"),
-        "J-zero": (_plant({"J_kgm2": 0}), "axes.az.J_kgm2 = 0 must be a finite number > 0"),
-        "B-string": (_plant({"B_v_Nms_per_rad": "1.1"}), "axes.az.B_v_Nms_per_rad = '1.1' must be a finite number > 0"),
-        "std-negative": (_plant({"J_std_kgm2": -1.0}), "axes.az.J_std_kgm2 = -1.0 must be a finite number >= 0"),
-        "axis-roll": ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"roll": {}}}', "unknown axis 'roll'"),
+        "J-1e300": (_plant({"inertia_kgm2": 1e300}), "[axes.az] inertia_kgm2 = 1e+300 is out of range: must be >= 1e-06 and <= 10000"),
+        "J-nan": (_plant({"inertia_kgm2": float("nan")}), "[axes.az] inertia_kgm2 = nan is out of range: must be >= 1e-06 and <= 10000"),
+        "J-zero": (_plant({"inertia_kgm2": 0}), "[axes.az] inertia_kgm2 = 0.0 is out of range: must be >= 1e-06 and <= 10000"),
+        "B-string": (_plant({"viscous_friction_Nms_per_rad": "1.1"}), "[axes.az] viscous_friction_Nms_per_rad = '1.1' has the wrong type: must be a number"),
+        "std-negative": (_plant({"inertia_std_kgm2": -1.0}), "[axes.az] inertia_std_kgm2 = -1.0 is out of range: must be >= 0"),
+        "old-key": (_plant({"J_kgm2": 0.17}), "'J_kgm2' in [axes.az] is no longer used: write inertia_kgm2"),
+        "unknown-key": (_plant({"inertia_kgm": 0.17}), "unknown key 'inertia_kgm' in [axes.az]; allowed: adequacy, coulomb_friction_Nm, "),
+        "axis-roll": ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"roll": {}}}', "unknown key 'roll' in [axes]; allowed: az, el"),
+        "no-axis": ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {}}', "[axes] must have 'az' and/or 'el'"),
     }
 )
 
@@ -273,8 +287,7 @@ def _options(d: Path) -> list[tuple[str, list[str], str]]:
     for name in ("not-utf8", "deep", "other-schema"):
         cases.append((f"accept-controller-{name}", ["accept", "--controller", str(d / f"artifact-{name}.json"), "--runs", str(d / "runs")], ARTIFACTS[name][1]))
     for name, expect in SPECIAL.items():
-        cases.append((f"run-controller-{name}", ["run", "--controller", str(d / name), "--runs", str(d / "runs")],
-                      expect.replace("such a file", "an artifact").replace("is a character device, not a regular file", "is not a regular file").replace("is a FIFO, not a regular file", "is not a regular file")))  # fmt: skip
+        cases.append((f"run-controller-{name}", ["run", "--controller", str(d / name), "--runs", str(d / "runs")], expect))  # one reader for every file
     for name, (_, expect) in PLANTS.items():
         cases.append((f"design-plant-{name}", ["design", "--plant", str(d / f"plant-{name}.json"), "--out", str(d / "design-out")], expect))
     for name, expect in SPECIAL.items():

@@ -118,10 +118,10 @@ def test_the_session_writes_the_result_with_both_uncertainties_and_the_evidence(
         entry = doc["axes"][axis]
         r = out.axes[axis].result
         assert r.inertia is not None and r.viscous_friction is not None
-        assert entry["J_kgm2"] == r.inertia.value and entry["J_std_kgm2"] == r.inertia.filter_std
-        assert entry["J_model_error_kgm2"] == r.inertia.model_error > 5 * r.inertia.filter_std  # the lag's bias
-        assert entry["B_v_model_error_Nms_per_rad"] == r.viscous_friction.model_error
-        assert entry["J_total_uncertainty_kgm2"] == pytest.approx(3 * r.inertia.filter_std + r.inertia.model_error)
+        assert entry["inertia_kgm2"] == r.inertia.value and entry["inertia_std_kgm2"] == r.inertia.filter_std
+        assert entry["inertia_model_error_kgm2"] == r.inertia.model_error > 5 * r.inertia.filter_std  # the lag's bias
+        assert entry["viscous_friction_model_error_Nms_per_rad"] == r.viscous_friction.model_error
+        assert entry["inertia_total_uncertainty_kgm2"] == pytest.approx(3 * r.inertia.filter_std + r.inertia.model_error)
         assert entry["adequacy"] == "adequate"
         ident = entry["data"]["identification"]
         assert ident["model"]["delay"] == "lag" and ident["consistency"]["verdict"] == "adequate"
@@ -131,7 +131,7 @@ def test_the_session_writes_the_result_with_both_uncertainties_and_the_evidence(
         assert entry["data"]["stopped_on_convergence"] is True
     # the file is what design reads
     loaded = load_plant_parameters(out.plant_path)
-    assert loaded["el"].J_kgm2 == out.axes["el"].result.inertia.value  # type: ignore[union-attr]
+    assert loaded["el"].inertia_kgm2 == out.axes["el"].result.inertia.value  # type: ignore[union-attr]
     # the excitation in the log: a sine on each axis at its own frequency, zero after the final step
     data = read_samples(out.run_dir)
     t = np.arange(data.size) / 2000
@@ -188,7 +188,7 @@ def test_one_axis_at_a_time_and_merging_into_a_plant_file(tmp_path: Path) -> Non
     assert not data["applied_az_A"].any() and data["applied_el_A"].any()
     both = load_plant_parameters(plant)
     assert sorted(both) == ["az", "el"]
-    assert both["el"].J_kgm2 == first.axes["el"].estimate.J_kgm2
+    assert both["el"].inertia_kgm2 == first.axes["el"].estimate.inertia_kgm2
 
 
 def test_coulomb_friction_is_flagged_by_the_default_model_and_not_written(tmp_path: Path) -> None:
@@ -221,9 +221,9 @@ def test_with_the_coulomb_term_J_B_v_and_F_c_come_within_5_percent(tmp_path: Pat
     assert out.axes["az"].verdict is not Adequacy.INADEQUATE
     assert r.converged_at_s is not None and out.live.stopped_on_convergence
     doc = json.loads(out.plant_path.read_text())  # type: ignore[union-attr]
-    assert doc["axes"]["az"]["F_c_Nm"] == r.coulomb_friction.value
-    assert doc["axes"]["az"]["F_c_std_Nm"] == r.coulomb_friction.filter_std
-    assert "F_c_model_error_Nm" in doc["axes"]["az"]
+    assert doc["axes"]["az"]["coulomb_friction_Nm"] == r.coulomb_friction.value
+    assert doc["axes"]["az"]["coulomb_friction_std_Nm"] == r.coulomb_friction.filter_std
+    assert "coulomb_friction_model_error_Nm" in doc["axes"]["az"]
 
 
 def test_a_diverging_filter_is_one_error_and_no_result(tmp_path: Path) -> None:
@@ -271,22 +271,22 @@ def test_cli_identify_then_design_reads_the_plant_file(tmp_path: Path, capsys: p
     assert list(estimates) == ["el"]
     el = estimates["el"]
     # the built-in rig's emulator has no gyro noise: the truth within 0.1 % from a guess far off
-    assert abs(el.J_kgm2 / 0.063 - 1) < 1e-3 and abs(el.B_v_Nms_per_rad / 0.61 - 1) < 1e-3
+    assert abs(el.inertia_kgm2 / 0.063 - 1) < 1e-3 and abs(el.viscous_friction_Nms_per_rad / 0.61 - 1) < 1e-3
     assert el.data["initial_guess"] == {"J_kgm2": 0.1, "B_v_Nms_per_rad": 0.4}
     assert (run_dir / "identification.png").read_bytes().startswith(PNG_SIGNATURE)
 
     doc = json.loads(plant.read_text())
-    doc["axes"]["az"] = {**doc["axes"]["el"], "J_kgm2": 0.25, "B_v_Nms_per_rad": 1.5}
+    doc["axes"]["az"] = {**doc["axes"]["el"], "inertia_kgm2": 0.25, "viscous_friction_Nms_per_rad": 1.5}
     plant.write_text(json.dumps(doc))
     cfg = with_plant_parameters(DEFAULT, plant)
     spec = cfg.design_spec()
     assert (spec.azimuth.inertia_kgm2, spec.azimuth.viscous_friction_Nms_per_rad) == (0.25, 1.5)
-    assert (spec.elevation.inertia_kgm2, spec.elevation.viscous_friction_Nms_per_rad) == (el.J_kgm2, el.B_v_Nms_per_rad)
+    assert (spec.elevation.inertia_kgm2, spec.elevation.viscous_friction_Nms_per_rad) == (el.inertia_kgm2, el.viscous_friction_Nms_per_rad)
     design = tmp_path / "design"
     assert main(["design", "--plant", str(plant), "--out", str(design), "--no-plots"]) == 0
     inputs = load_artifact(design / "controller.json").design_inputs
     assert inputs["azimuth"]["inertia_kgm2"] == 0.25
-    assert inputs["elevation"]["viscous_friction_Nms_per_rad"] == el.B_v_Nms_per_rad
+    assert inputs["elevation"]["viscous_friction_Nms_per_rad"] == el.viscous_friction_Nms_per_rad
 
 
 def test_cli_an_inadequate_session_exits_1_with_the_evidence_kept(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -355,26 +355,33 @@ def test_guesses_model_and_criterion_come_from_the_rig_file(tmp_path: Path) -> N
 def test_a_malformed_plant_file_is_one_clear_error(tmp_path: Path) -> None:
     path = tmp_path / "plant.json"
     for content, message in [
-        ("not json", "not valid JSON"),
-        ('{"schema": "gimbal-rig/controller"}', "schema is 'gimbal-rig/controller'"),
-        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2}', "schema_version is 2, expected 1"),
-        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {}}', "'axes' must be a table"),
-        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"roll": {}}}', "unknown axis 'roll'"),
-        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"az": {"J_kgm2": 0.2}}}',
-         "axes.az.J_std_kgm2 is missing"),
-        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"el": {"J_kgm2": -0.2, '
-         '"J_std_kgm2": 0, "B_v_Nms_per_rad": 1, "B_v_std_Nms_per_rad": 0}}}', r"axes.el.J_kgm2 = -0.2 must be a finite number > 0"),
+        ("not json", "not valid JSON (line 1: Expecting value)"),
+        ('{"schema": "gimbal-rig/controller"}', "schema = 'gimbal-rig/controller' is another file's: must be 'gimbal-rig/plant-parameters'"),
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 3}', "schema_version = 3 is not supported: must be 2"),
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2}',
+         "missing key 'axes' in top level (the identified axes); a plant file must state it"),
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {}}', "[axes] must have 'az' and/or 'el'"),
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"roll": {}}}',
+         "unknown key 'roll' in [axes]; allowed: az, el"),
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"az": {"inertia_kgm2": 0.2}}}',
+         "missing key 'inertia_std_kgm2' in [axes.az] (the filter's sigma of J, kg m^2); a plant file must state it"),
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"el": {"inertia_kgm2": -0.2, '
+         '"inertia_std_kgm2": 0, "viscous_friction_Nms_per_rad": 1, "viscous_friction_std_Nms_per_rad": 0}}}',
+         "[axes.el] inertia_kgm2 = -0.2 is out of range: must be >= 1e-06 and <= 10000"),
+        ('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"el": {"B_v_Nms_per_rad": 1}}}',
+         "'B_v_Nms_per_rad' in [axes.el] is no longer used: write viscous_friction_Nms_per_rad"),
     ]:  # fmt: skip
         path.write_text(content)
-        with pytest.raises(ConfigError, match=re.escape(message) if "\\" not in message else message):
+        with pytest.raises(ConfigError) as info:
             with_plant_parameters(DEFAULT, path)
+        assert str(info.value) == f"plant file {path}: {message}"
 
 
 def test_design_with_a_malformed_plant_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     path = tmp_path / "plant.json"
-    path.write_text('{"schema": "gimbal-rig/plant-parameters", "schema_version": 1, "axes": {"az": []}}')
+    path.write_text('{"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"az": []}}')
     assert main(["design", "--plant", str(path), "--out", str(tmp_path / "o"), "--no-plots"]) == 2
-    assert capsys.readouterr().err == f"gimbal-rig design: plant file {path}: axes.az must be a table\n"
+    assert capsys.readouterr().err == f"gimbal-rig design: plant file {path}: [axes.az] must be a table, got []\n"
     assert not (tmp_path / "o").exists()
 
 

@@ -80,7 +80,7 @@ def test_an_identification_over_slcan_misses_no_sample_and_stops_on_convergence(
     for axis, (J, B) in TRUTH.items():
         entry = plant["axes"][axis]
         assert entry["adequacy"] == "adequate", entry["data"]["identification"]["consistency"]
-        assert abs(entry["J_kgm2"] / J - 1) < 0.01 and abs(entry["B_v_Nms_per_rad"] / B - 1) < 0.01, entry
-        assert abs(entry["J_kgm2"] - J) <= entry["J_total_uncertainty_kgm2"], entry
-        assert abs(entry["B_v_Nms_per_rad"] - B) <= entry["B_v_total_uncertainty_Nms_per_rad"], entry
+        assert abs(entry["inertia_kgm2"] / J - 1) < 0.01 and abs(entry["viscous_friction_Nms_per_rad"] / B - 1) < 0.01, entry
+        assert abs(entry["inertia_kgm2"] - J) <= entry["inertia_total_uncertainty_kgm2"], entry
+        assert abs(entry["viscous_friction_Nms_per_rad"] - B) <= entry["viscous_friction_total_uncertainty_Nms_per_rad"], entry
         assert entry["data"]["identification"]["converged_at_s"] <= 3.0
