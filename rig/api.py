@@ -21,6 +21,8 @@ its ``S_o.npz`` reads back as python-control's FRD with ``load_frd``.
 from __future__ import annotations
 
 from rig.config.acceptance import Method, VerdictPolicy
+from rig.config.artifact_file import load_artifact
+from rig.config.plant_file import load_plant_parameters
 from rig.config.rigfile import DEFAULT, RigConfig, load_config
 from rig.jobs.accept import AcceptanceOptions, run_acceptance
 from rig.jobs.accept_plan import FrequencyOption
@@ -67,8 +69,10 @@ __all__ = [
     "WaitUntil",
     "design_to_directory",
     "identify_session",
+    "load_artifact",
     "load_config",
     "load_frd",
+    "load_plant_parameters",
     "open_loop_controller",
     "open_run",
     "report_run",
