@@ -175,17 +175,28 @@ class Rig:
         self.peer_bus.shutdown()
 
 
-# the scripted peer reports no actual current: no actual check
+# the scripted peer reports no actual current: no actual check. Short
+# timeouts for the tests whose subject is a timeout (fast_rig) ...
 FAST = AmplifierConfig(
     az=DriveAxisConfig(1), el=DriveAxisConfig(2),
     tpdo_every_n_sync=2, tpdo_timeout_s=0.02, actual_check_sync=0, follow_grace_sync=4,
     sdo_timeout_s=0.1, state_timeout_s=0.2,
     master_heartbeat_period_s=0.01, heartbeat_consumer_timeout_s=0.05,
 )
+# ... and the defaults' for every other test: on a loaded machine the peer's
+# thread answered an SDO later than 0.1 s and a correct exchange failed
+PATIENT = dataclasses.replace(FAST, tpdo_timeout_s=0.5, sdo_timeout_s=0.3, state_timeout_s=1.0)
 
 
 @pytest.fixture
 def rig() -> Iterator[Rig]:
+    r = Rig(f"cia402-{next(_channels)}", PATIENT)
+    yield r
+    r.close()
+
+
+@pytest.fixture
+def fast_rig() -> Iterator[Rig]:
     r = Rig(f"cia402-{next(_channels)}", FAST)
     yield r
     r.close()
@@ -358,9 +369,9 @@ def test_a_drive_whose_sdo_server_is_silent_confirms_the_disable_by_its_tpdo(rig
     assert report.failed == f"el (node 2): {el.failed}"
 
 
-def test_tpdo_loss_raises_timeout(rig: Rig) -> None:
-    pair = enabled(rig)
-    rig.drives["az"].mute_tpdo = True
+def test_tpdo_loss_raises_timeout(fast_rig: Rig) -> None:
+    pair = enabled(fast_rig)
+    fast_rig.drives["az"].mute_tpdo = True
     started = time.monotonic()
     with pytest.raises(AmplifierTimeoutError, match=r"node 1: no TPDO1 \(0x181\) for \d+ ms after the SYNC"):
         while time.monotonic() - started < 1.0:
@@ -395,10 +406,10 @@ def test_the_tpdo_watchdog_is_timed_from_the_due_sync_whatever_the_tpdo_period(e
         r.close()
 
 
-def test_a_stalled_cycle_is_not_a_silent_drive(rig: Rig) -> None:
+def test_a_stalled_cycle_is_not_a_silent_drive(fast_rig: Rig) -> None:
     """The cycle stops right after the SYNC that brings a TPDO1 (a page fault, another process) for
     ten times the watchdog's bound: the TPDO1 is waiting when it resumes, and nothing trips."""
-    pair = enabled(rig)
+    pair = enabled(fast_rig)
     _cycles(pair, 9)
     pair.send_currents(0.0, 0.0)  # the tenth SYNC: a TPDO1 due (every 2)
     time.sleep(10 * FAST.tpdo_timeout_s)
@@ -433,18 +444,18 @@ def test_master_heartbeat_on_the_bus(rig: Rig) -> None:
         observer.shutdown()
 
 
-def test_sdo_timeout_names_the_node(rig: Rig) -> None:
-    rig.start_peer(("az",))  # node 2 is absent
-    pair = rig.make_pair()
+def test_sdo_timeout_names_the_node(fast_rig: Rig) -> None:
+    fast_rig.start_peer(("az",))  # node 2 is absent
+    pair = fast_rig.make_pair()
     pair.az.configure()
     with pytest.raises(AmplifierTimeoutError, match=r"node 2: no SDO answer reading 0x1000 sub 0"):
         pair.el.configure()
 
 
-def test_drive_that_never_reaches_switched_on(rig: Rig) -> None:
-    rig._peer = {"refuse": 0x07}
-    rig.start_peer()
-    pair = rig.make_pair()
+def test_drive_that_never_reaches_switched_on(fast_rig: Rig) -> None:
+    fast_rig._peer = {"refuse": 0x07}
+    fast_rig.start_peer()
+    pair = fast_rig.make_pair()
     started = time.monotonic()
     with pytest.raises(AmplifierTimeoutError, match=r"node 1: expected state 'switched on' "
                        r"within 0.2 s after controlword 0x07 \(SWITCH_ON\); last statusword "
