@@ -21,6 +21,7 @@ from drivers.cia402.codec import (
 from drivers.cia402.config import AmplifierConfig
 from drivers.cia402.cyclic import CyclicLink, FrameTrace, GenericCyclic, cyclic_link
 from drivers.cia402.drive import Cia402Drive
+from drivers.cia402.offcycle import OffCycleRecorder, SharedFrameTrace
 from drivers.errors import AmplifierConfigError, AmplifierError, BusError
 from drivers.roles import DriveStop, StopReport
 
@@ -98,6 +99,8 @@ class CurrentAmplifierPair:
     ----------
     bus : an open python-can bus (see :func:`drivers.cia402.bus.open_bus`)
     config : node ids, gains and timing
+    trace : where every frame is copied (the run's CAN trace), from the
+        first one the notifier takes in; see :meth:`record_frames`
 
     Attributes
     ----------
@@ -106,9 +109,10 @@ class CurrentAmplifierPair:
     clamped_az, clamped_el : whether the last :meth:`send_currents` clamped
     """
 
-    def __init__(self, bus: can.BusABC, config: AmplifierConfig) -> None:
+    def __init__(self, bus: can.BusABC, config: AmplifierConfig, trace: SharedFrameTrace | None = None) -> None:
         self._bus = bus
         self._trace: FrameTrace | None = None
+        self._offcycle: OffCycleRecorder | None = None
         self._config = config
         self._channel = str(getattr(bus, "channel_info", bus))
         self.network = canopen.Network(bus)
@@ -120,6 +124,7 @@ class CurrentAmplifierPair:
         # Any SDO of a drive (the pair's or a caller's own) restarts the notifier.
         self.az = Cia402Drive(self.network, config.az, config, self._sdo_in_background)
         self.el = Cia402Drive(self.network, config.el, config, self._sdo_in_background)
+        self.record_frames(trace)
         self._receive_in_background()
         self._sync = can.Message(arbitration_id=SYNC_COB_ID, data=b"", is_extended_id=False)
         self._heartbeat_msg = can.Message(
@@ -147,10 +152,30 @@ class CurrentAmplifierPair:
         self.clamped_el = False
         self._stop_report: StopReport | None = None  # the last disable's, until the next enable
 
-    def record_frames(self, trace: FrameTrace | None) -> None:
-        """Copy the cyclic phase's frames (sent, and those handed on) into ``trace``
-        from the next :meth:`enable` on (the run's CAN trace); None: no more."""
-        self._trace = trace
+    def record_frames(self, trace: SharedFrameTrace | None) -> None:
+        """Copy every frame into ``trace`` (the run's CAN trace); None: no more.
+
+        From now on, what canopen sends (SDO, NMT, the scan's requests), what
+        the pair sends itself (the master heartbeat and guarding requests in
+        the background, the disable frames) and whatever the notifier takes in
+        go to ``trace.record_shared`` (:mod:`drivers.cia402.offcycle`); from the
+        next :meth:`enable` on, the cyclic phase's frames (sent, and those
+        handed on) go to ``trace.record`` from the cycle's thread. A frame is
+        recorded once: the cyclic path neither uses canopen's send nor the
+        notifier.
+        """
+        with self._reception_lock:
+            running = self._notifier is not None
+            self._stop_notifier()  # restarted below with the recorder first among its listeners
+            self.network.__dict__.pop("send_message", None)
+            self._trace = trace
+            self._offcycle = None if trace is None else OffCycleRecorder(trace)
+            if self._offcycle is not None:
+                # an attribute of this network only; canopen's objects call it through the network
+                wrapped = self._offcycle.send_message(self.network.send_message)
+                self.network.send_message = wrapped  # type: ignore[method-assign]
+            if running:
+                self._receive_in_background()
 
     @property
     def config(self) -> AmplifierConfig:
@@ -200,7 +225,11 @@ class CurrentAmplifierPair:
                 # fails at once, and at the session's SCHED_FIFO priority on its
                 # CPU it never yields to this thread to be told which notifier to
                 # stop; it spun until something else blocked it (up to 30 s).
-                notifier = can.Notifier([], [*self.network.listeners, stop_on_error], timeout=_NOTIFIER_POLL_S)
+                # the recorder ahead of canopen's listener: an answer is recorded
+                # before the request it unblocks sends the next one
+                first = [] if self._offcycle is None else [self._offcycle]
+                listeners = [*first, *self.network.listeners, stop_on_error]
+                notifier = can.Notifier([], listeners, timeout=_NOTIFIER_POLL_S)
                 stop_on_error.notifier = notifier
                 notifier.add_bus(self._bus)
                 self._notifier = notifier
@@ -208,6 +237,9 @@ class CurrentAmplifierPair:
 
     def _receive_in_cycle(self) -> None:
         """Cyclic phase: stop the notifier; :meth:`receive` reads the bus from now on."""
+        self._stop_notifier()
+
+    def _stop_notifier(self) -> None:
         with self._reception_lock:
             notifier, self._notifier = self._notifier, None
             if notifier is not None:
@@ -218,6 +250,22 @@ class CurrentAmplifierPair:
     def cyclic(self) -> bool:
         """True in the cyclic phase (after :meth:`enable`, before :meth:`disable`)."""
         return self._notifier is None and not self._closed
+
+    def _send(self, msg: can.Message) -> None:
+        """A frame of the pair's own off the cycle (heartbeat, guarding, disable), recorded if traced.
+
+        Raises
+        ------
+        can.CanError
+            From the bus.
+        """
+        recorder = self._offcycle
+        if recorder is None:
+            self._bus.send(msg)
+            return
+        t = time.monotonic()
+        self._bus.send(msg)
+        recorder.sent(t, msg)
 
     # --- heartbeat -----------------------------------------------------------
     @property
@@ -252,7 +300,7 @@ class CurrentAmplifierPair:
         # The first one now, in the caller's thread: a drive whose consumer starts
         # when it is configured (right after this) hears the master at once.
         try:
-            self._bus.send(self._heartbeat_msg)
+            self._send(self._heartbeat_msg)
         except can.CanError as exc:
             raise BusError(f"{self._channel}: master heartbeat not sent: {exc}") from exc
         thread = threading.Thread(target=self._background_heartbeat, name="master-heartbeat", daemon=True)
@@ -281,7 +329,7 @@ class CurrentAmplifierPair:
                 continue
             last_sent = now
             try:
-                send = self._bus.send
+                send = self._send
                 send(self._heartbeat_msg)
                 for frame in self._guard_frames():
                     send(frame)
@@ -500,9 +548,9 @@ class CurrentAmplifierPair:
     def _send_disable_frames(self) -> str:
         """RPDO1 "disable voltage, 0 torque" to both drives and a SYNC; why not, or ""."""
         try:
-            self._bus.send(self.az.rpdo)
-            self._bus.send(self.el.rpdo)
-            self._bus.send(self._sync)
+            self._send(self.az.rpdo)
+            self._send(self.el.rpdo)
+            self._send(self._sync)
         except can.CanError as exc:
             logger.warning("%s: disable frames not sent: %s", self._channel, exc)
             return str(exc)

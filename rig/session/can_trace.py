@@ -1,13 +1,20 @@
 """The CAN trace of a run: every frame the master sent and received.
 
-The real-time thread only packs each frame into a preallocated ring
-(``struct.pack_into``, no allocation, no lock); a writer thread appends the
-filled part of the ring to ``can-trace.raw`` with one ``os.write`` (the GIL
-is released while the kernel copies); and a converter in its own process,
+Two ways in. The cyclic path's frames, from the real-time thread, are only
+packed into a preallocated ring (:meth:`CanTrace.record`: ``struct.pack_into``,
+no allocation, no lock). Everything else - the bring-up's and the safe stop's
+SDOs, NMT, heartbeats, EMCY, the disable frames, from whichever thread sends
+or receives them, in any phase - goes through :meth:`CanTrace.record_shared`,
+a list under a lock that the ring's thread never takes. A writer thread
+appends the filled part of the ring to ``can-trace.raw`` with one
+``os.write`` (the GIL is released while the kernel copies), and the shared
+frames after it; and a converter in its own process,
 at a lower priority and off the loop's CPU, turns the raw records into the
 format asked for with python-can's writers (BLF by default, ASC, or
 candump's text log). So the formatting, compression and Python objects of
-python-can never run in the loop's process while it cycles. If the
+python-can never run in the loop's process while it cycles. The two ways in
+interleave in the raw file chunk by chunk; the converter writes the frames
+in time order (it holds the last :data:`REORDER_S` back to sort them). If the
 converter fails, the raw file stays and ``python -m rig.session.can_trace
 RAW OUT`` converts it again.
 
@@ -19,6 +26,7 @@ length and the data (zero-padded).
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import os
 import struct
@@ -35,6 +43,10 @@ MAGIC = b"GRCANTR1"
 HEADER = struct.Struct("<8sd")
 RECORD = struct.Struct("<dIBB2x8s")
 RX, REMOTE, ERROR = 1, 2, 4
+#: The converter writes a frame once it has read one this much later: a
+#: shared frame is in the file at most a flush interval (50 ms) plus its
+#: ``send`` after its time, far less than this.
+REORDER_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -97,6 +109,12 @@ class CanTrace:
         self._head = 0  # frames recorded; written by the real-time thread only
         self._tail = 0  # frames written to the file; by the writer only
         self.frames_dropped = 0
+        # the frames off the cycle, from any thread (at most capacity_frames between two flushes)
+        self._shared: list[bytes] = []
+        self._shared_lock = threading.Lock()
+        self._shared_frames = 0
+        self._shared_dropped = 0
+        self._closed = False
         self._error: str | None = None
         self.summary: TraceSummary | None = None  # what close() found
         self._fd = os.open(self.raw_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
@@ -117,11 +135,28 @@ class CanTrace:
         self._pack(self._ring, (head % self._capacity) * RECORD.size, timestamp_s, can_id, flags, len(data), data)
         self._head = head + 1
 
+    def record_shared(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
+        """One frame from any thread but the cycle's (off-cycle traffic); after :meth:`close`, ignored."""
+        rec = RECORD.pack(timestamp_s, can_id, flags, len(data), bytes(data))
+        with self._shared_lock:
+            if self._closed:
+                return
+            if len(self._shared) >= self._capacity:
+                self._shared_dropped += 1
+                return
+            self._shared.append(rec)
+            self._shared_frames += 1
+
     @property
     def frames(self) -> int:
-        return self._head
+        """Frames recorded so far, both ways in."""
+        return self._head + self._shared_frames
 
     def _flush(self) -> None:
+        self._flush_ring()
+        self._flush_shared()
+
+    def _flush_ring(self) -> None:
         head, tail = self._head, self._tail
         if head == tail:
             return
@@ -132,6 +167,14 @@ class CanTrace:
             while chunk:
                 chunk = chunk[os.write(self._fd, chunk) :]
         self._tail = head
+
+    def _flush_shared(self) -> None:
+        with self._shared_lock:
+            shared, self._shared = self._shared, []
+        if shared:
+            chunk = memoryview(b"".join(shared))
+            while chunk:
+                chunk = chunk[os.write(self._fd, chunk) :]
 
     def _write_loop(self) -> None:
         if self._writer_cpu is not None:
@@ -150,6 +193,8 @@ class CanTrace:
         """Write what is left and wait for the converter (after the drives are safe)."""
         self._stop.set()
         self._writer.join()
+        with self._shared_lock:
+            self._closed = True  # what comes now (a late answer) is no part of this run's file
         if self._error is None:
             try:
                 self._flush()
@@ -162,8 +207,8 @@ class CanTrace:
         self.summary = TraceSummary(
             str(self.path) if converted else None,
             str(self.raw_path),
-            self._head,
-            self.frames_dropped,
+            self.frames,
+            self.frames_dropped + self._shared_dropped,
             converted,
             self._error,
         )
@@ -219,13 +264,18 @@ class _Converter:
 
 
 def read_raw(fh: BinaryIO) -> tuple[float, list[tuple[float, int, int, bytes]]]:
-    """The epoch offset and every complete record of a raw trace file."""
+    """The epoch offset and every complete record of a raw trace file, in time order."""
     epoch_offset_s = _read_header(fh)
     frames = []
     while len(rec := fh.read(RECORD.size)) == RECORD.size:
         t, can_id, flags, dlc, data = RECORD.unpack(rec)
         frames.append((t, can_id, flags, data[:dlc]))
+    frames.sort(key=_time)  # stable: frames of one time stay as recorded
     return epoch_offset_s, frames
+
+
+def _time(frame: tuple[float, int, int, bytes]) -> float:
+    return frame[0]
 
 
 def _read_header(fh: BinaryIO) -> float:
@@ -276,6 +326,11 @@ def convert(raw: Path, out: Path, follow_stdin: bool = False) -> int:
 
                 threading.Thread(target=wait_for_end_of_input, daemon=True).start()
             pending = b""
+            held: list[
+                tuple[float, int, int, bytes]
+            ] = []  # read, not yet written (sorted on the way out)
+            newest_s = float("-inf")
+            in_order = True
             while True:
                 last_pass = done or stdin_done.is_set()
                 chunk = fh.read(1 << 20)
@@ -283,6 +338,23 @@ def convert(raw: Path, out: Path, follow_stdin: bool = False) -> int:
                 n = len(pending) // RECORD.size
                 for i in range(n):
                     t, can_id, flags, dlc, data = RECORD.unpack_from(pending, i * RECORD.size)
+                    if t < newest_s:
+                        in_order = False
+                    else:
+                        newest_s = t
+                    held.append((t, can_id, flags, data[:dlc]))
+                pending = pending[n * RECORD.size :]
+                at_end = not chunk and last_pass
+                if not in_order:
+                    held.sort(key=_time)
+                    in_order = True
+                # what is REORDER_S older than the newest frame read cannot be overtaken any more
+                ready = (
+                    len(held)
+                    if at_end
+                    else bisect.bisect_right(held, newest_s - REORDER_S, key=_time)
+                )
+                for t, can_id, flags, data in held[:ready]:
                     writer.on_message_received(
                         can.Message(
                             timestamp=t + offset_s,
@@ -291,16 +363,16 @@ def convert(raw: Path, out: Path, follow_stdin: bool = False) -> int:
                             is_remote_frame=bool(flags & REMOTE),
                             is_error_frame=bool(flags & ERROR),
                             is_rx=bool(flags & RX),
-                            dlc=dlc,
-                            data=data[:dlc],
+                            dlc=len(data),
+                            data=data,
                             channel=0,
                         )
                     )
-                count += n
-                pending = pending[n * RECORD.size :]
+                count += ready
+                del held[:ready]
+                if at_end:
+                    return count
                 if not chunk:
-                    if last_pass:
-                        return count
                     time.sleep(0.05)
     finally:
         writer.stop()

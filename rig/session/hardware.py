@@ -16,6 +16,7 @@ from types import TracebackType
 import can
 
 from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair, DriveAxisConfig, open_bus
+from drivers.cia402.offcycle import SharedFrameTrace
 from drivers.stim300 import Stim300Gyro, open_stim300
 from rig.config.emulator import emulator_config
 from rig.config.rigfile import AxisSection, RigConfig
@@ -124,7 +125,7 @@ def _pin_to_current_cpu() -> tuple[tuple[int, set[int]] | None, str]:
     return (threading.get_native_id(), before), f", pinned to CPU {cpu}"
 
 
-def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
+def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None, trace: SharedFrameTrace | None = None) -> RigHardware:
     """Open the rig the file describes.
 
     With no gyro port the in-process emulator is started and the real drivers
@@ -132,7 +133,9 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
     serial line; the emulator runs in the loop's thread, inside ``send``), in
     real time on a private virtual CAN channel and a pseudo-terminal, served by
     the emulator's own thread. Otherwise the CAN bus and serial port of the
-    file.
+    file. With a ``trace`` (the run's CAN trace), every frame on the drives'
+    bus is copied into it from the first one the master takes in
+    (:meth:`CurrentAmplifierPair.record_frames`).
 
     In lockstep the calling thread is pinned to the CPU it is on until
     :meth:`RigHardware.close`, and the session's threads (notifier,
@@ -192,7 +195,7 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None) -> RigHardware:
             gyro = open_stim300(cfg.gyro.port, cfg.gyro.baudrate, cfg.gyro_mapping(), low_latency=cfg.gyro.low_latency)
             desc = f"CAN {cfg.can.interface}:{cfg.can.channel}, gyro {cfg.gyro.port}"
         undo.callback(gyro.close)
-        amplifiers = CurrentAmplifierPair(bus, amplifier_config(cfg))
+        amplifiers = CurrentAmplifierPair(bus, amplifier_config(cfg), trace)
         undo.pop_all()
     return RigHardware(gyro, amplifiers, bus, emulator, desc, lock, affinity)
 

@@ -286,10 +286,9 @@ class Session:
             self._can_trace(run_dir, helpers) as trace,
             self._pinned() as pin_line,
             self._fifo() as fifo_line,
-            open_rig(self.cfg, self.time_mode) as hw,
+            open_rig(self.cfg, self.time_mode, trace) as hw,
         ):
             log.info("session %s on %s", run_dir.name, hw.description)
-            hw.amplifiers.record_frames(trace)
             # Real time: nothing but the loop at its priority on its CPU. The
             # sample writer is a process on the other CPUs; the master
             # heartbeat's watch (started here, enable() finds it running)

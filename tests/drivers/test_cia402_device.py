@@ -10,7 +10,9 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import struct
+import threading
 import time
+from collections import Counter
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -442,6 +444,69 @@ def test_master_heartbeat_on_the_bus(rig: Rig) -> None:
         assert observer.recv(0.1) is None
     finally:
         observer.shutdown()
+
+
+class _ListTrace:
+    """A trace that keeps, for each frame, which way in it took and from which thread."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[str, str, float, int, bytes, int]] = []
+
+    def record(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
+        self.frames.append(("cycle", threading.current_thread().name, timestamp_s, can_id, bytes(data), flags))
+
+    def record_shared(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
+        self.frames.append(("shared", threading.current_thread().name, timestamp_s, can_id, bytes(data), flags))
+
+
+def _witness(bus: can.BusABC, into: list[tuple[int, bytes]]) -> None:
+    send = bus.send
+
+    def send_and_witness(msg: can.Message, timeout: float | None = None) -> None:
+        into.append((msg.arbitration_id, bytes(msg.data)))
+        send(msg, timeout)
+
+    bus.send = send_and_witness  # type: ignore[method-assign]
+
+
+def test_a_traced_pair_records_every_frame_once_the_cycle_s_from_its_thread(rig: Rig) -> None:
+    """Bring-up, a hand-over with background heartbeats, cycles, an SDO in the
+    cycle, the disable: each frame either end sent is in the trace once, the
+    cyclic path's by ``record`` from the cycle's thread, all else by ``record_shared``."""
+    sent: list[tuple[int, bytes]] = []
+    answered: list[tuple[int, bytes]] = []
+    _witness(rig.master_bus, sent)
+    _witness(rig.peer_bus, answered)
+    rig.start_peer()
+    pair = rig.make_pair()
+    trace = _ListTrace()
+    pair.record_frames(trace)
+    pair.enable()
+    enabled_at = time.monotonic()
+    time.sleep(5 * FAST.master_heartbeat_period_s)  # the hand-over: the background thread keeps the heartbeat
+    _cycles(pair, 6)
+    assert pair.az.read_state()[1] is S.OPERATION_ENABLED  # an SDO in the cyclic phase
+    _cycles(pair, 6)
+    pair.disable()
+    time.sleep(0.1)  # the notifier takes in the last answers
+    pair.close()
+    tx = [(f[3], f[4]) for f in trace.frames if not f[5] & 1]
+    rx = [(f[3], f[4]) for f in trace.frames if f[5] & 1]
+    assert Counter(tx) == Counter(sent)
+    assert not Counter(rx) - Counter(answered)
+    # not taken in: at most a peer's heartbeat sent as the notifier stopped
+    assert {f[0] for f in Counter(answered) - Counter(rx)} <= {0x701, 0x702}
+    cycle = [f for f in trace.frames if f[0] == "cycle"]
+    assert {f[1] for f in cycle} == {threading.current_thread().name}
+    assert {0x080, 0x201, 0x202, 0x181, 0x182} <= {f[3] for f in cycle} <= {0x080, 0x201, 0x202, 0x77F, 0x181, 0x182, 0x701, 0x702}
+    assert len([f for f in cycle if f[3] == 0x080]) == 12
+    shared_ids = {f[3] for f in trace.frames if f[0] == "shared"}
+    assert {0x000, 0x601, 0x602, 0x581, 0x582, 0x77F} <= shared_ids
+    first_cycle = next(f[2] for f in trace.frames if f[0] == "cycle")
+    handover = [f for f in trace.frames if f[1] == "master-heartbeat" and enabled_at < f[2] < first_cycle]
+    assert handover and {(f[0], f[3], f[4]) for f in handover} == {("shared", 0x77F, b"\x05")}
+    pair.record_frames(None)
+    assert "send_message" not in pair.network.__dict__
 
 
 def test_sdo_timeout_names_the_node(fast_rig: Rig) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -111,7 +112,7 @@ def test_the_raw_trace_converts_again_from_the_command_line(tmp_path: Path) -> N
 
 
 # --- a run's trace, whole system ------------------------------------------------
-def _stabilizing_run(tmp_path: Path, trace_format: TraceFormat):  # type: ignore[no-untyped-def]
+def _stabilizing_run(tmp_path: Path, trace_format: TraceFormat, duration_s: float = 0.5):  # type: ignore[no-untyped-def]
     import dataclasses
 
     from controller.runtime import AntiWindup
@@ -129,7 +130,7 @@ def _stabilizing_run(tmp_path: Path, trace_format: TraceFormat):  # type: ignore
     session = Session(cfg, tmp_path / "runs")
     design = design_to_directory(cfg, tmp_path / "design", plots=False)
     controller = runtime_controller(cfg, load_artifact(design.controller_path), AntiWindup.OBSERVER)
-    return session.run(controller, label="traced", duration_s=0.5, artifact_path=design.controller_path)
+    return session.run(controller, label="traced", duration_s=duration_s, artifact_path=design.controller_path)
 
 
 def test_a_run_keeps_its_cycle_traffic_as_blf_that_python_can_reads_frame_for_sample(tmp_path: Path) -> None:
@@ -146,9 +147,11 @@ def test_a_run_keeps_its_cycle_traffic_as_blf_that_python_can_reads_frame_for_sa
     rpdo_az = [m for m in sent if m.arbitration_id == 0x201]
     syncs = [m for m in sent if m.arbitration_id == 0x080]
     # one RPDO1 per axis and one SYNC per sample acted on, after the cycle
-    # that enable() sends with zero torque (decoded here from CiA 301/402:
-    # RPDO1 = 0x200 + node, controlword u16 then target torque i16)
-    assert len(rpdo_az) == len(syncs) == samples.size + 1 == 1001
+    # that enable() sends with zero torque, and one more of each at the safe
+    # stop (decoded here from CiA 301/402: RPDO1 = 0x200 + node, controlword
+    # u16 then target torque i16; "disable voltage" is controlword 0)
+    assert len(rpdo_az) == len(syncs) == samples.size + 2 == 1002
+    assert bytes(rpdo_az.pop().data) == bytes(4)
     controlword, first_torque = struct.unpack_from("<Hh", bytes(rpdo_az[0].data))
     assert (controlword & 0x0F, first_torque) == (0x0F, 0)  # enable operation, no torque yet
     torque_az = np.array([struct.unpack_from("<Hh", bytes(m.data))[1] for m in rpdo_az[1:]])
@@ -166,3 +169,123 @@ def test_a_run_with_the_trace_off_has_none(tmp_path: Path) -> None:
     out = _stabilizing_run(tmp_path, TraceFormat.OFF)
     assert "can_trace" not in out.summary
     assert not list(out.run_dir.glob("can-trace.*"))
+
+
+def test_frames_from_other_threads_are_counted_and_come_out_in_time_order(tmp_path: Path) -> None:
+    trace = CanTrace(tmp_path, TraceFormat.ASC, flush_interval_s=0.01)
+    t0 = time.monotonic()
+    for k in range(200):  # the cycle's frames, 0.5 ms apart
+        trace.record(t0 + k * 5e-4, 0x201, bytes([k]), 0)
+    time.sleep(0.1)  # written, and read by the converter, before the off-cycle frames below come
+    # an SDO exchange and a heartbeat recorded from three threads, between those frames in time
+    shared = [
+        (t0 + 0.01001, 0x601, bytes.fromhex("4041600000000000"), 0),
+        (t0 + 0.01002, 0x581, bytes.fromhex("4b41600027120000"), RX),
+        (t0 + 0.05001, 0x77F, bytes.fromhex("05"), 0),
+    ]
+    threads = [threading.Thread(target=trace.record_shared, args=frame) for frame in reversed(shared)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    summary = trace.close()
+    trace.record_shared(t0 + 1.0, 0x700, b"", 0)  # after close: no part of the file
+    assert summary.frames == 203 and summary.frames_dropped == 0 and summary.converted
+    messages = list(can.ASCReader(summary.path))
+    assert len(messages) == 203
+    times = [m.timestamp for m in messages]
+    assert times == sorted(times)
+    ids = [m.arbitration_id for m in messages]
+    assert ids[21:23] == [0x601, 0x581] and ids[103] == 0x77F  # after the frames at 10 ms and at 50 ms
+    request, answer = messages[21], messages[22]
+    assert (bytes(request.data), request.is_rx) == (bytes.fromhex("4041600000000000"), False)
+    assert (bytes(answer.data), answer.is_rx) == (bytes.fromhex("4b41600027120000"), True)
+    with open(summary.raw_path, "rb") as fh:
+        assert [f[1] for f in read_raw(fh)[1]] == ids  # the raw file read back in the same order
+
+
+def test_a_run_keeps_the_whole_conversation_from_the_first_sdo_to_the_last_disable(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every frame on the in-process link (an independent record of the wire,
+    both ends' sends) is in the trace once, in order, with its direction; the
+    frames are read with python-can's own readers of each format."""
+    from collections import Counter
+
+    from rig.emulator.inproc import InProcessBus
+    from rig.session.can_trace import convert
+
+    wire: list[tuple[bool, int, bytes]] = []  # (received by the master, id, data)
+    send = InProcessBus.send
+
+    def send_and_witness(self: InProcessBus, msg: can.Message, timeout: float | None = None) -> None:
+        wire.append((not self.channel.endswith("-master"), msg.arbitration_id, bytes(msg.data)))
+        send(self, msg, timeout)
+
+    monkeypatch.setattr(InProcessBus, "send", send_and_witness)
+    out = _stabilizing_run(tmp_path, TraceFormat.BLF, duration_s=0.05)
+    doc = out.summary["can_trace"]
+    assert doc["converted"] and doc["frames_dropped"] == 0
+    run = out.run_dir
+    convert(run / "can-trace.raw", run / "again.asc")
+    convert(run / "can-trace.raw", run / "again.log")
+    blf = list(can.BLFReader(run / "can-trace.blf"))
+    asc = list(can.ASCReader(run / "again.asc"))
+    log = list(can.LogReader(run / "again.log"))
+    assert len(blf) == len(asc) == len(log) == doc["frames"] == len(wire) > 500
+    for messages in (blf, asc, log):
+        assert [(m.arbitration_id, bytes(m.data)) for m in messages] == [(m.arbitration_id, bytes(m.data)) for m in blf]
+    times = [m.timestamp for m in blf]
+    assert times == sorted(times)
+    frames = [(m.is_rx, m.arbitration_id, bytes(m.data)) for m in blf]
+    assert [m.is_rx for m in asc] == [f[0] for f in frames]  # (candump's log has no direction)
+    # none twice, none missing: what each end sent, as a whole and, the master's
+    # heartbeat (its own thread) aside, in the order sent
+    assert Counter(frames) == Counter(wire)
+    assert [f for f in frames if f[1] != 0x77F] == [f for f in wire if f[1] != 0x77F]
+
+    def sdo(node: int, request: str, answer: str) -> list[tuple[bool, int, bytes]]:
+        return [(False, 0x600 + node, bytes.fromhex(request)), (True, 0x580 + node, bytes.fromhex(answer))]
+
+    def index(pattern: list[tuple[bool, int, bytes]], start: int = 0) -> int:
+        return next(i for i in range(start, len(frames)) if frames[i : i + len(pattern)] == pattern)
+
+    # CiA 301: SDO upload of 0x1000 (ccs 2: 0x40), answered expedited with 4 bytes
+    # (0x43): device type 0x00020192, the CiA 402 profile (0x192) of a servo drive
+    first_sdo = next(i for i, f in enumerate(frames) if 0x601 <= f[1] <= 0x67F and not f[0])
+    assert frames[first_sdo : first_sdo + 2] == sdo(1, "4000100000000000", "4300100092010200")
+    assert index(sdo(2, "4000100000000000", "4300100092010200")) > first_sdo
+    # before it: each drive's boot-up (0x700 + id, state 0) and the master's first heartbeat (0x77F: 0x05)
+    assert frames[:first_sdo][:2] == [(True, 0x701, b"\x00"), (True, 0x702, b"\x00")]
+    assert (False, 0x77F, b"\x05") in frames[:first_sdo]
+    # NMT start (0x000: command 0x01, node) and the enable by SDO: controlword
+    # 0x6040 written (0x2B, u16) with 6, 7, 15, the statusword 0x6041 read (0x40 -> 0x4B, u16) after each
+    for node in (1, 2):
+        start = index([(False, 0x000, bytes([0x01, node]))])
+        enable = [
+            *sdo(node, "4041600000000000", "4b41600040020000"),  # switch on disabled (0x0040), remote
+            *sdo(node, "2b40600006000000", "6040600000000000"),
+            *sdo(node, "4041600000000000", "4b41600021020000"),  # ready to switch on
+            *sdo(node, "2b40600007000000", "6040600000000000"),
+            *sdo(node, "4041600000000000", "4b41600023020000"),  # switched on
+            *sdo(node, "2b4060000f000000", "6040600000000000"),
+            *sdo(node, "4041600000000000", "4b41600027120000"),  # operation enabled, target followed
+        ]
+        assert index(enable, start) > start
+    # the cycle: RPDO1 of both drives and the SYNC, then the TPDO1s
+    cycle_start = index([(False, 0x201, bytes.fromhex("0f000000")), (False, 0x202, bytes.fromhex("0f000000"))])
+    assert frames[cycle_start + 2] == (False, 0x080, b"")
+    assert sum(1 for f in frames if f[1] == 0x080) > 100
+    assert {(True, 0x181), (True, 0x182)} <= {(f[0], f[1]) for f in frames[cycle_start:]}
+    # the safe stop: RPDO1 "disable voltage, 0 torque" and a SYNC, then by SDO to each drive
+    # target torque 0x6071 = 0, controlword 0x6040 = 0, statusword read back: switch on disabled
+    stop = index([(False, 0x201, bytes(4)), (False, 0x202, bytes(4)), (False, 0x080, b"")], cycle_start)
+    for node in (1, 2):
+        disable = [
+            *sdo(node, "2b71600000000000", "6071600000000000"),
+            *sdo(node, "2b40600000000000", "6040600000000000"),
+            *sdo(node, "4041600000000000", "4b41600040020000"),
+        ]
+        assert index(disable, stop) > stop
+    # and the last exchange of the run (the master's heartbeat runs until the rig closes)
+    assert [f for f in frames if f[1] != 0x77F][-2:] == sdo(2, "4041600000000000", "4b41600040020000")
