@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: setup demo test lint bench clean
+.PHONY: setup demo test test-fast lint bench clean
 
 $(STAMP): pyproject.toml
 	python3 -m venv $(VENV)
@@ -25,6 +25,11 @@ lint: setup
 
 test: lint
 	$(PY) -m pytest
+
+# while developing: the unit tests, without the whole-system ones marked slow
+# (sessions, processes, real time, acceptance, qemu); `make test` runs all
+test-fast: setup
+	$(PY) -m pytest -m "not slow" -q
 
 bench: setup
 	for b in benchmarks/bench_*.py; do echo "== $$b"; $(PY) $$b || exit 1; done

@@ -142,6 +142,7 @@ def dense_sampled_curves(K: ct.StateSpace, delay_samples: int, w: np.ndarray) ->
     return ws, wt
 
 
+@pytest.mark.slow
 def test_at_1_khz_with_one_sample_of_delay_it_passes_all_three_tests(result_1khz) -> None:
     f = result_1khz.figures_discrete
     assert f.closed_loop_stable
@@ -156,6 +157,7 @@ def test_at_1_khz_with_one_sample_of_delay_it_passes_all_three_tests(result_1khz
     assert result_1khz.discrete.nstates == 12 and result_1khz.discrete.dt == pytest.approx(1e-3)
 
 
+@pytest.mark.slow
 def test_the_sampled_data_peaks_agree_with_a_dense_grid(result_1khz) -> None:
     K, f = result_1khz.discrete, result_1khz.figures_discrete
     w = np.geomspace(1e-2, math.pi / K.dt, 40000)
@@ -165,6 +167,7 @@ def test_the_sampled_data_peaks_agree_with_a_dense_grid(result_1khz) -> None:
         assert peak >= dense.max() * (1 - 1e-9)  # the refinement is never below the grid
 
 
+@pytest.mark.slow
 def test_the_continuous_counterpart_peaks_agree_with_ab13dd_and_a_dense_grid(result_1khz) -> None:
     """The continuous loops (no hold, no delay) of the delay-aware controller:
     the figures come from ab13dd; a dense grid of G(jw) K(jw) agrees."""
@@ -211,6 +214,7 @@ def test_the_delay_aware_controller_is_tuned_to_its_delay(result_1khz) -> None:
     assert objective_1.peak(result_1khz.discrete) <= 1.0 < objective_0.peak(result_1khz.discrete)
 
 
+@pytest.mark.slow
 def test_a_fractional_delay_is_designed_for_and_verified_with() -> None:
     spec = dataclasses.replace(SPEC, computation_delay_samples=0, computation_delay_fraction=0.4)
     r = run_design(spec)

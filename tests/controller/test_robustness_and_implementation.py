@@ -55,6 +55,7 @@ def rel(a, b):
     return abs(a - b) / abs(b)
 
 
+@pytest.mark.slow
 def test_continuous_peaks_agree_with_a_dense_grid(result):
     K = result.full.controller
     f = result.figures_full
@@ -69,6 +70,7 @@ def test_continuous_peaks_agree_with_a_dense_grid(result):
     assert rel(f.robust_performance_peak_hz, w[np.argmax(ws + wt)] / (2 * math.pi)) < 0.05
 
 
+@pytest.mark.slow
 def test_sampled_loop_peaks_agree_with_a_dense_grid(result):
     K = result.discrete
     f = result.figures_discrete

@@ -391,6 +391,7 @@ def _cycles(pair: CurrentAmplifierPair, n: int, period_s: float = 0.0005) -> Non
         pair.receive()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("every_n_sync", [1, 2, 99, 240])
 def test_the_tpdo_watchdog_is_timed_from_the_due_sync_whatever_the_tpdo_period(every_n_sync: int) -> None:
     """No false trip for any TPDO period the schema allows (1..240 SYNCs): the bound starts at the
@@ -408,6 +409,7 @@ def test_the_tpdo_watchdog_is_timed_from_the_due_sync_whatever_the_tpdo_period(e
         r.close()
 
 
+@pytest.mark.slow
 def test_a_stalled_cycle_is_not_a_silent_drive(fast_rig: Rig) -> None:
     """The cycle stops right after the SYNC that brings a TPDO1 (a page fault, another process) for
     ten times the watchdog's bound: the TPDO1 is waiting when it resumes, and nothing trips."""

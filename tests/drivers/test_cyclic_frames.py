@@ -152,6 +152,7 @@ def test_slcan_reception_first_hands_on_frames_recv_had_queued(adapter: tuple[in
     assert got.frames == [(0x181, b"\xbb")]
 
 
+@pytest.mark.slow
 def test_an_slcan_adapter_on_a_pyserial_url_takes_python_cans_path() -> None:
     bus = open_bus("slcan", "loop://", 1_000_000)
     try:

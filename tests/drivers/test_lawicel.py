@@ -101,6 +101,7 @@ frames = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(frames)
 def test_the_codec_and_python_cans_slcan_agree_both_ways(peer: slcanBus, msg: can.Message) -> None:

@@ -291,6 +291,7 @@ def expected_lost(counters: list[int]) -> list[int]:
     return [0] + [(b - a - 1) & 0xFF for a, b in itertools.pairwise(counters)]
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None)
 @given(streams(), st.data())
 def test_stream_property(stream: Stream, data: st.DataObject) -> None:

@@ -120,6 +120,7 @@ def test_fractional_delay_is_exact() -> None:
     assert gain_db < 1e-4 and phase_deg < 1e-3
 
 
+@pytest.mark.slow
 def test_substep_path_equals_lifted_path_and_friction_slows_the_axis() -> None:
     far = AxisTruth(travel_limits_rad=(-1e9, 1e9))  # forces the per-substep path
     lifted = DiscreteTruth(GimbalTruth(), T_S)
@@ -135,6 +136,7 @@ def test_substep_path_equals_lifted_path_and_friction_slows_the_axis() -> None:
     assert np.max(np.abs(y[:, 0])) < 1e-3
 
 
+@pytest.mark.slow
 def test_saturation_travel_limits_resonance_coupling_and_base_motion() -> None:
     sat = DiscreteTruth(GimbalTruth(az=AxisTruth(current_limit_A=1.0)), T_S)
     assert abs(simulate(sat, np.ones(8000), np.zeros(8000))[-1, 0] - 2.18 / 1.15) < 1e-4
@@ -169,6 +171,7 @@ def test_saturation_travel_limits_resonance_coupling_and_base_motion() -> None:
     assert sum(a * a / 2 for _, a, _ in spec.tones_az) == pytest.approx(3e-4)
 
 
+@pytest.mark.slow
 def test_the_in_place_stepper_follows_the_pure_step() -> None:
     """The emulator's stepper (delay line and base tones in one product) is the same model."""
     base = BaseMotion(tones_az=((1.0, 0.01, 0.3), (37.0, 0.002, 1.0)), tones_el=((5.0, 0.02, 0.0),))

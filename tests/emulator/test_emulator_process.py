@@ -57,6 +57,7 @@ DEFAULT_INTERFACE = "slcan" if socketcan_problem("vcan0") else "socketcan"
     [([], DEFAULT_INTERFACE), (["--transport", "slcan", "--lockstep"], "slcan")],
     ids=["no-arguments", "slcan"],
 )
+@pytest.mark.slow
 def test_emulate_process_serves_another_process(argv: list[str], interface: str) -> None:
     proc = subprocess.Popen(
         [sys.executable, "-m", "rig.emulator", *argv],
@@ -109,6 +110,7 @@ def test_emulate_process_serves_another_process(argv: list[str], interface: str)
             proc.wait()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", ["epos4", "rated-current"])
 def test_a_strict_drive_profile_in_its_own_process_over_slcan_in_real_time(profile: str, tmp_path: Path) -> None:
     """The emulator as a bench would have it (own process, real time, SLCAN) with a strict
@@ -212,6 +214,7 @@ def test_with_no_transport_socketcan_where_it_can_be_used_else_slcan(tmp_path: P
     assert _config(["--transport", "virtual", "--channel", "mine"])[1] == "virtual:mine"
 
 
+@pytest.mark.slow
 def test_socketcan_that_cannot_be_served_is_one_line_and_exit_2() -> None:
     channel = "gimbalrig-none0"  # no such interface on any machine
     proc = subprocess.run(
@@ -225,6 +228,7 @@ def test_socketcan_that_cannot_be_served_is_one_line_and_exit_2() -> None:
     )
 
 
+@pytest.mark.slow
 def test_emulate_with_a_bad_rig_file_is_one_line_and_exit_2(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text(default_config_text().replace("bitrate = 1000000", "bitrate = 3"))

@@ -81,6 +81,7 @@ def run(rig: Rig, u_az: np.ndarray, u_el: np.ndarray) -> np.ndarray:
     return y[:-1]
 
 
+@pytest.mark.slow
 def test_frequency_response_on_the_wire_matches_the_truth(rig: Rig) -> None:
     n = 3 * N_PERIOD
     u_az, u_el = multisine(n, seed=3), multisine(n, seed=4)
@@ -105,6 +106,7 @@ def test_frequency_response_on_the_wire_matches_the_truth(rig: Rig) -> None:
     assert max(w[0] for w in worst) > 0.0
 
 
+@pytest.mark.slow
 def test_step_on_the_wire_shows_gain_and_delay(rig: Rig) -> None:
     n = 3000
     y = run(rig, np.full(n, 1.0), np.full(n, 1.0))
@@ -258,6 +260,7 @@ def test_over_current_faults_the_drive_with_an_emcy() -> None:
         close_rig(r)
 
 
+@pytest.mark.slow
 def test_real_time_mode_paces_the_datagrams_on_its_own_clock() -> None:
     r = open_rig(TimeMode.REALTIME)
     try:

@@ -111,6 +111,7 @@ def run(tmp_path: Path, *faults: str, seconds: float = 2.0):  # type: ignore[no-
     return Session(cfg, tmp_path).run(open_loop_controller(T_S), duration_s=seconds)
 
 
+@pytest.mark.slow
 def test_in_lockstep_a_fault_lands_on_the_loops_sample(tmp_path: Path) -> None:
     """Sample n of the schedule is the loop's sample n: lockstep campaigns are exact."""
     out = run(tmp_path, "gyro-drop=3@1000")
@@ -132,6 +133,7 @@ def test_in_lockstep_a_fault_lands_on_the_loops_sample(tmp_path: Path) -> None:
         ("emcy=az:0x2310@1000", StopReason.EMERGENCY, 1000),
     ],
 )
+@pytest.mark.slow
 def test_each_fault_from_the_rig_file_ends_in_its_safe_stop(tmp_path: Path, fault: str, reason: StopReason, at: int) -> None:
     out = run(tmp_path, fault)
     r = out.result
@@ -143,6 +145,7 @@ def test_each_fault_from_the_rig_file_ends_in_its_safe_stop(tmp_path: Path, faul
         assert drive["state"] != "OPERATION_ENABLED" and drive["current_ref_A"] == 0.0
 
 
+@pytest.mark.slow
 def test_a_silent_bus_trips_the_tpdo_watchdog_in_seconds_and_the_stop_is_not_confirmed(tmp_path: Path) -> None:
     """The drives still obey but say nothing: TPDO1 overdue ([can] tpdo_timeout_s = 0.05 s of wall time
     after the SYNC that was due, i.e. some hundreds of lockstep samples), and no disable can be confirmed."""
@@ -161,6 +164,7 @@ def test_a_silent_bus_trips_the_tpdo_watchdog_in_seconds_and_the_stop_is_not_con
         assert drive["state"] != "OPERATION_ENABLED" and drive["current_ref_A"] == 0.0
 
 
+@pytest.mark.slow
 def test_a_stall_of_the_emulator_in_lockstep_holds_the_loop_without_a_false_heartbeat_loss(tmp_path: Path) -> None:
     out = run(tmp_path, "stall=0.3@500", seconds=0.5)
     assert out.result.reason is StopReason.COMPLETED, out.result.detail

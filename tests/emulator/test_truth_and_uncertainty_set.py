@@ -11,6 +11,7 @@ inside the set, and the tests of eq 23–25 remain the acceptance criterion.
 """
 
 import numpy as np
+import pytest
 
 from controller.design import DesignSpec, run_design
 from controller.plant import pade2_tf
@@ -41,6 +42,7 @@ def test_the_exact_delay_is_inside_eq20_21_up_to_199_hz_elevation_and_510_hz_azi
     assert not inside_az[(f > 515) & (f < 1000)].all()
 
 
+@pytest.mark.slow
 def test_the_loop_tolerates_the_actual_perturbation_with_a_wide_margin():
     result = run_design(DesignSpec())
     _, T = sampled_loop_sensitivities(DesignSpec().plant(), result.discrete, 0)

@@ -67,6 +67,7 @@ def test_the_autocorrelation_is_the_normalized_one() -> None:
     assert r.autocorrelation[0] == pytest.approx(0.5, abs=0.03)
 
 
+@pytest.mark.slow
 def test_white_innovations_are_rarely_called_inadequate() -> None:
     # the verdict's false alarm on white innovations of the predicted size: each
     # whiteness test at 0.1 %, the NIS tests widened; 2000 runs of 6000 samples

@@ -66,6 +66,7 @@ def relative_errors(r: IdentificationResult, k: int, J: float, B: float) -> tupl
     return abs(r.inertia_kgm2[k] / J - 1), abs(r.viscous_friction_Nms_per_rad[k] / B - 1)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("axis", ["az", "el"])
 def test_converges_on_the_simplified_model_from_wrong_guesses(axis: str) -> None:
     J, B = TABLE_2[axis]
@@ -104,6 +105,7 @@ def run(structure: ModelStructure, tuning: EkfTuning, u: np.ndarray, y: np.ndarr
     [ModelStructure(), ModelStructure(DelayModel.PADE2), ModelStructure(DelayModel.SAMPLES, coulomb=True)],
     ids=lambda s: s.label,
 )
+@pytest.mark.slow
 def test_the_exact_discretization_and_the_rk4_reference_agree(structure: ModelStructure) -> None:
     u = sine(1.0)
     y = measured_rates(u, seed=4)
@@ -132,6 +134,7 @@ def test_one_exact_step_of_the_mean_is_rk4_in_the_limit(structure: ModelStructur
     np.testing.assert_allclose(out[Discretization.EXACT], out[Discretization.RK4], rtol=1e-8, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_the_written_out_update_is_filterpys() -> None:
     u = sine(0.2)
     y = measured_rates(u, seed=2)
@@ -159,6 +162,7 @@ def test_the_parameters_are_held_until_the_motion_stands_out_of_the_noise() -> N
     assert 0.005 < first * T_S < 0.03
 
 
+@pytest.mark.slow
 def test_the_papers_coordinates_still_converge_from_a_mild_guess() -> None:
     # eq 15 as printed (x5 = J, x6 = B_v), with the projection onto the bounds
     u = sine(2.0)
@@ -222,6 +226,7 @@ def test_mismatched_or_bad_arrays_and_settings_are_refused() -> None:
     assert issubclass(IdentificationError, ValueError)
 
 
+@pytest.mark.slow
 def test_a_reversed_axis_diverges_and_is_never_a_result() -> None:
     # the gyro (or the current) with the wrong sign: the filter wants J < 0
     u = sine(1.0)

@@ -62,6 +62,7 @@ def identify(truth: str, guess: tuple[float, float], structure: ModelStructure, 
     ("truth", "guess", "delay", "tolerance"),
     [(t, g, d, tol) for t, g in itertools.product(TRUTHS, GUESSES) for d, tol in ((DelayModel.LAG, 0.01), (DelayModel.SAMPLES, 0.001))],
 )
+@pytest.mark.slow
 def test_converges_within_3_s_to_the_truth_inside_its_stated_uncertainty(
     truth: str, guess: tuple[float, float], delay: DelayModel, tolerance: float
 ) -> None:
@@ -81,6 +82,7 @@ def test_converges_within_3_s_to_the_truth_inside_its_stated_uncertainty(
     assert r.consistency.verdict is Adequacy.ADEQUATE, r.consistency.reasons
 
 
+@pytest.mark.slow
 def test_the_lags_bias_is_what_its_model_error_reports() -> None:
     # the filter sigma covers noise only: the lag's bias is tens of sigma, the model error covers it
     for truth, (J, B) in TRUTHS.items():
@@ -98,6 +100,7 @@ def test_the_lags_bias_is_what_its_model_error_reports() -> None:
         assert "bias bound" in doc["model_error_is"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("guess", [(0.5, 0.5), (2.0, 2.0)])
 def test_the_pade_factor_of_eq_11_is_delay_consistent_too(guess: tuple[float, float]) -> None:
     r = identify("paper", guess, ModelStructure(DelayModel.PADE2))
@@ -106,6 +109,7 @@ def test_the_pade_factor_of_eq_11_is_delay_consistent_too(guess: tuple[float, fl
     assert r.inertia.model_error_source == "samples"
 
 
+@pytest.mark.slow
 def test_coulomb_friction_is_flagged_by_the_default_model() -> None:
     r = identify("paper", (1.0, 1.0), ModelStructure(), coulomb_Nm=0.2)
     c = r.consistency
@@ -119,6 +123,7 @@ def test_coulomb_friction_is_flagged_by_the_default_model() -> None:
 @pytest.mark.parametrize(
     ("guess", "delay"), list(itertools.product(GUESSES, (DelayModel.LAG, DelayModel.SAMPLES)))
 )
+@pytest.mark.slow
 def test_with_the_coulomb_term_J_B_and_F_c_within_5_percent(guess: tuple[float, float], delay: DelayModel) -> None:
     # B_v and F_c are nearly collinear at one frequency: their sigma is 5 times J's and B_v's
     # without the term (F_c's 0.45 %), so the criterion is one for 5 %: 0.5 % (3 sigma 1.5 %)
@@ -132,6 +137,7 @@ def test_with_the_coulomb_term_J_B_and_F_c_within_5_percent(guess: tuple[float, 
     assert r.coulomb_friction_Nm is not None and r.coulomb_friction_Nm.shape == r.time_s.shape
 
 
+@pytest.mark.slow
 def test_a_structural_resonance_is_flagged() -> None:
     u = sine(SECONDS)
     y = measured_rates(u, resonance=Resonance(60.0, 0.05, 3.0), seed=8)

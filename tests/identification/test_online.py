@@ -36,6 +36,7 @@ def log() -> tuple[np.ndarray, np.ndarray]:
     return u, measured_rates(u, seed=21)
 
 
+@pytest.mark.slow
 def test_feeding_sample_by_sample_or_in_blocks_is_the_batch(log: tuple[np.ndarray, np.ndarray]) -> None:
     u, y = log
     batch = identify_axis(AxisModel(), T_S, u, y, 0.5 * J, 2 * B)
@@ -54,6 +55,7 @@ def test_feeding_sample_by_sample_or_in_blocks_is_the_batch(log: tuple[np.ndarra
         assert r.inertia == batch.inertia
 
 
+@pytest.mark.slow
 def test_the_model_error_is_the_reference_filters_difference(log: tuple[np.ndarray, np.ndarray]) -> None:
     u, y = log
     ident = OnlineIdentifier(AxisModel(), T_S, J, B)
@@ -73,6 +75,7 @@ def test_the_model_error_is_the_reference_filters_difference(log: tuple[np.ndarr
     assert coulomb.delay is DelayModel.SAMPLES and coulomb.coulomb_smoothing_rad_s == 4 * ModelStructure().coulomb_smoothing_rad_s
 
 
+@pytest.mark.slow
 def test_polling_while_it_converges(log: tuple[np.ndarray, np.ndarray]) -> None:
     u, y = log
     ident = OnlineIdentifier(AxisModel(), T_S, 2 * J, 0.5 * B, structure=ModelStructure(DelayModel.SAMPLES))
@@ -114,6 +117,7 @@ def test_without_the_model_error_it_says_so(log: tuple[np.ndarray, np.ndarray]) 
     assert r.reference_structure is None
 
 
+@pytest.mark.slow
 def test_the_result_document_is_json(log: tuple[np.ndarray, np.ndarray]) -> None:
     u, y = log
     r = identify_axis(AxisModel(), T_S, u, y, J, B, structure=ModelStructure(coulomb=True))
@@ -131,6 +135,7 @@ def test_the_result_document_is_json(log: tuple[np.ndarray, np.ndarray]) -> None
     assert doc["initial_guess"] == {"J_kgm2": J, "B_v_Nms_per_rad": B, "F_c_Nm": 0.0}
 
 
+@pytest.mark.slow
 def test_after_a_divergence_every_call_raises(log: tuple[np.ndarray, np.ndarray]) -> None:
     u, y = log
     ident = OnlineIdentifier(AxisModel(), T_S, J, B)

@@ -94,6 +94,7 @@ def verdicts(result: AcceptanceResult) -> list[Verdict]:
 
 
 # --- the default gimbal ------------------------------------------------------------
+@pytest.mark.slow
 def test_the_default_gimbal_passes_both_policies_and_the_multisine_meets_the_accuracy_in_realistic_noise(
     tmp_path: Path, designed: Path
 ) -> None:
@@ -115,6 +116,7 @@ def test_the_default_gimbal_passes_both_policies_and_the_multisine_meets_the_acc
     assert 0.7 < figures["in set"].value < 0.9  # the design's computation delay the emulator has not
 
 
+@pytest.mark.slow
 def test_the_stepped_sine_meets_the_accuracy_in_realistic_noise_and_passes(tmp_path: Path, designed: Path) -> None:
     cfg = with_truth(**REALISTIC_NOISE)
     grid = FrequencyOption(0.5, 400.0, 24)
@@ -137,6 +139,7 @@ def test_the_stepped_sine_meets_the_accuracy_in_realistic_noise_and_passes(tmp_p
 
 
 # --- what a grid steps over -------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("damping", [0.01, 0.005])
 def test_a_light_50_hz_mode_fails_stability_naming_its_frequency(tmp_path: Path, designed: Path, damping: float) -> None:
     cfg = with_truth(az=dict(resonance_hz=50.0, resonance_damping=damping, resonance_peak_gain=3.0))
@@ -149,6 +152,7 @@ def test_a_light_50_hz_mode_fails_stability_naming_its_frequency(tmp_path: Path,
     assert [c.verdict for c in result.checks[2:]] == [Verdict.SKIPPED] * 3
 
 
+@pytest.mark.slow
 def test_the_stepped_sine_steps_over_the_50_hz_mode_and_still_fails_stability(tmp_path: Path, designed: Path) -> None:
     cfg = with_truth(az=dict(resonance_hz=50.0, resonance_damping=0.005, resonance_peak_gain=3.0))
     result = accept(cfg, tmp_path, designed, method=Method.STEPPED)
@@ -159,6 +163,7 @@ def test_the_stepped_sine_steps_over_the_50_hz_mode_and_still_fails_stability(tm
     assert not result.passed
 
 
+@pytest.mark.slow
 def test_three_times_the_delay_limit_cycles_against_the_clamp_and_fails_stability(tmp_path: Path, designed: Path) -> None:
     cfg = with_truth(delay_s=3 * 4.5e-3)
     result = accept(cfg, tmp_path, designed)
@@ -170,6 +175,7 @@ def test_three_times_the_delay_limit_cycles_against_the_clamp_and_fails_stabilit
 
 
 # --- the two policies ---------------------------------------------------------------
+@pytest.mark.slow
 def test_ten_percent_more_inertia_passes_production_and_fails_paper(tmp_path: Path, designed: Path) -> None:
     cfg = with_truth(az=dict(inertia_kgm2=1.1 * 0.1736), el=dict(inertia_kgm2=1.1 * 0.063), **REALISTIC_NOISE)
     result = accept(cfg, tmp_path, designed)
@@ -189,6 +195,7 @@ def test_ten_percent_more_inertia_passes_production_and_fails_paper(tmp_path: Pa
     assert (paper.run.run_dir / "report.md").read_text().startswith("# Acceptance: FAILED")
 
 
+@pytest.mark.slow
 def test_twice_the_delay_is_stable_but_outside_the_set_and_fails_both_policies(tmp_path: Path, designed: Path) -> None:
     result = accept(with_truth(delay_s=2 * 4.5e-3), tmp_path, designed)
     by_id = {c.id: c for c in result.checks}
@@ -202,6 +209,7 @@ def test_twice_the_delay_is_stable_but_outside_the_set_and_fails_both_policies(t
 
 
 # --- the records and files ----------------------------------------------------------
+@pytest.mark.slow
 def test_the_report_carries_the_records_the_frd_file_and_junit_cases_with_their_times(
     tmp_path: Path, designed: Path
 ) -> None:
@@ -237,6 +245,7 @@ def test_the_report_carries_the_records_the_frd_file_and_junit_cases_with_their_
     assert (run_dir / "figure9.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_a_descending_frequency_list_gives_the_measurement_and_verdict_of_the_ascending_one(
     tmp_path: Path, designed: Path
 ) -> None:
@@ -261,6 +270,7 @@ def junit_kinds(run_dir: Path) -> list[str]:
     return out
 
 
+@pytest.mark.slow
 def test_an_excitation_that_saturates_the_current_is_no_valid_measurement_but_no_instability(
     tmp_path: Path, designed: Path
 ) -> None:
@@ -274,6 +284,7 @@ def test_an_excitation_that_saturates_the_current_is_no_valid_measurement_but_no
     assert junit_kinds(result.run.run_dir) == ["passed", "failure", "passed", "skipped", "skipped"]
 
 
+@pytest.mark.slow
 def test_a_safety_stop_is_an_incomplete_measurement_and_the_report_has_every_check(
     tmp_path: Path, designed: Path
 ) -> None:
@@ -314,6 +325,7 @@ def rig_file_at_1_khz_with_one_sample_of_delay(tmp_path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_at_1_khz_the_delay_aware_controller_passes_with_rp_at_most_1_and_the_papers_does_not(tmp_path: Path) -> None:
     """NP < 1, RS < 1 and RP <= 1 (not the default 1.05) on the measured S_o;
     the paper's controller on the same rig misses RP <= 1, and its own

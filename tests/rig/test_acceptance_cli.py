@@ -18,6 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "rig.cli.main", "accept"]
 
 
+@pytest.mark.slow
 def test_accept_passes_the_default_rig_with_exit_status_0(tmp_path: Path) -> None:
     ok = subprocess.run([*CLI, "--runs", str(tmp_path), "--serial", "SN-1"], cwd=ROOT, capture_output=True, text=True)
     assert ok.returncode == 0, ok.stderr
@@ -44,6 +45,7 @@ def test_accept_passes_the_default_rig_with_exit_status_0(tmp_path: Path) -> Non
         (["--amplitude", "0.1"], "--amplitude sets the stepped sine's amplitude: use it with --method stepped"),
     ],
 )
+@pytest.mark.slow
 def test_bad_input_is_one_line_before_anything_runs(tmp_path: Path, args: list[str], message: str) -> None:
     bad = subprocess.run([*CLI, "--runs", str(tmp_path), *args], cwd=ROOT, capture_output=True, text=True)
     assert bad.returncode == 2
@@ -56,6 +58,7 @@ def _sigint_as_at_a_terminal() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+@pytest.mark.slow
 def test_ctrl_c_mid_sweep_stops_safely_and_keeps_the_partial_measurement_marked_incomplete(tmp_path: Path) -> None:
     proc = subprocess.Popen(
         [*CLI, "--runs", str(tmp_path), "--method", "stepped"], cwd=ROOT, stdout=subprocess.PIPE,

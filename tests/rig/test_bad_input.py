@@ -394,7 +394,13 @@ def test_a_bad_rig_file_is_refused_in_one_line(
 OPTION_NAMES = [c[0] for c in _options(Path("/x"))]
 
 
-@pytest.mark.parametrize("name", OPTION_NAMES)
+# the one case that takes seconds (it is the first to start the identify job)
+_SLOW_OPTIONS = {"identify-runs-is-a-file"}
+
+
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.slow) if n in _SLOW_OPTIONS else n for n in OPTION_NAMES]
+)
 def test_a_bad_option_or_companion_file_is_refused_in_one_line(bad: Path, capsys: pytest.CaptureFixture[str], name: str) -> None:
     (argv, expect) = {n: (a, e) for n, a, e in _options(bad)}[name]
     before = _outputs(bad)

@@ -93,6 +93,7 @@ def test_a_failed_conversion_keeps_the_raw_trace_and_says_why(tmp_path: Path) ->
         assert len(read_raw(fh)[1]) == 3
 
 
+@pytest.mark.slow
 def test_the_raw_trace_converts_again_from_the_command_line(tmp_path: Path) -> None:
     trace = CanTrace(tmp_path, TraceFormat.LOG)
     _traffic(trace, 0.0)
@@ -133,6 +134,7 @@ def _stabilizing_run(tmp_path: Path, trace_format: TraceFormat, duration_s: floa
     return session.run(controller, label="traced", duration_s=duration_s, artifact_path=design.controller_path)
 
 
+@pytest.mark.slow
 def test_a_run_keeps_its_cycle_traffic_as_blf_that_python_can_reads_frame_for_sample(tmp_path: Path) -> None:
     from rig.session.runlog import read_samples
 
@@ -165,6 +167,7 @@ def test_a_run_keeps_its_cycle_traffic_as_blf_that_python_can_reads_frame_for_sa
     assert {0x181, 0x182} <= {m.arbitration_id for m in messages if m.is_rx}  # the drives' TPDO1s
 
 
+@pytest.mark.slow
 def test_a_run_with_the_trace_off_has_none(tmp_path: Path) -> None:
     out = _stabilizing_run(tmp_path, TraceFormat.OFF)
     assert "can_trace" not in out.summary
@@ -204,6 +207,7 @@ def test_frames_from_other_threads_are_counted_and_come_out_in_time_order(tmp_pa
         assert [f[1] for f in read_raw(fh)[1]] == ids  # the raw file read back in the same order
 
 
+@pytest.mark.slow
 def test_a_run_keeps_the_whole_conversation_from_the_first_sdo_to_the_last_disable(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -34,6 +34,7 @@ def test_init_refuses_to_overwrite_without_force(
     assert load_config(path) == DEFAULT
 
 
+@pytest.mark.slow
 def test_design_writes_artifact_and_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
     assert main(["design", "--no-compare", "--out", str(out), "--no-plots"]) == 0
@@ -62,6 +63,7 @@ def test_design_with_a_bad_config_is_one_line_naming_the_key(
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_design_reads_the_config(tmp_path: Path) -> None:
     cfg = tmp_path / "rig.toml"
     cfg.write_text(default_config_text().replace("sample_rate_hz = 2000.0", "sample_rate_hz = 1000.0"))
@@ -71,6 +73,7 @@ def test_design_reads_the_config(tmp_path: Path) -> None:
     assert json.loads((out / "design-report.json").read_text())["rig_file"] == str(cfg)
 
 
+@pytest.mark.slow
 def test_design_1_does_not_recover(tmp_path: Path) -> None:
     """§5.1: design 1 (the eq 18 weight as shaping filter) misses nominal performance."""
     out = tmp_path / "out"
@@ -81,6 +84,7 @@ def test_design_1_does_not_recover(tmp_path: Path) -> None:
     assert report["discrete"]["nominal_performance_peak"] > 1.0
 
 
+@pytest.mark.slow
 def test_design_at_1_khz_delay_aware_records_its_method_and_delay_beside_the_papers(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -120,6 +124,7 @@ def test_design_at_1_khz_delay_aware_records_its_method_and_delay_beside_the_pap
     assert rows[2][8] == "pass" and rows[5][8] == "FAIL"
 
 
+@pytest.mark.slow
 def test_the_rig_files_method_and_delay_are_the_designs(tmp_path: Path) -> None:
     cfg = tmp_path / "rig.toml"
     text = default_config_text().replace('method = "paper"', 'method = "delay-aware"')
@@ -145,6 +150,7 @@ def test_design_refuses_a_rate_the_rig_file_would_refuse(
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_run_and_accept_refuse_a_1_khz_controller_on_the_2_khz_rig(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -165,6 +171,7 @@ def test_design_rejects_a_design_other_than_1_or_2(capsys: pytest.CaptureFixture
     assert "invalid choice: 3" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_design_with_plots_writes_figures_5_6_8(tmp_path: Path) -> None:
     out = tmp_path / "out"
     assert main(["design", "--no-compare", "--out", str(out)]) == 0
@@ -175,6 +182,7 @@ def test_design_with_plots_writes_figures_5_6_8(tmp_path: Path) -> None:
     assert (out / "controller.json").is_file()
 
 
+@pytest.mark.slow
 def test_run_on_the_built_in_emulator_writes_a_run_directory(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -191,6 +199,7 @@ def test_run_on_the_built_in_emulator_writes_a_run_directory(
     assert "stopped: completed" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_demo_prints_the_attenuation_next_to_the_analytic_sensitivity(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -365,6 +365,7 @@ def test_a_configuration_the_loop_would_trip_on_falsely_or_the_bus_cannot_carry_
     assert message in config_error(path)
 
 
+@pytest.mark.slow
 def test_every_sample_rate_the_schema_allows_works_with_the_default_limits(tmp_path: Path) -> None:
     """The watchdogs are in seconds: no allowed rate makes the defaults trip falsely (or be refused)."""
     from rig.session.hardware import amplifier_config
@@ -450,6 +451,7 @@ def _a_different_valid_value(section: object, key: str) -> object | None:
     return None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("path", "section"), SECTIONS, ids=[".".join(p) for p, _ in SECTIONS])
 def test_every_subset_of_a_sections_keys_keeps_that_sections_own_defaults(
     path: tuple[str, ...], section: object

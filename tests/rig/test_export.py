@@ -98,6 +98,7 @@ def float32_reference(ctrl: RuntimeController, errors: np.ndarray) -> np.ndarray
     return np.array(rows)
 
 
+@pytest.mark.slow
 @needs_compiler
 @pytest.mark.parametrize("which", ["paper, 2 kHz", "delay-aware, 1 kHz"])
 def test_the_c_steps_match_the_python_step(
@@ -126,6 +127,7 @@ def test_the_c_steps_match_the_python_step(
     assert drift < 1e-4 and bound.bound_A < 0.02
 
 
+@pytest.mark.slow
 @needs_compiler
 def test_the_float_bound_is_not_vacuous(paper_2khz: RuntimeController, tmp_path: Path) -> None:
     """A float step with one coefficient off by 1e-4 relative drifts beyond
@@ -141,6 +143,7 @@ def test_the_float_bound_is_not_vacuous(paper_2khz: RuntimeController, tmp_path:
     assert np.abs(c_float[:, 2:4] - ua).max() > float_error_bound(ctrl, errors).bound_A
 
 
+@pytest.mark.slow
 @needs_compiler
 def test_gimbal_rig_export_check_prints_the_figures(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rig = tmp_path / "rig.toml"
@@ -195,6 +198,7 @@ def test_a_bad_prefix_is_refused(prefix: str, paper_2khz: RuntimeController) -> 
         export_c(paper_2khz, prefix=prefix)
 
 
+@pytest.mark.slow
 def test_export_of_a_bad_prefix_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     design_to_directory(DEFAULT, tmp_path / "d", plots=False)
     code = main(["export", "--controller", str(tmp_path / "d" / "controller.json"), "--c", str(tmp_path / "c"), "--prefix", "a-b"])
@@ -203,6 +207,7 @@ def test_export_of_a_bad_prefix_is_one_line(tmp_path: Path, capsys: pytest.Captu
     assert err.startswith("gimbal-rig export: prefix 'a-b' must be a C identifier") and err.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_export_refuses_an_artifact_of_another_rate(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], delay_aware_1khz: tuple[Path, RuntimeController]
 ) -> None:
@@ -213,6 +218,7 @@ def test_export_refuses_an_artifact_of_another_rate(
     assert not (tmp_path / "c").exists()
 
 
+@pytest.mark.slow
 @needs_compiler
 def test_check_export_reports_what_it_measured(paper_2khz: RuntimeController) -> None:
     errors = check_sequence(paper_2khz.sample_time_s, duration_s=1.0)

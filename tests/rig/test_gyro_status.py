@@ -75,6 +75,7 @@ def with_faults(*faults: str, **status: StatusReaction):  # type: ignore[no-unty
     return dataclasses.replace(DEFAULT, emulator=emulator, gyro=gyro)
 
 
+@pytest.mark.slow
 def test_a_system_integrity_error_stops_before_the_flagged_sample_is_acted_on(tmp_path: Path) -> None:
     out = Session(with_faults("gyro-status=0x80@1000"), tmp_path).run(open_loop_controller(T_S), duration_s=2.0)
     r = out.result
@@ -86,6 +87,7 @@ def test_a_system_integrity_error_stops_before_the_flagged_sample_is_acted_on(tm
         assert drive["state"] != "OPERATION_ENABLED" and drive["current_ref_A"] == 0.0
 
 
+@pytest.mark.slow
 def test_a_warned_flag_is_acted_on_counted_and_recorded(tmp_path: Path) -> None:
     out = Session(with_faults("gyro-status=0x20@1000"), tmp_path).run(open_loop_controller(T_S), duration_s=1.0)
     assert out.result.reason is StopReason.COMPLETED, out.result.detail
@@ -96,6 +98,7 @@ def test_a_warned_flag_is_acted_on_counted_and_recorded(tmp_path: Path) -> None:
     assert summary["gyro_status"]["outside_operating_conditions"] == 1000
 
 
+@pytest.mark.slow
 def test_the_rig_file_can_make_a_stopping_flag_a_warning(tmp_path: Path) -> None:
     cfg = with_faults("gyro-status=0x40@100", startup=StatusReaction.WARN)
     out = Session(cfg, tmp_path).run(open_loop_controller(T_S), duration_s=0.25)
@@ -103,6 +106,7 @@ def test_the_rig_file_can_make_a_stopping_flag_a_warning(tmp_path: Path) -> None
     assert out.summary["gyro_status"] == {"flagged_samples": 400, "startup": 400}
 
 
+@pytest.mark.slow
 def test_gyro_status_reactions_from_the_command_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rig = tmp_path / "rig.toml"
     text = default_config_text().replace("faults = []", 'faults = ["gyro-status=0x80@200"]')

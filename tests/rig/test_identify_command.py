@@ -108,6 +108,7 @@ def test_both_axes_in_one_session_converge_to_the_truth_and_stop(
     assert out.loop.samples * 5e-4 <= min(last + 0.3, 3.0)
 
 
+@pytest.mark.slow
 def test_the_session_writes_the_result_with_both_uncertainties_and_the_evidence(tmp_path: Path) -> None:
     status = _Terminal()
     cfg = emulator(HEAVY)
@@ -178,6 +179,7 @@ class _Terminal(io.StringIO):
         return True
 
 
+@pytest.mark.slow
 def test_one_axis_at_a_time_and_merging_into_a_plant_file(tmp_path: Path) -> None:
     cfg, plant = emulator(PAPER), tmp_path / "plant-parameters.json"
     first = identify_session(session(cfg, tmp_path), ("el",), duration_s=3.0, plant_path=plant)
@@ -191,6 +193,7 @@ def test_one_axis_at_a_time_and_merging_into_a_plant_file(tmp_path: Path) -> Non
     assert both["el"].inertia_kgm2 == first.axes["el"].estimate.inertia_kgm2
 
 
+@pytest.mark.slow
 def test_coulomb_friction_is_flagged_by_the_default_model_and_not_written(tmp_path: Path) -> None:
     cfg = emulator(PAPER, coulomb_az_Nm=0.2)
     out = identify_session(session(cfg, tmp_path), duration_s=3.0)
@@ -205,6 +208,7 @@ def test_coulomb_friction_is_flagged_by_the_default_model_and_not_written(tmp_pa
     assert evidence["axes"]["az"]["adequacy"] == "inadequate"
 
 
+@pytest.mark.slow
 def test_with_the_coulomb_term_J_B_v_and_F_c_come_within_5_percent(tmp_path: Path) -> None:
     cfg = emulator(PAPER, coulomb_az_Nm=0.2)
     # B_v and F_c are nearly collinear at one frequency: a looser criterion for a 5 % requirement
@@ -226,6 +230,7 @@ def test_with_the_coulomb_term_J_B_v_and_F_c_come_within_5_percent(tmp_path: Pat
     assert "coulomb_friction_model_error_Nm" in doc["axes"]["az"]
 
 
+@pytest.mark.slow
 def test_a_diverging_filter_is_one_error_and_no_result(tmp_path: Path) -> None:
     # a guess 20 times the truth: the truth lies below the filter's 0.1x bound, the estimate ends on it
     with pytest.raises(IdentificationFailedError, match=r"^az: the filter .* diverged") as info:
@@ -258,6 +263,7 @@ def test_bad_input_is_refused_before_anything_runs(tmp_path: Path, kwargs: dict[
     assert not (tmp_path / "runs").exists()
 
 
+@pytest.mark.slow
 def test_cli_identify_then_design_reads_the_plant_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "runs"
     assert main(["identify", "--axis", "el", "--duration", "3", "--lockstep", "--model", "samples",
@@ -289,6 +295,7 @@ def test_cli_identify_then_design_reads_the_plant_file(tmp_path: Path, capsys: p
     assert inputs["elevation"]["viscous_friction_Nms_per_rad"] == el.viscous_friction_Nms_per_rad
 
 
+@pytest.mark.slow
 def test_cli_an_inadequate_session_exits_1_with_the_evidence_kept(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     rig = tmp_path / "rig.toml"
     rig.write_text(AXES_TEXT + "[emulator.az]\ncoulomb_friction_Nm = 0.2\ngyro_arw_deg_sqrt_h = 0.15\n")
@@ -336,6 +343,7 @@ def test_the_identification_section_of_the_rig_file_is_validated(tmp_path: Path)
             load_config(path)
 
 
+@pytest.mark.slow
 def test_guesses_model_and_criterion_come_from_the_rig_file(tmp_path: Path) -> None:
     cfg = emulator(PAPER)
     ic = dataclasses.replace(
@@ -385,6 +393,7 @@ def test_design_with_a_malformed_plant_file_is_one_line(tmp_path: Path, capsys: 
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.slow
 def test_ctrl_c_ends_in_the_safe_stop_and_nothing_is_written(tmp_path: Path) -> None:
     import os
     import signal
@@ -421,6 +430,7 @@ def test_ctrl_c_ends_in_the_safe_stop_and_nothing_is_written(tmp_path: Path) -> 
     assert "Traceback" not in err, err
 
 
+@pytest.mark.slow
 def test_the_model_error_run_after_the_live_filter_is_the_identifiers_own() -> None:
     """The consumer runs the model error's filter after the live one, over the same rows:
     the same numbers as :class:`OnlineIdentifier` running both side by side."""
@@ -448,6 +458,7 @@ def test_the_model_error_run_after_the_live_filter_is_the_identifiers_own() -> N
         assert p.model_error == pytest.approx(q.model_error, rel=1e-12, abs=1e-15)
 
 
+@pytest.mark.slow
 def test_drives_that_cannot_be_enabled_are_the_error_not_the_identification(tmp_path: Path) -> None:
     from rig.errors import SafetyStopError
 

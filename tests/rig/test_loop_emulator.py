@@ -42,6 +42,7 @@ def disabled_at_zero(drives) -> bool:
     return all(state != "OPERATION_ENABLED" and current == 0.0 for state, current in drives.values())
 
 
+@pytest.mark.slow
 def test_base_motion_is_attenuated_by_the_analytic_sensitivity_of_the_sampled_loop(discrete, tmp_path):
     cfg = with_base_motion(DEFAULT, FREQS_HZ, AMPS_RAD_S)
     settle = int(2.0 / T_S)
@@ -68,6 +69,7 @@ def saturating_pulse(loop, hw):
     loop.az.set_disturbance(Samples(np.r_[np.zeros(start), np.full(n, 3.0)]))
 
 
+@pytest.mark.slow
 def test_saturation_for_half_a_second_recovers_without_windup(discrete, tmp_path):
     cfg = with_limits(DEFAULT, current_limit_A=0.5, max_saturation_s=2.0)
     end = int(0.6 / T_S)
@@ -103,6 +105,7 @@ K0 = 2000  # the fault is injected at this sample (1 s)
         ("EMCY", lambda emu: emu.inject_emcy("az", 0x4210), StopReason.EMERGENCY, 3),
     ],
 )
+@pytest.mark.slow
 def test_safe_stop_on_emulator_faults(discrete, tmp_path, name, inject, reason, bound_samples):
     def prepare(loop, hw):
         loop.el.set_disturbance(Trigger(K0, lambda: inject(hw.emulator)))
@@ -158,6 +161,7 @@ def test_master_heartbeat_runs_only_while_the_loop_is_alive(discrete, tmp_path):
         assert not hw.amplifiers.heartbeat_running
 
 
+@pytest.mark.slow
 def test_corrupt_gyro_stream_in_real_time_is_a_safe_stop_on_lost_samples(discrete, tmp_path):
     cfg = dataclasses.replace(DEFAULT, emulator=dataclasses.replace(DEFAULT.emulator, time_mode="realtime"))
 
@@ -182,6 +186,7 @@ def test_corrupt_gyro_stream_in_real_time_is_a_safe_stop_on_lost_samples(discret
     assert disabled_at_zero(drives)
 
 
+@pytest.mark.slow
 def test_can_send_error_stops_the_loop_and_the_drives_stop_themselves(discrete, tmp_path):
     with open_rig(DEFAULT) as hw:
         loop = ControlLoop(hw.gyro, hw.amplifiers, controller_from(discrete), loop_settings(DEFAULT))
@@ -199,6 +204,7 @@ def test_can_send_error_stops_the_loop_and_the_drives_stop_themselves(discrete, 
             assert d.state.name != "OPERATION_ENABLED" and d.current_ref_A == 0.0
 
 
+@pytest.mark.slow
 def test_an_artifact_for_another_sample_rate_is_refused_before_anything_is_enabled(tmp_path):
     cfg_1k = dataclasses.replace(DEFAULT, rig=dataclasses.replace(DEFAULT.rig, sample_rate_hz=1000.0))
     from rig.jobs.design import design_to_directory

@@ -48,6 +48,7 @@ def test_the_nominal_axis_keeps_the_parameters_and_the_exact_delay() -> None:
     assert a.gyro_quantization_deg_s is None
 
 
+@pytest.mark.slow
 def test_the_loop_model_is_python_controls_closed_loop(controller: ct.StateSpace) -> None:
     plant = nominal_sampled_plant((SPEC.azimuth, SPEC.elevation), T_S, 1)
     model = LoopModel.of(plant, controller)

@@ -14,6 +14,7 @@ from pathlib import Path
 import can
 import canopen
 import numpy as np
+import pytest
 import tomli_w
 
 from drivers.cia402 import eds_path
@@ -41,6 +42,7 @@ def _sigint_as_at_a_terminal() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+@pytest.mark.slow
 def test_sigint_to_gimbal_rig_run_ends_in_the_safe_stop(tmp_path):
     runs = tmp_path / "runs"
     proc = subprocess.Popen(
@@ -69,6 +71,7 @@ def statusword(node: canopen.RemoteNode) -> int:
     return int.from_bytes(node.sdo.upload(0x6041, 0), "little")
 
 
+@pytest.mark.slow
 def test_kill_9_of_the_loop_lets_the_emulated_drives_disable_themselves(tmp_path):
     emulator = subprocess.Popen(
         [*CLI, "emulate", "--transport", "slcan", "--lockstep"], cwd=ROOT, stdout=subprocess.PIPE, text=True

@@ -53,6 +53,7 @@ def run_with_stall(cfg: RigConfig, runs: Path, stall_s: float, seconds: float = 
         time.sleep(cfg.can.consumer_timeout_s + 0.2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stall_s", [0.02, 0.05, 0.1, 0.15])
 def test_a_stalled_loop_drops_the_backlog_resynchronizes_and_records_the_stall(
     emulator: tuple[EmulatorProcess, RigConfig], tmp_path: Path, stall_s: float
@@ -95,6 +96,7 @@ def test_a_stalled_loop_drops_the_backlog_resynchronizes_and_records_the_stall(
     assert "stale, dropped (a stall)" in legend
 
 
+@pytest.mark.slow
 def test_a_stall_beyond_the_limit_is_a_safe_stop_that_says_so(
     emulator: tuple[EmulatorProcess, RigConfig], tmp_path: Path
 ) -> None:
@@ -111,6 +113,7 @@ def test_a_stall_beyond_the_limit_is_a_safe_stop_that_says_so(
     assert len(read_samples(out.run_dir)) == r.samples  # the stale sample that stopped it is in the record
 
 
+@pytest.mark.slow
 def test_stale_samples_never_trip_a_lockstep_run(tmp_path: Path) -> None:
     """In lockstep the next sample waits for this one's SYNC: a slow scheduled call is no stall."""
     out = run_with_stall(DEFAULT, tmp_path, 0.05, seconds=1.0)

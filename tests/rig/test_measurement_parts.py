@@ -75,6 +75,7 @@ def test_low_crest_phases_beat_schroeder_and_random_phases() -> None:
     assert best <= crest(schroeder_phases(bins.size)) and best < 0.7 * random and best < 2.0
 
 
+@pytest.mark.slow
 def test_the_multisine_keeps_the_predicted_current_under_the_stated_fraction(model: LoopModel) -> None:
     plan = design_multisine(model, 2.0, 400.0, None, current_limit_A=4.0, slew_limit_A_per_s=20000.0, current_fraction=0.5)
     assert plan.predicted_peak_current_A.max() == pytest.approx(2.0, rel=1e-6)
@@ -93,6 +94,7 @@ def test_the_multisine_keeps_the_predicted_current_under_the_stated_fraction(mod
     np.testing.assert_allclose(d_az[reps * N : (reps + 1) * N], d_az[:N])
 
 
+@pytest.mark.slow
 def test_a_lower_fraction_scales_the_excitation_down(model: LoopModel) -> None:
     full = design_multisine(model, 2.0, 400.0, 50, 4.0, 20000.0, 1.0)
     quarter = design_multisine(model, 2.0, 400.0, 50, 4.0, 20000.0, 0.25)
@@ -212,6 +214,7 @@ def quiet_run(n_s: float, seed: int, tone: tuple[float, float] | None = None, gr
     return log, segs
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", range(8))
 def test_noise_alone_is_no_instability(seed: int) -> None:
     log, segs = quiet_run(6.0, seed)

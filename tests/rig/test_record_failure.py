@@ -30,6 +30,7 @@ WRITERS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("writer", list(WRITERS))
 def test_a_full_disk_is_a_safety_stop_with_the_summary_written(tmp_path: Path, writer: str) -> None:
     if writer == "process" and len(os.sched_getaffinity(0)) < 2:
@@ -73,6 +74,7 @@ def test_a_full_disk_is_a_safety_stop_with_the_summary_written(tmp_path: Path, w
     assert np.array_equal(read_samples(out.run_dir)["counter"][:1000] % 256, np.arange(1000) % 256)
 
 
+@pytest.mark.slow
 def test_a_run_directory_removed_mid_run_stops_the_loop_and_names_where_it_tried(tmp_path: Path) -> None:
     def prepare(loop, hw):  # type: ignore[no-untyped-def]
         loop.at_sample(500, lambda: shutil.rmtree(loop.recorder.dir.parent))
@@ -87,6 +89,7 @@ def test_a_run_directory_removed_mid_run_stops_the_loop_and_names_where_it_tried
     assert "\n" not in message
 
 
+@pytest.mark.slow
 def test_the_command_line_says_so_in_one_line(tmp_path: Path) -> None:
     runs = tmp_path / "runs"
     proc = subprocess.Popen(

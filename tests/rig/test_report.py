@@ -25,6 +25,7 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return session.run(open_loop_controller(DEFAULT.rig.sample_time_s), duration_s=0.5).run_dir
 
 
+@pytest.mark.slow
 def test_a_run_reads_back_as_a_dataframe_with_units_and_metadata(run_dir: Path) -> None:
     run = open_run(run_dir)
     df = run.frame()
@@ -39,6 +40,7 @@ def test_a_run_reads_back_as_a_dataframe_with_units_and_metadata(run_dir: Path) 
     assert run.config == DEFAULT and run.summary["samples"] == 1000
 
 
+@pytest.mark.slow
 def test_report_writes_the_figures_and_a_page(run_dir: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["report", str(run_dir)]) == 0
     for name in ("rates", "currents", "latency", "saturation"):
@@ -50,6 +52,7 @@ def test_report_writes_the_figures_and_a_page(run_dir: Path, capsys: pytest.Capt
     assert capsys.readouterr().out.startswith(f"wrote {run_dir / 'report.html'}")
 
 
+@pytest.mark.slow
 def test_report_renders_an_acceptance_report_when_there_is_one(run_dir: Path) -> None:
     (run_dir / "report.md").write_text("# Acceptance: PASSED\n\n| check | verdict |\n|---|---|\n| NP | pass |\n")
     try:
@@ -87,6 +90,7 @@ def test_the_sample_clock_counts_lost_samples() -> None:
     np.testing.assert_allclose(sample_clock_s(log, 0.5e-3), np.array([0, 1, 4, 5, 7]) * 0.5e-3)
 
 
+@pytest.mark.slow
 def test_the_worked_example_of_docs_scripting_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     doc = (Path(__file__).parents[2] / "docs" / "scripting.md").read_text()
     (code,) = re.findall(r"```python\n(.*?)```", doc, flags=re.S)

@@ -64,6 +64,7 @@ def _reset_at_a_terminal(rig: Path, answer: str) -> subprocess.CompletedProcess[
         os.close(slave)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("profile", "yes"), [("lenient", "--yes"), ("generic", "at a terminal")])
 def test_a_faulted_drive_is_reset_only_on_request_and_runs_again(tmp_path: Path, profile: str, yes: str) -> None:
     table = tomllib.loads(default_config_text())
@@ -122,6 +123,7 @@ def test_a_faulted_drive_is_reset_only_on_request_and_runs_again(tmp_path: Path,
         assert again.stdout.startswith("stopped: completed\n2000 samples, 0 lost")
 
 
+@pytest.mark.slow
 def test_the_history_is_cleared_only_with_clear_history(tmp_path: Path) -> None:
     """On the built-in emulator: a fresh drive with an empty history has nothing to reset or clear."""
     out = _cli("reset", "--clear-history", "--yes")

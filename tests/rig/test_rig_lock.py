@@ -59,6 +59,7 @@ def test_the_built_in_emulator_shares_nothing_and_takes_no_lock() -> None:
         pass
 
 
+@pytest.mark.slow
 def test_a_killed_holder_leaves_the_rig_free(pty_rig: RigConfig) -> None:
     code = (
         "import dataclasses, sys, time; from rig.config.rigfile import DEFAULT; from rig.session.lock import lock_rig;"
@@ -78,6 +79,7 @@ def test_a_killed_holder_leaves_the_rig_free(pty_rig: RigConfig) -> None:
         holder.kill()
 
 
+@pytest.mark.slow
 def test_a_second_run_on_a_rig_in_use_is_refused_and_the_first_runs_on(tmp_path: Path) -> None:
     with separate_emulator(["--transport", "slcan", "--lockstep"]) as emu:
         table = tomllib.loads(default_config_text())

@@ -86,6 +86,7 @@ def test_a_block_file_is_byte_for_byte_what_np_save_writes(tmp_path: Path) -> No
         assert (tmp_path / "samples" / name).read_bytes() == out.getvalue()
 
 
+@pytest.mark.slow
 def test_a_real_time_sessions_writer_process_writes_the_same_files(tmp_path: Path) -> None:
     """With writer_cpus the blocks go through a shared file to a writer process:
     the same files, every row, in order (more blocks than the shared slots)."""
@@ -131,6 +132,7 @@ def test_rows_the_writer_process_is_too_far_behind_for_are_written_by_the_loop_a
     assert np.array_equal(read_samples(tmp_path), expected)
 
 
+@pytest.mark.slow
 def test_the_writer_processs_failure_reaches_on_error_before_the_next_block_is_due(tmp_path: Path) -> None:
     """A real-time session's writer process answers a block it could not write with a
     failure: the recorder reads its answers every few rows while a block is out, so

@@ -18,6 +18,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from rig.config.emulator import on_separate_emulator
 from rig.config.rigfile import DEFAULT, RigConfig, default_config_text
 from rig.emulator.process import separate_emulator
@@ -49,6 +51,7 @@ def _session_threads() -> set[threading.Thread]:
     return {t for t in threading.enumerate() if t.name.startswith(("Notifier", "master-heartbeat", "sample-"))}
 
 
+@pytest.mark.slow
 def test_a_killed_emulator_leaves_the_safe_stop_unconfirmed_and_named(tmp_path: Path) -> None:
     with separate_emulator(["--transport", "slcan", "--realtime", "--rt-priority", "0", "--config", str(_emulator_rig(tmp_path))]) as emu:
         cfg = _on(emu.can, emu.gyro_port)
@@ -77,6 +80,7 @@ def test_a_killed_emulator_leaves_the_safe_stop_unconfirmed_and_named(tmp_path: 
     assert len(read_samples(out.run_dir)) == r.samples  # every sample up to the stop kept
 
 
+@pytest.mark.slow
 def test_a_lost_adapter_ends_the_session_within_its_bound_and_leaves_no_thread(tmp_path: Path) -> None:
     before = _session_threads()
     args = ["--transport", "slcan", "--realtime", "--rt-priority", "0", "--config", str(_emulator_rig(tmp_path)),

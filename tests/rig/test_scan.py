@@ -28,6 +28,7 @@ def rig_with(profile: str, rate_hz: float = 1000.0) -> RigConfig:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", ALL)
 def test_scan_reports_each_drive_and_checks_its_current(profile: str) -> None:
     report, where = scan_rig(rig_with(profile), current_check_A=0.25)
@@ -53,6 +54,7 @@ def test_scan_reports_each_drive_and_checks_its_current(profile: str) -> None:
     assert lines[-1] == ("result: NOT ok" if profile == "rated-current" else "result: ok")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("profile", [p for p, d in PROFILES.items() if d.min_cycle_us > 500])
 def test_scan_says_which_cycle_the_drive_takes(profile: str) -> None:
     report, _ = scan_rig(rig_with(profile, 2000.0))
@@ -62,6 +64,7 @@ def test_scan_says_which_cycle_the_drive_takes(profile: str) -> None:
     assert not report.ok
 
 
+@pytest.mark.slow
 def test_scan_without_the_current_check_enables_nothing() -> None:
     report, _ = scan_rig(rig_with("generic"))
     assert all(n.axis is not None and n.axis.configurable and n.axis.current is None for n in report.nodes)
@@ -84,6 +87,7 @@ def test_scan_names_a_missing_axis_and_a_node_that_is_no_axis() -> None:
     assert report.missing_axes == ["el (node 3)"] and not report.ok
 
 
+@pytest.mark.slow
 def test_scan_command_prints_a_table_and_json(tmp_path, capsys) -> None:
     path = tmp_path / "rig.toml"
     path.write_text(to_toml(rig_with("epos4")))

@@ -129,6 +129,7 @@ def test_an_injected_current_adds_to_the_command_and_is_clamped_at_the_limit(tmp
     assert np.all(applied_az[300:] == 0.0) and np.all(applied_el[300:] == 0.0)
 
 
+@pytest.mark.slow
 def test_wait_until_holds_until_the_condition_then_the_final_step(tmp_path: Path) -> None:
     seen: list[int] = []
     loop_samples: list[int] = []
@@ -243,6 +244,7 @@ def test_only_steps_are_accepted(tmp_path: Path, bad: object) -> None:
     assert outcome.loop.safe_stop_ok
 
 
+@pytest.mark.slow
 def test_the_procedure_runs_at_normal_priority_beside_a_real_time_loop(tmp_path: Path) -> None:
     policies: list[int] = []
 

@@ -22,6 +22,7 @@ from rig.session.status import MAX_WIDTH, StatusLine
 T_S = DEFAULT.rig.sample_time_s
 
 
+@pytest.mark.slow
 def test_a_session_run_leaves_the_resolved_rig_file_the_samples_the_log_and_the_summary(tmp_path: Path) -> None:
     session = Session(DEFAULT, tmp_path)
     out = session.run(open_loop_controller(T_S), label="probe", duration_s=0.25, summary={"job": "probe"})

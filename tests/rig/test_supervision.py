@@ -64,6 +64,7 @@ def stated_bound_s(cfg: RigConfig, has_deadline: bool) -> float:
         ("epos4", 1000.0, True, "0x8250"),
     ],
 )
+@pytest.mark.slow
 def test_a_stalled_loop_takes_the_torque_away_within_the_bound(
     profile: str, rate_hz: float, has_deadline: bool, emcy: str
 ) -> None:
@@ -92,6 +93,7 @@ def test_a_stalled_loop_takes_the_torque_away_within_the_bound(
     assert result.safe_stop_ok
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("profile", "rate_hz"), [("lenient", 2000.0), ("generic", 1000.0), ("guarding", 1000.0)])
 def test_a_drive_rebooting_mid_run_stops_the_loop_with_node_n_rebooted(profile: str, rate_hz: float) -> None:
     cfg = rig_with(profile, rate_hz)
@@ -105,6 +107,7 @@ def test_a_drive_rebooting_mid_run_stops_the_loop_with_node_n_rebooted(profile: 
     assert result.detail.startswith("node 2 rebooted"), result.detail
 
 
+@pytest.mark.slow
 def test_a_loop_slower_than_its_rate_keeps_the_drives_alive() -> None:
     """The heartbeat comes from the cycles, and from the thread when cycles run but
     are too few to carry it: a loop stepped by hand 30 ms apart is not a stall."""
