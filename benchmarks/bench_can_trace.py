@@ -1,6 +1,8 @@
 """Cost of the CAN trace on the cycle.
 
-1. ``CanTrace.record`` per frame in a tight loop (the pack into the ring);
+1. ``CanTrace.record`` per frame in a tight loop (the pack into the ring), and
+   ``CanTrace.record_shared`` (the off-cycle frames: SDO, NMT, heartbeats; a
+   lock and a list, never on the cycle's thread);
 2. the traced cyclic link's extra cost per cycle: the in-process lockstep
    rig (2 RPDOs + SYNC sent, 2 TPDO1s handed on per cycle), wall time per
    sample of a whole session with the trace off and in BLF, alternated,
@@ -29,10 +31,10 @@ from rig.session.can_trace import CanTrace
 from rig.session.session import Session
 
 
-def record_cost_us(tmp: Path, n: int = 200_000) -> float:
+def record_cost_us(tmp: Path, n: int = 200_000, shared: bool = False) -> float:
     trace = CanTrace(tmp, TraceFormat.LOG, capacity_frames=1 << 18)
     data = bytearray(b"\x0f\x00\x2c\x01")
-    record = trace.record
+    record = trace.record_shared if shared else trace.record
     t0 = time.perf_counter()
     for _ in range(n):
         record(1.0, 0x201, data, 0)
@@ -56,6 +58,7 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         print(f"record(): {record_cost_us(tmp):.2f} us a frame (tight loop)")
+        print(f"record_shared(): {record_cost_us(tmp, shared=True):.2f} us a frame (tight loop, off the cycle)")
         artifact = design_to_directory(DEFAULT, tmp / "design", plots=False).controller_path
         off, blf = [], []
         for _ in range(args.runs):
