@@ -284,7 +284,6 @@ def test_an_excitation_that_saturates_the_current_is_no_valid_measurement_but_no
     assert junit_kinds(result.run.run_dir) == ["passed", "failure", "passed", "skipped", "skipped"]
 
 
-@pytest.mark.slow
 def test_a_safety_stop_is_an_incomplete_measurement_and_the_report_has_every_check(
     tmp_path: Path, designed: Path
 ) -> None:

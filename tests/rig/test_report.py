@@ -25,7 +25,6 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return session.run(open_loop_controller(DEFAULT.rig.sample_time_s), duration_s=0.5).run_dir
 
 
-@pytest.mark.slow
 def test_a_run_reads_back_as_a_dataframe_with_units_and_metadata(run_dir: Path) -> None:
     run = open_run(run_dir)
     df = run.frame()
