@@ -6,9 +6,15 @@
 2. the traced cyclic link's extra cost per cycle: the in-process lockstep
    rig (2 RPDOs + SYNC sent, 2 TPDO1s handed on per cycle), wall time per
    sample of a whole session with the trace off and in BLF, alternated,
-   medians of ``--runs`` runs of ``--seconds`` of rig time each.
+   medians of ``--runs`` runs of ``--seconds`` of rig time each;
+3. with ``--realtime-seconds S``: the real-time loop at 2 kHz against a
+   separate emulator process (``benchmarks/bench_loop.py``'s project run:
+   SCHED_FIFO, pinned, SLCAN on a pty), trace off and in BLF alternated
+   ``--realtime-runs`` times, the latency from the datagram decoded to the
+   SYNC sent (p50, p99, p99.9: medians over the runs), missed and stale
+   samples, side by side.
 
-    python benchmarks/bench_can_trace.py [--runs N] [--seconds S]
+    python benchmarks/bench_can_trace.py [--runs N] [--seconds S] [--realtime-seconds S] [--realtime-runs N]
 """
 
 from __future__ import annotations
@@ -16,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -50,10 +57,48 @@ def session_us_per_sample(tmp: Path, fmt: TraceFormat, seconds: float, artifact:
     return float(out.result.wall_time_s) / out.result.samples * 1e6
 
 
+def realtime_lines(seconds: float, runs: int, rt_priority: int = 50) -> list[str]:
+    """The real-time loop at 2 kHz with the trace off and in BLF, alternated, side by side."""
+    import numpy as np
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # the sibling benchmark, run as a script
+    import bench_loop
+
+    rate = 2000.0
+    figures: dict[str, list[np.ndarray]] = {"off": [], "blf": []}
+    counts: dict[str, list[tuple[int, int, int]]] = {"off": [], "blf": []}
+    with tempfile.TemporaryDirectory(prefix="bench-trace-rt-") as d:
+        work = Path(d)
+        rig = bench_loop.load_config_text(bench_loop.rig_text(rate), work / "design.toml")
+        controller = design_to_directory(rig, work / "design", plots=False).controller_path
+        for _ in range(runs):
+            for fmt in ("off", "blf"):
+                bench_loop.CAN_TRACE["format"] = fmt
+                r = bench_loop.realtime_run(rate, seconds, work, rt_priority, controller)
+                latency = r["latency_s"]
+                assert isinstance(latency, np.ndarray)
+                figures[fmt].append(np.percentile(latency, [50, 99, 99.9]) * 1e6)
+                counts[fmt].append((int(r["missed"]), int(r["stale"]), int(r["stalls"])))  # type: ignore[call-overload]
+    off, blf = (np.median(np.array(figures[f]), axis=0) for f in ("off", "blf"))
+    parts = [f"p{q} {a:.1f} | {b:.1f} µs ({b / a:.2f}x)" for q, a, b in zip(("50", "99", "99.9"), off, blf, strict=True)]
+    lines = [
+        f"real time 2 kHz, {runs} x {seconds:g} s each alternated, datagram decoded -> SYNC sent, "
+        "trace off | BLF: " + "; ".join(parts),
+    ]
+    for fmt in ("off", "blf"):
+        missed = sum(c[0] for c in counts[fmt])
+        stale = sum(c[1] for c in counts[fmt])
+        stalls = sum(c[2] for c in counts[fmt])
+        lines.append(f"    trace {fmt}: {missed} missed, {stale} stale samples dropped in {stalls} stalls (all runs)")
+    return lines
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--runs", type=int, default=5)
     p.add_argument("--seconds", type=float, default=2.0)
+    p.add_argument("--realtime-seconds", type=float, default=0.0, help="real-time runs of this length (0: none)")
+    p.add_argument("--realtime-runs", type=int, default=3)
     args = p.parse_args()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -69,6 +114,9 @@ def main() -> int:
             f"lockstep session, {args.runs} x {args.seconds:g} s alternated: trace off {m_off:.2f} us a sample, "
             f"BLF {m_blf:.2f} us a sample: +{m_blf - m_off:.2f} us a cycle ({m_blf / m_off:.3f}x)"
         )
+    if args.realtime_seconds > 0:
+        for line in realtime_lines(args.realtime_seconds, args.realtime_runs):
+            print(line, flush=True)
     return 0
 
 

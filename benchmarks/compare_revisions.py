@@ -6,20 +6,24 @@ after the other on the same machine (each with its own code first on
 ``PYTHONPATH``, the same interpreter and packages), and prints the figures
 both print side by side with their ratio: per real-time rate the latency from
 the datagram to the SYNC (p50, p99, p99.9) and the missed samples, and the
-lockstep speed. Each run's whole output follows the table.
+lockstep speed. With ``--repeat N`` the two alternate N times and each figure
+is the median of its N runs (every run's value is listed beside it): the tail
+of a real-time run varies several-fold from one run to the next on a shared
+machine. Each run's whole output follows the table.
 
 Only the project's own figure is compared (newer revisions also print the
 floor's and ratios to it: those are left out here). Lower latencies are
 better, a higher lockstep speed is better.
 
-    python benchmarks/compare_revisions.py REV [bench_loop arguments...]
-    python benchmarks/compare_revisions.py 027cd65 --seconds 20 --rates 2000 --lockstep-runs 5
+    python benchmarks/compare_revisions.py REV [--repeat N] [bench_loop arguments...]
+    python benchmarks/compare_revisions.py 027cd65 --repeat 3 --seconds 20 --rates 2000 --lockstep-runs 3
 """
 
 from __future__ import annotations
 
 import os
 import re
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -79,6 +83,12 @@ def main() -> int:
         print(__doc__.strip().splitlines()[-2].strip(), file=sys.stderr)
         return 2
     rev, args = sys.argv[1], sys.argv[2:]
+    repeat = 1
+    if args[:1] == ["--repeat"]:
+        if len(args) < 2 or not args[1].isdigit() or int(args[1]) < 1:
+            print("--repeat needs a whole number >= 1", file=sys.stderr)
+            return 2
+        repeat, args = int(args[1]), args[2:]
     before_name, now_name = _short(rev, ROOT), _short("HEAD", ROOT)
     dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     if dirty.strip():
@@ -86,23 +96,33 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="gimbal-rig-rev-") as tmp:
         checkout = Path(tmp) / before_name
         subprocess.run(["git", "worktree", "add", "--detach", "--quiet", str(checkout), rev], cwd=ROOT, check=True)
+        outs_before: list[str] = []
+        outs_now: list[str] = []
         try:
-            print(f"running bench_loop {' '.join(args)} at {before_name} ...", flush=True)
-            out_before = _run(checkout, args)
-            print(f"running bench_loop {' '.join(args)} at {now_name} ...", flush=True)
-            out_now = _run(ROOT, args)
+            for i in range(repeat):
+                print(f"[{i + 1}/{repeat}] running bench_loop {' '.join(args)} at {before_name} ...", flush=True)
+                outs_before.append(_run(checkout, args))
+                print(f"[{i + 1}/{repeat}] running bench_loop {' '.join(args)} at {now_name} ...", flush=True)
+                outs_now.append(_run(ROOT, args))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(checkout)], cwd=ROOT, check=False)
-    before, now = figures(out_before), figures(out_now)
-    print(f"\n{'figure':<34} {before_name:>12} {now_name:>14} {'now/before':>10}")
-    for key in sorted(set(before) | set(now), key=lambda k: (k == "lockstep", k)):
+    runs_before = [figures(o) for o in outs_before]
+    runs_now = [figures(o) for o in outs_now]
+    keys = sorted({k for r in runs_before + runs_now for k in r}, key=lambda k: (k == "lockstep", k))
+    print(f"\n{'figure (median of ' + str(repeat) + ')':<34} {before_name:>12} {now_name:>14} {'now/before':>10}   runs (before | now)")
+    for key in keys:
         what = key.split()[-1]
         name = "lockstep speed, x real time" if key == "lockstep" else f"{key} {_UNITS.get(what, '')}"
-        b, n = before.get(key), now.get(key)
+        bs = [r[key] for r in runs_before if key in r]
+        ns = [r[key] for r in runs_now if key in r]
+        b = statistics.median(bs) if bs else None
+        n = statistics.median(ns) if ns else None
         ratio = f"{n / b:.2f}" if b and n is not None else "-"
-        print(f"{name:<34} {'-' if b is None else f'{b:g}':>12} {'-' if n is None else f'{n:g}':>14} {ratio:>10}")
-    for name, out in ((before_name, out_before), (now_name, out_now)):
-        print(f"\n== {name}\n{out.rstrip()}")
+        each = f"{', '.join(f'{v:g}' for v in bs)} | {', '.join(f'{v:g}' for v in ns)}" if repeat > 1 else ""
+        print(f"{name:<34} {'-' if b is None else f'{b:g}':>12} {'-' if n is None else f'{n:g}':>14} {ratio:>10}   {each}")
+    for i, (ob, on) in enumerate(zip(outs_before, outs_now, strict=True)):
+        for name, out in ((before_name, ob), (now_name, on)):
+            print(f"\n== {name} (run {i + 1})\n{out.rstrip()}")
     return 0
 
 
