@@ -9,13 +9,16 @@ the datagram to the SYNC (p50, p99, p99.9) and the missed samples, and the
 lockstep speed. With ``--repeat N`` the two alternate N times and each figure
 is the median of its N runs (every run's value is listed beside it): the tail
 of a real-time run varies several-fold from one run to the next on a shared
-machine. Each run's whole output follows the table.
+machine. ``--now-extra "ARGS"`` adds arguments for this checkout's run only
+(options the earlier revision does not have, e.g. ``--can-trace off`` to
+compare the loop without the CAN trace, which earlier revisions did not
+write). Each run's whole output follows the table.
 
 Only the project's own figure is compared (newer revisions also print the
 floor's and ratios to it: those are left out here). Lower latencies are
 better, a higher lockstep speed is better.
 
-    python benchmarks/compare_revisions.py REV [--repeat N] [bench_loop arguments...]
+    python benchmarks/compare_revisions.py REV [--repeat N] [--now-extra "ARGS"] [bench_loop arguments...]
     python benchmarks/compare_revisions.py 027cd65 --repeat 3 --seconds 20 --rates 2000 --lockstep-runs 3
 """
 
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import os
 import re
+import shlex
 import statistics
 import subprocess
 import sys
@@ -89,6 +93,12 @@ def main() -> int:
             print("--repeat needs a whole number >= 1", file=sys.stderr)
             return 2
         repeat, args = int(args[1]), args[2:]
+    now_extra: list[str] = []
+    if args[:1] == ["--now-extra"]:
+        if len(args) < 2:
+            print('--now-extra needs its arguments as one string, e.g. --now-extra "--can-trace off"', file=sys.stderr)
+            return 2
+        now_extra, args = shlex.split(args[1]), args[2:]
     before_name, now_name = _short(rev, ROOT), _short("HEAD", ROOT)
     dirty = subprocess.run(["git", "status", "--porcelain"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
     if dirty.strip():
@@ -102,8 +112,8 @@ def main() -> int:
             for i in range(repeat):
                 print(f"[{i + 1}/{repeat}] running bench_loop {' '.join(args)} at {before_name} ...", flush=True)
                 outs_before.append(_run(checkout, args))
-                print(f"[{i + 1}/{repeat}] running bench_loop {' '.join(args)} at {now_name} ...", flush=True)
-                outs_now.append(_run(ROOT, args))
+                print(f"[{i + 1}/{repeat}] running bench_loop {' '.join(args + now_extra)} at {now_name} ...", flush=True)
+                outs_now.append(_run(ROOT, args + now_extra))
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(checkout)], cwd=ROOT, check=False)
     runs_before = [figures(o) for o in outs_before]
