@@ -173,7 +173,9 @@ class RuntimeController:
         self._hi: list[float] = [0.0] * p
         self._step_l: list[float] = self.max_step_A.tolist()
         self._lim_l: list[float] = self.limit_A.tolist()
-        if not self._scalar:
+        if self._output_of_state is not None:
+            self._cx = self._output_of_state(self._xl)  # C x of the zero state, signed zeros as the row makes them
+        else:
             self._init_arrays()
         self._u_applied = np.zeros(p)
         self._saturated = np.zeros(p, dtype=bool)
@@ -216,7 +218,8 @@ class RuntimeController:
     @property
     def x(self) -> np.ndarray:
         """The controller state after the last step (a step begun with
-        :meth:`output_values` is completed first)."""
+        :meth:`output_values` is completed first: read it from the thread
+        that steps the controller)."""
         if not self._scalar:
             return self._x_view
         self.update_state()
@@ -255,7 +258,9 @@ class RuntimeController:
         """Zero the state and the output history."""
         n, p = self._n, self._p
         self._xl, self._ul, self._ua, self._sat = [0.0] * n, [0.0] * p, [0.0] * p, [False] * p
-        self._cx, self._limited, self._pending = [0.0] * p, False, False
+        self._limited, self._pending = False, False
+        if self._output_of_state is not None:
+            self._cx = self._output_of_state(self._xl)
         if not self._scalar:
             for buf in self._buf:
                 buf[:] = 0.0

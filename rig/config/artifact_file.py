@@ -76,6 +76,16 @@ class StateSpaceSection:
 
 
 @dataclass(frozen=True)
+class FullOrderSection(StateSpaceSection):
+    """The continuous controller before truncation: kept for the record and
+    checked for shape only (an LQG controller need not be stable itself; it
+    never runs)."""
+
+    def validate(self) -> None:
+        self.shape_checked()
+
+
+@dataclass(frozen=True)
 class DiscreteSection(StateSpaceSection):
     """The controller that runs, at ``sample_time_s``."""
 
@@ -102,7 +112,7 @@ class ArtifactFile:
     outputs: tuple[dict[str, Any], ...] = setting(OUTPUTS, "its outputs, name and unit", required=True)
     discrete: DiscreteSection = section(DiscreteSection, "the discrete controller, what runs")
     continuous: StateSpaceSection = section(StateSpaceSection, "the reduced continuous controller")
-    continuous_full: StateSpaceSection = section(StateSpaceSection, "the continuous controller before truncation")
+    continuous_full: FullOrderSection = section(FullOrderSection, "the continuous controller before truncation")
     design_method: DesignMethod = setting(DesignMethod.PAPER, "the design method (an older artifact: the paper's)")
     computation_delay_samples: int = setting(
         1, "the computation delay the sampled-data loop was verified for, samples", ge=0, required=True

@@ -77,6 +77,8 @@ def parse_json(text: str, where: str) -> Any:
         raise ConfigError(f"{where}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
     except RecursionError:
         raise ConfigError(f"{where}: not valid JSON here (nested too deeply)") from None
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise ConfigError(f"{where}: not valid JSON here ({exc})") from None
 
 
 def write_json(path: Path, obj: Any) -> None:

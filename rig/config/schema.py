@@ -106,7 +106,10 @@ def shown(value: Any, limit: int = 60) -> str:
 
 def _check_number(key: str, value: Any, meta: Mapping[str, Any], where: str) -> None:
     allowed = _allowed(meta)
-    ok = math.isfinite(value)
+    try:
+        ok = math.isfinite(value)
+    except OverflowError:  # an integer beyond any float (JSON has no limit on digits)
+        ok = False
     for bound, test in (
         ("gt", lambda b: value > b),
         ("ge", lambda b: value >= b),
@@ -116,7 +119,7 @@ def _check_number(key: str, value: Any, meta: Mapping[str, Any], where: str) -> 
         if meta.get(bound) is not None and not test(meta[bound]):
             ok = False
     if not ok:
-        raise ConfigError(f"{where}: {key} = {value!r} is out of range: must be {allowed or 'finite'}")
+        raise ConfigError(f"{where}: {key} = {shown(value)} is out of range: must be {allowed or 'finite'}")
 
 
 def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any], where: str) -> Any:
@@ -155,8 +158,13 @@ def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any], where: str)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise wrong()
-        _check_number(key, float(value), meta, where)
-        return float(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond any float: out of range, as its check says
+            _check_number(key, value, meta, where)
+            raise
+        _check_number(key, number, meta, where)
+        return number
     if tp is str:
         if not isinstance(value, str):
             raise wrong()

@@ -1,5 +1,6 @@
 """The run-time controller on its own: exact linear step, limits, anti-windup."""
 
+import math
 import tracemalloc
 
 import numpy as np
@@ -212,6 +213,19 @@ def test_the_step_in_two_halves_is_the_whole_step_bit_for_bit(kd, form):
         halves.update_state()
         halves.update_state()  # a second call is a no-op
         assert halves.x.tolist() == whole.x.tolist()
+
+
+def test_the_first_output_of_a_zero_state_keeps_the_rows_signed_zeros():
+    """u = C x + D e summed left to right from x = 0: with every coefficient of
+    a row negative it is -0.0, at the first step and after a reset alike (the
+    C export's bit pattern). The scalar form only: numpy's reduction in the
+    array form starts from +0.0."""
+    c = RuntimeController(0.5 * np.eye(2), np.eye(2), -np.eye(2), -np.eye(2), T_S, 1.0, form=StepForm.SCALAR)
+    for _ in range(2):
+        u = c.step_values([0.0, 0.0])
+        assert [math.copysign(1.0, v) for v in u] == [-1.0, -1.0]
+        assert [math.copysign(1.0, v) for v in c.computed_values] == [-1.0, -1.0]
+        c.reset()
 
 
 def test_a_nan_error_propagates_in_both_forms(kd):

@@ -185,8 +185,9 @@ FAST = AmplifierConfig(
     sdo_timeout_s=0.1, state_timeout_s=0.2,
     master_heartbeat_period_s=0.01, heartbeat_consumer_timeout_s=0.05,
 )
-# ... and the defaults' for every other test: on a loaded machine the peer's
-# thread answered an SDO later than 0.1 s and a correct exchange failed
+# ... and longer ones (the defaults' SDO timeout, ten times the TPDO and
+# five times the state timeouts) for every other test: on a loaded machine
+# the peer's thread answered an SDO later than 0.1 s and a correct exchange failed
 PATIENT = dataclasses.replace(FAST, tpdo_timeout_s=0.5, sdo_timeout_s=0.3, state_timeout_s=1.0)
 
 

@@ -287,6 +287,29 @@ def test_unstable_continuous_controller(tmp_path: Path, doc: dict[str, Any]) -> 
     assert artifact_error(tmp_path, doc).startswith("[continuous] the controller is unstable (pole at ")
 
 
+def test_the_full_order_controller_is_kept_for_the_record_not_judged_stable(tmp_path: Path, doc: dict[str, Any]) -> None:
+    """An LQG controller need not be stable itself; the full order never runs."""
+    doc["continuous_full"]["A"] = (-np.array(doc["continuous_full"]["A"])).tolist()
+    path = tmp_path / "controller.json"
+    path.write_text(json.dumps(doc))
+    assert load_artifact(path).discrete.nstates == len(doc["discrete"]["A"])
+    doc["continuous_full"]["B"] = doc["continuous_full"]["B"][:-1]  # its shape still counts
+    assert artifact_error(tmp_path, doc).startswith("[continuous_full] must be A n×n, B n×2")
+
+
+@pytest.mark.parametrize("digits", [400, 5000])
+def test_an_integer_beyond_any_float_is_a_one_line_refusal(tmp_path: Path, doc: dict[str, Any], digits: int) -> None:
+    text = json.dumps(doc).replace('"sample_time_s": 0.0005', '"sample_time_s": 1' + "0" * digits, 1)
+    assert "0" * digits in text
+    message = artifact_error(tmp_path, text)
+    if digits < 4300:  # Python's JSON reads it: the range check refuses it
+        assert message.startswith("sample_time_s = 1000") and message.endswith(
+            "... is out of range: must be > 0 and < 1"
+        ), message
+    else:  # beyond the digits Python converts: the reader refuses it
+        assert message.startswith("not valid JSON here (Exceeds the limit (4300 digits)"), message
+
+
 def test_mismatched_orders(tmp_path: Path, doc: dict[str, Any]) -> None:
     doc["continuous"] = doc["continuous_full"]
     assert artifact_error(tmp_path, doc) == (
