@@ -57,7 +57,7 @@ import numpy as np
 import scipy.linalg as la
 
 from controller.errors import DesignError
-from controller.scalar_step import ScalarBinary, ScalarUnary, scalar_form
+from controller.scalar_step import ScalarForm, scalar_form
 
 
 class AntiWindup(enum.Enum):
@@ -148,11 +148,7 @@ class RuntimeController:
                 "or a coefficient not finite); use StepForm.ARRAYS or AUTO"
             )
         self.form = StepForm.SCALAR if scalar is not None else StepForm.ARRAYS
-        self._scalar = scalar is not None
-        self._next_state: ScalarBinary | None = scalar.next_state if scalar is not None else None
-        self._output_of_state: ScalarUnary | None = scalar.output_of_state if scalar is not None else None
-        self._output_finish: ScalarBinary | None = scalar.output_finish if scalar is not None else None
-        self._aw: ScalarBinary | None = scalar.anti_windup if scalar is not None else None
+        self._scalar: ScalarForm | None = scalar
         # the state and the outputs as floats (the scalar form's own; the
         # array form keeps them in arrays)
         self._xl: list[float] = [0.0] * n
@@ -173,8 +169,8 @@ class RuntimeController:
         self._hi: list[float] = [0.0] * p
         self._step_l: list[float] = self.max_step_A.tolist()
         self._lim_l: list[float] = self.limit_A.tolist()
-        if self._output_of_state is not None:
-            self._cx = self._output_of_state(self._xl)  # C x of the zero state, signed zeros as the row makes them
+        if scalar is not None:
+            self._cx = scalar.output_of_state(self._xl)  # C x of the zero state, signed zeros as the row makes them
         else:
             self._init_arrays()
         self._u_applied = np.zeros(p)
@@ -220,7 +216,7 @@ class RuntimeController:
         """The controller state after the last step (a step begun with
         :meth:`output_values` is completed first: read it from the thread
         that steps the controller)."""
-        if not self._scalar:
+        if self._scalar is None:
             return self._x_view
         self.update_state()
         return np.array(self._xl)
@@ -228,7 +224,7 @@ class RuntimeController:
     @property
     def u(self) -> np.ndarray:
         """The computed (unlimited) output of the last step [A]."""
-        return np.array(self._ul) if self._scalar else self._u_view
+        return np.array(self._ul) if self._scalar is not None else self._u_view
 
     @property
     def u_applied(self) -> np.ndarray:
@@ -243,7 +239,7 @@ class RuntimeController:
     @property
     def computed_values(self) -> list[float]:
         """The computed output of the last step as floats (the loop's record; do not modify)."""
-        return self._ul if self._scalar else self._u_view.tolist()
+        return self._ul if self._scalar is not None else self._u_view.tolist()
 
     @property
     def saturated_values(self) -> list[bool]:
@@ -259,9 +255,9 @@ class RuntimeController:
         n, p = self._n, self._p
         self._xl, self._ul, self._ua, self._sat = [0.0] * n, [0.0] * p, [0.0] * p, [False] * p
         self._limited, self._pending = False, False
-        if self._output_of_state is not None:
-            self._cx = self._output_of_state(self._xl)
-        if not self._scalar:
+        if self._scalar is not None:
+            self._cx = self._scalar.output_of_state(self._xl)
+        else:
             for buf in self._buf:
                 buf[:] = 0.0
         self._u_applied[:] = 0.0
@@ -312,9 +308,9 @@ class RuntimeController:
         """
         if self._pending:  # the previous step was never completed
             self.update_state()
-        finish = self._output_finish
-        if finish is not None:
-            u_l = finish(self._cx, error_rad_s)
+        scalar = self._scalar
+        if scalar is not None:
+            u_l = scalar.output_finish(self._cx, error_rad_s)
             self._ul = u_l
             self._e = error_rad_s
             self._pending = True
@@ -350,7 +346,7 @@ class RuntimeController:
             lo_l[i] = -lim if lo < -lim or lim != lim else lo
             hi_l[i] = lim if hi > lim or lim != lim else hi
         self._limited = limited
-        if finish is None and limited:
+        if scalar is None and limited:
             # x+ = A x + B e + H (u_applied - u), formed as the rows are
             x = self._x_view
             np.subtract(ua_l, u_l, out=self._du)
@@ -369,10 +365,10 @@ class RuntimeController:
         if not self._pending:
             return
         self._pending = False
-        assert self._next_state is not None and self._output_of_state is not None
-        x_next = self._next_state(self._xl, self._e)
+        scalar = self._scalar
+        assert scalar is not None  # only the scalar form leaves a step pending
+        x_next = scalar.next_state(self._xl, self._e)
         if self._limited:  # the term is zero unless limited
-            assert self._aw is not None
-            x_next = self._aw(x_next, [a - v for a, v in zip(self._ua, self._ul, strict=True)])
+            x_next = scalar.anti_windup(x_next, [a - v for a, v in zip(self._ua, self._ul, strict=True)])
         self._xl = x_next
-        self._cx = self._output_of_state(x_next)
+        self._cx = scalar.output_of_state(x_next)

@@ -569,8 +569,8 @@ class ControlLoop:
         stats = self.stats
         error = np.zeros(2)
         # the controller's float interface, where it has one (RuntimeController)
-        step_values = getattr(ctrl, "output_values", None)
-        update_state = getattr(ctrl, "update_state", None) if step_values is not None else None
+        output_values = getattr(ctrl, "output_values", None)
+        update_state = getattr(ctrl, "update_state", None) if output_values is not None else None
         sum_sq = buffers.sum_sq
         sq_az, sq_el = sum_sq.tolist()
         last_rate = buffers.last_rate
@@ -676,8 +676,8 @@ class ControlLoop:
                 self._back_in_step(k)
             # Python floats from here on: numpy scalars cost more in the
             # drivers' scaling and in the log row than a tolist().
-            if step_values is not None:
-                u_az, u_el = step_values([e_az, e_el])
+            if output_values is not None:
+                u_az, u_el = output_values([e_az, e_el])
             else:
                 error[0] = e_az
                 error[1] = e_el
@@ -700,7 +700,7 @@ class ControlLoop:
                 # after the command has left; in real time the poll before
                 # each sample releases the GIL (wait_for_input)
                 hand_over_gil()
-            sat_az, sat_el = ctrl.saturated_values if step_values is not None else ctrl.saturated.tolist()  # type: ignore[attr-defined]
+            sat_az, sat_el = ctrl.saturated_values if output_values is not None else ctrl.saturated.tolist()  # type: ignore[attr-defined]
             sat_az = sat_az or clamp_az
             sat_el = sat_el or clamp_el
             if sat_az or sat_el:
@@ -726,7 +726,7 @@ class ControlLoop:
             stats.last_latency_s = latency
             latencies[k % n_lat] = latency
             if rec is not None:
-                cmd_az, cmd_el = ctrl.computed_values if step_values is not None else ctrl.u.tolist()  # type: ignore[attr-defined]
+                cmd_az, cmd_el = ctrl.computed_values if output_values is not None else ctrl.u.tolist()  # type: ignore[attr-defined]
                 rec.record(
                     (
                         t_sample,
