@@ -398,10 +398,10 @@ class Session:
         if fmt is TraceFormat.OFF:
             yield None
             return
-        loop_cpu = (self.realtime.cpu if self.realtime.cpu is not None else default_cpus()[0]) if self.realtime.enabled else None
         trace = CanTrace(
             run_dir, fmt, self.cfg.records.can_trace_ring_frames,
-            converter_cpus=set(helpers) if helpers else None, writer_cpu=loop_cpu,
+            converter_cpus=set(helpers) if helpers else None,
+            writer_cpu=self._loop_cpu() if self.realtime.enabled else None,
         )  # fmt: skip
         try:
             yield trace
@@ -412,7 +412,11 @@ class Session:
         """Real time: the CPUs other than the loop's, for its helper threads (None: none, or not real time)."""
         if not self.realtime.enabled:
             return None
-        return other_cpus(self.realtime.cpu if self.realtime.cpu is not None else default_cpus()[0])
+        return other_cpus(self._loop_cpu())
+
+    def _loop_cpu(self) -> int:
+        """The loop's CPU in real time: the policy's, else the first one this process may use."""
+        return self.realtime.cpu if self.realtime.cpu is not None else default_cpus()[0]
 
     @contextlib.contextmanager
     def _pinned(self) -> Iterator[str | None]:
@@ -420,7 +424,7 @@ class Session:
         if not self.realtime.enabled:
             yield None
             return
-        cpu = self.realtime.cpu if self.realtime.cpu is not None else default_cpus()[0]
+        cpu = self._loop_cpu()
         affinity = os.sched_getaffinity(0)
         try:
             yield apply_realtime(None, cpu).description

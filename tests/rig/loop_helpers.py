@@ -5,8 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +13,7 @@ import numpy as np
 from controller.runtime import AntiWindup, RuntimeController
 from rig.config.rigfile import DEFAULT, RigConfig
 from rig.loop.cycle import ControlLoop, LoopResult
+from rig.realtime import threads_below
 from rig.session.hardware import RigHardware, open_rig
 from rig.session.runlog import SampleRecorder, read_samples
 from rig.session.session import loop_settings
@@ -53,30 +53,10 @@ def controller_from(discrete, cfg: RigConfig = DEFAULT, anti_windup: AntiWindup 
     )
 
 
-#: the SCHED_FIFO priority of a real-time loop run here (below the benchmarks' 50)
+#: the SCHED_FIFO priority of a real-time loop run here (below the benchmarks' 50).
+#: At normal priority a loaded machine held a real-time run off the CPU for
+#: 115 ms, and it ended, rightly, on "loop stalled" instead of the fault under test.
 TEST_RT_PRIORITY = 10
-
-
-@contextlib.contextmanager
-def realtime_thread(priority: int = TEST_RT_PRIORITY) -> Iterator[bool]:
-    """This thread at SCHED_FIFO ``priority`` (True) while inside, and the threads
-    it starts meanwhile (an in-process emulator's clock), as a session in real
-    time has them; at normal priority where that is not allowed (False).
-
-    A real-time run at normal priority on a loaded machine was held off the
-    CPU for 115 ms and ended, rightly, on "loop stalled" instead of the fault
-    under test.
-    """
-    try:
-        before = os.sched_getscheduler(0), os.sched_getparam(0)
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (OSError, AttributeError):
-        yield False
-        return
-    try:
-        yield True
-    finally:
-        os.sched_setscheduler(0, before[0], before[1])
 
 
 def run_loop(
@@ -88,9 +68,11 @@ def run_loop(
 ) -> tuple[LoopResult, np.ndarray, dict[str, tuple[str, float]]]:
     """Run the loop on the built-in emulator; return the result, the samples
     and each emulated drive's (state, current reference) after the stop.
-    A real-time emulator runs with the loop at SCHED_FIFO (:func:`realtime_thread`)."""
+    A real-time emulator runs with the loop (and the emulator's clock thread,
+    started meanwhile) at SCHED_FIFO :data:`TEST_RT_PRIORITY`, as a session in
+    real time has them (normal priority where that is not allowed)."""
     realtime = cfg.emulator.time_mode == "realtime"
-    with realtime_thread() if realtime else contextlib.nullcontext(False), open_rig(cfg) as hw:
+    with threads_below(TEST_RT_PRIORITY + 1) if realtime else contextlib.nullcontext(), open_rig(cfg) as hw:
         rec = SampleRecorder(run_dir)
         loop = ControlLoop(
             hw.gyro, hw.amplifiers, controller, loop_settings(cfg), rec, hw.gyro.discard_input, hw.gyro.wait_for_input
