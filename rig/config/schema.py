@@ -64,11 +64,17 @@ def _section_type(tp: Any) -> Any:
     """The section class of a field typed ``Section`` or ``Section | None`` (None: a plain key)."""
     if dataclasses.is_dataclass(tp):
         return tp
-    if typing.get_origin(tp) in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
-        if len(args) == 1 and dataclasses.is_dataclass(args[0]):
-            return args[0]
+    args = _without_null(tp)
+    if args is not None and len(args) == 1 and dataclasses.is_dataclass(args[0]):
+        return args[0]
     return None
+
+
+def _without_null(tp: Any) -> list[Any] | None:
+    """The members of a union type other than None (None: ``tp`` is no union)."""
+    if typing.get_origin(tp) not in (typing.Union, types.UnionType):
+        return None
+    return [a for a in typing.get_args(tp) if a is not type(None)]
 
 
 def _allowed(meta: Mapping[str, Any]) -> str:
@@ -92,8 +98,7 @@ def _type_name(tp: Any) -> str:
         return "a list of " + (item.split(" ", 1)[1] + "s" if item.startswith(("a ", "an ")) else item)
     if typing.get_origin(tp) is dict:
         return "a table"
-    if typing.get_origin(tp) in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if (args := _without_null(tp)) is not None:
         return f"{_type_name(args[0])} or null"
     return {float: "a number", int: "an integer", str: "a string", bool: "true or false"}.get(tp, str(tp))
 
@@ -137,8 +142,7 @@ def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any], where: str)
         if not isinstance(value, list):
             raise wrong()
         return tuple(_convert(f"{key}[{i}]", v, item_tp, meta, where) for i, v in enumerate(value))
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(tp) if a is not type(None)]
+    if (args := _without_null(tp)) is not None:
         if value is None and len(args) < len(typing.get_args(tp)):
             return None  # JSON's null where the schema allows it (TOML has none)
         return _convert(key, value, args[0], meta, where)

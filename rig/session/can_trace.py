@@ -137,7 +137,7 @@ class CanTrace:
 
     def record_shared(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
         """One frame from any thread but the cycle's (off-cycle traffic); after :meth:`close`, ignored."""
-        rec = RECORD.pack(timestamp_s, can_id, flags, len(data), bytes(data))
+        rec = RECORD.pack(timestamp_s, can_id, flags, len(data), data)
         with self._shared_lock:
             if self._closed:
                 return
@@ -330,7 +330,6 @@ def convert(raw: Path, out: Path, follow_stdin: bool = False) -> int:
                 tuple[float, int, int, bytes]
             ] = []  # read, not yet written (sorted on the way out)
             newest_s = float("-inf")
-            in_order = True
             while True:
                 last_pass = done or stdin_done.is_set()
                 chunk = fh.read(1 << 20)
@@ -338,16 +337,11 @@ def convert(raw: Path, out: Path, follow_stdin: bool = False) -> int:
                 n = len(pending) // RECORD.size
                 for i in range(n):
                     t, can_id, flags, dlc, data = RECORD.unpack_from(pending, i * RECORD.size)
-                    if t < newest_s:
-                        in_order = False
-                    else:
-                        newest_s = t
+                    newest_s = max(newest_s, t)
                     held.append((t, can_id, flags, data[:dlc]))
                 pending = pending[n * RECORD.size :]
                 at_end = not chunk and last_pass
-                if not in_order:
-                    held.sort(key=_time)
-                    in_order = True
+                held.sort(key=_time)  # stable, and linear on the runs already in order
                 # what is REORDER_S older than the newest frame read cannot be overtaken any more
                 ready = (
                     len(held)
