@@ -60,7 +60,14 @@ def test_frames_go_out_in_one_write_in_order(adapter: tuple[int, SlcanBus]) -> N
     sync = can.Message(arbitration_id=0x080, data=b"", is_extended_id=False)
     bus.send_frames((rpdo, sync))
     bus.send(rpdo)
-    assert os.read(master, 100) == b"t20140F002C01\rt0800\rt20140F002C01\r"
+    expected = b"t20140F002C01\rt0800\rt20140F002C01\r"
+    # the pty hands the writes on through the kernel's own worker: the second
+    # one may not be readable yet when the first is (a loaded machine showed it)
+    got = b""
+    deadline = time.monotonic() + 2.0
+    while len(got) < len(expected) and select.select([master], [], [], max(0.0, deadline - time.monotonic()))[0]:
+        got += os.read(master, 100)
+    assert got == expected
     assert format_lawicel(can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=2)) == b"R000001232\r"
 
 
