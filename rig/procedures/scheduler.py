@@ -226,7 +226,8 @@ class Scheduler:
     def run(self, procedure: Procedure, duration_s: float | None = None) -> ProcedureOutcome:
         """Run the loop here and ``procedure`` beside it; return when both are done.
 
-        The loop stops when the procedure ends (after the final safe step),
+        The loop stops when the procedure ends (right after the sample of the
+        final safe step, which zeroes every injection),
         when it is aborted, or on any of the loop's own stop conditions;
         ``duration_s`` bounds the whole run. Never raises for what the loop
         handles; the outcome says what happened.
@@ -312,8 +313,10 @@ class Scheduler:
                     self._announcements.append((at, f"{step.label} (from {at * loop.settings.sample_time_s:.2f} s)"))
                 at += int(step.samples)
                 reply = window
-            # The last dwell ends with the final safe step, on its sample.
-            self._wait_for(loop.at_sample(at, self._zero_all))
+            # The last dwell ends with the final safe step, on its sample, and
+            # the loop stops right after that sample: a run's length is set by
+            # its procedure, not by when this thread is next scheduled.
+            self._wait_for(loop.at_sample(at, self._zero_all_and_stop))
             outcome.completed = True
         except _AbortedError as exc:
             outcome.error = f"{exc} (in {last_label})" if last_label is not None else str(exc)
@@ -346,6 +349,10 @@ class Scheduler:
             if finished:
                 return
             loop.finished.wait(_POLL_S)
+
+    def _zero_all_and_stop(self) -> None:
+        self._zero_all()
+        self.loop.stop()
 
     def _zero_all(self) -> None:
         for axis in (self.loop.az, self.loop.el):

@@ -85,7 +85,8 @@ def test_steps_land_on_their_samples_and_dwells_last_exactly(tmp_path: Path) -> 
     # the final safe step: every injection back to zero right after the last dwell
     assert np.all(d_az[807:] == 0.0) and np.all(d_el[807:] == 0.0) and np.all(r_az[807:] == 0.0)
     assert outcome.loop.reason is StopReason.REQUESTED and outcome.loop.safe_stop_ok
-    assert len(data) == outcome.loop.samples < 807 + 50  # the loop stops soon after
+    # the loop stops right after the sample of the final safe step: one zero row
+    assert len(data) == outcome.loop.samples == 808
 
 
 def test_a_retuned_sine_keeps_its_phase_across_the_frequency_step(tmp_path: Path) -> None:
