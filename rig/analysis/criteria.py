@@ -28,6 +28,7 @@ a peak makes that test marginal.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import control as ct
@@ -39,6 +40,16 @@ from rig.config.acceptance import Verdict
 
 DRAWS = 200
 SEED = 20240917
+
+#: The measured band must reach this factor below the lowest and above the
+#: highest of the design's predicted NP, RS and RP peaks (an octave each side).
+BAND_FACTOR = 2.0
+#: ... with at least this many measured frequencies per decade over that band.
+POINTS_PER_DECADE = 5.0
+#: The required band stops here, as a fraction of the sample rate: the highest
+#: frequency either method measures by default (a rig at 1 kHz puts its RS
+#: peak near 130 Hz, and an octave above it would be refused there).
+BAND_TOP_FRACTION = 0.2
 
 
 @dataclass(frozen=True)
@@ -189,4 +200,74 @@ def design_certificate(
     return Certificate(True, np_peak, rp_peak, rp_w / (2 * math.pi))
 
 
-__all__ = ["Certificate", "Curve", "Curves", "Figure", "curves", "design_certificate", "worst"]
+@dataclass(frozen=True)
+class Band:
+    """The band a measured grid must cover before its figures mean anything.
+
+    The tests are maxima over the measured frequencies: a peak outside them
+    is not seen, and a grid of one frequency passes any unit. The band
+    reaches :data:`BAND_FACTOR` below the lowest and above the highest
+    frequency where the design predicts a peak of NP, RS or RP (a unit's
+    peaks move from the design's: within the band, the dense grid and the
+    refinement find them), and asks :data:`POINTS_PER_DECADE` points per
+    decade over it.
+    """
+
+    f_min_hz: float
+    f_max_hz: float
+    peaks_hz: Mapping[str, float]
+    points_per_decade: float = POINTS_PER_DECADE
+
+    @classmethod
+    def around(cls, peaks_hz: Mapping[str, float], sample_rate_hz: float) -> Band:
+        top = BAND_TOP_FRACTION * sample_rate_hz
+        lo = min(peaks_hz.values()) / BAND_FACTOR
+        hi = min(max(peaks_hz.values()) * BAND_FACTOR, top)
+        return cls(min(lo, hi), hi, dict(peaks_hz))
+
+    @property
+    def points_needed(self) -> int:
+        return max(2, math.ceil(self.points_per_decade * math.log10(self.f_max_hz / self.f_min_hz) - 1e-9))
+
+    def text(self) -> str:
+        peaks = ", ".join(f"{k} {f:.3g} Hz" for k, f in self.peaks_hz.items())
+        return (
+            f"{self.f_min_hz:.3g}..{self.f_max_hz:.4g} Hz with at least {self.points_needed} frequencies in it "
+            f"(a factor {BAND_FACTOR:g} around the design's predicted peaks: {peaks})"
+        )
+
+    def shortfall(self, f_hz: np.ndarray) -> str:
+        """'' when ``f_hz`` covers the band, else why (the band measured and the band required)."""
+        f = np.sort(np.asarray(f_hz, dtype=float)[np.isfinite(f_hz)])
+        if f.size == 0:
+            return f"no frequency measured; required: {self.text()}"
+        slack = 1e-3  # a frequency snapped to whole samples
+        inside = int(np.sum((f >= self.f_min_hz * (1 - slack)) & (f <= self.f_max_hz * (1 + slack))))
+        reaches = f[0] <= self.f_min_hz * (1 + slack) and f[-1] >= self.f_max_hz * (1 - slack)
+        if reaches and inside >= self.points_needed:
+            return ""
+        return f"frequencies {f[0]:.3g}..{f[-1]:.4g} Hz ({inside} in the band) do not cover {self.text()}"
+
+
+def predicted_peaks(
+    model_sensitivity: Callable[[np.ndarray], np.ndarray], We: ct.StateSpace, W1: ct.StateSpace, sample_rate_hz: float
+) -> dict[str, float]:
+    """Where the design's loop puts the peaks of NP, RS and RP (Hz), on a dense grid to Nyquist."""
+    f = np.geomspace(1e-2, 0.499 * sample_rate_hz, 20000)
+    S = model_sensitivity(f)
+    ws = np.linalg.svd(_at(We, f) @ S, compute_uv=False)[:, 0]
+    wt = np.linalg.svd(_at(W1, f) @ (np.eye(2) - S), compute_uv=False)[:, 0]
+    return {name: float(f[int(np.argmax(c))]) for name, c in (("NP", ws), ("RS", wt), ("RP", ws + wt))}
+
+
+__all__ = [
+    "Band",
+    "Certificate",
+    "Curve",
+    "Curves",
+    "Figure",
+    "curves",
+    "design_certificate",
+    "predicted_peaks",
+    "worst",
+]

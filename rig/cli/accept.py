@@ -24,7 +24,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     common.add_runs(sp)
     sp.add_argument(
         "--method", choices=METHODS, default=None,
-        help="multisine: both axes at once, every DFT bin of the period (default, about 5 s); "
+        help="multisine: both axes at once, every DFT bin of the period (default, about 11 s); "
         "stepped: the paper's stepped sine, d_az then d_el (default: the rig file's [acceptance] method)",
     )  # fmt: skip
     sp.add_argument(

@@ -60,6 +60,9 @@ class AcceptanceOptions:
     frequencies: FrequencyOption | None = None
     amplitude_rad_s: float | None = None
     rp_limit: float | None = None
+    #: False: a grid that misses the required band is measured all the same (a
+    #: diagnostic run, whose measurement-valid check then fails); True: refused
+    require_band: bool = True
     unit_serial: str = ""
     operator: str = ""
     station: str = ""
@@ -119,7 +122,8 @@ def run_acceptance(
     check_fits(artifact, cfg.rig.sample_time_s)
     model = predicted_loop(cfg, artifact)
     plan = method_plan(
-        cfg, artifact, model, method, options.frequencies, options.amplitude_rad_s, PLAN_CURRENT_TOLERANCE_A
+        cfg, artifact, model, method, options.frequencies, options.amplitude_rad_s, PLAN_CURRENT_TOLERANCE_A,
+        options.require_band,
     )
     if session.progress is not None:
         session.progress(f"{plan.text}; {plan.duration_s:.1f} s of loop time")
@@ -153,7 +157,7 @@ def run_acceptance(
     weights = (performance_weight(spec.weights.performance), uncertainty_weight(spec.weights))
     evaluation, ev, m = evaluate(
         policy, evidence, lambda: plan.estimate(rows, segs, not incomplete), incomplete, accuracy_of(cfg),
-        limits, weights, artifact.discrete, nominal_plant(cfg, artifact),
+        limits, weights, artifact.discrete, nominal_plant(cfg, artifact), plan.band,
     )  # fmt: skip
     checks = evaluation.checks
     verdicts = {p.value: policy_passes(with_policy(checks, p), p) for p in VerdictPolicy}

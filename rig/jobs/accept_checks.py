@@ -19,6 +19,7 @@ import control as ct
 import numpy as np
 
 from rig.analysis.criteria import (
+    Band,
     Certificate,
     Curve,
     Curves,
@@ -69,15 +70,19 @@ def _timed(check_id: CheckId, policy: VerdictPolicy, work: Callable[[], tuple[Ve
 
 
 def validity(
-    m: FrequencyResponse | None, incomplete: str, accuracy: Accuracy
+    m: FrequencyResponse | None, incomplete: str, accuracy: Accuracy, band: Band | None = None
 ) -> tuple[Verdict, str]:
-    """Complete; no saturation and no lost sample where measured; noise (and
-    distortion) per point within the accuracy asked for."""
+    """Complete; the measured frequencies cover ``band``; no saturation and no
+    lost sample where measured; noise (and distortion) per point within the
+    accuracy asked for."""
     problems = []
     if incomplete:
         problems.append(f"incomplete: {incomplete}")
     if m is None:
         return Verdict.FAILED, "; ".join(problems or ["nothing measured"])
+    short = band.shortfall(m.frequencies_hz[m.measured]) if band is not None else ""
+    if short:
+        problems.append(short)
     for k, f in enumerate(m.frequencies_hz):
         for j, a in enumerate(("az", "el")):
             if m.saturated[k, j]:
@@ -105,6 +110,7 @@ def validity(
     )  # fmt: skip
     parts = [
         f"{m.frequencies_hz.size} frequencies, complete, no saturation, no lost sample",
+        *([f"they cover {band.text()}"] if band is not None else []),
         f"noise at most {100 * worst_noise:.2f} % of S_o (coverage {accuracy.coverage:g}; allowed {100 * allowed:.2f} %)",
     ]
     return Verdict.PASSED, "; ".join(parts + ([dist] if dist else []))
@@ -120,6 +126,7 @@ def evaluate(
     weights: tuple[ct.StateSpace, ct.StateSpace],
     controller: ct.StateSpace,
     nominal_plant: ct.StateSpace,
+    band: Band | None = None,
 ) -> tuple[Evaluation, StabilityEvidence | None, FrequencyResponse | None]:
     """The five checks (module docstring)."""
     out = Evaluation()
@@ -137,9 +144,9 @@ def evaluate(
         try:
             m = measurement()
         except ValueError as exc:
-            return validity(None, incomplete or str(exc), accuracy)
+            return validity(None, incomplete or str(exc), accuracy, band)
         m_box.append(m)
-        return validity(m, incomplete, accuracy)
+        return validity(m, incomplete, accuracy, band)
 
     out.checks.append(_timed(CheckId.STABLE, policy, stable))
     out.checks.append(_timed(CheckId.VALID, policy, valid))

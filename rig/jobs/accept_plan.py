@@ -12,6 +12,7 @@ import numpy as np
 
 from controller.artifact import ControllerArtifact
 from controller.weights import performance_weight, uncertainty_weight
+from rig.analysis.criteria import Band, predicted_peaks
 from rig.analysis.frf import FrequencyResponse, assemble_tones, estimate_tone, multisine_estimate
 from rig.analysis.loop_model import LoopModel, nominal_sampled_plant
 from rig.analysis.measurement import Accuracy, Segment, SegmentKind
@@ -109,6 +110,20 @@ def default_stepped_frequencies(cfg: RigConfig, artifact: ControllerArtifact) ->
     return tuple(sorted(freqs))
 
 
+def required_band(cfg: RigConfig, model: LoopModel) -> Band:
+    """The band the measured grid must cover (rig.analysis.criteria.Band): around
+    the peaks of NP, RS and RP that the design's loop predicts."""
+    spec = cfg.design_spec()
+    We, W1 = performance_weight(spec.weights.performance), uncertainty_weight(spec.weights)
+    return Band.around(predicted_peaks(model.sensitivity, We, W1, cfg.rig.sample_rate_hz), cfg.rig.sample_rate_hz)
+
+
+def _check_band(band: Band, f_hz: np.ndarray, what: str, required: bool) -> None:
+    why = band.shortfall(f_hz) if required else ""
+    if why:
+        raise ValueError(f"{what}: {why}")
+
+
 @dataclass(frozen=True)
 class MethodPlan:
     """One method, ready to run and to be read back."""
@@ -123,9 +138,13 @@ class MethodPlan:
     multisine: MultisinePlan | None = None
     stepped: SteppedSinePlan | None = None
     frequencies_hz: tuple[float, ...] = ()
+    band: Band | None = None  # the band the measured frequencies must cover
 
     def to_json(self) -> dict[str, object]:
         doc: dict[str, object] = {"method": self.method.value, "text": self.text, "planned_loop_time_s": self.duration_s}
+        if self.band is not None:
+            doc["required_band_hz"] = [self.band.f_min_hz, self.band.f_max_hz]
+            doc["required_points"] = self.band.points_needed
         if self.multisine is not None:
             p = self.multisine
             doc.update({
@@ -147,24 +166,32 @@ def method_plan(
     frequencies: FrequencyOption | None,
     amplitude_rad_s: float | None,
     current_tolerance_A: float,
+    require_band: bool = True,
 ) -> MethodPlan:
     """The plan of ``method`` (rig file defaults, options over them).
+
+    ``require_band`` False: a grid that misses :func:`required_band` is
+    planned all the same (a diagnostic measurement: its validity check fails).
 
     Raises
     ------
     ValueError
-        Frequencies or an amplitude out of range, a predicted loop that is
-        unstable or never settles.
+        Frequencies or an amplitude out of range, a grid that does not cover
+        :func:`required_band`, a predicted loop that is unstable or never settles.
     """
     if not model.stable():
         raise ValueError("the design's predicted loop (nominal plant, sampled) is unstable: nothing to accept")
     a, T = cfg.acceptance, cfg.rig.sample_time_s
     accuracy = accuracy_of(cfg)
     limits = cfg.rig.limits
+    band = required_band(cfg, model)
+    source = "--frequencies" if frequencies else "the rig file's [acceptance] grid"
     if method is Method.MULTISINE:
         f_min = frequencies.f_min_hz if frequencies else a.multisine_f_min_hz
         f_max = frequencies.f_max_hz if frequencies else a.multisine_f_max_fraction * cfg.rig.sample_rate_hz
         points = frequencies.points if frequencies else None
+        N, bins = grid_bins(f_min, f_max, points, T)
+        _check_band(band, bins / (N * T), f"multisine, {source}", require_band)
         ms = design_multisine(
             model, f_min, f_max, points, limits.current_limit_A, limits.slew_limit_A_per_s, a.current_fraction,
             a.multisine_periods, accuracy, current_tolerance_A=current_tolerance_A,
@@ -184,10 +211,13 @@ def method_plan(
         def peak_ms(seg: Segment) -> float:
             return peak if seg.kind in (SegmentKind.SETTLE, SegmentKind.PERIOD) else 0.0
 
-        return MethodPlan(method, text, ms.duration_s, lambda: multisine(ms), peak_ms, estimate_ms, peak, multisine=ms)
+        return MethodPlan(
+            method, text, ms.duration_s, lambda: multisine(ms), peak_ms, estimate_ms, peak, multisine=ms, band=band
+        )  # fmt: skip
     freqs = default_stepped_frequencies(cfg, artifact)
     if frequencies is not None:
         freqs = log_frequencies(frequencies.f_min_hz, frequencies.f_max_hz, frequencies.points)
+    _check_band(band, np.asarray(freqs), f"stepped sine, {source}", require_band)
     if amplitude_rad_s is None:  # the rig file's amplitude at most, the current at the fraction at most
         plan = SteppedSinePlan(
             freqs, a.stepped_amplitude_rad_s, T, accuracy, current_fraction=a.current_fraction,
@@ -234,7 +264,7 @@ def method_plan(
     )
     return MethodPlan(
         method, text, duration, lambda: stepped_sine(plan, model, refine_on, current_tolerance_A), peak_st,
-        estimate_st, largest, stepped=plan, frequencies_hz=tuple(sorted(freqs)),
+        estimate_st, largest, stepped=plan, frequencies_hz=tuple(sorted(freqs)), band=band,
     )  # fmt: skip
 
 
@@ -247,4 +277,5 @@ __all__ = [
     "method_plan",
     "nominal_plant",
     "predicted_loop",
+    "required_band",
 ]

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -104,16 +105,18 @@ def test_the_default_gimbal_passes_both_policies_and_the_multisine_meets_the_acc
     assert verdicts(result) == [Verdict.PASSED] * 5, result.checks
     assert result.verdicts == {"paper": True, "production": True} and result.passed
     assert [c.id for c in result.checks] == list(CheckId)
-    assert result.measurement_time_s <= 5.0  # the multisine's rig time
+    assert result.measurement_time_s <= 11.0  # the multisine's rig time (10.6 s: a 1.25 s period, from 0.8 Hz)
     m = result.measurement
-    assert m is not None and m.frequencies_hz.size == 200 and m.frequencies_hz[0] == 2.0
+    assert m is not None and m.frequencies_hz.size == 500 and m.frequencies_hz[0] == 0.8
     assert np.all(np.diff(m.frequencies_hz) > 0)
     assert_within_the_accuracy(result, cfg)
     # the figures carry their uncertainty, and the default is far from every limit
     figures = result.evaluation.figures
     assert 0.80 < figures["NP"].value < 0.85 and 0 < figures["NP"].std < 0.01  # design: 0.828 at 1.7 Hz
     assert 0.97 < figures["RP"].value < 1.02 and figures["RP"].verdict is Verdict.PASSED
-    assert 0.7 < figures["in set"].value < 0.9  # the design's computation delay the emulator has not
+    # the design's computation delay the emulator has not (0.82 without noise); with 500 bins sharing the
+    # current the top bins are noisy and the sup of noisy points is biased up: its interval reaches below 0.9
+    assert figures["in set"].value > 0.7 and figures["in set"].interval[0] < 0.9
 
 
 @pytest.mark.slow
@@ -249,8 +252,9 @@ def test_the_report_carries_the_records_the_frd_file_and_junit_cases_with_their_
 def test_a_descending_frequency_list_gives_the_measurement_and_verdict_of_the_ascending_one(
     tmp_path: Path, designed: Path
 ) -> None:
-    up = accept(RIG, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["1", "100", "5"], 2000.0))
-    down = accept(RIG, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["100", "1", "5"], 2000.0))
+    # 15 points from 0.8 to 300 Hz: the fewest with the 13 inside the band of the design's peaks
+    up = accept(RIG, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["0.8", "300", "15"], 2000.0))
+    down = accept(RIG, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption.parse(["300", "0.8", "15"], 2000.0))
     assert up.measurement is not None and down.measurement is not None
     np.testing.assert_array_equal(up.measurement.frequencies_hz, down.measurement.frequencies_hz)
     np.testing.assert_allclose(down.measurement.S_o, up.measurement.S_o, rtol=1e-9, atol=1e-12)
@@ -260,6 +264,29 @@ def test_a_descending_frequency_list_gives_the_measurement_and_verdict_of_the_as
 
 
 # --- measurements that are not valid --------------------------------------------------
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        ({"frequencies": FrequencyOption(250.0, 400.0, 1)}, r"multisine, --frequencies: frequencies 250\.\.250 Hz"),
+        (
+            {"method": Method.STEPPED, "frequencies": FrequencyOption(2.0, 400.0, 30)},
+            r"stepped sine, --frequencies: frequencies 2\.\.400 Hz \(\d+ in the band\) do not cover 0\.86\d\.\.264\.\d Hz",
+        ),
+    ],
+)
+def test_a_grid_that_misses_the_band_of_the_designs_peaks_is_refused_before_the_loop_runs(
+    tmp_path: Path, designed: Path, options: dict, message: str
+) -> None:
+    with pytest.raises(ValueError, match=message):
+        accept(RIG, tmp_path, designed, **options)
+    assert not list(tmp_path.glob("*/samples"))  # no loop ran
+    # measured all the same, the run is no valid measurement and says why
+    result = accept(RIG, tmp_path, designed, **options, require_band=False)
+    valid = result.checks[1]
+    assert not result.passed and valid.verdict is Verdict.FAILED
+    assert re.search(message.split(": ", 1)[1], valid.detail), valid.detail
+
+
 def junit_kinds(run_dir: Path) -> list[str]:
     suite = ET.parse(run_dir / "junit.xml").getroot().find("testsuite")
     assert suite is not None
@@ -276,7 +303,7 @@ def test_an_excitation_that_saturates_the_current_is_no_valid_measurement_but_no
 ) -> None:
     # 1 rad/s at 20-40 Hz asks for about 6.6 A on az; the limit is 4 A (el: 2.3 A)
     result = accept(RIG, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption(20.0, 40.0, 2),
-                    amplitude_rad_s=1.0)  # fmt: skip
+                    amplitude_rad_s=1.0, require_band=False)  # fmt: skip
     stable, valid = result.checks[:2]
     assert stable.verdict is Verdict.PASSED, stable.detail  # predicted at the limit: its residual is no evidence
     assert valid.verdict is Verdict.FAILED and "az at 20 Hz: saturated" in valid.detail
@@ -290,7 +317,7 @@ def test_a_safety_stop_is_an_incomplete_measurement_and_the_report_has_every_che
     limits = dataclasses.replace(RIG.rig.limits, max_saturation_s=0.002)
     cfg = dataclasses.replace(RIG, rig=dataclasses.replace(RIG.rig, limits=limits))
     result = accept(cfg, tmp_path, designed, method=Method.STEPPED, frequencies=FrequencyOption(20.0, 20.0, 1),
-                    amplitude_rad_s=3.0)  # fmt: skip
+                    amplitude_rad_s=3.0, require_band=False)  # fmt: skip
     assert result.incomplete.startswith("the loop stopped: current saturated too long")
     stable, valid = result.checks[:2]
     assert stable.verdict is Verdict.SKIPPED and stable.detail.startswith("not shown")

@@ -9,19 +9,22 @@ uncertainty.
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
 
 from controller.design import run_design
-from rig.analysis.criteria import Figure, worst
-from rig.analysis.frf import estimate_tone, multisine_estimate
+from controller.weights import performance_weight, uncertainty_weight
+from rig.analysis.criteria import Band, Figure, predicted_peaks, worst
+from rig.analysis.frf import FrequencyResponse, estimate_tone, multisine_estimate
 from rig.analysis.loop_model import LoopModel, nominal_sampled_plant
 from rig.analysis.measurement import Accuracy, Segment, SegmentKind
 from rig.analysis.refine import refinement_frequencies
 from rig.analysis.stability import StabilityThresholds, stability_evidence
 from rig.config.acceptance import Verdict
 from rig.config.rigfile import DEFAULT
+from rig.jobs.accept_checks import validity
 from rig.procedures.multisine import design_multisine, grid_bins, low_crest_phases, schroeder_phases
 from rig.procedures.stepped_sine import SteppedSinePlan, snap, tones
 from rig.session.runlog import DTYPE
@@ -252,6 +255,39 @@ def test_clamping_where_the_design_predicts_no_limit_is_an_oscillation_against_t
     # predicted at the limit (an excitation that asks for it), the same clamping is no evidence of its own
     predicted = stability_evidence(log, segs, T_S, StabilityThresholds(2.5e-3), 4.0, lambda s: 5.0)
     assert predicted.unexpected_saturated_fraction == 0.0
+
+
+# --- the band a measurement must cover -------------------------------------------------
+def measured(model: LoopModel, f_hz: np.ndarray) -> FrequencyResponse:
+    """The design's S_o at f, as if measured with 0.1 % noise."""
+    S = model.sensitivity(f_hz)
+    nf = f_hz.size
+    return FrequencyResponse(f_hz, S, 1e-3 * np.abs(S), np.zeros((nf, 2), bool), np.zeros((nf, 2), int))
+
+
+def test_the_measured_band_must_reach_an_octave_around_the_designs_peaks(model: LoopModel) -> None:
+    We, W1 = performance_weight(SPEC.weights.performance), uncertainty_weight(SPEC.weights)
+    peaks = predicted_peaks(model.sensitivity, We, W1, 2000.0)
+    # the design report's sampled-data peaks: NP 1.72 Hz, RS 132 Hz, RP 7.75 Hz
+    assert peaks["NP"] == pytest.approx(1.724, rel=0.01)
+    assert peaks["RS"] == pytest.approx(132.4, rel=0.01)
+    assert peaks["RP"] == pytest.approx(7.75, rel=0.01)
+    band = Band.around(peaks, 2000.0)
+    assert band.f_min_hz == pytest.approx(0.862, rel=0.01) and band.f_max_hz == pytest.approx(264.8, rel=0.01)
+    assert band.points_needed == 13  # 5 per decade over 2.49 decades
+
+    one = measured(model, np.array([250.0]))
+    verdict, detail = validity(one, "", Accuracy(), band)
+    assert verdict is Verdict.FAILED
+    assert re.search(r"frequencies 250\.\.250 Hz \(1 in the band\) do not cover 0\.86\d\.\.26[45]\.\d Hz with at least 13", detail)
+    # the default multisine grid (0.8..400 Hz, every bin) covers it; the former 2..400 Hz and a thin grid do not
+    N, bins = grid_bins(0.8, 400.0, None, T_S)
+    verdict, detail = validity(measured(model, bins / (N * T_S)), "", Accuracy(), band)
+    assert verdict is Verdict.PASSED and "they cover 0.86" in detail
+    N, bins = grid_bins(2.0, 400.0, None, T_S)
+    assert band.shortfall(bins / (N * T_S)).startswith("frequencies 2..400 Hz (132 in the band) do not cover 0.861..264.7 Hz")
+    N, bins = grid_bins(0.8, 400.0, 10, T_S)
+    assert "frequencies 0.8..400 Hz (8 in the band) do not cover" in band.shortfall(bins / (N * T_S))
 
 
 # --- figures and refinement -------------------------------------------------------------
