@@ -21,8 +21,10 @@ multisine grid and the stepped sine's refinement are there for that):
 Uncertainty: S_o's standard deviation (from the periods, or the noise
 around each stepped-sine point) is propagated by drawing S_o + dS, dS
 complex Gaussian with that deviation per entry, and taking each figure's
-spread over the draws. A limit within ``coverage`` standard deviations of
-a peak makes that test marginal.
+spread over the draws. A test is marginal when its limit lies within the
+interval of the sup over the measured frequencies, [max(v - c std),
+max(v + c std)] with c = ``coverage``: a point next to the peak whose
+uncertainty reaches the limit counts as much as the peak's own.
 """
 
 from __future__ import annotations
@@ -65,6 +67,17 @@ class Curve:
         k = int(np.nanargmax(self.values))
         return float(self.values[k]), float(self.std[k]), float(f_hz[k])
 
+    def figure(self, f_hz: np.ndarray, limit: float, strict: bool = True, coverage: float = 2.0) -> Figure:
+        """The sup over the points against ``limit``, with the sup's interval over
+        every point: [max(v - c std), max(v + c std)] (a point next to the peak
+        whose uncertainty reaches the limit makes the test marginal too)."""
+        value, std, at_hz = self.peak(f_hz)
+        sd = np.where(np.isfinite(self.std), self.std, math.inf)
+        ok = np.isfinite(self.values)
+        lower = float(np.max(self.values[ok] - coverage * sd[ok]))
+        upper = float(np.max(self.values[ok] + coverage * sd[ok]))
+        return Figure(self.name, value, std, at_hz, limit, strict, coverage, lower, upper)
+
 
 @dataclass(frozen=True)
 class Figure:
@@ -77,16 +90,33 @@ class Figure:
     limit: float
     strict: bool = True
     coverage: float = 2.0
+    #: the sup's interval over every point (Curve.figure); NaN: the peak's own, value -+ uncertainty
+    lower: float = math.nan
+    upper: float = math.nan
 
     @property
     def uncertainty(self) -> float:
         return self.coverage * self.std if math.isfinite(self.std) else math.inf
 
     @property
+    def interval(self) -> tuple[float, float]:
+        """Where the sup over the measured frequencies lies (coverage ``coverage``)."""
+        lo = self.lower if not math.isnan(self.lower) else self.value - self.uncertainty
+        hi = self.upper if not math.isnan(self.upper) else self.value + self.uncertainty
+        return lo, hi
+
+    @property
+    def _wider(self) -> bool:
+        """The interval reaches beyond the peak's own value -+ uncertainty."""
+        lo, hi = self.interval
+        return lo < self.value - self.uncertainty or hi > self.value + self.uncertainty
+
+    @property
     def verdict(self) -> Verdict:
         if not math.isfinite(self.value):
             return Verdict.FAILED
-        if abs(self.limit - self.value) <= self.uncertainty:
+        lo, hi = self.interval
+        if lo <= self.limit <= hi:
             return Verdict.MARGINAL
         ok = self.value < self.limit if self.strict else self.value <= self.limit
         return Verdict.PASSED if ok else Verdict.FAILED
@@ -94,14 +124,17 @@ class Figure:
     def text(self) -> str:
         u = f" ± {self.uncertainty:.2g}" if math.isfinite(self.uncertainty) else " (uncertainty unknown)"
         op = "<" if self.strict else "<="
+        lo, hi = self.interval
+        sup = f", the sup over the frequencies in [{lo:.4f}, {hi:.4f}]" if self._wider else ""
         mark = " MARGINAL: the limit is inside the uncertainty" if self.verdict is Verdict.MARGINAL else ""
-        return f"{self.name} {self.value:.4f}{u} at {self.at_hz:.4g} Hz (limit {op} {self.limit:g}){mark}"
+        return f"{self.name} {self.value:.4f}{u} at {self.at_hz:.4g} Hz{sup} (limit {op} {self.limit:g}){mark}"
 
     def to_json(self) -> dict[str, object]:
+        lo, hi = self.interval
         return {
             "name": self.name, "value": self.value, "std": self.std, "uncertainty": self.uncertainty,
             "coverage": self.coverage, "at_hz": self.at_hz, "limit": self.limit, "strict": self.strict,
-            "verdict": self.verdict.name.lower(),
+            "interval": [lo, hi], "verdict": self.verdict.name.lower(),
         }  # fmt: skip
 
 

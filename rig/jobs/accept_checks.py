@@ -16,12 +16,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import control as ct
-import numpy as np
 
 from rig.analysis.criteria import (
     Band,
     Certificate,
-    Curve,
     Curves,
     Figure,
     curves,
@@ -168,21 +166,21 @@ def evaluate(
             out.curves = cv
             f = cv.f_hz
             figs = [
-                Figure("NP", *_peak(cv.ws, f), limits.np_limit, True, c),
-                Figure("RS", *_peak(cv.wt, f), limits.rs_limit, True, c),
-                Figure("RP", *_peak(cv.rp, f), limits.rp_limit, False, c),
+                cv.ws.figure(f, limits.np_limit, True, c),
+                cv.wt.figure(f, limits.rs_limit, True, c),
+                cv.rp.figure(f, limits.rp_limit, False, c),
             ]
             out.figures.update({g.name: g for g in figs})
             return worst(figs), "; ".join(g.text() for g in figs)
 
         def nominal() -> tuple[Verdict, str]:
             cv = box["c"]
-            fig = Figure("NP", *_peak(cv.ws, cv.f_hz), limits.np_limit, True, c)
+            fig = cv.ws.figure(cv.f_hz, limits.np_limit, True, c)
             return fig.verdict, fig.text() + " (eq 23 on this unit's S_o)"
 
         def in_set() -> tuple[Verdict, str]:
             cv = box["c"]
-            fig = Figure("in set", *_peak(cv.in_set, cv.f_hz), 1.0, True, c)
+            fig = cv.in_set.figure(cv.f_hz, 1.0, True, c)
             out.figures["in set"] = fig
             cert = design_certificate(nominal_plant, controller, We, W1)
             out.certificate = cert
@@ -205,10 +203,6 @@ def evaluate(
         for cid in (CheckId.PAPER, CheckId.NOMINAL_PERFORMANCE, CheckId.IN_SET):
             out.checks.append(Check(cid, NAMES[cid], Verdict.SKIPPED, why or "not evaluated", cid in policy.deciding))
     return out, (ev_box[0] if ev_box else None), m
-
-
-def _peak(curve: Curve, f_hz: np.ndarray) -> tuple[float, float, float]:
-    return curve.peak(f_hz)
 
 
 def with_policy(checks: list[Check], policy: VerdictPolicy) -> list[Check]:

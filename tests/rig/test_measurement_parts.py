@@ -16,7 +16,7 @@ import pytest
 
 from controller.design import run_design
 from controller.weights import performance_weight, uncertainty_weight
-from rig.analysis.criteria import Band, Figure, predicted_peaks, worst
+from rig.analysis.criteria import Band, Curve, Figure, predicted_peaks, worst
 from rig.analysis.frf import FrequencyResponse, estimate_tone, multisine_estimate
 from rig.analysis.loop_model import LoopModel, nominal_sampled_plant
 from rig.analysis.measurement import Accuracy, Segment, SegmentKind
@@ -298,6 +298,25 @@ def test_a_limit_inside_the_uncertainty_is_marginal() -> None:
     assert Figure("NP", 0.5, math.nan, 2.0, 1.0).verdict is Verdict.MARGINAL  # uncertainty unknown
     assert "MARGINAL" in Figure("RP", 1.04, 0.01, 7.0, 1.05, strict=False).text()
     assert worst([Figure("a", 0.5, 0.0, 1, 1), Figure("b", 0.99, 0.01, 1, 1)]) is Verdict.MARGINAL
+
+
+def test_marginal_is_judged_on_the_sups_interval_over_every_point() -> None:
+    f = np.array([10.0, 20.0, 30.0])
+    # the peak 0.99 is tight, but 0.985 + 2 * 0.02 = 1.025 at 20 Hz reaches past the limit 1
+    noisy = Curve("NP", np.array([0.90, 0.985, 0.99]), np.array([0.001, 0.02, 0.001]))
+    fig = noisy.figure(f, 1.0)
+    assert (fig.value, fig.at_hz) == (0.99, 30.0)
+    assert fig.interval == pytest.approx((0.988, 1.025), abs=1e-12)
+    assert fig.verdict is Verdict.MARGINAL
+    assert "the sup over the frequencies in [0.9880, 1.0250]" in fig.text() and "MARGINAL" in fig.text()
+    assert fig.to_json()["interval"] == pytest.approx([0.988, 1.025])
+    # all below: passed; the lower end beyond the limit: failed; one point: the peak's own interval
+    assert noisy.figure(f, 1.03).verdict is Verdict.PASSED
+    assert noisy.figure(f, 0.98).verdict is Verdict.FAILED
+    for value, limit, verdict in ((1.04, 1.05, Verdict.MARGINAL), (1.02, 1.05, Verdict.PASSED), (1.08, 1.05, Verdict.FAILED)):
+        one = Curve("RP", np.array([value]), np.array([0.01])).figure(np.array([7.0]), limit, strict=False)
+        assert one.verdict is Figure("RP", value, 0.01, 7.0, limit, strict=False).verdict is verdict
+        assert one.text() == Figure("RP", value, 0.01, 7.0, limit, strict=False).text()
 
 
 def test_a_sharp_peak_is_refined_and_a_flat_one_or_noise_is_not() -> None:
