@@ -12,7 +12,7 @@ import control as ct
 import numpy as np
 import pytest
 
-from rig.config.acceptance import Check, CheckId, Verdict
+from rig.config.acceptance import Check, CheckId, Verdict, VerdictPolicy, policy_passes
 from rig.config.records import StationRecord, collect_record, git_commit, rig_file_digest
 from rig.config.rigfile import DEFAULT, default_config_text, load_config
 from rig.reports.frd_file import load_frd, read_frd, save_frd
@@ -78,6 +78,25 @@ def test_junit_counts_the_policys_checks_and_reports_the_others_as_information(t
     assert marginal is not None and (marginal.get("message") or "").startswith("marginal: ")
     props = {p.get("name"): p.get("value") for p in suite.iter("property")}
     assert props["unit_serial"] == "SN-1" and props["policy"] == "production"
+
+
+def test_a_failed_verdict_with_only_a_skipped_deciding_check_is_a_junit_failure(tmp_path: Path) -> None:
+    inconclusive = "not shown: the residual was not read (procedure cut short)"
+    checks = [
+        Check(CheckId.STABLE, "closed loop stable", Verdict.SKIPPED, inconclusive, True),
+        Check(CheckId.VALID, "measurement valid", Verdict.PASSED, "fine", True),
+        Check(CheckId.PAPER, "eq 23-25", Verdict.SKIPPED, "not evaluated", False),
+        Check(CheckId.NOMINAL_PERFORMANCE, "NP", Verdict.SKIPPED, "not evaluated: not shown stable", True),
+        Check(CheckId.IN_SET, "in set", Verdict.SKIPPED, "not evaluated: not shown stable", True),
+    ]
+    assert not policy_passes(checks, VerdictPolicy.PRODUCTION)
+    path = tmp_path / "junit.xml"
+    write_junit(path, checks, record(), 1.0, {})
+    suite = ET.parse(path).getroot().find("testsuite")
+    assert suite is not None
+    assert (suite.get("failures"), suite.get("errors"), suite.get("skipped")) == ("3", "0", "0")
+    stable = next(suite.iter("testcase")).find("failure")
+    assert stable is not None and stable.get("message") == "not shown: " + inconclusive
 
 
 def test_the_records_name_the_commit_and_the_rig_files_digest(tmp_path: Path) -> None:
