@@ -37,8 +37,18 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         help="stepped: N log-spaced frequencies from F_MIN to F_MAX Hz; multisine: the period is 1/F_MIN, "
         "bins up to F_MAX, N of them log-spaced (all of them if N is at least their number)",
     )  # fmt: skip
-    sp.add_argument("--amplitude", type=str, default=None, help="stepped sine: amplitude on d, rad/s (default 0.05)")
-    sp.add_argument("--rp-limit", type=str, default=None, help="robust-performance limit of eq 25 (default 1.05)")
+    from rig.config.acceptance import AcceptanceSection
+
+    a = AcceptanceSection()
+    sp.add_argument(
+        "--amplitude", type=str, default=None,
+        help=f"stepped sine: amplitude on d, rad/s (default: the rig file's stepped_amplitude_rad_s, {a.stepped_amplitude_rad_s:g}, "
+        "lower where the current would exceed current_fraction)",
+    )  # fmt: skip
+    sp.add_argument(
+        "--rp-limit", type=str, default=None,
+        help=f"robust-performance limit of eq 25 (default: the rig file's rp_limit, {a.rp_limit:g})",
+    )  # fmt: skip
     sp.add_argument("--serial", default="", help="the unit's serial number, for the records")
     sp.add_argument("--operator", default="", help="who runs the test (default: the rig file's)")
     sp.add_argument("--station", default="", help="the test station (default: the rig file's)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import subprocess
@@ -95,3 +96,16 @@ def test_ctrl_c_mid_sweep_stops_safely_and_keeps_the_partial_measurement_marked_
     assert 3 <= measured.sum() < 30 and np.all(np.isnan(frd.frd.frdata[:, 1, :]))  # az's column only, in part
     assert "# Acceptance: FAILED (incomplete measurement)" in (run_dir / "report.md").read_text()
     assert (run_dir / "junit.xml").exists()
+
+
+def test_the_help_states_the_defaults_the_options_take() -> None:
+    from rig.cli.main import build_parser
+    from rig.config.acceptance import AcceptanceSection
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    actions = {a.dest: a.help or "" for a in sub.choices["accept"]._actions}
+    a = AcceptanceSection()
+    assert (a.stepped_amplitude_rad_s, a.rp_limit) == (0.2, 1.05)
+    assert "stepped_amplitude_rad_s, 0.2," in actions["amplitude"]
+    assert "rp_limit, 1.05)" in actions["rp_limit"]
