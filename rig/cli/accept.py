@@ -69,6 +69,15 @@ def _positive(option: str, text: str | None) -> float | None:
     return value
 
 
+def _rp_limit(text: str | None) -> float | None:
+    """--rp-limit within the rig file's range for rp_limit."""
+    from rig.config.acceptance import AcceptanceSection
+    from rig.config.schema import check_setting
+
+    value = _positive("--rp-limit", text)
+    return None if value is None else check_setting(AcceptanceSection, "rp_limit", value, "--rp-limit")
+
+
 def main(args: argparse.Namespace) -> int:
     from rig.config.acceptance import Method, VerdictPolicy
     from rig.jobs.accept import AcceptanceOptions, result_lines, run_acceptance
@@ -90,7 +99,7 @@ def main(args: argparse.Namespace) -> int:
             policy=VerdictPolicy(args.policy) if args.policy else None,
             frequencies=frequencies,
             amplitude_rad_s=amplitude,
-            rp_limit=_positive("--rp-limit", args.rp_limit),
+            rp_limit=_rp_limit(args.rp_limit),
             unit_serial=args.serial,
             operator=args.operator,
             station=args.station,

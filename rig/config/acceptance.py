@@ -95,14 +95,20 @@ class AcceptanceSection:
         "or 'paper' (stable, valid, eq 23-25 on the measured S_o)",
     )
     method: Method = setting(Method.MULTISINE, "'multisine' (both axes at once, seconds) or 'stepped' (the paper's stepped sine)")
-    np_limit: float = setting(1.0, "nominal performance limit, max sigma(W_e S_o) <", gt=0.0)
-    rs_limit: float = setting(1.0, "robust stability limit, max sigma(W_1 T_o) < (eq 24)", gt=0.0)
-    rp_limit: float = setting(1.05, "robust performance limit, max sigma(W_e S_o) + sigma(W_1 T_o) <= (eq 25)", gt=0.0)
+    # the paper's tests are < 1 (eq 23, 24); RP up to 1.05, the paper's "approximately satisfied":
+    # a looser limit would accept units the paper's tests reject
+    np_limit: float = setting(1.0, "nominal performance limit, max sigma(W_e S_o) <", gt=0.0, le=1.0)
+    rs_limit: float = setting(1.0, "robust stability limit, max sigma(W_1 T_o) < (eq 24)", gt=0.0, le=1.0)
+    rp_limit: float = setting(
+        1.05, "robust performance limit, max sigma(W_e S_o) + sigma(W_1 T_o) <= (eq 25)", gt=0.0, le=1.05
+    )
     current_fraction: float = setting(
         0.5, "the excitation's predicted peak current, as a fraction of [rig.limits] current_limit_A", gt=0.0, le=1.0
     )
-    accuracy_db: float = setting(0.3, "accuracy asked of |S_o|, dB", gt=0.0)
-    accuracy_deg: float = setting(2.0, "accuracy asked of the phase of S_o, degrees", gt=0.0)
+    # at most 1 dB and 6 degrees (about 11 %): beyond, the noise a valid point may
+    # carry is as large as the margins the tests decide on (NP 0.83 against 1)
+    accuracy_db: float = setting(0.3, "accuracy asked of |S_o|, dB", gt=0.0, le=1.0)
+    accuracy_deg: float = setting(2.0, "accuracy asked of the phase of S_o, degrees", gt=0.0, le=6.0)
     accuracy_floor_db: float = setting(-30.0, "below this |S_o| the accuracy is absolute (that at the floor), dB", lt=0.0)
     multisine_f_min_hz: float = setting(0.8, "multisine: lowest frequency = the resolution (period 1/f), Hz", gt=0.0)
     multisine_f_max_fraction: float = setting(0.2, "multisine: highest frequency, a fraction of the sample rate", gt=0.0, lt=0.5)
@@ -114,7 +120,10 @@ class AcceptanceSection:
         0.2, "stepped sine: largest amplitude of the sine on d, rad/s (lower where the current would exceed current_fraction)", gt=0.0
     )
     current_step_A: float = setting(
-        0.0, "the drives' current resolution, A (0: read from the drives, one unit of their target torque)", ge=0.0
+        0.0,
+        "the drives' current resolution, A, where the drives do not report it (one unit of their target torque); "
+        "at most 1 % of [rig.limits] current_limit_A",
+        ge=0.0,
     )
     station: str = setting("", "test station name, for the records (overridden by --station)")
     operator: str = setting("", "operator, for the records (overridden by --operator)")

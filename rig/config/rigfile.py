@@ -550,6 +550,13 @@ class RigConfig:
             )
         if not math.isfinite(self.rig.sample_time_s):
             raise ValueError("[rig] sample_rate_hz must be finite")
+        step, limit = self.acceptance.current_step_A, self.rig.limits.current_limit_A
+        if step > 0.01 * limit:
+            # the stability check allows two steps of it: more would hide an oscillation of percents of the limit
+            raise ValueError(
+                f"[acceptance] current_step_A = {step:g} is out of range: must be >= 0 and <= {0.01 * limit:g} "
+                f"(1 % of [rig.limits] current_limit_A = {limit:g})"
+            )
         T = self.rig.sample_time_s
         lim = self.rig.limits
         rate = self.rig.sample_rate_hz

@@ -127,6 +127,15 @@ def _check_number(key: str, value: Any, meta: Mapping[str, Any], where: str) -> 
         raise ConfigError(f"{where}: {key} = {shown(value)} is out of range: must be {allowed or 'finite'}")
 
 
+def check_setting(cls: type, name: str, value: float, where: str) -> float:
+    """``value`` if it is within the range of ``cls``'s setting ``name`` (an
+    option that overrides it), else ConfigError naming ``where``, the value and
+    the range."""
+    meta = next(f.metadata for f in dataclasses.fields(cls) if f.name == name)
+    _check_number(name, value, meta, where)
+    return value
+
+
 def _convert(key: str, value: Any, tp: Any, meta: Mapping[str, Any], where: str) -> Any:
     def wrong() -> ConfigError:
         return ConfigError(f"{where}: {key} = {shown(value)} has the wrong type: must be {_type_name(tp)}")

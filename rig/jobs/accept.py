@@ -140,7 +140,8 @@ def run_acceptance(
     rows = read_samples(run_dir)
     segs = segments(procedure.windows)
     T = cfg.rig.sample_time_s
-    step_A = a.current_step_A or _drive_current_step(opened)
+    # the drives' own resolution where they report it: the rig file's stands in, never overrides
+    step_A = _drive_current_step(opened) or a.current_step_A or None
     # a saturation stop is evidence only where the plan never asks for the limit
     safety = None
     margin = StabilityThresholds.saturation_margin

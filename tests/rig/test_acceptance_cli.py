@@ -43,6 +43,7 @@ def test_accept_passes_the_default_rig_with_exit_status_0(tmp_path: Path) -> Non
         (["--amplitude", "-1"], "--amplitude: -1 must be a finite number > 0"),
         (["--amplitude", "inf", "--method", "stepped"], "--amplitude: inf must be a finite number > 0"),
         (["--rp-limit", "0"], "--rp-limit: 0 must be a finite number > 0"),
+        (["--rp-limit", "1000"], "--rp-limit: rp_limit = 1000.0 is out of range: must be > 0 and <= 1.05"),
         (["--amplitude", "0.1"], "--amplitude sets the stepped sine's amplitude: use it with --method stepped"),
     ],
 )

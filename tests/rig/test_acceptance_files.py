@@ -129,12 +129,37 @@ node_id = 2
 """
 
 
+def load_error(rig: Path) -> Exception:
+    try:
+        load_config(rig)
+    except Exception as exc:  # the error is what is read
+        return exc
+    raise AssertionError("loaded")
+
+
+def test_the_rig_files_current_step_stands_in_only_up_to_a_percent_of_the_limit(tmp_path: Path) -> None:
+    rig = tmp_path / "rig.toml"
+    rig.write_text(AXES + "\n[acceptance]\ncurrent_step_A = 0.04\n[rig.limits]\ncurrent_limit_A = 4.0\n")
+    assert load_config(rig).acceptance.current_step_A == pytest.approx(0.04)
+
+
 @pytest.mark.parametrize(
     ("line", "message"),
     [
         ("policy = 'strict'", r"\[acceptance\] policy = 'strict' has the wrong type: must be one of 'paper', 'production'"),
         ("method = 'chirp'", r"\[acceptance\] method = 'chirp' has the wrong type: must be one of 'multisine', 'stepped'"),
         ("current_fraction = 1.5", r"\[acceptance\] current_fraction = 1.5 is out of range: must be > 0 and <= 1"),
+        # limits that would switch the paper's tests off, an accuracy that would let any noise pass
+        ("np_limit = 1000.0", r"\[acceptance\] np_limit = 1000.0 is out of range: must be > 0 and <= 1$"),
+        ("rs_limit = 1.2", r"\[acceptance\] rs_limit = 1.2 is out of range: must be > 0 and <= 1$"),
+        ("rp_limit = 1.06", r"\[acceptance\] rp_limit = 1.06 is out of range: must be > 0 and <= 1.05$"),
+        ("accuracy_db = 40.0", r"\[acceptance\] accuracy_db = 40.0 is out of range: must be > 0 and <= 1$"),
+        ("accuracy_deg = 10000.0", r"\[acceptance\] accuracy_deg = 10000.0 is out of range: must be > 0 and <= 6$"),
+        (
+            "current_step_A = 50.0",
+            r"\[acceptance\] current_step_A = 50 is out of range: must be >= 0 and <= 0.04 "
+            r"\(1 % of \[rig.limits\] current_limit_A = 4\)$",
+        ),
     ],
 )
 def test_a_bad_acceptance_setting_is_one_error_naming_the_key(tmp_path: Path, line: str, message: str) -> None:
@@ -144,6 +169,7 @@ def test_a_bad_acceptance_setting_is_one_error_naming_the_key(tmp_path: Path, li
     rig.write_text(AXES + f"\n[acceptance]\n{line}\n")
     with pytest.raises(ConfigError, match=message):
         load_config(rig)
+    assert "\n" not in str(load_error(rig))
     rig.write_text(AXES + "\n[acceptance]\npolicy = 'paper'\nmethod = 'stepped'\nstation = 'bench 2'\n")
     a = load_config(rig).acceptance
     assert (a.policy.value, a.method.value, a.station) == ("paper", "stepped", "bench 2")
