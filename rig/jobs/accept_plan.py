@@ -30,6 +30,9 @@ from rig.procedures.stepped_sine import (
 
 Segments = list[tuple[Segment, int, int]]
 
+#: The most frequencies --frequencies may ask for (the rig file's stepped_points is bounded the same).
+MAX_POINTS = 1000
+
 
 @dataclass(frozen=True)
 class FrequencyOption:
@@ -56,8 +59,8 @@ class FrequencyOption:
             n = int(values[2])
         except ValueError:
             raise ValueError(f"--frequencies: N = {values[2]!r} must be a whole number of frequencies >= 1") from None
-        if n < 1:
-            raise ValueError(f"--frequencies: N = {n} must be >= 1")
+        if not 1 <= n <= MAX_POINTS:
+            raise ValueError(f"--frequencies: N = {n} must be >= 1 and <= {MAX_POINTS}")
         lo, hi = sorted(ends)
         return cls(lo, hi, n)
 

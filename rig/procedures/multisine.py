@@ -44,6 +44,10 @@ from rig.loop.injection import Samples, Zero
 from rig.procedures.scheduler import Dwell, Procedure, SetDisturbance
 from rig.procedures.stepped_sine import check_frequencies
 
+#: The lowest f_min: a 10 s period. The procedure runs at least 2 x (1 + 2) periods
+#: (80 s with the default 3 measured ones), and the band of the design's peaks
+#: asks for f_min below 0.86 Hz, not for a tenth of it.
+MIN_F_MIN_HZ = 0.1
 #: Iterations of the crest-factor reduction.
 CREST_ITERATIONS = 60
 SIGNS = ((1.0, 1.0), (1.0, -1.0))  # experiment A, B: the sign of (d_az, d_el)
@@ -111,11 +115,17 @@ def grid_bins(f_min_hz: float, f_max_hz: float, points: int | None, sample_time_
     Raises
     ------
     ValueError
-        A frequency outside (0, Nyquist), f_max below f_min, or a period of fewer than 8 samples.
+        A frequency outside (0, Nyquist), f_max below f_min, a period of fewer than 8
+        samples or longer than 10 s.
     """
     check_frequencies((f_min_hz, f_max_hz), sample_time_s, "multisine frequency")
     if f_max_hz < f_min_hz:
         raise ValueError(f"multisine: f_max {f_max_hz:g} Hz is below f_min {f_min_hz:g} Hz")
+    if f_min_hz < MIN_F_MIN_HZ:
+        raise ValueError(
+            f"multisine: f_min {f_min_hz:g} Hz gives a period of {1.0 / f_min_hz:g} s "
+            f"(at most {1.0 / MIN_F_MIN_HZ:g} s: f_min >= {MIN_F_MIN_HZ:g} Hz)"
+        )
     N = round(1.0 / (f_min_hz * sample_time_s))
     if N < 8:
         raise ValueError(f"multisine: f_min {f_min_hz:g} Hz gives a period of {N} samples (at least 8)")

@@ -150,6 +150,7 @@ def test_the_rig_files_current_step_stands_in_only_up_to_a_percent_of_the_limit(
         ("method = 'chirp'", r"\[acceptance\] method = 'chirp' has the wrong type: must be one of 'multisine', 'stepped'"),
         ("current_fraction = 1.5", r"\[acceptance\] current_fraction = 1.5 is out of range: must be > 0 and <= 1"),
         # limits that would switch the paper's tests off, an accuracy that would let any noise pass
+        ("multisine_f_min_hz = 0.001", r"\[acceptance\] multisine_f_min_hz = 0.001 is out of range: must be >= 0.1$"),
         ("np_limit = 1000.0", r"\[acceptance\] np_limit = 1000.0 is out of range: must be > 0 and <= 1$"),
         ("rs_limit = 1.2", r"\[acceptance\] rs_limit = 1.2 is out of range: must be > 0 and <= 1$"),
         ("rp_limit = 1.06", r"\[acceptance\] rp_limit = 1.06 is out of range: must be > 0 and <= 1.05$"),

@@ -55,6 +55,7 @@ def test_the_grid_is_every_bin_of_the_period_or_a_log_thinned_subset() -> None:
         (float("nan"), 400.0, "nan Hz must be in"),
         (500.0, 400.0, "f_max 400 Hz is below f_min 500 Hz"),
         (400.0, 900.0, "a period of 5 samples"),
+        (0.001, 400.0, r"multisine: f_min 0\.001 Hz gives a period of 1000 s \(at most 10 s: f_min >= 0\.1 Hz\)"),
     ],
 )
 def test_a_bad_multisine_grid_is_refused_with_its_reason(f_min: float, f_max: float, message: str) -> None:
