@@ -70,6 +70,8 @@ class FrequencyResponse:
     lost_samples : (nf, 2) gyro samples lost then
     complete : every point of the plan was measured (False: a partial
         measurement, e.g. interrupted)
+    stale_samples : (nf, 2) rows the loop did not act on (too old: nothing sent), or None: none
+    status_samples : (nf, 2) rows with a gyro status flag set (counted, acted on), or None: none
     distortion : relative level of the nonlinear distortion, where measured
         (multisine), else NaN
     """
@@ -82,6 +84,16 @@ class FrequencyResponse:
     complete: bool = True
     distortion: float = math.nan
     notes: tuple[str, ...] = field(default=())
+    stale_samples: np.ndarray | None = None
+    status_samples: np.ndarray | None = None
+
+    @property
+    def stale(self) -> np.ndarray:
+        return np.zeros_like(self.lost_samples) if self.stale_samples is None else self.stale_samples
+
+    @property
+    def flagged(self) -> np.ndarray:
+        return np.zeros_like(self.lost_samples) if self.status_samples is None else self.status_samples
 
     @staticmethod
     def sorted(
@@ -89,6 +101,9 @@ class FrequencyResponse:
     ) -> FrequencyResponse:
         """Sorted by frequency, every array with it."""
         order = np.argsort(np.asarray(f_hz, dtype=float), kind="stable")
+        for key in ("stale_samples", "status_samples"):
+            if kw.get(key) is not None:
+                kw[key] = np.asarray(kw[key])[order]
         return FrequencyResponse(
             np.asarray(f_hz, dtype=float)[order], np.asarray(S)[order], np.asarray(std)[order],
             np.asarray(saturated)[order], np.asarray(lost)[order], **kw,  # type: ignore[arg-type]
@@ -103,7 +118,7 @@ class FrequencyResponse:
     def valid(self) -> np.ndarray:
         """(nf, 2): measured, not saturated, no lost sample."""
         finite = np.all(np.isfinite(self.S_o), axis=1)
-        return finite & ~self.saturated & (self.lost_samples == 0)
+        return finite & ~self.saturated & (self.lost_samples == 0) & (self.stale == 0) & (self.flagged == 0)
 
     def relative_noise(self, accuracy: Accuracy) -> np.ndarray:
         """(nf, 2): the largest std of column j over its size (at least the floor); NaN where not measured."""
@@ -117,7 +132,7 @@ class FrequencyResponse:
         k = self.measured
         return FrequencyResponse(
             self.frequencies_hz[k], self.S_o[k], self.std[k], self.saturated[k], self.lost_samples[k],
-            self.complete, self.distortion, self.notes,
+            self.complete, self.distortion, self.notes, self.stale[k], self.flagged[k],
         )  # fmt: skip
 
     def frd(self) -> ct.FrequencyResponseData:
@@ -140,6 +155,8 @@ class ToneEstimate:
     std: np.ndarray  # (2,)
     saturated: bool
     lost_samples: int
+    stale_samples: int = 0
+    status_samples: int = 0
 
 
 def tone_dft(x: np.ndarray, cycles: int) -> complex:
@@ -200,7 +217,16 @@ def estimate_tone(
         std[i] = _noise_level(y, segment.cycles, segment.frequency_hz, noise_shape, i) / abs(D)
     window = rows[start:stop]
     saturated = bool(np.any(window["saturated_az"]) or np.any(window["saturated_el"]))
-    return ToneEstimate(segment.axis, segment.frequency_hz, col, std, saturated, int(np.sum(window["lost_samples"])))
+    return ToneEstimate(
+        segment.axis, segment.frequency_hz, col, std, saturated, int(np.sum(window["lost_samples"])),
+        *_flagged_rows(window),
+    )  # fmt: skip
+
+
+def _flagged_rows(rows: np.ndarray) -> tuple[int, int]:
+    """(stale rows, rows with a gyro status flag): the loop did not act on the first, the gyro
+    doubted the second; a measured window with either is no valid point."""
+    return int(np.count_nonzero(rows["stale"])), int(np.count_nonzero(rows["gyro_status"]))
 
 
 def assemble_tones(tones: Sequence[ToneEstimate], complete: bool = True) -> FrequencyResponse:
@@ -212,12 +238,18 @@ def assemble_tones(tones: Sequence[ToneEstimate], complete: bool = True) -> Freq
     std = np.full((nf, 2, 2), np.nan)
     sat = np.zeros((nf, 2), bool)
     lost = np.zeros((nf, 2), int)
+    stale = np.zeros((nf, 2), int)
+    flagged = np.zeros((nf, 2), int)
     for t in tones:
         k = index[round(t.frequency_hz, 9)]
         S[k, :, t.axis], std[k, :, t.axis] = t.column, t.std
         sat[k, t.axis] |= t.saturated
         lost[k, t.axis] += t.lost_samples
-    return FrequencyResponse.sorted(np.array(freqs), S, std, sat, lost, complete=complete)
+        stale[k, t.axis] += t.stale_samples
+        flagged[k, t.axis] += t.status_samples
+    return FrequencyResponse.sorted(
+        np.array(freqs), S, std, sat, lost, complete=complete, stale_samples=stale, status_samples=flagged
+    )  # fmt: skip
 
 
 # --- multisine -------------------------------------------------------------------
@@ -250,6 +282,7 @@ def multisine_estimate(
     spectra = {}
     sat = np.zeros(2, bool)
     lost = np.zeros(2, int)
+    stale, flagged = 0, 0
     for (e, p), (a, b) in by.items():
         if b - a != N or b > len(rows):
             raise ValueError(f"multisine: period {e}/{p} ({a}..{b}) is not {N} logged samples")
@@ -259,6 +292,8 @@ def multisine_estimate(
         spectra[e, p] = (D, Y)
         sat[e] |= bool(np.any(part["saturated_az"]) or np.any(part["saturated_el"]))
         lost[e] += int(np.sum(part["lost_samples"]))
+        n_stale, n_flagged = _flagged_rows(part)
+        stale, flagged = stale + n_stale, flagged + n_flagged
     est = []
     for p in pairs:
         (DA, YA), (DB, YB) = spectra[0, p], spectra[1, p]
@@ -280,7 +315,10 @@ def multisine_estimate(
     saturated = np.broadcast_to(sat.any(), (k.size, 2)).copy()
     lost_samples = np.broadcast_to(lost.sum(), (k.size, 2)).copy()
     distortion = _distortion(rows, by, k, N)
-    return FrequencyResponse.sorted(f, S_mean, std, saturated, lost_samples, complete=complete, distortion=distortion)
+    return FrequencyResponse.sorted(
+        f, S_mean, std, saturated, lost_samples, complete=complete, distortion=distortion,
+        stale_samples=np.full((k.size, 2), stale), status_samples=np.full((k.size, 2), flagged),
+    )  # fmt: skip
 
 
 def _distortion(rows: np.ndarray, by: dict[tuple[int, int], tuple[int, int]], bins: np.ndarray, N: int) -> float:

@@ -70,8 +70,8 @@ def _timed(check_id: CheckId, policy: VerdictPolicy, work: Callable[[], tuple[Ve
 def validity(
     m: FrequencyResponse | None, incomplete: str, accuracy: Accuracy, band: Band | None = None
 ) -> tuple[Verdict, str]:
-    """Complete; the measured frequencies cover ``band``; no saturation and no
-    lost sample where measured; noise (and distortion) per point within the
+    """Complete; the measured frequencies cover ``band``; no saturation, no
+    lost, stale or status-flagged sample where measured; noise (and distortion) per point within the
     accuracy asked for."""
     problems = []
     if incomplete:
@@ -87,6 +87,10 @@ def validity(
                 problems.append(f"{a} at {f:.4g} Hz: saturated")
             elif m.lost_samples[k, j]:
                 problems.append(f"{a} at {f:.4g} Hz: {m.lost_samples[k, j]} samples lost")
+            elif m.stale[k, j]:
+                problems.append(f"{a} at {f:.4g} Hz: {m.stale[k, j]} stale samples (not acted on)")
+            elif m.flagged[k, j]:
+                problems.append(f"{a} at {f:.4g} Hz: {m.flagged[k, j]} samples with a gyro status flag")
     noise = accuracy.coverage * m.relative_noise(accuracy)
     allowed = accuracy.relative
     for k, f in enumerate(m.frequencies_hz):

@@ -17,7 +17,7 @@ import pytest
 from controller.design import run_design
 from controller.weights import performance_weight, uncertainty_weight
 from rig.analysis.criteria import Band, Curve, Figure, predicted_peaks, worst
-from rig.analysis.frf import FrequencyResponse, estimate_tone, multisine_estimate
+from rig.analysis.frf import FrequencyResponse, assemble_tones, estimate_tone, multisine_estimate
 from rig.analysis.loop_model import LoopModel, nominal_sampled_plant
 from rig.analysis.measurement import Accuracy, Segment, SegmentKind
 from rig.analysis.refine import refinement_frequencies
@@ -162,6 +162,28 @@ def test_a_tone_dwell_with_a_lost_sample_is_flagged_and_its_column_estimated_exa
     est = estimate_tone(log, seg, 0, n)
     np.testing.assert_allclose(est.column, [0.25, 0.5], atol=1e-12)
     assert est.lost_samples == 1 and not est.saturated
+
+
+def test_stale_and_status_flagged_rows_in_a_measured_window_make_the_point_invalid() -> None:
+    n, settle, cycles = 1000, 100, 9  # 18 Hz
+    f = cycles / (n - settle) / T_S
+    log = rows_of(n)
+    d = 0.1 * np.sin(2 * np.pi * f * np.arange(n) * T_S)
+    log["disturbance_az_rad_s"] = log["disturbance_el_rad_s"] = d  # each tone reads its own axis' d
+    log["error_az_rad_s"] = -0.5 * d
+    log["stale"][300:303] = 1.0  # a stall: three rows recorded, nothing sent for them
+    log["gyro_status"][700] = 0x20  # outside operating conditions, counted (WARN) and acted on
+    seg = Segment(SegmentKind.TONE, 0, f, settle, cycles)
+    est = estimate_tone(log, seg, 0, n)
+    assert (est.stale_samples, est.status_samples, est.lost_samples) == (3, 1, 0)
+    m = assemble_tones([est, estimate_tone(log, Segment(SegmentKind.TONE, 1, f, settle, cycles), 0, n)])
+    assert m.stale[0].tolist() == [3, 3] and not m.valid.any()
+    verdict, detail = validity(m, "", Accuracy())
+    assert verdict is Verdict.FAILED
+    assert f"az at {f:.4g} Hz: 3 stale samples (not acted on)" in detail
+    log["stale"][:] = 0.0
+    m = assemble_tones([estimate_tone(log, Segment(SegmentKind.TONE, j, f, settle, cycles), 0, n) for j in (0, 1)])
+    assert f"el at {f:.4g} Hz: 1 samples with a gyro status flag" in validity(m, "", Accuracy())[1]
 
 
 def test_the_multisine_separates_the_2x2_matrix_and_its_spread_is_the_noise() -> None:
