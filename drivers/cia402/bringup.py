@@ -29,7 +29,16 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from drivers.cia402.codec import MODE_CST, SYNC_COB_ID
+from drivers.cia402.codec import (
+    EMCY_COB_BASE,
+    HEARTBEAT_COB_BASE,
+    MODE_CST,
+    RPDO1_COB_BASE,
+    SDO_RX_COB_BASE,
+    SDO_TX_COB_BASE,
+    SYNC_COB_ID,
+    TPDO1_COB_BASE,
+)
 from drivers.cia402.config import AmplifierConfig
 from drivers.cia402.scaling import RatedValues
 from drivers.cia402.sdo import I8, I16, U8, U16, U32
@@ -43,6 +52,7 @@ __all__ = [
     "SdoAccess",
     "check_drive",
     "check_mode",
+    "check_pdo_ids",
     "configure_cycle",
     "configure_pdo",
     "configure_supervision",
@@ -421,6 +431,55 @@ def configure_pdo(sdo: SdoAccess, pdo: PdoSetup) -> int:
     sdo.sdo_write(pdo.mapping, 0, U8, len(pdo.entries))
     sdo.sdo_write(pdo.comm, 1, U32, cob_id & ~PDO_INVALID)
     return cob_id & 0x7FF
+
+
+def _reserved_ids(node_ids: tuple[int, ...], master_node_id: int) -> dict[int, str]:
+    """The identifiers of the services other than PDOs on a bus with these nodes (CiA 301)."""
+    ids = {0x000: "NMT", SYNC_COB_ID: "SYNC"}
+    for nid in node_ids:
+        ids[EMCY_COB_BASE + nid] = f"node {nid}'s EMCY"
+        ids[SDO_TX_COB_BASE + nid] = f"node {nid}'s SDO answers"
+        ids[SDO_RX_COB_BASE + nid] = f"node {nid}'s SDO requests"
+        ids[HEARTBEAT_COB_BASE + nid] = f"node {nid}'s heartbeat"
+    ids[HEARTBEAT_COB_BASE + master_node_id] = "the master's heartbeat"
+    return ids
+
+
+def check_pdo_ids(pdos: tuple[tuple[int, int, int], ...], master_node_id: int) -> None:
+    """Refuse PDO identifiers that two drives share, or that another service uses.
+
+    A drive keeps its own PDO COB-IDs (:func:`configure_pdo`); one stored
+    under an earlier node id (parameters saved, node id changed by DIP switch
+    or LSS) can be the other drive's: both would then act on one axis'
+    command, or the master would read one drive's statusword as the other's.
+
+    Parameters
+    ----------
+    pdos : (node id, RPDO1 identifier, TPDO1 identifier) of each drive
+    master_node_id : the master's heartbeat is 0x700 + this
+
+    Raises
+    ------
+    AmplifierConfigError
+        Naming the node, the object, the identifier, what else uses it and
+        the predefined identifier to set instead.
+    """
+    reserved = _reserved_ids(tuple(nid for nid, _, _ in pdos), master_node_id)
+    taken: dict[int, str] = {}
+    for nid, rpdo, tpdo in pdos:
+        for what, comm, base, cob in (
+            ("RPDO1", 0x1400, RPDO1_COB_BASE, rpdo), ("TPDO1", 0x1800, TPDO1_COB_BASE, tpdo)
+        ):
+            name = f"node {nid}'s {what} (0x{comm:04X}:1)"
+            other = reserved.get(cob) or taken.get(cob)
+            if other is not None:
+                raise AmplifierConfigError(
+                    f"node {nid}: {what} COB-ID 0x{comm:04X}:1 = 0x{cob:03X} is also {other} (a COB-ID "
+                    f"stored under an earlier node id?): one frame would be taken for another; set "
+                    f"0x{comm:04X}:1 of node {nid} to 0x{base + nid:03X} (0x{base:03X} + node id) with the "
+                    "drive's tool and store it (0x1010), or restore its defaults (0x1011)"
+                )
+            taken[cob] = name
 
 
 def check_mode(sdo: SdoAccess) -> None:

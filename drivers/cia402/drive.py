@@ -515,6 +515,11 @@ class Cia402Drive:
         self.setup_notes = notes
         return self.scaling
 
+    @property
+    def tpdo_cob_id(self) -> int:
+        """The identifier TPDO1 is received on (the drive's own, from :meth:`configure` on)."""
+        return self._tpdo_cob_id
+
     def _use_pdo_ids(self, rpdo_cob: int, tpdo_cob: int) -> None:
         """Send and listen on the identifiers the drive uses (its own, kept)."""
         self.rpdo.arbitration_id = rpdo_cob

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 import can
 import canopen
 
+from drivers.cia402.bringup import check_pdo_ids
 from drivers.cia402.codec import (
     HEARTBEAT_COB_BASE,
     NMT_OPERATIONAL,
@@ -368,6 +369,24 @@ class CurrentAmplifierPair:
         """
         self.az.configure()
         self.el.configure()
+        self._check_pdo_ids()
+
+    def _check_pdo_ids(self) -> None:
+        """Refuse two drives on one PDO identifier (see :func:`~drivers.cia402.bringup.check_pdo_ids`).
+
+        Raises
+        ------
+        AmplifierConfigError
+            The identifiers coincide; both drives are left to be configured again.
+        """
+        try:
+            check_pdo_ids(
+                tuple((d.node_id, d.rpdo.arbitration_id, d.tpdo_cob_id) for d in (self.az, self.el)),
+                self._config.master_node_id,
+            )
+        except AmplifierConfigError:
+            self.az.scaling = self.el.scaling = None  # a fixed drive is read again next time
+            raise
 
     def enable(self) -> None:
         """Configure if needed, start the heartbeat, NMT start, enable both drives;
@@ -387,6 +406,7 @@ class CurrentAmplifierPair:
         for drive in (self.az, self.el):
             if drive.scaling is None:
                 drive.configure()
+        self._check_pdo_ids()
         for drive in (self.az, self.el):
             drive.start()
             drive.enable()

@@ -15,6 +15,7 @@ from drivers.cia402 import AmplifierConfig, DriveAxisConfig, TorqueBasis, build_
 from drivers.cia402.bringup import (
     PdoSetup,
     check_drive,
+    check_pdo_ids,
     configure_cycle,
     configure_pdo,
     configure_supervision,
@@ -175,3 +176,32 @@ def test_abort_texts_and_hints() -> None:
     assert "bit 30" in abort_hint(0x1400, 1, 0x06090030, 0x8000_0201)
     assert "fixed" in abort_hint(0x1005, 0, 0x06010002, 0x80)
     assert "pre-operational" in abort_hint(0x1600, 1, 0x08000022, 0)
+
+
+def test_pdo_ids_that_two_drives_share_or_another_service_uses_are_refused() -> None:
+    """Node 2's RPDO1 COB-ID stored under node id 1 (0x201): both would act on azimuth's command."""
+    check_pdo_ids(((1, 0x201, 0x181), (2, 0x202, 0x182)), 0x7F)  # the predefined set
+    check_pdo_ids(((1, 0x211, 0x191), (2, 0x212, 0x192)), 0x7F)  # the drives' own, distinct
+    with pytest.raises(AmplifierConfigError) as info:
+        check_pdo_ids(((1, 0x201, 0x181), (2, 0x201, 0x182)), 0x7F)
+    assert str(info.value) == (
+        "node 2: RPDO1 COB-ID 0x1400:1 = 0x201 is also node 1's RPDO1 (0x1400:1) (a COB-ID stored "
+        "under an earlier node id?): one frame would be taken for another; set 0x1400:1 of node 2 "
+        "to 0x202 (0x200 + node id) with the drive's tool and store it (0x1010), or restore its "
+        "defaults (0x1011)"
+    )
+    cases = {
+        ((1, 0x201, 0x181), (2, 0x202, 0x181)): "node 2: TPDO1 COB-ID 0x1800:1 = 0x181 is also node 1's TPDO1",
+        ((1, 0x201, 0x201), (2, 0x202, 0x182)): "node 1: TPDO1 COB-ID 0x1800:1 = 0x201 is also node 1's RPDO1",
+        ((1, 0x201, 0x181), (2, 0x181, 0x182)): "node 2: RPDO1 COB-ID 0x1400:1 = 0x181 is also node 1's TPDO1",
+        ((1, 0x080, 0x181), (2, 0x202, 0x182)): "node 1: RPDO1 .* = 0x080 is also SYNC",
+        ((1, 0x201, 0x082), (2, 0x202, 0x182)): "node 1: TPDO1 .* = 0x082 is also node 2's EMCY",
+        ((1, 0x201, 0x181), (2, 0x581, 0x182)): "node 2: RPDO1 .* = 0x581 is also node 1's SDO answers",
+        ((1, 0x602, 0x181), (2, 0x202, 0x182)): "node 1: RPDO1 .* = 0x602 is also node 2's SDO requests",
+        ((1, 0x201, 0x702), (2, 0x202, 0x182)): "node 1: TPDO1 .* = 0x702 is also node 2's heartbeat",
+        ((1, 0x201, 0x181), (2, 0x77F, 0x182)): "node 2: RPDO1 .* = 0x77F is also the master's heartbeat",
+        ((1, 0x000, 0x181), (2, 0x202, 0x182)): "node 1: RPDO1 .* = 0x000 is also NMT",
+    }
+    for pdos, message in cases.items():
+        with pytest.raises(AmplifierConfigError, match=message):
+            check_pdo_ids(pdos, 0x7F)

@@ -30,6 +30,7 @@ from drivers.cia402.codec import (
     encode_tpdo1,
 )
 from drivers.errors import (
+    AmplifierConfigError,
     AmplifierEmergencyError,
     AmplifierFaultError,
     AmplifierInFaultError,
@@ -236,6 +237,35 @@ def test_bring_up_and_enable_sequence(rig: Rig) -> None:
         assert drive.node.nmt.state == "OPERATIONAL"
     assert pair.az.scaling is not None and pair.az.scaling.limit_permille == 2000
     assert pair.heartbeat_running
+
+
+def test_two_drives_on_one_pdo_identifier_are_refused_before_either_is_enabled(rig: Rig) -> None:
+    """Node 2 keeps an RPDO1 COB-ID stored under node id 1 (0x201): the master would send both
+    axes' commands on 0x201 and both drives would apply whichever came last. The pair refuses,
+    nothing is enabled, and once the drive is fixed the next enable reads it again."""
+    rig.start_peer()
+    el = rig.drives["el"]
+    el.node.set_data(0x1400, 1, struct.pack("<I", 0x201))
+    pair = rig.make_pair()
+    with pytest.raises(AmplifierConfigError, match=r"^node 2: RPDO1 COB-ID 0x1400:1 = 0x201 is also node 1's "
+                       r"RPDO1 \(0x1400:1\) .* set 0x1400:1 of node 2 to 0x202 "):
+        pair.enable()
+    assert rig.drives["az"].controlwords == [] and el.controlwords == []
+    assert pair.az.scaling is None and pair.el.scaling is None
+    el.node.set_data(0x1400, 1, struct.pack("<I", 0x202))
+    pair.enable()
+    assert (pair.az.rpdo.arbitration_id, pair.el.rpdo.arbitration_id) == (0x201, 0x202)
+    assert el.state is S.OPERATION_ENABLED
+
+
+def test_two_drives_on_one_tpdo_identifier_are_refused(rig: Rig) -> None:
+    """Node 2's TPDO1 on node 1's 0x181: each drive object would read the other's statusword."""
+    rig.start_peer()
+    rig.drives["el"].node.set_data(0x1800, 1, struct.pack("<I", 0x181))
+    pair = rig.make_pair()
+    with pytest.raises(AmplifierConfigError, match=r"^node 2: TPDO1 COB-ID 0x1800:1 = 0x181 is also node 1's TPDO1"):
+        pair.enable()
+    assert rig.drives["el"].controlwords == []
 
 
 def test_cyclic_frames_exact_bytes_and_clamp(rig: Rig) -> None:
