@@ -82,6 +82,9 @@ class AmplifierConfig:
         current or torque is compared with the command
     follow_grace_sync : SYNCs after enabling that a drive may take to set
         statusword bit 12 ("target followed") in CST
+    current_limit_A : the rig's clamp of each current reference i_ref [A]: a
+        drive whose own limit (0x6072, 0x6073) cannot make K_a times it is
+        refused at bring-up (inf: no check)
     sdo_timeout_s : time to wait for each SDO answer
     state_timeout_s : time to reach each state of the enable sequence
     state_poll_period_s : pause between statusword reads while waiting
@@ -100,6 +103,7 @@ class AmplifierConfig:
     scaling_tolerance: float = 0.02
     actual_check_sync: int = 4000
     follow_grace_sync: int = 50
+    current_limit_A: float = math.inf
     sdo_timeout_s: float = 0.3
     state_timeout_s: float = 0.5
     state_poll_period_s: float = 0.002
@@ -152,6 +156,8 @@ class AmplifierConfig:
                 f"command_timeout_s = {self.command_timeout_s} must be at least two cycles "
                 f"({2 * self.cycle_period_s} s) or 0"
             )
+        if not self.current_limit_A > 0:
+            raise AmplifierConfigError(f"current_limit_A must be > 0 (inf: no check), got {self.current_limit_A}")
         if not 0 < self.scaling_tolerance < 0.5:
             raise AmplifierConfigError(
                 f"scaling_tolerance must be in (0, 0.5), got {self.scaling_tolerance}"

@@ -37,7 +37,7 @@ from drivers.cia402.codec import (
     decode_state,
 )
 from drivers.cia402.config import AmplifierConfig, DriveAxisConfig
-from drivers.cia402.scaling import build_scaling
+from drivers.cia402.scaling import build_scaling, check_current_limit
 from drivers.cia402.sdo import (
     I16,
     U16,
@@ -475,8 +475,9 @@ class Cia402Drive:
         AmplifierConfigError
             The drive is not a CST-capable CiA 402 drive, refuses the cycle or
             another write (:class:`~drivers.errors.AmplifierSdoAbortError`: node,
-            object, value, abort code and hint), or its motor data do not fit
-            the axis' torque basis.
+            object, value, abort code and hint), its motor data do not fit
+            the axis' torque basis, or its limits (0x6072, 0x6073) cannot make
+            the rig's ``current_limit_A``.
         BusError
             A frame cannot be sent.
         """
@@ -510,7 +511,9 @@ class Cia402Drive:
         self._tpdo_struct = struct.Struct("<H" + "h" * (len(tpdo_entries) - 1))
         self._use_pdo_ids(rpdo_cob, tpdo_cob)
         notes.append(f"RPDO1 0x{rpdo_cob:03X}, TPDO1 0x{tpdo_cob:03X} ({len(tpdo_entries)} objects)")
-        self.scaling = build_scaling(self._axis, found.rated, cfg.scaling_tolerance)
+        scaling = build_scaling(self._axis, found.rated, cfg.scaling_tolerance)
+        check_current_limit(self._axis, found.rated, scaling, cfg.current_limit_A)
+        self.scaling = scaling
         notes.append(f"0x6071 basis {self.scaling.basis.value}")
         self.setup_notes = notes
         return self.scaling

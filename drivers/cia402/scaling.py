@@ -29,7 +29,7 @@ from drivers.cia402.codec import INT16_MAX, TorqueBasis, TorqueScaling
 from drivers.cia402.config import DriveAxisConfig
 from drivers.errors import AmplifierConfigError
 
-__all__ = ["RatedValues", "build_scaling"]
+__all__ = ["RatedValues", "build_scaling", "check_current_limit"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -122,6 +122,66 @@ def build_scaling(
         basis=basis,
         current_permille_per_unit=current_per_unit,
         torque_permille_per_unit=torque_per_unit,
+    )
+
+
+def check_current_limit(
+    axis: DriveAxisConfig, rated: RatedValues, scaling: TorqueScaling, current_limit_A: float
+) -> None:
+    """Refuse a drive whose own limit is below the rig's current reference limit.
+
+    The master clamps 0x6071 at the drive's limit (0x6072, 0x6073, the int16
+    range); with that below ``current_limit_A`` the controller would ask for
+    currents the drive silently does not make, and the loop's saturation
+    supervision (which knows only ``current_limit_A``) would not see it.
+
+    Parameters
+    ----------
+    axis : node id, K_a
+    rated : the drive's motor data (which limit applies is named from it)
+    scaling : from :func:`build_scaling`
+    current_limit_A : the rig's clamp of i_ref [A] (inf: no check)
+
+    Raises
+    ------
+    AmplifierConfigError
+        Naming the node, the object, its value, the motor current it allows
+        and the rig's limit.
+    """
+    gain = scaling.gain_permille_per_A
+    needed_units = gain * current_limit_A
+    if needed_units <= scaling.limit_permille + 1e-6 * needed_units:
+        return
+    K_a = axis.K_a
+    limits: list[tuple[float, str, float | None]] = [(float(INT16_MAX), "", None)]
+    if rated.max_torque_permille is not None and scaling.torque_permille_per_unit is not None:
+        limits.append((
+            rated.max_torque_permille / scaling.torque_permille_per_unit,
+            f"max torque 0x6072 = {rated.max_torque_permille} ‰", scaling.torque_permille_per_unit,
+        ))  # fmt: skip
+    if rated.max_current_permille is not None and scaling.current_permille_per_unit is not None:
+        limits.append((
+            rated.max_current_permille / scaling.current_permille_per_unit,
+            f"max current 0x6073 = {rated.max_current_permille} ‰", scaling.current_permille_per_unit,
+        ))  # fmt: skip
+    units, what, per_unit = min(limits, key=lambda x: x[0])
+    i_ref_A = units / gain
+    motor = f"{K_a * i_ref_A:.3g} A of motor current (i_ref {i_ref_A:.3g} A)"
+    asked = (
+        f"the rig's current_limit_A = {current_limit_A:g} A asks for {K_a * current_limit_A:.3g} A "
+        f"(K_a = {K_a:g}); the drive would clip silently between the two"
+    )
+    if per_unit is None:
+        raise AmplifierConfigError(
+            f"node {axis.node_id}: the target torque 0x6071 (at most {INT16_MAX} units on the "
+            f"{scaling.basis.value!r} basis) allows {motor}, but {asked}: lower current_limit_A "
+            f"to {math.floor(i_ref_A * 1000) / 1000:g} A"
+        )
+    object_name = what.split(" = ")[0].split()[-1]
+    raise AmplifierConfigError(
+        f"node {axis.node_id}: {what} allows {motor}, but {asked}: raise {object_name} to at "
+        f"least {math.ceil(needed_units * per_unit - 1e-9)} ‰ or lower current_limit_A to "
+        f"{math.floor(i_ref_A * 1000) / 1000:g} A"
     )
 
 

@@ -53,6 +53,7 @@ def amplifier_config(cfg: RigConfig) -> AmplifierConfig:
         tpdo_timeout_s=c.tpdo_timeout_s,
         state_timeout_s=c.state_timeout_s,
         sdo_timeout_s=c.sdo_timeout_s,
+        current_limit_A=cfg.rig.limits.current_limit_A,
     )
 
 

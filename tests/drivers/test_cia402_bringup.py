@@ -24,7 +24,7 @@ from drivers.cia402.bringup import (
     interpolation_period,
     mode_names,
 )
-from drivers.cia402.scaling import RatedValues
+from drivers.cia402.scaling import RatedValues, check_current_limit
 from drivers.cia402.sdo import abort_hint, abort_text
 from drivers.errors import AmplifierConfigError, AmplifierSdoAbortError
 
@@ -205,3 +205,32 @@ def test_pdo_ids_that_two_drives_share_or_another_service_uses_are_refused() -> 
     for pdos, message in cases.items():
         with pytest.raises(AmplifierConfigError, match=message):
             check_pdo_ids(pdos, 0x7F)
+
+
+def test_a_drive_limit_below_the_rigs_current_limit_is_refused() -> None:
+    """0x6073 = 1000 ‰ of 5 A: 5 A of motor current, i_ref 2.5 A at K_a = 2 (400 units per A on
+    the rated-torque basis, 0x6076 = K_t·0x6075); the rig's 4 A would ask for 8 A."""
+    axis = DriveAxisConfig(1)
+    rated = RatedValues(5000, 10900, 1000, None)
+    s = build_scaling(axis, rated, 0.02)
+    assert (s.gain_permille_per_A, s.limit_permille) == (pytest.approx(400.0), 1000)
+    check_current_limit(axis, rated, s, 2.5)  # exactly what the drive makes
+    with pytest.raises(AmplifierConfigError) as info:
+        check_current_limit(axis, rated, s, 4.0)
+    assert str(info.value) == (
+        "node 1: max current 0x6073 = 1000 ‰ allows 5 A of motor current (i_ref 2.5 A), but the "
+        "rig's current_limit_A = 4 A asks for 8 A (K_a = 2); the drive would clip silently between "
+        "the two: raise 0x6073 to at least 1600 ‰ or lower current_limit_A to 2.5 A"
+    )
+    by_torque = RatedValues(5000, 10900, 2000, 1500)  # 1500 units: i_ref 3.75 A
+    with pytest.raises(AmplifierConfigError, match=r"^node 1: max torque 0x6072 = 1500 ‰ allows 7.5 A of "
+                       r"motor current \(i_ref 3.75 A\), .* raise 0x6072 to at least 1600 ‰ or lower "
+                       r"current_limit_A to 3.75 A$"):
+        check_current_limit(axis, by_torque, build_scaling(axis, by_torque, 0.02), 4.0)
+    # no motor data to name: the int16 range of 0x6071 (32767 units / 20000 per A = 1.638 A)
+    vendor = DriveAxisConfig(1, torque_basis=TorqueBasis.VENDOR, vendor_A_per_unit=0.0001)
+    with pytest.raises(AmplifierConfigError, match=r"^node 1: the target torque 0x6071 \(at most 32767 units "
+                       r"on the 'vendor' basis\) allows 3.28 A .* lower current_limit_A to 1.638 A$"):
+        check_current_limit(vendor, RatedValues(), build_scaling(vendor, RatedValues(), 0.02), 4.0)
+    with pytest.raises(AmplifierConfigError, match=r"current_limit_A must be > 0 \(inf: no check\), got 0.0"):
+        AmplifierConfig(current_limit_A=0.0)

@@ -268,6 +268,22 @@ def test_two_drives_on_one_tpdo_identifier_are_refused(rig: Rig) -> None:
     assert rig.drives["el"].controlwords == []
 
 
+def test_a_drive_that_cannot_make_the_rigs_current_limit_is_refused_at_bring_up() -> None:
+    """The peer's 0x6073 = 2000 ‰ of 5 A: 10 A of motor current, i_ref 5 A at K_a = 2."""
+    r = Rig(f"cia402-{next(_channels)}", dataclasses.replace(PATIENT, current_limit_A=5.0))
+    try:
+        pair = enabled(r)  # 5 A: exactly what the drives make
+        pair.disable()
+        r.drives["el"].node.set_data(0x6073, 0, struct.pack("<H", 1600))
+        pair.az.scaling = pair.el.scaling = None
+        with pytest.raises(AmplifierConfigError, match=r"^node 2: max current 0x6073 = 1600 ‰ allows 8 A of "
+                           r"motor current \(i_ref 4 A\), but the rig's current_limit_A = 5 A asks for 10 A"):
+            pair.enable()
+        assert r.drives["el"].controlwords[-1] == 0x00  # the last enable never got to it
+    finally:
+        r.close()
+
+
 def test_cyclic_frames_exact_bytes_and_clamp(rig: Rig) -> None:
     pair = enabled(rig)
     pair.send_currents(1.0, -0.5)

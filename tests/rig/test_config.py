@@ -175,6 +175,8 @@ def test_the_masters_set_up_timeouts_come_from_the_can_section(tmp_path: Path) -
     master = amplifier_config(load_config(write(tmp_path, text)))
     assert (master.sdo_timeout_s, master.state_timeout_s, master.heartbeat_consumer_timeout_s) == (2.5, 10.0, 10.0)
     assert amplifier_config(DEFAULT).sdo_timeout_s == 0.3
+    # the drives' own limits are checked against the rig's clamp of i_ref
+    assert amplifier_config(DEFAULT).current_limit_A == DEFAULT.rig.limits.current_limit_A == 4.0
 
 
 def test_design_spec_overrides_design_and_rho() -> None:
