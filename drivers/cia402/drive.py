@@ -64,6 +64,8 @@ _STATUSWORD_ENTRY, _TORQUE_ACTUAL_ENTRY, _CURRENT_ACTUAL_ENTRY = 0x6041_0010, 0x
 #: Statusword bits that CST needs once enabled: 9 remote, 12 target followed.
 SW_REMOTE = 0x0200
 SW_TARGET_FOLLOWED = 0x1000
+#: Statusword bit 11: internal limit active (the drive limits its current or torque itself).
+SW_INTERNAL_LIMIT = 0x0800
 _SW_FAULT = 0x0008
 #: NMT states in heartbeat / guarding frames.
 _NMT_BOOT_UP, _NMT_STOPPED, _NMT_OPERATIONAL, _NMT_PRE_OPERATIONAL = 0x00, 0x04, 0x05, 0x7F
@@ -105,6 +107,10 @@ class Cia402Drive:
     statusword, torque_actual_permille, current_actual_permille : latest TPDO1
         (the actual values stay 0 when the drive does not have the object)
     tpdo_count : TPDO1 frames received
+    internal_limit : the latest TPDO1's statusword bit 11 ("internal limit
+        active": the drive limits the current itself, e.g. at its own motor
+        data's limit); the loop counts such a sample as saturated
+    internal_limit_tpdos : TPDO1 frames with bit 11 set since :meth:`enable`
     emergency : the pending (not yet reset) EMCY, or None
     warnings : EMCYs judged warnings (no fault bit, error register bit 0 clear)
     nmt_state : last NMT state the node reported (heartbeat, guarding), or None
@@ -136,6 +142,8 @@ class Cia402Drive:
         self.torque_actual_permille = 0
         self.current_actual_permille = 0
         self.tpdo_count = 0
+        self.internal_limit = False
+        self.internal_limit_tpdos = 0
         self.emergency: Emergency | None = None
         self.warnings: list[Emergency] = []
         self.nmt_state: int | None = None
@@ -192,6 +200,9 @@ class Cia402Drive:
         self._syncs_since_tpdo = 0
         if not self._armed:
             return
+        limited = self.internal_limit = sw & SW_INTERNAL_LIMIT != 0
+        if limited:
+            self.internal_limit_tpdos += 1
         if sw & 0x6F != 0x27:
             self._trip(
                 f"node {self.node_id}: left 'operation enabled', statusword 0x{sw:04X} "
@@ -202,7 +213,7 @@ class Cia402Drive:
         if sw & (SW_REMOTE | SW_TARGET_FOLLOWED) != SW_REMOTE | SW_TARGET_FOLLOWED:
             self._check_cst_bits(sw)
             return  # not following: the actual values say nothing about the scaling
-        if self._actual_tpdos_left:
+        if self._actual_tpdos_left and not limited:  # at its own limit: no word on the scaling
             self._actual_tpdos_left -= 1
             self._check_actual(syncs_before)
 
@@ -647,6 +658,8 @@ class Cia402Drive:
         self._actual_tpdos_left = -(-cfg.actual_check_sync // cfg.tpdo_every_n_sync)
         self._actual_mismatches = 0
         self._cycles_packed = 0
+        self.internal_limit = False
+        self.internal_limit_tpdos = 0
         self._block = None
         self._armed = True
 
@@ -722,6 +735,7 @@ class Cia402Drive:
         "disable voltage, 0 torque"; a pending EMCY stays the reason. Never raises.
         """
         self._armed = False
+        self.internal_limit = False
         RPDO1_STRUCT.pack_into(self.rpdo.data, 0, Controlword.DISABLE_VOLTAGE, 0)
         if self.emergency is None:
             self._block = (AmplifierFaultError, f"node {self.node_id}: {why}")

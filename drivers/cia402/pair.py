@@ -108,6 +108,13 @@ class CurrentAmplifierPair:
     az, el : the two :class:`Cia402Drive`
     network : the ``canopen.Network`` on the bus
     clamped_az, clamped_el : whether the last :meth:`send_currents` clamped
+        (never at the drive's own limit: the bring-up refuses a drive that
+        cannot make the rig's ``current_limit_A``)
+
+    The drives' own current limiting (statusword bit 11, "internal limit
+    active", from each TPDO1) is ``az.internal_limit`` / ``el.internal_limit``
+    (the latest TPDO1's) and :attr:`internal_limit_tpdos` (counted since
+    :meth:`enable`).
     """
 
     def __init__(self, bus: can.BusABC, config: AmplifierConfig, trace: SharedFrameTrace | None = None) -> None:
@@ -177,6 +184,12 @@ class CurrentAmplifierPair:
                 self.network.send_message = wrapped  # type: ignore[method-assign]
             if running:
                 self._receive_in_background()
+
+    @property
+    def internal_limit_tpdos(self) -> tuple[int, int]:
+        """TPDO1 frames of (az, el) since :meth:`enable` whose statusword showed bit 11
+        ("internal limit active": the drive limited its current itself)."""
+        return self.az.internal_limit_tpdos, self.el.internal_limit_tpdos
 
     @property
     def config(self) -> AmplifierConfig:

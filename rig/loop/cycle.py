@@ -91,6 +91,25 @@ class CyclicAmplifiers(Protocol):
     def stop_heartbeat(self) -> None: ...
 
 
+class DriveLimitFlag(Protocol):
+    """A drive's "internal limit active" (statusword bit 11, from its latest TPDO1)."""
+
+    internal_limit: bool
+
+
+class _NeverLimited:
+    internal_limit = False
+
+
+def drive_limit_flags(amps: object) -> tuple[DriveLimitFlag, DriveLimitFlag]:
+    """The amplifiers' two drives (``amps.az``, ``amps.el``) where they report their own
+    current limiting; stand-ins that never do otherwise (an amplifier double in a test)."""
+    az, el = getattr(amps, "az", None), getattr(amps, "el", None)
+    if hasattr(az, "internal_limit") and hasattr(el, "internal_limit"):
+        return az, el  # type: ignore[return-value]
+    return _NeverLimited(), _NeverLimited()
+
+
 class Recorder(Protocol):
     """Where the loop puts each sample's row (``rig.session.runlog.SampleRecorder``)."""
 
@@ -266,6 +285,8 @@ class LoopStats:
     samples: int = 0
     lost_samples: int = 0
     saturated_samples: int = 0
+    #: of those, samples in which a drive reported "internal limit active" (statusword bit 11)
+    drive_limited_samples: int = 0
     stale_samples: int = 0
     stall_count: int = 0
     longest_stall_s: float = 0.0
@@ -581,6 +602,8 @@ class ControlLoop:
         stale_after = cfg.stale_after_s
         status_policy = self.status_policy
         sat_since = -1  # the gyro sample number at which the current saturation began
+        # a drive limiting its current itself (its own motor data's limit) is saturation too
+        drive_az, drive_el = drive_limit_flags(amps)
         stop = self._stop
         monotonic = time.monotonic
         n_lat = len(latencies)
@@ -701,17 +724,19 @@ class ControlLoop:
                 # each sample releases the GIL (wait_for_input)
                 hand_over_gil()
             sat_az, sat_el = ctrl.saturated_values if output_values is not None else ctrl.saturated.tolist()  # type: ignore[attr-defined]
-            sat_az = sat_az or clamp_az
-            sat_el = sat_el or clamp_el
+            sat_az = sat_az or clamp_az or drive_az.internal_limit
+            sat_el = sat_el or clamp_el or drive_el.internal_limit
             if sat_az or sat_el:
                 stats.saturated_samples += 1
+                if drive_az.internal_limit or drive_el.internal_limit:
+                    stats.drive_limited_samples += 1
                 if sat_since < 0:
                     sat_since = n_gyro
                 elif n_gyro - sat_since >= max_sat:
                     raise _SafetyTripError(
                         StopReason.SATURATION,
                         f"current saturated for {(n_gyro - sat_since + 1) * T:.3f} s "
-                        f"(limit {cfg.max_saturation_s} s)",
+                        f"(limit {cfg.max_saturation_s} s)" + _drive_limiting(drive_az, drive_el),
                     )
             else:
                 sat_since = -1
@@ -789,6 +814,17 @@ class ControlLoop:
 _NAN = math.nan
 _WAITED = int(Arrival.WAITED)
 _WAITING = int(Arrival.WAITING)
+
+def _drive_limiting(az: DriveLimitFlag, el: DriveLimitFlag) -> str:
+    """What the saturation message adds when a drive limits its current itself."""
+    axes = [name for name, d in (("az", az), ("el", el)) if d.internal_limit]
+    if not axes:
+        return ""
+    return (
+        f"; the drive of {' and '.join(axes)} limits its current itself (statusword bit 11, "
+        "internal limit active): check its own current limit against [rig.limits] current_limit_A"
+    )
+
 
 def _clamped(value_A: float, limit_A: float) -> tuple[float, bool]:
     """``value_A`` within +-``limit_A``, and whether it was limited."""

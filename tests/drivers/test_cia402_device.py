@@ -79,6 +79,7 @@ class ScriptedDrive:
         self.syncs = 0
         self.mute_tpdo = False
         self.ignore_target = False
+        self.limiting = False  # statusword bit 11, internal limit active
         self._last_cw = 0
         self._rpdo_cw: int | None = None
         self._publish()
@@ -96,6 +97,8 @@ class ScriptedDrive:
         sw = STATUSWORD_OF_STATE[self.state] | 0x0200
         if self.state is S.OPERATION_ENABLED and not self.ignore_target:
             sw |= 0x1000
+        if self.limiting:
+            sw |= 0x0800
         return sw
 
     def _publish(self) -> None:
@@ -296,6 +299,24 @@ def test_cyclic_frames_exact_bytes_and_clamp(rig: Rig) -> None:
     assert el.rpdos == [b"\x0f\x00\x38\xff", b"\x0f\x00\x30\xf8"]
     assert receive_until(pair, lambda: pair.az.tpdo_count == 1 and pair.el.tpdo_count == 1)
     assert pair.az.statusword == STATUSWORD_OF_STATE[S.OPERATION_ENABLED] | 0x1200  # remote, target followed
+
+
+def test_statusword_bit_11_internal_limit_is_taken_from_each_tpdo_and_counted(rig: Rig) -> None:
+    pair = enabled(rig)
+    _cycles(pair, 4)
+    assert (pair.az.internal_limit, pair.el.internal_limit, pair.internal_limit_tpdos) == (False, False, (0, 0))
+    rig.drives["el"].limiting = True
+    _cycles(pair, 6)  # three TPDO1, one per two SYNCs
+    assert receive_until(pair, lambda: pair.internal_limit_tpdos[1] >= 3)
+    assert pair.el.internal_limit and not pair.az.internal_limit
+    assert pair.el.statusword == 0x1A27 and pair.internal_limit_tpdos[0] == 0
+    rig.drives["el"].limiting = False
+    count = pair.internal_limit_tpdos[1]
+    _cycles(pair, 2)
+    assert receive_until(pair, lambda: not pair.el.internal_limit)
+    assert pair.internal_limit_tpdos[1] <= count + 1  # at most the one on its way
+    pair.disable()
+    assert not pair.el.internal_limit
 
 
 def test_the_cyclic_phase_has_one_reader_and_any_sdo_ends_it(rig: Rig) -> None:

@@ -273,3 +273,23 @@ def test_the_check_still_judges_on_time_tpdos_under_a_moving_command() -> None:
                 b.gyro.read(1.0)
     finally:
         close_bench(b)
+
+
+def test_a_drive_limiting_its_current_itself_shows_it_in_the_pairs_status() -> None:
+    """The EPOS4-like drive's own output current limit (motor data 0x3001:2) at 3 A, below the
+    5 A asked (i_ref 2.5 A): the strict drive (written without the master's code) sets statusword
+    bit 11; the pair takes it from each TPDO1 and counts it. Below the limit it stays clear."""
+    b = open_bench("epos4")
+    try:
+        b.pair.enable()
+        b.cycles(40, az=0.5, el=0.5)
+        assert (b.pair.az.internal_limit, b.pair.internal_limit_tpdos) == (False, (0, 0))
+        b.emu.az._store(0x3001, 2, 3000)  # type: ignore[attr-defined]
+        b.cycles(40, az=2.5, el=0.5)
+        assert b.emu.az.motor_current_A == pytest.approx(3.0)
+        assert b.pair.az.internal_limit and not b.pair.el.internal_limit
+        assert b.pair.az.statusword & 0x0800
+        az_count, el_count = b.pair.internal_limit_tpdos
+        assert az_count >= 3 and el_count == 0  # a TPDO1 every 10 SYNCs
+    finally:
+        close_bench(b)

@@ -20,7 +20,7 @@ from rig.config.rigfile import DEFAULT, RigConfig
 from rig.loop.cycle import ControlLoop, StopReason
 from rig.session.hardware import amplifier_config, open_rig
 from rig.session.session import loop_settings
-from tests.rig.loop_helpers import Trigger
+from tests.rig.loop_helpers import Trigger, with_limits
 
 #: How late the emulated drives' watchdogs may act: the housekeeping timer's
 #: period (5 ms) and a scheduling delay on a shared machine.
@@ -123,3 +123,22 @@ def test_a_loop_slower_than_its_rate_keeps_the_drives_alive() -> None:
             time.sleep(0.03)
         assert hw.emulator.az.state.name == "OPERATION_ENABLED"
         assert hw.emulator.az.current_ref_A == pytest.approx(0.1, abs=3e-3)
+
+
+def test_a_drive_limiting_its_current_itself_is_saturation_to_the_loop() -> None:
+    """The controller asks for i_ref 2.5 A (5 A of motor current, within current_limit_A = 4 A,
+    never saturated itself); the EPOS4-like drive's own limit (0x3001:2) is 3 A and its
+    statusword shows bit 11. The loop counts those samples as saturated and stops, naming it."""
+    cfg = with_limits(rig_with("epos4", 1000.0), max_saturation_s=0.1)
+    with open_rig(cfg) as hw:
+        assert hw.emulator is not None
+        for drive in (hw.emulator.az, hw.emulator.el):
+            drive._store(0x3001, 2, 3000)  # type: ignore[attr-defined]
+        loop = ControlLoop(hw.gyro, hw.amplifiers, ConstantCurrent(2.5), loop_settings(cfg))
+        result = loop.run(2.0)
+        stats = loop.stats
+    assert result.reason is StopReason.SATURATION, (result.reason, result.detail)
+    assert "the drive of az and el limits its current itself (statusword bit 11" in result.detail
+    assert stats.drive_limited_samples == stats.saturated_samples > 0.1 * 1000
+    assert result.samples < 1000  # stopped within the bound, not at the end of the run
+    assert result.safe_stop_ok
