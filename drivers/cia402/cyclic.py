@@ -25,7 +25,10 @@ RPDOs, whose data the drives pack in place) are re-read at every
 :meth:`send`; an identifier change (a drive's own PDO COB-IDs) takes a new
 object. Reception hands each frame to ``notify(can_id, data, timestamp)``
 (``canopen.Network.notify``) only when ``subscribers`` (its dict of
-identifiers) has it; everything else is dropped unread.
+identifiers) has it, and only standard data frames: a remote frame (any
+node's RTR, a node-guarding request) carries no data and a 29-bit frame is
+none of CANopen's identifiers, as canopen's own listener drops them too;
+everything else is dropped unread.
 """
 
 from __future__ import annotations
@@ -68,6 +71,22 @@ CAN_SFF_MASK = 0x000007FF
 CAN_FRAME = struct.Struct("=IBxxB8s")
 _CAN_ID = struct.Struct("=I")
 _CANFD_MTU = 72
+
+
+#: the flags of a frame that is not a CANopen data frame (error, remote, 29-bit)
+_NOT_STANDARD_DATA = CAN_ERR_FLAG | CAN_RTR_FLAG | CAN_EFF_FLAG
+#: the LAWICEL command of a standard data frame
+_STANDARD_DATA = ord("t")
+
+
+def _is_cia301_data(msg: can.Message) -> bool:
+    """A standard (11-bit) data frame: what a drive's TPDO, EMCY or heartbeat is.
+
+    A remote frame on a subscribed identifier (a node-guarding request, any
+    node's RTR) carries no data, and canopen's own listener drops it; a
+    29-bit frame is none of CANopen's identifiers whatever its number.
+    """
+    return not (msg.is_remote_frame or msg.is_extended_id or msg.is_error_frame)
 
 
 #: flags of a traced frame
@@ -185,8 +204,12 @@ class SlcanCyclic:
         subscribers, notify = self._subscribers, self._notify
         for line in lines:
             if isinstance(line, can.Message):  # queued by python-can's recv before the cycle began
-                if line.arbitration_id in subscribers:
+                if line.arbitration_id in subscribers and _is_cia301_data(line):
                     notify(line.arbitration_id, line.data, line.timestamp)
+                continue
+            # 't' only: a remote frame ('r', 'R') carries no data and a 29-bit
+            # frame ('T') is none of CANopen's 11-bit identifiers
+            if line[0] != _STANDARD_DATA:
                 continue
             try:
                 if lawicel.identifier(line) not in subscribers:
@@ -252,13 +275,11 @@ class SocketcanCyclic:
                 raise can.CanOperationError(f"Error receiving: {exc.strerror}", exc.errno) from exc
             if n < 8:
                 continue
-            raw = unpack(rx)[0]
-            if raw & CAN_ERR_FLAG:
-                continue  # an error frame: not a drive's
-            can_id = raw & (CAN_EFF_MASK if raw & CAN_EFF_FLAG else CAN_SFF_MASK)
+            can_id = unpack(rx)[0]
+            if can_id & _NOT_STANDARD_DATA:
+                continue  # an error, remote or 29-bit frame: none of a drive's PDO, EMCY or heartbeat
             if can_id in subscribers:
-                length = 0 if raw & CAN_RTR_FLAG else min(rx[4], n - 8)
-                notify(can_id, rx[8 : 8 + length], time.time())
+                notify(can_id, rx[8 : 8 + min(rx[4], n - 8)], time.time())
 
 
 class GenericCyclic:
@@ -288,7 +309,7 @@ class GenericCyclic:
         subscribers, notify = self._subscribers, self._notify
         msg = recv(0.0)
         while msg is not None:
-            if msg.arbitration_id in subscribers and not msg.is_error_frame:
+            if msg.arbitration_id in subscribers and _is_cia301_data(msg):
                 notify(msg.arbitration_id, msg.data, msg.timestamp)
             msg = recv(0.0)
 

@@ -319,6 +319,19 @@ def test_statusword_bit_11_internal_limit_is_taken_from_each_tpdo_and_counted(ri
     assert not pair.el.internal_limit
 
 
+def test_a_remote_frame_on_a_drives_tpdo_identifier_does_not_stop_the_run(rig: Rig) -> None:
+    """Any node's RTR on 0x181 (or a 29-bit frame numbered 0x181) is no TPDO1: it used to block
+    the drive as "TPDO1 of 0 bytes"."""
+    pair = enabled(rig)
+    _cycles(pair, 2)
+    rig.peer_bus.send(can.Message(arbitration_id=0x181, is_remote_frame=True, dlc=6, is_extended_id=False))
+    rig.peer_bus.send(can.Message(arbitration_id=0x181, data=b"\x00\x00", is_extended_id=True))
+    count = pair.az.tpdo_count
+    _cycles(pair, 6)  # raises if either was taken for a TPDO1
+    assert receive_until(pair, lambda: pair.az.tpdo_count >= count + 3)
+    pair.send_currents(0.0, 0.0)
+
+
 def test_the_cyclic_phase_has_one_reader_and_any_sdo_ends_it(rig: Rig) -> None:
     rig.start_peer()
     pair = rig.make_pair()

@@ -134,10 +134,30 @@ def test_slcan_reception_hands_on_only_subscribed_frames_and_keeps_a_split_line(
     assert got.frames == []  # acknowledgements only
     os.write(master, b"z\rt18163712F401D200\rt1826371200000000\rz\r\at701105\rr7021\rt0818")  # 0x182 not subscribed
     link.receive()
-    assert got.frames == [(0x181, bytes.fromhex("3712F401D200")), (0x701, b"\x05"), (0x702, b"")]
+    # the remote frame on the subscribed 0x702 (a node-guarding request) is no frame of a drive's
+    assert got.frames == [(0x181, bytes.fromhex("3712F401D200")), (0x701, b"\x05")]
     os.write(master, b"1000000000000000\rT1ABCDE013010203\rtXYZ0\rt1812zz\r")  # the rest of 0x081; garbled lines
     link.receive()
-    assert got.frames[3:] == [(0x081, bytes.fromhex("1000000000000000")), (0x1ABCDE01, b"\x01\x02\x03")]
+    assert got.frames[2:] == [(0x081, bytes.fromhex("1000000000000000"))]  # no 29-bit frame
+    assert bus.recv(0.0) is None  # nothing left behind for python-can's recv
+
+
+def test_slcan_reception_drops_remote_and_29_bit_frames_on_a_subscribed_identifier(
+    adapter: tuple[int, SlcanBus],
+) -> None:
+    """An RTR on a drive's TPDO1 identifier ("r1810", "r1816") used to reach the drive as a TPDO1 of
+    0 bytes and stop the run; a 29-bit frame numbered 0x181 ("T00000181...") as its TPDO1."""
+    master, bus = adapter
+    got = Received()
+    link = cyclic_link(bus, (SYNC,), (), (), got, {0x181: [], 0x081: []})
+    os.write(master, b"r1810\rr1816\rR000001816\rT0000018163712F401D200\rT000000812AABB\rt1812AABB\r")
+    link.receive()
+    assert got.frames == [(0x181, b"\xaa\xbb")]
+    os.write(master, b"t1811DD\rr1816\rT000001811EE\rt1811CC\r")
+    first = bus.recv(1.0)  # python-can's recv returns one and queues the rest as messages ...
+    assert first is not None and bytes(first.data) == b"\xdd"
+    link.receive()  # ... and the queued remote and 29-bit frames are dropped there too
+    assert got.frames[1:] == [(0x181, b"\xcc")]
     assert bus.recv(0.0) is None  # nothing left behind for python-can's recv
 
 
@@ -208,13 +228,16 @@ def test_socketcan_reception_skips_error_frames_and_unsubscribed_identifiers() -
         linux_can_frame(0x181, bytes.fromhex("3712F401D200")),
         linux_can_frame(0x182, bytes.fromhex("3712F401D200")),  # not subscribed
         struct.pack("=IBBBB8s", 0x20000004, 8, 0, 0, 8, bytes(8)),  # an error frame (CAN_ERR_FLAG)
-        linux_can_frame(0x1ABCDE01, b"\x01\x02\x03", extended=True),
-        linux_can_frame(0x701, b"", remote=True, dlc=1),
+        linux_can_frame(0x1ABCDE01, b"\x01\x02\x03", extended=True),  # 29-bit: none of CANopen's
+        linux_can_frame(0x181, b"\x01\x02\x03", extended=True),  # 29-bit, numbered like a TPDO1
+        linux_can_frame(0x701, b"", remote=True, dlc=1),  # a node-guarding request
+        linux_can_frame(0x181, b"", remote=True, dlc=6),  # an RTR on the TPDO1's identifier
+        linux_can_frame(0x701, b"\x05"),
     ])  # fmt: skip
     got = Received()
     link = SocketcanCyclic(sock, (SYNC,), (), (), got, {0x181: [], 0x1ABCDE01: [], 0x701: [], 0x004: []})  # type: ignore[arg-type]
     link.receive()
-    assert got.frames == [(0x181, bytes.fromhex("3712F401D200")), (0x1ABCDE01, b"\x01\x02\x03"), (0x701, b"")]
+    assert got.frames == [(0x181, bytes.fromhex("3712F401D200")), (0x701, b"\x05")]
 
 
 # --- anything else ------------------------------------------------------------------
@@ -233,9 +256,11 @@ def test_generic_cycle_on_python_cans_virtual_bus() -> None:
             (0x201, struct.pack("<Hh", 0x0F, 77)), (0x080, b""), (0x77F, b"\x05"),
         ]  # fmt: skip
         b.send(can.Message(arbitration_id=0x182, data=b"\x01", is_extended_id=False))
+        b.send(can.Message(arbitration_id=0x181, is_remote_frame=True, dlc=6, is_extended_id=False))
+        b.send(can.Message(arbitration_id=0x181, data=b"\x03", is_extended_id=True))
         b.send(can.Message(arbitration_id=0x181, data=b"\x02", is_extended_id=False))
         link.receive()
-        assert got.frames == [(0x181, b"\x02")]
+        assert got.frames == [(0x181, b"\x02")]  # no remote frame, no 29-bit frame
     finally:
         a.shutdown()
         b.shutdown()
