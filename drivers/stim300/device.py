@@ -223,6 +223,7 @@ class Stim300Gyro:
         self.low_latency = low_latency
         self._clock = clock
         self._parser = Stim300Parser(sample_identifiers)
+        self._sample_identifiers = tuple(sorted(set(sample_identifiers)))
         self._queue: deque[RateSample] = deque()
         self._waited = False  # input seen empty since the last sample returned
         self._port_timeout_s: float | None = port.timeout
@@ -601,11 +602,18 @@ class Stim300Gyro:
 
     def _timeout_error(self, timeout_s: float) -> GyroTimeoutError:
         p = self._parser
+        other = p.last_other_identifier
+        hint = "" if other is None else (
+            f": the gyro sends valid datagrams of identifier 0x{other:02X}, not "
+            f"{'/'.join(f'0x{i:02X}' for i in self._sample_identifiers)}; set its datagram "
+            "format (service mode) to the one the rig reads"
+        )  # fmt: skip
         return GyroTimeoutError(
             f"gyro {self.port_name}: no valid STIM300 datagram within {timeout_s:g} s, "
             f"one every sample period expected (so far: {p.bytes_received} bytes, "
-            f"{p.samples} samples, {p.crc_errors} CRC errors, "
-            f"{p.framing_bytes_dropped} framing bytes dropped, {p.pending_bytes} pending)"
+            f"{p.samples} samples, {p.other_datagrams} datagrams of another identifier, "
+            f"{p.crc_errors} CRC errors, {p.framing_bytes_dropped} framing bytes dropped, "
+            f"{p.pending_bytes} pending){hint}"
         )
 
 

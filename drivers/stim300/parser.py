@@ -130,6 +130,7 @@ class Stim300Parser:
         self.bytes_received = len(self._buf)
         self.samples = 0
         self.other_datagrams = 0
+        self.last_other_identifier: int | None = None  # of the latest of them
         self.datagram_bytes = 0
         self.crc_errors = 0
         self.truncated_datagrams = 0
@@ -249,6 +250,7 @@ class Stim300Parser:
                 out.append(ParsedSample(dg, lost))
             else:
                 self.other_datagrams += 1
+                self.last_other_identifier = ident
             pos = end
             crlf_at = end
         if pos:

@@ -119,6 +119,24 @@ def test_garbage_only_times_out_and_is_counted(loop_gyro: LoopGyro) -> None:
     assert gyro.stats().samples == 1
 
 
+def test_a_gyro_on_another_datagram_identifier_is_named_in_the_timeout(loop_gyro: LoopGyro) -> None:
+    """A STIM300 left on 0x93 (rate, acceleration, inclination): valid datagrams, no samples."""
+    gyro, port = loop_gyro
+    with pytest.raises(GyroTimeoutError) as quiet:
+        gyro.read(0.02)
+    assert "0 datagrams of another identifier" in str(quiet.value)
+    assert "service mode" not in str(quiet.value)  # no hint without a reason for it
+    port.write(b"".join(encode_datagram(0x93, (0, 0, 0), counter=k) for k in range(3)))
+    with pytest.raises(GyroTimeoutError) as info:
+        gyro.read(0.05)
+    text = str(info.value)
+    assert "0 samples, 3 datagrams of another identifier, 0 CRC errors" in text
+    assert text.endswith(
+        ": the gyro sends valid datagrams of identifier 0x93, not 0x90; set its datagram format "
+        "(service mode) to the one the rig reads"
+    )
+
+
 def test_zero_timeout_polls(loop_gyro: LoopGyro) -> None:
     gyro, port = loop_gyro
     with pytest.raises(GyroTimeoutError):
