@@ -12,6 +12,7 @@ from typing import Any
 from drivers.cia402.scan import NodeReport, ScanReport, scan
 from rig.config.rigfile import RigConfig
 from rig.session.hardware import open_rig
+from rig.session.session import terminate_as_interrupt
 
 __all__ = ["report_json", "report_lines", "scan_rig"]
 
@@ -21,12 +22,18 @@ def scan_rig(
 ) -> tuple[ScanReport, str]:
     """Scan the rig's bus; (the report, where it ran).
 
+    SIGTERM stops it like Ctrl-C, through the same disable: the current check
+    enables drives, and the signal's default action would end the process
+    with one enabled.
+
     Raises
     ------
     BusError, GyroPortError
         The bus or the gyro's port cannot be opened.
+    KeyboardInterrupt
+        Ctrl-C or SIGTERM (the drives disabled, the rig closed first).
     """
-    with open_rig(cfg) as hw:
+    with terminate_as_interrupt(), open_rig(cfg) as hw:
         report = scan(
             hw.amplifiers,
             listen_s=listen_s,

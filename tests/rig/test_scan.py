@@ -120,3 +120,46 @@ def test_an_axis_whose_dictionary_cannot_be_read_is_not_ok() -> None:
     assert el.axis is not None and not el.axis.configurable
     assert "node 2: reading 0x1018 sub 1 refused, abort 0x06020000" in el.axis.detail
     assert not report.ok
+
+
+_SIGTERM_DURING_CURRENT_CHECK = """
+import signal
+from drivers.cia402.pair import CurrentAmplifierPair
+from rig.config.rigfile import DEFAULT
+from rig.jobs.scan import scan_rig
+
+calls, stops = [], []
+send, disable = CurrentAmplifierPair.send_currents, CurrentAmplifierPair.disable
+
+def send_then_terminate(self, az, el):
+    calls.append((az, el))
+    if len(calls) == 20:  # azimuth enabled and driven at 0.2 A
+        signal.raise_signal(signal.SIGTERM)
+    send(self, az, el)
+
+def recorded_disable(self):
+    report = disable(self)
+    stops.append(report)
+    return report
+
+CurrentAmplifierPair.send_currents = send_then_terminate
+CurrentAmplifierPair.disable = recorded_disable
+try:
+    scan_rig(DEFAULT, current_check_A=0.2, listen_s=0.05)
+except KeyboardInterrupt:
+    print("interrupted after", len(calls), "cycles; disabled:", stops[0].confirmed,
+          [d.statusword for d in stops[0].drives])
+"""
+
+
+def test_sigterm_during_the_current_check_disables_the_drives_before_the_process_ends() -> None:
+    """The default action of SIGTERM ended the process with azimuth enabled and driven; it is
+    Ctrl-C now, and the current check's disable runs (statusword read back by SDO)."""
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-c", _SIGTERM_DURING_CURRENT_CHECK], capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, (done.returncode, done.stderr[-2000:])
+    assert done.stdout.strip() == "interrupted after 20 cycles; disabled: True [576, 576]"  # 0x0240
