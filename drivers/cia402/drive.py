@@ -37,7 +37,7 @@ from drivers.cia402.codec import (
     decode_state,
 )
 from drivers.cia402.config import AmplifierConfig, DriveAxisConfig
-from drivers.cia402.scaling import build_scaling, check_current_limit
+from drivers.cia402.scaling import build_scaling, check_current_limit, unverified_current
 from drivers.cia402.sdo import (
     I16,
     U16,
@@ -104,6 +104,9 @@ class Cia402Drive:
     guarded : the drive watches the master by node guarding (the master sends
         the guarding requests from the cyclic path)
     setup_notes : what the bring-up set, for reports
+    current_unverified : a warning when nothing the drive reports can show
+        that it makes the current commanded (see
+        :func:`~drivers.cia402.scaling.unverified_current`), else ""
     statusword, torque_actual_permille, current_actual_permille : latest TPDO1
         (the actual values stay 0 when the drive does not have the object)
     tpdo_count : TPDO1 frames received
@@ -138,6 +141,7 @@ class Cia402Drive:
         self.found: DriveDictionary | None = None
         self.guarded = False
         self.setup_notes: list[str] = []
+        self.current_unverified = ""
         self.statusword = 0
         self.torque_actual_permille = 0
         self.current_actual_permille = 0
@@ -526,6 +530,10 @@ class Cia402Drive:
         check_current_limit(self._axis, found.rated, scaling, cfg.current_limit_A)
         self.scaling = scaling
         notes.append(f"0x6071 basis {self.scaling.basis.value}")
+        self.current_unverified = unverified_current(self._axis, found.rated)
+        if self.current_unverified:
+            notes.append(self.current_unverified)
+            logger.warning("node %d: %s", nid, self.current_unverified)
         self.setup_notes = notes
         return self.scaling
 

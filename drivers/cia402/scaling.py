@@ -29,7 +29,7 @@ from drivers.cia402.codec import INT16_MAX, TorqueBasis, TorqueScaling
 from drivers.cia402.config import DriveAxisConfig
 from drivers.errors import AmplifierConfigError
 
-__all__ = ["RatedValues", "build_scaling", "check_current_limit"]
+__all__ = ["RatedValues", "build_scaling", "check_current_limit", "unverified_current"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,6 +182,27 @@ def check_current_limit(
         f"node {axis.node_id}: {what} allows {motor}, but {asked}: raise {object_name} to at "
         f"least {math.ceil(needed_units * per_unit - 1e-9)} ‰ or lower current_limit_A to "
         f"{math.floor(i_ref_A * 1000) / 1000:g} A"
+    )
+
+
+def unverified_current(axis: DriveAxisConfig, rated: RatedValues) -> str:
+    """A warning where the motor current cannot be checked against the command, else "".
+
+    On the rated-torque basis without the rated current 0x6075 the drive
+    turns 0x6071 into current with its own torque constant, and computes its
+    torque actual 0x6077 with the same constant: 0x6077 agrees with the
+    command whatever that constant is, and CiA 402 has no standard object
+    for it (0x6076 / 0x6075 would be one). A torque constant in the drive
+    unlike the rig file's K_t makes K_t / K_t,drive times the current commanded.
+    """
+    if axis.torque_basis is not TorqueBasis.RATED_TORQUE or rated.rated_current_mA is not None:
+        return ""
+    return (
+        "WARNING: current unverified: on the rated-torque basis without the motor rated current "
+        "0x6075 the drive turns torque into current with its own torque constant and computes "
+        "its torque actual 0x6077 with the same constant, so nothing it reports can show a wrong "
+        f"one: check the drive's motor data (torque constant) against the rig file's K_t = "
+        f"{axis.K_t:g} Nm/A with the drive's tool, or measure the motor current"
     )
 
 

@@ -48,6 +48,8 @@ class CurrentCheck:
     source : which object it came from
     ok : within :data:`CURRENT_CHECK_TOLERANCE`
     detail : why not, when not
+    warning : why an agreement proves nothing, where it does not (see
+        :func:`~drivers.cia402.scaling.unverified_current`), else ""
     """
 
     commanded_A: float
@@ -55,6 +57,7 @@ class CurrentCheck:
     source: str
     ok: bool
     detail: str = ""
+    warning: str = ""
 
 
 @dataclass(frozen=True)
@@ -218,7 +221,7 @@ def _current_check(
         f"the drive reports {actual:.4g} A for {commanded:.4g} A commanded "
         f"({100 * (actual / commanded - 1):+.1f} %)"
     )
-    return CurrentCheck(commanded, actual, source, ok, detail)
+    return CurrentCheck(commanded, actual, source, ok, detail, drive.current_unverified)
 
 
 def scan(

@@ -93,6 +93,8 @@ def report_lines(report: ScanReport, where: str) -> list[str]:
                 f"  current check: {c.commanded_A:.4g} A commanded, actual {actual}: "
                 + ("ok" if c.ok else f"FAILED: {c.detail}")
             )
+            if c.warning:
+                lines.append(f"  {c.warning}")
     for missing in report.missing_axes:
         lines.append(f"axis {missing}: not on the bus")
     lines.append("result: " + ("ok" if report.ok else "NOT ok"))

@@ -234,3 +234,19 @@ def test_a_drive_limit_below_the_rigs_current_limit_is_refused() -> None:
         check_current_limit(vendor, RatedValues(), build_scaling(vendor, RatedValues(), 0.02), 4.0)
     with pytest.raises(AmplifierConfigError, match=r"current_limit_A must be > 0 \(inf: no check\), got 0.0"):
         AmplifierConfig(current_limit_A=0.0)
+
+
+def test_the_current_is_unverified_only_on_the_rated_torque_basis_without_0x6075() -> None:
+    from drivers.cia402.scaling import unverified_current
+
+    axis = DriveAxisConfig(1)
+    assert unverified_current(axis, RatedValues(None, 10900, None, None)) == (
+        "WARNING: current unverified: on the rated-torque basis without the motor rated current "
+        "0x6075 the drive turns torque into current with its own torque constant and computes its "
+        "torque actual 0x6077 with the same constant, so nothing it reports can show a wrong one: "
+        "check the drive's motor data (torque constant) against the rig file's K_t = 2.18 Nm/A "
+        "with the drive's tool, or measure the motor current"
+    )
+    assert unverified_current(axis, RatedValues(5000, 10900, None, None)) == ""  # 0x6076 vs K_t·0x6075
+    by_current = DriveAxisConfig(1, torque_basis=TorqueBasis.RATED_CURRENT)
+    assert unverified_current(by_current, RatedValues(None, 10900, None, None)) == ""

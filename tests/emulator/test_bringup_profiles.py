@@ -293,3 +293,34 @@ def test_a_drive_limiting_its_current_itself_shows_it_in_the_pairs_status() -> N
         assert az_count >= 3 and el_count == 0  # a TPDO1 every 10 SYNCs
     finally:
         close_bench(b)
+
+
+def test_on_the_rated_torque_basis_without_0x6075_the_current_is_said_to_be_unverified() -> None:
+    """The EPOS4-like drive's own torque constant (0x3001:5) at 1.50 Nm/A, the rig file's 2.18:
+    it makes 2.18 / 1.50 times the current, and its 0x6077, computed with the same constant,
+    agrees with the command. Nothing the drive reports can show it: the bring-up says so."""
+    b = open_bench("epos4")
+    try:
+        b.emu.az._store(0x3001, 5, 1500)  # type: ignore[attr-defined]
+        b.pair.enable()
+        b.cycles(200)
+        assert b.emu.az.motor_current_A == pytest.approx(K_A * CURRENT_AZ_A * 2.18 / 1.50, rel=0.01)
+        assert b.pair.az.actual_checks > 0  # the same-constant 0x6077 agrees: no check at all
+        for drive in (b.pair.az, b.pair.el):
+            assert drive.current_unverified.startswith("WARNING: current unverified: on the rated-torque")
+            assert drive.current_unverified in drive.setup_notes
+            assert "K_t = 2.18 Nm/A" in drive.current_unverified
+    finally:
+        close_bench(b)
+
+
+@pytest.mark.parametrize("profile", ["generic", "rated-current"])
+def test_a_drive_with_0x6075_is_not_said_to_be_unverified(profile: str) -> None:
+    axis = {"torque_basis": TorqueBasis.RATED_CURRENT} if profile == "rated-current" else {}
+    b = open_bench(profile, **axis)
+    try:
+        b.pair.enable()
+        assert b.pair.az.current_unverified == ""
+        assert not any("unverified" in note for note in b.pair.az.setup_notes)
+    finally:
+        close_bench(b)

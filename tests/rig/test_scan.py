@@ -122,6 +122,19 @@ def test_an_axis_whose_dictionary_cannot_be_read_is_not_ok() -> None:
     assert not report.ok
 
 
+@pytest.mark.slow
+def test_scan_says_the_current_is_unverified_on_the_epos4_like_drive() -> None:
+    """Rated-torque basis, no 0x6075: the check's agreement is the drive's own torque constant's."""
+    report, where = scan_rig(rig_with("epos4"), current_check_A=0.25)
+    assert report.ok  # a warning, not a stop
+    lines = report_lines(report, where)
+    warnings = [line for line in lines if line.startswith("  WARNING: current unverified")]
+    assert len(warnings) == 2 and "K_t = 2.18 Nm/A" in warnings[0]
+    assert all(n.axis is not None and n.axis.current is not None and n.axis.current.warning for n in report.nodes)
+    generic, _ = scan_rig(rig_with("generic"), current_check_A=0.25)
+    assert not any("unverified" in line for line in report_lines(generic, where))
+
+
 _SIGTERM_DURING_CURRENT_CHECK = """
 import signal
 from drivers.cia402.pair import CurrentAmplifierPair
