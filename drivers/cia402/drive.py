@@ -37,7 +37,7 @@ from drivers.cia402.codec import (
     decode_state,
 )
 from drivers.cia402.config import AmplifierConfig, DriveAxisConfig
-from drivers.cia402.scaling import build_scaling
+from drivers.cia402.scaling import build_scaling, check_current_limit, unverified_current
 from drivers.cia402.sdo import (
     I16,
     U16,
@@ -64,6 +64,8 @@ _STATUSWORD_ENTRY, _TORQUE_ACTUAL_ENTRY, _CURRENT_ACTUAL_ENTRY = 0x6041_0010, 0x
 #: Statusword bits that CST needs once enabled: 9 remote, 12 target followed.
 SW_REMOTE = 0x0200
 SW_TARGET_FOLLOWED = 0x1000
+#: Statusword bit 11: internal limit active (the drive limits its current or torque itself).
+SW_INTERNAL_LIMIT = 0x0800
 _SW_FAULT = 0x0008
 #: NMT states in heartbeat / guarding frames.
 _NMT_BOOT_UP, _NMT_STOPPED, _NMT_OPERATIONAL, _NMT_PRE_OPERATIONAL = 0x00, 0x04, 0x05, 0x7F
@@ -102,9 +104,16 @@ class Cia402Drive:
     guarded : the drive watches the master by node guarding (the master sends
         the guarding requests from the cyclic path)
     setup_notes : what the bring-up set, for reports
+    current_unverified : a warning when nothing the drive reports can show
+        that it makes the current commanded (see
+        :func:`~drivers.cia402.scaling.unverified_current`), else ""
     statusword, torque_actual_permille, current_actual_permille : latest TPDO1
         (the actual values stay 0 when the drive does not have the object)
     tpdo_count : TPDO1 frames received
+    internal_limit : the latest TPDO1's statusword bit 11 ("internal limit
+        active": the drive limits the current itself, e.g. at its own motor
+        data's limit); the loop counts such a sample as saturated
+    internal_limit_tpdos : TPDO1 frames with bit 11 set since :meth:`enable`
     emergency : the pending (not yet reset) EMCY, or None
     warnings : EMCYs judged warnings (no fault bit, error register bit 0 clear)
     nmt_state : last NMT state the node reported (heartbeat, guarding), or None
@@ -132,10 +141,13 @@ class Cia402Drive:
         self.found: DriveDictionary | None = None
         self.guarded = False
         self.setup_notes: list[str] = []
+        self.current_unverified = ""
         self.statusword = 0
         self.torque_actual_permille = 0
         self.current_actual_permille = 0
         self.tpdo_count = 0
+        self.internal_limit = False
+        self.internal_limit_tpdos = 0
         self.emergency: Emergency | None = None
         self.warnings: list[Emergency] = []
         self.nmt_state: int | None = None
@@ -192,6 +204,9 @@ class Cia402Drive:
         self._syncs_since_tpdo = 0
         if not self._armed:
             return
+        limited = self.internal_limit = sw & SW_INTERNAL_LIMIT != 0
+        if limited:
+            self.internal_limit_tpdos += 1
         if sw & 0x6F != 0x27:
             self._trip(
                 f"node {self.node_id}: left 'operation enabled', statusword 0x{sw:04X} "
@@ -202,7 +217,7 @@ class Cia402Drive:
         if sw & (SW_REMOTE | SW_TARGET_FOLLOWED) != SW_REMOTE | SW_TARGET_FOLLOWED:
             self._check_cst_bits(sw)
             return  # not following: the actual values say nothing about the scaling
-        if self._actual_tpdos_left:
+        if self._actual_tpdos_left and not limited:  # at its own limit: no word on the scaling
             self._actual_tpdos_left -= 1
             self._check_actual(syncs_before)
 
@@ -475,8 +490,9 @@ class Cia402Drive:
         AmplifierConfigError
             The drive is not a CST-capable CiA 402 drive, refuses the cycle or
             another write (:class:`~drivers.errors.AmplifierSdoAbortError`: node,
-            object, value, abort code and hint), or its motor data do not fit
-            the axis' torque basis.
+            object, value, abort code and hint), its motor data do not fit
+            the axis' torque basis, or its limits (0x6072, 0x6073) cannot make
+            the rig's ``current_limit_A``.
         BusError
             A frame cannot be sent.
         """
@@ -510,10 +526,21 @@ class Cia402Drive:
         self._tpdo_struct = struct.Struct("<H" + "h" * (len(tpdo_entries) - 1))
         self._use_pdo_ids(rpdo_cob, tpdo_cob)
         notes.append(f"RPDO1 0x{rpdo_cob:03X}, TPDO1 0x{tpdo_cob:03X} ({len(tpdo_entries)} objects)")
-        self.scaling = build_scaling(self._axis, found.rated, cfg.scaling_tolerance)
+        scaling = build_scaling(self._axis, found.rated, cfg.scaling_tolerance)
+        check_current_limit(self._axis, found.rated, scaling, cfg.current_limit_A)
+        self.scaling = scaling
         notes.append(f"0x6071 basis {self.scaling.basis.value}")
+        self.current_unverified = unverified_current(self._axis, found.rated)
+        if self.current_unverified:
+            notes.append(self.current_unverified)
+            logger.warning("node %d: %s", nid, self.current_unverified)
         self.setup_notes = notes
         return self.scaling
+
+    @property
+    def tpdo_cob_id(self) -> int:
+        """The identifier TPDO1 is received on (the drive's own, from :meth:`configure` on)."""
+        return self._tpdo_cob_id
 
     def _use_pdo_ids(self, rpdo_cob: int, tpdo_cob: int) -> None:
         """Send and listen on the identifiers the drive uses (its own, kept)."""
@@ -639,6 +666,8 @@ class Cia402Drive:
         self._actual_tpdos_left = -(-cfg.actual_check_sync // cfg.tpdo_every_n_sync)
         self._actual_mismatches = 0
         self._cycles_packed = 0
+        self.internal_limit = False
+        self.internal_limit_tpdos = 0
         self._block = None
         self._armed = True
 
@@ -714,6 +743,7 @@ class Cia402Drive:
         "disable voltage, 0 torque"; a pending EMCY stays the reason. Never raises.
         """
         self._armed = False
+        self.internal_limit = False
         RPDO1_STRUCT.pack_into(self.rpdo.data, 0, Controlword.DISABLE_VOLTAGE, 0)
         if self.emergency is None:
             self._block = (AmplifierFaultError, f"node {self.node_id}: {why}")

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 import can
 import canopen
 
+from drivers.cia402.bringup import check_pdo_ids
 from drivers.cia402.codec import (
     HEARTBEAT_COB_BASE,
     NMT_OPERATIONAL,
@@ -107,6 +108,13 @@ class CurrentAmplifierPair:
     az, el : the two :class:`Cia402Drive`
     network : the ``canopen.Network`` on the bus
     clamped_az, clamped_el : whether the last :meth:`send_currents` clamped
+        (never at the drive's own limit: the bring-up refuses a drive that
+        cannot make the rig's ``current_limit_A``)
+
+    The drives' own current limiting (statusword bit 11, "internal limit
+    active", from each TPDO1) is ``az.internal_limit`` / ``el.internal_limit``
+    (the latest TPDO1's) and :attr:`internal_limit_tpdos` (counted since
+    :meth:`enable`).
     """
 
     def __init__(self, bus: can.BusABC, config: AmplifierConfig, trace: SharedFrameTrace | None = None) -> None:
@@ -176,6 +184,12 @@ class CurrentAmplifierPair:
                 self.network.send_message = wrapped  # type: ignore[method-assign]
             if running:
                 self._receive_in_background()
+
+    @property
+    def internal_limit_tpdos(self) -> tuple[int, int]:
+        """TPDO1 frames of (az, el) since :meth:`enable` whose statusword showed bit 11
+        ("internal limit active": the drive limited its current itself)."""
+        return self.az.internal_limit_tpdos, self.el.internal_limit_tpdos
 
     @property
     def config(self) -> AmplifierConfig:
@@ -368,6 +382,24 @@ class CurrentAmplifierPair:
         """
         self.az.configure()
         self.el.configure()
+        self._check_pdo_ids()
+
+    def _check_pdo_ids(self) -> None:
+        """Refuse two drives on one PDO identifier (see :func:`~drivers.cia402.bringup.check_pdo_ids`).
+
+        Raises
+        ------
+        AmplifierConfigError
+            The identifiers coincide; both drives are left to be configured again.
+        """
+        try:
+            check_pdo_ids(
+                tuple((d.node_id, d.rpdo.arbitration_id, d.tpdo_cob_id) for d in (self.az, self.el)),
+                self._config.master_node_id,
+            )
+        except AmplifierConfigError:
+            self.az.scaling = self.el.scaling = None  # a fixed drive is read again next time
+            raise
 
     def enable(self) -> None:
         """Configure if needed, start the heartbeat, NMT start, enable both drives;
@@ -387,6 +419,7 @@ class CurrentAmplifierPair:
         for drive in (self.az, self.el):
             if drive.scaling is None:
                 drive.configure()
+        self._check_pdo_ids()
         for drive in (self.az, self.el):
             drive.start()
             drive.enable()

@@ -15,6 +15,7 @@ from drivers.cia402 import AmplifierConfig, DriveAxisConfig, TorqueBasis, build_
 from drivers.cia402.bringup import (
     PdoSetup,
     check_drive,
+    check_pdo_ids,
     configure_cycle,
     configure_pdo,
     configure_supervision,
@@ -23,7 +24,7 @@ from drivers.cia402.bringup import (
     interpolation_period,
     mode_names,
 )
-from drivers.cia402.scaling import RatedValues
+from drivers.cia402.scaling import RatedValues, check_current_limit
 from drivers.cia402.sdo import abort_hint, abort_text
 from drivers.errors import AmplifierConfigError, AmplifierSdoAbortError
 
@@ -175,3 +176,77 @@ def test_abort_texts_and_hints() -> None:
     assert "bit 30" in abort_hint(0x1400, 1, 0x06090030, 0x8000_0201)
     assert "fixed" in abort_hint(0x1005, 0, 0x06010002, 0x80)
     assert "pre-operational" in abort_hint(0x1600, 1, 0x08000022, 0)
+
+
+def test_pdo_ids_that_two_drives_share_or_another_service_uses_are_refused() -> None:
+    """Node 2's RPDO1 COB-ID stored under node id 1 (0x201): both would act on azimuth's command."""
+    check_pdo_ids(((1, 0x201, 0x181), (2, 0x202, 0x182)), 0x7F)  # the predefined set
+    check_pdo_ids(((1, 0x211, 0x191), (2, 0x212, 0x192)), 0x7F)  # the drives' own, distinct
+    with pytest.raises(AmplifierConfigError) as info:
+        check_pdo_ids(((1, 0x201, 0x181), (2, 0x201, 0x182)), 0x7F)
+    assert str(info.value) == (
+        "node 2: RPDO1 COB-ID 0x1400:1 = 0x201 is also node 1's RPDO1 (0x1400:1) (a COB-ID stored "
+        "under an earlier node id?): one frame would be taken for another; set 0x1400:1 of node 2 "
+        "to 0x202 (0x200 + node id) with the drive's tool and store it (0x1010), or restore its "
+        "defaults (0x1011)"
+    )
+    cases = {
+        ((1, 0x201, 0x181), (2, 0x202, 0x181)): "node 2: TPDO1 COB-ID 0x1800:1 = 0x181 is also node 1's TPDO1",
+        ((1, 0x201, 0x201), (2, 0x202, 0x182)): "node 1: TPDO1 COB-ID 0x1800:1 = 0x201 is also node 1's RPDO1",
+        ((1, 0x201, 0x181), (2, 0x181, 0x182)): "node 2: RPDO1 COB-ID 0x1400:1 = 0x181 is also node 1's TPDO1",
+        ((1, 0x080, 0x181), (2, 0x202, 0x182)): "node 1: RPDO1 .* = 0x080 is also SYNC",
+        ((1, 0x201, 0x082), (2, 0x202, 0x182)): "node 1: TPDO1 .* = 0x082 is also node 2's EMCY",
+        ((1, 0x201, 0x181), (2, 0x581, 0x182)): "node 2: RPDO1 .* = 0x581 is also node 1's SDO answers",
+        ((1, 0x602, 0x181), (2, 0x202, 0x182)): "node 1: RPDO1 .* = 0x602 is also node 2's SDO requests",
+        ((1, 0x201, 0x702), (2, 0x202, 0x182)): "node 1: TPDO1 .* = 0x702 is also node 2's heartbeat",
+        ((1, 0x201, 0x181), (2, 0x77F, 0x182)): "node 2: RPDO1 .* = 0x77F is also the master's heartbeat",
+        ((1, 0x000, 0x181), (2, 0x202, 0x182)): "node 1: RPDO1 .* = 0x000 is also NMT",
+    }
+    for pdos, message in cases.items():
+        with pytest.raises(AmplifierConfigError, match=message):
+            check_pdo_ids(pdos, 0x7F)
+
+
+def test_a_drive_limit_below_the_rigs_current_limit_is_refused() -> None:
+    """0x6073 = 1000 ‰ of 5 A: 5 A of motor current, i_ref 2.5 A at K_a = 2 (400 units per A on
+    the rated-torque basis, 0x6076 = K_t·0x6075); the rig's 4 A would ask for 8 A."""
+    axis = DriveAxisConfig(1)
+    rated = RatedValues(5000, 10900, 1000, None)
+    s = build_scaling(axis, rated, 0.02)
+    assert (s.gain_permille_per_A, s.limit_permille) == (pytest.approx(400.0), 1000)
+    check_current_limit(axis, rated, s, 2.5)  # exactly what the drive makes
+    with pytest.raises(AmplifierConfigError) as info:
+        check_current_limit(axis, rated, s, 4.0)
+    assert str(info.value) == (
+        "node 1: max current 0x6073 = 1000 ‰ allows 5 A of motor current (i_ref 2.5 A), but the "
+        "rig's current_limit_A = 4 A asks for 8 A (K_a = 2); the drive would clip silently between "
+        "the two: raise 0x6073 to at least 1600 ‰ or lower current_limit_A to 2.5 A"
+    )
+    by_torque = RatedValues(5000, 10900, 2000, 1500)  # 1500 units: i_ref 3.75 A
+    with pytest.raises(AmplifierConfigError, match=r"^node 1: max torque 0x6072 = 1500 ‰ allows 7.5 A of "
+                       r"motor current \(i_ref 3.75 A\), .* raise 0x6072 to at least 1600 ‰ or lower "
+                       r"current_limit_A to 3.75 A$"):
+        check_current_limit(axis, by_torque, build_scaling(axis, by_torque, 0.02), 4.0)
+    # no motor data to name: the int16 range of 0x6071 (32767 units / 20000 per A = 1.638 A)
+    vendor = DriveAxisConfig(1, torque_basis=TorqueBasis.VENDOR, vendor_A_per_unit=0.0001)
+    with pytest.raises(AmplifierConfigError, match=r"^node 1: the target torque 0x6071 \(at most 32767 units "
+                       r"on the 'vendor' basis\) allows 3.28 A .* lower current_limit_A to 1.638 A$"):
+        check_current_limit(vendor, RatedValues(), build_scaling(vendor, RatedValues(), 0.02), 4.0)
+    with pytest.raises(AmplifierConfigError, match=r"current_limit_A must be > 0 \(inf: no check\), got 0.0"):
+        AmplifierConfig(current_limit_A=0.0)
+
+
+def test_the_current_is_unverified_only_on_the_rated_torque_basis_without_0x6075() -> None:
+    from drivers.cia402.scaling import unverified_current
+
+    axis = DriveAxisConfig(1)
+    assert unverified_current(axis, RatedValues(None, 10900, None, None)) == (
+        "WARNING: current unverified: on the rated-torque basis without the motor rated current "
+        "0x6075 the drive turns torque into current with its own torque constant and computes its "
+        "torque actual 0x6077 with the same constant, so nothing it reports can show a wrong one: "
+        "check the drive's motor data (torque constant) against the rig file's K_t = 2.18 Nm/A "
+        "with the drive's tool, or measure the motor current"
+    )
+    assert unverified_current(axis, RatedValues(5000, 10900, None, None)) == ""  # 0x6076 vs K_t·0x6075
+    by_current = DriveAxisConfig(1, torque_basis=TorqueBasis.RATED_CURRENT)
+    assert unverified_current(by_current, RatedValues(None, 10900, None, None)) == ""

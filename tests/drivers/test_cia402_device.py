@@ -30,6 +30,7 @@ from drivers.cia402.codec import (
     encode_tpdo1,
 )
 from drivers.errors import (
+    AmplifierConfigError,
     AmplifierEmergencyError,
     AmplifierFaultError,
     AmplifierInFaultError,
@@ -78,6 +79,7 @@ class ScriptedDrive:
         self.syncs = 0
         self.mute_tpdo = False
         self.ignore_target = False
+        self.limiting = False  # statusword bit 11, internal limit active
         self._last_cw = 0
         self._rpdo_cw: int | None = None
         self._publish()
@@ -95,6 +97,8 @@ class ScriptedDrive:
         sw = STATUSWORD_OF_STATE[self.state] | 0x0200
         if self.state is S.OPERATION_ENABLED and not self.ignore_target:
             sw |= 0x1000
+        if self.limiting:
+            sw |= 0x0800
         return sw
 
     def _publish(self) -> None:
@@ -238,6 +242,51 @@ def test_bring_up_and_enable_sequence(rig: Rig) -> None:
     assert pair.heartbeat_running
 
 
+def test_two_drives_on_one_pdo_identifier_are_refused_before_either_is_enabled(rig: Rig) -> None:
+    """Node 2 keeps an RPDO1 COB-ID stored under node id 1 (0x201): the master would send both
+    axes' commands on 0x201 and both drives would apply whichever came last. The pair refuses,
+    nothing is enabled, and once the drive is fixed the next enable reads it again."""
+    rig.start_peer()
+    el = rig.drives["el"]
+    el.node.set_data(0x1400, 1, struct.pack("<I", 0x201))
+    pair = rig.make_pair()
+    with pytest.raises(AmplifierConfigError, match=r"^node 2: RPDO1 COB-ID 0x1400:1 = 0x201 is also node 1's "
+                       r"RPDO1 \(0x1400:1\) .* set 0x1400:1 of node 2 to 0x202 "):
+        pair.enable()
+    assert rig.drives["az"].controlwords == [] and el.controlwords == []
+    assert pair.az.scaling is None and pair.el.scaling is None
+    el.node.set_data(0x1400, 1, struct.pack("<I", 0x202))
+    pair.enable()
+    assert (pair.az.rpdo.arbitration_id, pair.el.rpdo.arbitration_id) == (0x201, 0x202)
+    assert el.state is S.OPERATION_ENABLED
+
+
+def test_two_drives_on_one_tpdo_identifier_are_refused(rig: Rig) -> None:
+    """Node 2's TPDO1 on node 1's 0x181: each drive object would read the other's statusword."""
+    rig.start_peer()
+    rig.drives["el"].node.set_data(0x1800, 1, struct.pack("<I", 0x181))
+    pair = rig.make_pair()
+    with pytest.raises(AmplifierConfigError, match=r"^node 2: TPDO1 COB-ID 0x1800:1 = 0x181 is also node 1's TPDO1"):
+        pair.enable()
+    assert rig.drives["el"].controlwords == []
+
+
+def test_a_drive_that_cannot_make_the_rigs_current_limit_is_refused_at_bring_up() -> None:
+    """The peer's 0x6073 = 2000 ‰ of 5 A: 10 A of motor current, i_ref 5 A at K_a = 2."""
+    r = Rig(f"cia402-{next(_channels)}", dataclasses.replace(PATIENT, current_limit_A=5.0))
+    try:
+        pair = enabled(r)  # 5 A: exactly what the drives make
+        pair.disable()
+        r.drives["el"].node.set_data(0x6073, 0, struct.pack("<H", 1600))
+        pair.az.scaling = pair.el.scaling = None
+        with pytest.raises(AmplifierConfigError, match=r"^node 2: max current 0x6073 = 1600 ‰ allows 8 A of "
+                           r"motor current \(i_ref 4 A\), but the rig's current_limit_A = 5 A asks for 10 A"):
+            pair.enable()
+        assert r.drives["el"].controlwords[-1] == 0x00  # the last enable never got to it
+    finally:
+        r.close()
+
+
 def test_cyclic_frames_exact_bytes_and_clamp(rig: Rig) -> None:
     pair = enabled(rig)
     pair.send_currents(1.0, -0.5)
@@ -250,6 +299,37 @@ def test_cyclic_frames_exact_bytes_and_clamp(rig: Rig) -> None:
     assert el.rpdos == [b"\x0f\x00\x38\xff", b"\x0f\x00\x30\xf8"]
     assert receive_until(pair, lambda: pair.az.tpdo_count == 1 and pair.el.tpdo_count == 1)
     assert pair.az.statusword == STATUSWORD_OF_STATE[S.OPERATION_ENABLED] | 0x1200  # remote, target followed
+
+
+def test_statusword_bit_11_internal_limit_is_taken_from_each_tpdo_and_counted(rig: Rig) -> None:
+    pair = enabled(rig)
+    _cycles(pair, 4)
+    assert (pair.az.internal_limit, pair.el.internal_limit, pair.internal_limit_tpdos) == (False, False, (0, 0))
+    rig.drives["el"].limiting = True
+    _cycles(pair, 6)  # three TPDO1, one per two SYNCs
+    assert receive_until(pair, lambda: pair.internal_limit_tpdos[1] >= 3)
+    assert pair.el.internal_limit and not pair.az.internal_limit
+    assert pair.el.statusword == 0x1A27 and pair.internal_limit_tpdos[0] == 0
+    rig.drives["el"].limiting = False
+    count = pair.internal_limit_tpdos[1]
+    _cycles(pair, 2)
+    assert receive_until(pair, lambda: not pair.el.internal_limit)
+    assert pair.internal_limit_tpdos[1] <= count + 1  # at most the one on its way
+    pair.disable()
+    assert not pair.el.internal_limit
+
+
+def test_a_remote_frame_on_a_drives_tpdo_identifier_does_not_stop_the_run(rig: Rig) -> None:
+    """Any node's RTR on 0x181 (or a 29-bit frame numbered 0x181) is no TPDO1: it used to block
+    the drive as "TPDO1 of 0 bytes"."""
+    pair = enabled(rig)
+    _cycles(pair, 2)
+    rig.peer_bus.send(can.Message(arbitration_id=0x181, is_remote_frame=True, dlc=6, is_extended_id=False))
+    rig.peer_bus.send(can.Message(arbitration_id=0x181, data=b"\x00\x00", is_extended_id=True))
+    count = pair.az.tpdo_count
+    _cycles(pair, 6)  # raises if either was taken for a TPDO1
+    assert receive_until(pair, lambda: pair.az.tpdo_count >= count + 3)
+    pair.send_currents(0.0, 0.0)
 
 
 def test_the_cyclic_phase_has_one_reader_and_any_sdo_ends_it(rig: Rig) -> None:

@@ -273,3 +273,54 @@ def test_the_check_still_judges_on_time_tpdos_under_a_moving_command() -> None:
                 b.gyro.read(1.0)
     finally:
         close_bench(b)
+
+
+def test_a_drive_limiting_its_current_itself_shows_it_in_the_pairs_status() -> None:
+    """The EPOS4-like drive's own output current limit (motor data 0x3001:2) at 3 A, below the
+    5 A asked (i_ref 2.5 A): the strict drive (written without the master's code) sets statusword
+    bit 11; the pair takes it from each TPDO1 and counts it. Below the limit it stays clear."""
+    b = open_bench("epos4")
+    try:
+        b.pair.enable()
+        b.cycles(40, az=0.5, el=0.5)
+        assert (b.pair.az.internal_limit, b.pair.internal_limit_tpdos) == (False, (0, 0))
+        b.emu.az._store(0x3001, 2, 3000)  # type: ignore[attr-defined]
+        b.cycles(40, az=2.5, el=0.5)
+        assert b.emu.az.motor_current_A == pytest.approx(3.0)
+        assert b.pair.az.internal_limit and not b.pair.el.internal_limit
+        assert b.pair.az.statusword & 0x0800
+        az_count, el_count = b.pair.internal_limit_tpdos
+        assert az_count >= 3 and el_count == 0  # a TPDO1 every 10 SYNCs
+    finally:
+        close_bench(b)
+
+
+def test_on_the_rated_torque_basis_without_0x6075_the_current_is_said_to_be_unverified() -> None:
+    """The EPOS4-like drive's own torque constant (0x3001:5) at 1.50 Nm/A, the rig file's 2.18:
+    it makes 2.18 / 1.50 times the current, and its 0x6077, computed with the same constant,
+    agrees with the command. Nothing the drive reports can show it: the bring-up says so."""
+    b = open_bench("epos4")
+    try:
+        b.emu.az._store(0x3001, 5, 1500)  # type: ignore[attr-defined]
+        b.pair.enable()
+        b.cycles(200)
+        assert b.emu.az.motor_current_A == pytest.approx(K_A * CURRENT_AZ_A * 2.18 / 1.50, rel=0.01)
+        assert b.pair.az.actual_checks > 0  # the same-constant 0x6077 agrees: no check at all
+        for drive in (b.pair.az, b.pair.el):
+            assert drive.current_unverified.startswith("WARNING: current unverified: on the rated-torque")
+            assert drive.current_unverified in drive.setup_notes
+            assert "K_t = 2.18 Nm/A" in drive.current_unverified
+    finally:
+        close_bench(b)
+
+
+@pytest.mark.parametrize("profile", ["generic", "rated-current"])
+def test_a_drive_with_0x6075_is_not_said_to_be_unverified(profile: str) -> None:
+    axis = {"torque_basis": TorqueBasis.RATED_CURRENT} if profile == "rated-current" else {}
+    b = open_bench(profile, **axis)
+    try:
+        b.pair.enable()
+        assert b.pair.az.current_unverified == ""
+        assert not any("unverified" in note for note in b.pair.az.setup_notes)
+    finally:
+        close_bench(b)
