@@ -50,6 +50,7 @@ import numpy as np
 
 from controller.delay_aware import DesignMethod
 from controller.errors import ArtifactError
+from controller.plant import AxisParameters
 
 SCHEMA = "gimbal-rig/controller"
 SCHEMA_VERSION = 1
@@ -148,8 +149,19 @@ def artifact_document(
     }
 
 
-def check_fits(artifact: ControllerArtifact, sample_time_s: float, where: str = "rig") -> None:
-    """Refuse an artifact designed for another sample time.
+def check_fits(
+    artifact: ControllerArtifact,
+    sample_time_s: float,
+    where: str = "rig",
+    plant: tuple[AxisParameters, AxisParameters] | None = None,
+) -> None:
+    """Refuse an artifact designed for another sample time, or (``plant``: the
+    (azimuth, elevation) parameters the caller's figures rest on) for another plant.
+
+    An acceptance judges the measured S_o against the nominal plant: on a
+    controller designed for other parameters (an identified plant file) its
+    nominal loop, grid and certificate would all be another design's. An
+    artifact without design inputs (written by hand) cannot be compared.
 
     Raises
     ------
@@ -160,4 +172,20 @@ def check_fits(artifact: ControllerArtifact, sample_time_s: float, where: str = 
             f"controller artifact {artifact.path or ''} was discretized at {artifact.sample_time_s * 1e3:g} ms "
             f"({1 / artifact.sample_time_s:g} Hz) but the {where} samples at {sample_time_s * 1e3:g} ms "
             f"({1 / sample_time_s:g} Hz); run `gimbal-rig design` for this rig"
+        )
+    if plant is None:
+        return
+    differences = []
+    for name, params in zip(("azimuth", "elevation"), plant, strict=True):
+        designed = artifact.design_inputs.get(name)
+        if not isinstance(designed, dict):
+            continue
+        for field, value in dataclasses.asdict(params).items():
+            d = designed.get(field)
+            if isinstance(d, int | float) and not math.isclose(d, value, rel_tol=1e-9):
+                differences.append(f"{name} {field} {d:g} (the {where}: {value:g})")
+    if differences:
+        raise ArtifactError(
+            f"controller artifact {artifact.path or ''} was designed for another plant: {', '.join(differences)}; "
+            "give the plant-parameter file its design used (--plant) or design for this rig"
         )

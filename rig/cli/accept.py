@@ -49,6 +49,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--rp-limit", type=str, default=None,
         help=f"robust-performance limit of eq 25 (default: the rig file's rp_limit, {a.rp_limit:g})",
     )  # fmt: skip
+    sp.add_argument(
+        "--plant", type=Path, default=None,
+        help="plant-parameters.json the controller was designed with (design --plant): its axes' J and B_v "
+        "override the rig file's",
+    )  # fmt: skip
     sp.add_argument("--serial", default="", help="the unit's serial number, for the records")
     sp.add_argument("--operator", default="", help="who runs the test (default: the rig file's)")
     sp.add_argument("--station", default="", help="the test station (default: the rig file's)")
@@ -84,6 +89,10 @@ def main(args: argparse.Namespace) -> int:
     from rig.jobs.accept_plan import FrequencyOption
 
     cfg = common.load_config(args)
+    if args.plant is not None:
+        from rig.config.plant_file import with_plant_parameters
+
+        cfg = with_plant_parameters(cfg, args.plant)
     try:
         # every option checked before anything runs: one line, exit status 2
         method = Method(args.method) if args.method else cfg.acceptance.method
@@ -108,8 +117,9 @@ def main(args: argparse.Namespace) -> int:
         if args.controller is not None:  # a bad artifact is refused before a run directory is made
             from controller.artifact import check_fits
             from rig.config.artifact_file import load_artifact
+            from rig.jobs.accept import designed_plant
 
-            check_fits(load_artifact(args.controller), cfg.rig.sample_time_s)
+            check_fits(load_artifact(args.controller), cfg.rig.sample_time_s, plant=designed_plant(cfg))
         result = run_acceptance(session, args.controller, options)
     except ValueError as exc:
         print(f"gimbal-rig accept: {exc}", file=sys.stderr)

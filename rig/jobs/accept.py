@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controller.artifact import check_fits
+from controller.plant import AxisParameters
 from controller.runtime import AntiWindup
 from controller.weights import performance_weight, uncertainty_weight
 from rig.analysis.frf import FrequencyResponse
@@ -29,6 +30,7 @@ from rig.analysis.stability import StabilityEvidence, StabilityThresholds, stabi
 from rig.config.acceptance import Check, Method, VerdictPolicy, policy_passes
 from rig.config.artifact_file import load_artifact
 from rig.config.records import StationRecord, collect_record
+from rig.config.rigfile import RigConfig
 from rig.jobs.accept_checks import Evaluation, Limits, evaluate, with_policy
 from rig.jobs.accept_plan import (
     FrequencyOption,
@@ -94,6 +96,11 @@ class AcceptanceResult:
         return self.run.result.reason is StopReason.INTERRUPTED
 
 
+def designed_plant(cfg: RigConfig) -> tuple[AxisParameters, AxisParameters]:
+    """The plant the acceptance's nominal loop is built on, which the controller must have been designed for."""
+    return cfg.axis_parameters("az"), cfg.axis_parameters("el")
+
+
 def run_acceptance(
     session: Session, controller_path: Path | None = None, options: AcceptanceOptions = AcceptanceOptions()
 ) -> AcceptanceResult:
@@ -119,7 +126,7 @@ def run_acceptance(
     run_dir = session.new_run_directory("accept")
     controller_path = controller_for(cfg, controller_path, run_dir)
     artifact = load_artifact(controller_path)
-    check_fits(artifact, cfg.rig.sample_time_s)
+    check_fits(artifact, cfg.rig.sample_time_s, plant=designed_plant(cfg))
     model = predicted_loop(cfg, artifact)
     plan = method_plan(
         cfg, artifact, model, method, options.frequencies, options.amplitude_rad_s, PLAN_CURRENT_TOLERANCE_A,

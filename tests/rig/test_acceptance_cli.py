@@ -111,3 +111,32 @@ def test_the_help_states_the_defaults_the_options_take() -> None:
     assert (a.stepped_amplitude_rad_s, a.rp_limit) == (0.2, 1.05)
     assert "stepped_amplitude_rad_s, 0.2," in actions["amplitude"]
     assert "rp_limit, 1.05)" in actions["rp_limit"]
+
+
+@pytest.mark.slow
+def test_a_controller_designed_for_another_plant_is_accepted_only_against_that_plant(tmp_path: Path) -> None:
+    plant = tmp_path / "plant-parameters.json"
+    entry = {"inertia_kgm2": 0.2, "inertia_std_kgm2": 1e-4, "viscous_friction_Nms_per_rad": 1.3, "viscous_friction_std_Nms_per_rad": 1e-3}
+    plant.write_text(json.dumps({"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"az": entry}}))
+    design = subprocess.run(
+        [sys.executable, "-m", "rig.cli.main", "design", "--plant", str(plant), "--out", str(tmp_path / "d"), "--no-plots", "--no-compare"],
+        cwd=ROOT, capture_output=True, text=True,
+    )  # fmt: skip
+    assert design.returncode == 0, design.stderr
+    controller = tmp_path / "d" / "controller.json"
+    runs = tmp_path / "runs"
+    # against the rig file's azimuth (Table 2): its nominal loop is not the design's
+    bad = subprocess.run([*CLI, "--runs", str(runs), "--controller", str(controller)], cwd=ROOT, capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == (
+        f"gimbal-rig accept: controller artifact {controller} was designed for another plant: "
+        "azimuth inertia_kgm2 0.2 (the rig: 0.1736), azimuth viscous_friction_Nms_per_rad 1.3 (the rig: 1.15); "
+        "give the plant-parameter file its design used (--plant) or design for this rig"
+    ), bad.stderr
+    assert not runs.exists()
+    # with its plant file the artifact passes that check; the grid's refusal comes next
+    ok = subprocess.run(
+        [*CLI, "--runs", str(runs), "--controller", str(controller), "--plant", str(plant), "--frequencies", "250", "400", "1"],
+        cwd=ROOT, capture_output=True, text=True,
+    )  # fmt: skip
+    assert ok.returncode == 2 and "another plant" not in ok.stderr and "band" in ok.stderr, ok.stderr

@@ -5,6 +5,7 @@ one ConfigError, in the rig file's words: the key, the value, what is allowed.""
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -451,3 +452,19 @@ def test_the_rig_file_the_artifact_and_the_plant_file_word_a_mistake_alike(tmp_p
     assert error(load_artifact, artifact, json.dumps(doc)) == (
         f"controller artifact {artifact}: unknown key 'inertia' in [discrete]; allowed: A, B, C, D, method, prewarp_hz"
     )
+
+
+def test_check_fits_refuses_an_artifact_designed_for_another_plant(outputs: DesignOutputs) -> None:
+    art = load_artifact(outputs.controller_path)
+    az, el = DEFAULT.axis_parameters("az"), DEFAULT.axis_parameters("el")
+    check_fits(art, DEFAULT.rig.sample_time_s, plant=(az, el))  # designed for the rig file's plant
+    heavier = dataclasses.replace(el, inertia_kgm2=0.08)
+    with pytest.raises(ArtifactError) as info:
+        check_fits(art, DEFAULT.rig.sample_time_s, plant=(az, heavier))
+    assert str(info.value) == (
+        f"controller artifact {outputs.controller_path} was designed for another plant: "
+        "elevation inertia_kgm2 0.063 (the rig: 0.08); "
+        "give the plant-parameter file its design used (--plant) or design for this rig"
+    )
+    # an artifact without design inputs (written by hand) cannot be compared, and is not refused for it
+    check_fits(dataclasses.replace(art, design_inputs={}), DEFAULT.rig.sample_time_s, plant=(az, heavier))
