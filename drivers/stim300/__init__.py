@@ -37,6 +37,11 @@ from drivers.stim300.device import (
     open_stim300,
 )
 from drivers.stim300.parser import ParsedSample, Stim300Parser, Stim300Stats
+from drivers.stim300.sample_rate import (
+    SampleRateMeasurement,
+    estimate_period_s,
+    measure_sample_rate,
+)
 
 __all__ = [
     "CRLF",
@@ -53,6 +58,7 @@ __all__ = [
     "GyroStatus",
     "ParsedSample",
     "RateDatagram",
+    "SampleRateMeasurement",
     "SerialPortLike",
     "Stim300Gyro",
     "Stim300Parser",
@@ -67,6 +73,8 @@ __all__ = [
     "encode_datagram",
     "encode_rate_datagram",
     "encode_rate_datagram_deg_s",
+    "estimate_period_s",
+    "measure_sample_rate",
     "open_serial_port",
     "open_stim300",
     "rate_raw_from_deg_s",

@@ -49,6 +49,7 @@ def emulator_config(cfg: RigConfig) -> EmulatorConfig:
     return EmulatorConfig(
         truth=truth,
         sample_rate_Hz=cfg.rig.sample_rate_hz,
+        gyro_rate_Hz=e.gyro_sample_rate_hz or None,
         substeps=e.substeps,
         time_mode=TimeMode(e.time_mode),
         az=DriveEmulation(cfg.axes.az.node_id, p.amplifier_gain_A_per_A, p.torque_constant_Nm_per_A),

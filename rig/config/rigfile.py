@@ -433,6 +433,13 @@ class EmulatorSection:
     substeps: int = setting(4, "internal model steps per gyro sample", ge=1, le=64)
     seed: int = setting(0, "seed of the gyro noise", ge=0)
     gyro_latency_us: int = setting(0, "value of the datagrams' latency field, us", ge=0, le=65535)
+    gyro_sample_rate_hz: float = setting(
+        0.0,
+        "real time only: the rate the emulated gyro sends at, Hz, 125..2000 (0: [rig] sample_rate_hz); "
+        "another rate rehearses a gyro set differently from the rig file",
+        ge=0.0,
+        le=2000.0,
+    )
     coupling_az_from_el: float = setting(0.0, "fraction of the elevation torque acting on azimuth", ge=-0.5, le=0.5)
     coupling_el_from_az: float = setting(0.0, "fraction of the azimuth torque acting on elevation", ge=-0.5, le=0.5)
     faults: tuple[str, ...] = setting(
@@ -452,6 +459,10 @@ class EmulatorSection:
     def validate(self) -> None:
         if self.time_mode not in ("lockstep", "realtime"):
             raise ValueError(f"time_mode = {self.time_mode!r} must be 'lockstep' or 'realtime'")
+        if self.gyro_sample_rate_hz and self.gyro_sample_rate_hz < 125.0:
+            raise ValueError(
+                f"gyro_sample_rate_hz = {self.gyro_sample_rate_hz:g} must be 0 (the rig's rate) or 125..2000"
+            )
         profile_named(self.drive_profile)  # ValueError naming the known profiles
         parse_faults(self.faults)  # ValueError names the fault and what is allowed
 
@@ -465,7 +476,11 @@ class RigConfig:
     axes: AxesSection = section(AxesSection, "per-axis parameters, Table 2")
     design: DesignSection = section(DesignSection, "controller design, §4-§7")
     can: CanSection = section(CanSection, "CAN bus of the current amplifiers")
-    gyro: GyroSection = section(GyroSection, "rate gyro (STIM300 family)")
+    gyro: GyroSection = section(
+        GyroSection,
+        "rate gyro (STIM300 family), set to angular-rate output at [rig] sample_rate_hz: each session "
+        "measures the rate it sends at and refuses another; the output unit is assumed, not read (docs/wire-contract.md)",
+    )
     emulator: EmulatorSection = section(
         EmulatorSection, "the built-in plant emulator (used when [gyro] port is empty): the truth, not the nominal model"
     )

@@ -89,7 +89,12 @@ class EmulatorConfig:
     Attributes
     ----------
     truth : the plant (defaults: the paper's Tables 1 and 2)
-    sample_rate_Hz : gyro sample rate (125..2000)
+    sample_rate_Hz : the rig's sample rate (125..2000): the SYNC period the
+        drives expect, and the gyro's rate unless ``gyro_rate_Hz`` says otherwise
+    gyro_rate_Hz : real time only: the rate the free-running gyro sends at
+        (125..2000; None: ``sample_rate_Hz``), to model a gyro set to another
+        rate than the rig's; in lockstep the gyro answers each SYNC and this
+        is ignored
     substeps : internal steps per gyro sample
     time_mode : lockstep (default) or real time
     transport : virtual (default), slcan, socketcan or in-process (in lockstep
@@ -110,6 +115,7 @@ class EmulatorConfig:
 
     truth: GimbalTruth = field(default_factory=GimbalTruth)
     sample_rate_Hz: float = 2000.0
+    gyro_rate_Hz: float | None = None
     substeps: int = 4
     time_mode: TimeMode = TimeMode.LOCKSTEP
     transport: Transport = Transport.VIRTUAL
@@ -126,6 +132,8 @@ class EmulatorConfig:
     def __post_init__(self) -> None:
         if not 125.0 <= self.sample_rate_Hz <= 2000.0:
             raise ValueError(f"sample_rate_Hz must be in 125..2000, got {self.sample_rate_Hz}")
+        if self.gyro_rate_Hz is not None and not 125.0 <= self.gyro_rate_Hz <= 2000.0:
+            raise ValueError(f"gyro_rate_Hz must be in 125..2000 (or None), got {self.gyro_rate_Hz}")
         if self.substeps < 1:
             raise ValueError(f"substeps must be >= 1, got {self.substeps}")
         profile_named(self.drive_profile)  # raises ValueError naming the known ones
@@ -135,8 +143,16 @@ class EmulatorConfig:
 
     @property
     def sample_period_s(self) -> float:
-        """The gyro sample period T."""
+        """The rig's sample period T (the SYNC period the drives expect)."""
         return 1.0 / self.sample_rate_Hz
+
+    @property
+    def gyro_period_s(self) -> float:
+        """The period of the gyro's datagrams, and so of the plant's steps: T,
+        except for a free-running gyro at its own ``gyro_rate_Hz``."""
+        if self.gyro_rate_Hz is None or self.time_mode is TimeMode.LOCKSTEP:
+            return self.sample_period_s
+        return 1.0 / self.gyro_rate_Hz
 
     def check_faults(self) -> None:
         """Raise ValueError for a fault this transport cannot inject (an adapter loss needs SLCAN)."""

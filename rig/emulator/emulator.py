@@ -126,7 +126,7 @@ class Emulator:
         self._strict = tuple(d for d in (self.az, self.el) if isinstance(d, StrictDrive))
         self._rpdo_strict: dict[int, StrictDrive] = {}
         self._route_strict()
-        self.model = DiscreteTruth(cfg.truth, cfg.sample_period_s, cfg.substeps)
+        self.model = DiscreteTruth(cfg.truth, cfg.gyro_period_s, cfg.substeps)
         self._plant = self.model.stepper()  # stepped in place, one product per sample
         self._rng = np.random.default_rng(cfg.seed)
         self._noisy = bool(np.any(self.model.noise_std_rad_s > 0))
@@ -144,7 +144,7 @@ class Emulator:
         self.gyro_times_s: list[float] | None = None  # set to [] to record emission times
         self.heartbeat_times_s: list[float] | None = None  # set to [] to record the master's heartbeats
         # Fault injection on the sample clock: sample n counts from the master's first SYNC.
-        period = cfg.sample_period_s
+        period = cfg.gyro_period_s
         self._faults: list[tuple[int, FaultSpec]] = sorted(
             ((f.sample_index(period), f) for f in cfg.faults), key=lambda item: item[0]
         )
@@ -528,7 +528,7 @@ class Emulator:
         thread serves the pty itself: no bridge thread competes with the
         clock for the GIL or the core.
         """
-        T = self.config.sample_period_s
+        T = self.config.gyro_period_s
         spin_s = self.config.realtime_spin_s
         recv = self.bus.recv
         process = self.process_message

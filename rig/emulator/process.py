@@ -237,6 +237,7 @@ def main(argv: Sequence[str] | None = None, load: ConfigLoader | None = None) ->
                 "gyro": emu.gyro_port,
                 "time_mode": cfg.time_mode.value,
                 "sample_rate_Hz": cfg.sample_rate_Hz,
+                "gyro_rate_Hz": 1.0 / cfg.gyro_period_s,
             }
             sys.stdout.write(json.dumps(line) + "\n")
             sys.stdout.flush()

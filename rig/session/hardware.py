@@ -7,6 +7,8 @@ The loop never knows which: it gets a ``RateGyro`` and the amplifier pair.
 from __future__ import annotations
 
 import contextlib
+import logging
+import math
 import os
 import threading
 import uuid
@@ -18,6 +20,7 @@ import can
 from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair, DriveAxisConfig, open_bus
 from drivers.cia402.offcycle import SharedFrameTrace
 from drivers.stim300 import Stim300Gyro, open_stim300
+from drivers.stim300.sample_rate import SampleRateMeasurement, measure_sample_rate
 from rig.config.emulator import emulator_config
 from rig.config.rigfile import AxisSection, RigConfig
 from rig.emulator.config import CanEndpoint, TimeMode, Transport
@@ -25,6 +28,27 @@ from rig.emulator.emulator import Emulator
 from rig.errors import ConfigError
 from rig.realtime import current_cpu
 from rig.session.lock import RigLock, lock_rig
+
+_log = logging.getLogger(__name__)
+
+#: The rates a STIM300 can be set to, Hz.
+STIM300_RATES_HZ = (125.0, 250.0, 500.0, 1000.0, 2000.0)
+
+#: A measured gyro rate within this factor of the rig file's passes. The
+#: STIM300's rates are a factor of 2 apart, so a gyro set to another one is
+#: off by 2 or more, 1.6 times outside this band; the estimator (the median of
+#: half-window slopes, drivers.stim300.sample_rate) is off by 25 % only if the
+#: reader is held up for about half the measurement's 0.2 s or longer.
+GYRO_RATE_TOLERANCE = 1.25
+
+#: The measurement: at least this many datagrams, over at least this long.
+GYRO_RATE_SAMPLES = 200
+GYRO_RATE_SPAN_S = 0.2
+
+#: A gyro silent this long is not free running (an emulator in lockstep that
+#: answers each SYNC): a STIM300 at its slowest rate (8 ms) behind a USB
+#: adapter's 16 ms latency timer sends within 24 ms.
+GYRO_SILENT_S = 0.1
 
 
 def bus_load(cfg: RigConfig) -> float:
@@ -65,6 +89,8 @@ class RigHardware:
     bus: can.BusABC
     emulator: Emulator | None = None
     description: str = ""
+    #: the built-in emulator in lockstep: its gyro answers each SYNC (it has no rate of its own)
+    lockstep: bool = False
     #: the session's locks on the rig's devices (given back last in close())
     lock: RigLock = field(default_factory=RigLock)
     #: (thread id, CPU set) to give back to the thread that opened the rig
@@ -197,7 +223,59 @@ def open_rig(cfg: RigConfig, time_mode: TimeMode | None = None, trace: SharedFra
         undo.callback(gyro.close)
         amplifiers = CurrentAmplifierPair(bus, amplifier_config(cfg), trace)
         undo.pop_all()
-    return RigHardware(gyro, amplifiers, bus, emulator, desc, lock, affinity)
+    lockstep = emulator is not None and emulator.config.time_mode is TimeMode.LOCKSTEP
+    return RigHardware(gyro, amplifiers, bus, emulator, desc, lockstep, lock, affinity)
+
+
+def check_gyro_sample_rate(hw: RigHardware, cfg: RigConfig) -> SampleRateMeasurement | None:
+    """Refuse a free-running gyro that sends at another rate than the rig file's.
+
+    Nothing else would notice: a STIM300 set to 1 kHz under a 2 kHz rig file
+    runs the 2 kHz controller at half rate with no counter gap and nothing
+    stale. The rate is measured from the arrival of the first
+    :data:`GYRO_RATE_SAMPLES` datagrams (over :data:`GYRO_RATE_SPAN_S` at
+    least) before anything is enabled. The built-in emulator in lockstep, and
+    a gyro that sends nothing until asked (a separate emulator in lockstep),
+    have no rate of their own: the check does not apply (None). What was read
+    is dropped; the loop drops what comes after when it starts.
+
+    Returns
+    -------
+    SampleRateMeasurement, or None where the check does not apply
+
+    Raises
+    ------
+    ConfigError
+        the measured rate is more than a factor :data:`GYRO_RATE_TOLERANCE`
+        from ``[rig] sample_rate_hz`` (the message names both and the key)
+    GyroTimeoutError, GyroPortError
+        the gyro stopped sending during the measurement, or cannot be read
+    """
+    if hw.lockstep:
+        return None
+    hw.gyro.discard_input()  # what came since the port was opened may be a backlog
+    measured = measure_sample_rate(
+        hw.gyro, samples=GYRO_RATE_SAMPLES, min_span_s=GYRO_RATE_SPAN_S, first_timeout_s=GYRO_SILENT_S
+    )
+    hw.gyro.discard_input()
+    if measured is None:
+        _log.info("gyro %s sent nothing for %g s: not free running (lockstep), no rate check", hw.gyro.port_name, GYRO_SILENT_S)
+        return None
+    expected = cfg.rig.sample_rate_hz
+    ratio = measured.rate_hz / expected
+    where = f"gyro {hw.gyro.port_name}: {measured.rate_hz:.0f} Hz measured over {measured.samples} datagrams ({measured.span_s:.2f} s)"
+    if 1.0 / GYRO_RATE_TOLERANCE <= ratio <= GYRO_RATE_TOLERANCE:
+        _log.info("%s, [rig] sample_rate_hz = %g: the rates agree", where, expected)
+        return measured
+    nearest = min(STIM300_RATES_HZ, key=lambda r: abs(math.log(r / measured.rate_hz)))
+    if nearest != expected and abs(math.log(nearest / measured.rate_hz)) <= math.log(GYRO_RATE_TOLERANCE):
+        other = f"or [rig] sample_rate_hz = {nearest:g} (with a controller designed for it)"
+    else:
+        other = "or find what slows the line (baud rate, adapter)"
+    raise ConfigError(
+        f"{where}, but {cfg.source} says [rig] sample_rate_hz = {expected:g}: set the gyro's sample rate "
+        f"to {expected:g} Hz, {other}"
+    )
 
 
 def _restore(affinity: tuple[int, set[int]] | None) -> None:
@@ -206,4 +284,12 @@ def _restore(affinity: tuple[int, set[int]] | None) -> None:
             os.sched_setaffinity(0, affinity[1])
 
 
-__all__ = ["RigHardware", "amplifier_config", "bus_load", "open_rig", "uses_builtin_emulator"]
+__all__ = [
+    "GYRO_RATE_TOLERANCE",
+    "RigHardware",
+    "amplifier_config",
+    "bus_load",
+    "check_gyro_sample_rate",
+    "open_rig",
+    "uses_builtin_emulator",
+]

@@ -10,7 +10,8 @@ A session run is, in order:
    share the CPU and the priority (a thread at normal priority holding the
    GIL when a busy process preempts it would hold up the others);
 3. the rig opened from the rig file (hardware, a separate emulator process,
-   or the built-in emulator), the sample recorder, the session log
+   or the built-in emulator), a free-running gyro's sample rate checked
+   against the rig file's, the sample recorder, the session log
    (``session.log``: every log record of the run, canopen's included);
 4. the loop, alone or with a procedure beside it on the scheduler, with the
    status line on the session's stream; Ctrl-C and SIGTERM end it through
@@ -62,7 +63,13 @@ from rig.procedures.scheduler import Procedure, ProcedureOutcome, Scheduler
 from rig.procedures.tap import SampleTap
 from rig.realtime import apply_realtime, default_cpus, other_cpus, threads_below
 from rig.session.can_trace import CanTrace
-from rig.session.hardware import RigHardware, bus_load, open_rig, uses_builtin_emulator
+from rig.session.hardware import (
+    RigHardware,
+    bus_load,
+    check_gyro_sample_rate,
+    open_rig,
+    uses_builtin_emulator,
+)
 from rig.session.runlog import DTYPE, SampleRecorder, new_run_directory, read_samples
 from rig.session.status import StatusLine
 from rig.session.stream import SampleStream
@@ -266,6 +273,10 @@ class Session:
         ------
         BusError, GyroPortError
             The rig cannot be opened (nothing was enabled).
+        ConfigError
+            A free-running gyro sends at another rate than ``[rig]
+            sample_rate_hz`` (measured before anything is enabled; see
+            :func:`rig.session.hardware.check_gyro_sample_rate`).
         """
         run_dir = run_dir if run_dir is not None else self.new_run_directory(label)
         if artifact_path is not None and artifact_path.resolve() != (run_dir / "controller.json").resolve():
@@ -289,6 +300,9 @@ class Session:
             open_rig(self.cfg, self.time_mode, trace) as hw,
         ):
             log.info("session %s on %s", run_dir.name, hw.description)
+            # before anything is enabled: a gyro at another rate than the
+            # rig's would run the controller at the wrong rate, unnoticed
+            gyro_rate = check_gyro_sample_rate(hw, self.cfg)
             # Real time: nothing but the loop at its priority on its CPU. The
             # sample writer is a process on the other CPUs; the master
             # heartbeat's watch (started here, enable() finds it running)
@@ -348,6 +362,7 @@ class Session:
                 "rig": hw.description,
                 "started_unix_s": started,
                 "sample_rate_hz": self.cfg.rig.sample_rate_hz,
+                "gyro_rate_measured_hz": None if gyro_rate is None else gyro_rate.rate_hz,
                 "bus_load_estimate": bus_load(self.cfg),
                 "rows_written": recorder.rows_written,
                 "record_error": record_error,

@@ -117,6 +117,7 @@ RIG_FILES: dict[str, tuple[str | bytes | None, str]] = {
     "unknown-key": (_text(DEFAULT_TEXT, "[rig.limits]\n", "[rig.limits]\nmax_fun = 1\n"), "unknown key 'max_fun' in [rig.limits]"),
     "section-is-a-value": (_rig(_set("rig", 3)), "[rig] must be a table"),
     "time-mode": (_rig(_set("emulator.time_mode", "fast")), "time_mode = 'fast' must be 'lockstep' or 'realtime'"),
+    "gyro-rate": (_rig(_set("emulator.gyro_sample_rate_hz", 100.0)), "gyro_sample_rate_hz = 100 must be 0 (the rig's rate) or 125..2000"),
     "fault-text": (_rig(_set("emulator.faults", ["gyro-stop@soon"])), "fault 'gyro-stop@soon': when 'soon'"),
     "fault-kind": (_rig(_set("emulator.faults", ["meteor@1s"])), "unknown kind 'meteor'"),
     "fault-not-a-list": (_rig(_set("emulator.faults", "gyro-stop@1s")), "faults = 'gyro-stop@1s' has the wrong type"),

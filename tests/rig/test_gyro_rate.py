@@ -1,0 +1,72 @@
+"""A free-running gyro at another rate than the rig file's is refused before
+anything is enabled; at the right rate, and in lockstep, the session runs.
+
+The emulator's gyro free-runs in real time at ``[emulator]
+gyro_sample_rate_hz``: a STIM300 set to 1 kHz (or 250 Hz) under the 2 kHz
+rig file, without the master knowing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+import pytest
+import tomli_w
+
+from rig.cli.main import main
+from rig.config.rigfile import DEFAULT, RigConfig, default_config_text
+from rig.emulator.config import TimeMode
+from rig.errors import ConfigError
+from rig.jobs.run import open_loop_controller
+from rig.session.session import Session
+from tests.rig.loop_helpers import T_S
+
+
+def with_gyro_at(rate_hz: float) -> RigConfig:
+    return dataclasses.replace(DEFAULT, emulator=dataclasses.replace(DEFAULT.emulator, gyro_sample_rate_hz=rate_hz))
+
+
+@pytest.mark.parametrize("gyro_hz", [1000.0, 250.0])
+def test_a_gyro_at_another_rate_is_refused_before_anything_is_enabled(tmp_path: Path, gyro_hz: float) -> None:
+    prepared: list[object] = []
+    session = Session(with_gyro_at(gyro_hz), tmp_path / "runs", TimeMode.REALTIME)
+    with pytest.raises(ConfigError) as refused:
+        session.run(open_loop_controller(T_S), duration_s=0.05, prepare=lambda loop, hw: prepared.append(loop))
+    message = str(refused.value)
+    assert f"{gyro_hz:.0f} Hz measured over " in message
+    assert "[rig] sample_rate_hz = 2000: set the gyro's sample rate to 2000 Hz, " in message
+    assert f"or [rig] sample_rate_hz = {gyro_hz:g} (with a controller designed for it)" in message
+    assert "\n" not in message
+    assert prepared == []  # no loop was made: the drives were never enabled
+
+
+def test_a_gyro_at_the_rig_rate_passes_and_the_measured_rate_is_in_the_summary(tmp_path: Path) -> None:
+    out = Session(with_gyro_at(2000.0), tmp_path / "runs", TimeMode.REALTIME).run(
+        open_loop_controller(T_S), duration_s=0.05
+    )
+    assert out.result.safe_stop_ok
+    assert out.summary["gyro_rate_measured_hz"] == pytest.approx(2000.0, rel=0.05)
+
+
+def test_in_lockstep_the_gyro_has_no_rate_of_its_own_and_is_not_measured(tmp_path: Path) -> None:
+    # the emulator's gyro answers each SYNC: its gyro_sample_rate_hz does not apply
+    out = Session(with_gyro_at(1000.0), tmp_path / "runs", TimeMode.LOCKSTEP).run(
+        open_loop_controller(T_S), duration_s=0.05
+    )
+    assert out.result.samples == 100
+    assert out.summary["gyro_rate_measured_hz"] is None
+
+
+def test_the_command_refuses_in_one_line_naming_both_rates_and_the_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    table = tomllib.loads(default_config_text())
+    table["emulator"]["gyro_sample_rate_hz"] = 1000.0
+    rig = tmp_path / "rig.toml"
+    rig.write_text(tomli_w.dumps(table))
+    code = main(["run", "--config", str(rig), "--realtime", "--duration", "0.05", "--runs", str(tmp_path / "runs")])
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("gimbal-rig")]
+    assert code == 2, err
+    assert len(err) == 1 and "1000 Hz measured" in err[0] and "[rig] sample_rate_hz = 2000" in err[0], err
