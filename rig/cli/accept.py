@@ -7,7 +7,7 @@ import math
 import sys
 from pathlib import Path
 
-from rig.cli import common
+from rig.cli import common, polarity
 
 METHODS = ("multisine", "stepped")
 POLICIES = ("production", "paper")
@@ -42,6 +42,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sp.add_argument("--serial", default="", help="the unit's serial number, for the records")
     sp.add_argument("--operator", default="", help="who runs the test (default: the rig file's)")
     sp.add_argument("--station", default="", help="the test station (default: the rig file's)")
+    polarity.add_require_option(sp)
     common.add_loop_options(sp)
     sp.set_defaults(handler=main)
 
@@ -91,6 +92,10 @@ def main(args: argparse.Namespace) -> int:
             from rig.config.artifact_file import load_artifact
 
             check_fits(load_artifact(args.controller), cfg.rig.sample_time_s)
+        if args.check_polarity:
+            polarity.check_pulse_options(args, cfg)
+            if not polarity.run_check(args, session, "gimbal-rig accept"):
+                return 1
         result = run_acceptance(session, args.controller, options)
     except ValueError as exc:
         print(f"gimbal-rig accept: {exc}", file=sys.stderr)

@@ -17,12 +17,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rig.argparsing import OneLineParser
-from rig.cli import accept, demo, design, export, identify, init, report, reset, run, scan
+from rig.cli import accept, demo, design, export, identify, init, polarity, report, reset, run, scan
 
 if TYPE_CHECKING:
     from rig.emulator.config import EmulatorConfig
 
-COMMANDS = (init, scan, reset, design, export, run, identify, accept, demo, report)
+COMMANDS = (init, scan, polarity, reset, design, export, run, identify, accept, demo, report)
 
 
 def _version() -> str:

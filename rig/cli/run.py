@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from rig.cli import common
+from rig.cli import common, polarity
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -16,6 +16,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     sp.add_argument("--duration", type=common.seconds, default=10.0, help="seconds (default 10)")
     common.add_runs(sp)
     sp.add_argument("--no-anti-windup", action="store_true", help="for comparison only")
+    polarity.add_require_option(sp)
     common.add_loop_options(sp)
     sp.set_defaults(handler=main)
 
@@ -26,7 +27,11 @@ def main(args: argparse.Namespace) -> int:
     from rig.loop.cycle import StopReason
 
     cfg = common.load_config(args)
+    if args.check_polarity:
+        polarity.check_pulse_options(args, cfg)
     session = common.session(args, cfg)
+    if args.check_polarity and not polarity.run_check(args, session, "gimbal-rig run"):
+        return 1
     anti_windup = AntiWindup.NONE if args.no_anti_windup else AntiWindup.OBSERVER
     outcome = run_controller(session, args.controller, args.duration, anti_windup)
     r = outcome.result

@@ -5,7 +5,14 @@ from __future__ import annotations
 from dataclasses import replace
 
 from rig.config.rigfile import EmulatedAxisSection, RigConfig
-from rig.emulator.config import CanEndpoint, DriveEmulation, EmulatorConfig, GyroEmulation, TimeMode
+from rig.emulator.config import (
+    CanEndpoint,
+    DriveEmulation,
+    EmulatorConfig,
+    GyroEmulation,
+    TimeMode,
+    Wiring,
+)
 from rig.emulator.faults import parse_faults
 from rig.emulator.plant import AxisTruth, BaseMotion, GimbalTruth, Resonance
 
@@ -60,6 +67,7 @@ def emulator_config(cfg: RigConfig) -> EmulatorConfig:
         seed=e.seed,
         drive_profile=e.drive_profile,
         faults=parse_faults(e.faults),
+        wiring=Wiring.named(e.wiring),
     )
 
 

@@ -39,6 +39,7 @@ from rig.config.files import read_text_file
 from rig.config.identification import IdentificationSection
 from rig.config.run_records import RecordsSection
 from rig.config.schema import build, section, setting, to_toml
+from rig.emulator.config import Wiring
 from rig.emulator.faults import parse_faults
 from rig.emulator.profiles import PROFILES, profile_named
 from rig.errors import ConfigError
@@ -450,6 +451,11 @@ class EmulatorSection:
     az: EmulatedAxisSection = section(lambda: EMULATED_AXIS_DEFAULTS["az"], "truth of the azimuth axis")  # type: ignore[arg-type]
     el: EmulatedAxisSection = section(lambda: EMULATED_AXIS_DEFAULTS["el"], "truth of the elevation axis")  # type: ignore[arg-type]
 
+    wiring: str = setting(
+        "normal",
+        "the drives to the motors: 'normal', 'az-reversed' or 'el-reversed' (that motor turns against its "
+        "current), 'swapped' (the az node turns the el motor and vice versa): wiring mistakes, to rehearse them",
+    )
     drive_profile: str = setting(
         "lenient",
         "the emulated drives: 'lenient' (the fast one of the loop tests) or a strict profile: "
@@ -464,6 +470,7 @@ class EmulatorSection:
                 f"gyro_sample_rate_hz = {self.gyro_sample_rate_hz:g} must be 0 (the rig's rate) or 125..2000"
             )
         profile_named(self.drive_profile)  # ValueError naming the known profiles
+        Wiring.named(self.wiring)  # ValueError naming the known wirings
         parse_faults(self.faults)  # ValueError names the fault and what is allowed
 
 

@@ -22,6 +22,7 @@ __all__ = [
     "GyroEmulation",
     "TimeMode",
     "Transport",
+    "Wiring",
 ]
 
 
@@ -39,6 +40,30 @@ class Transport(enum.Enum):
     SLCAN = "slcan"  # a LAWICEL serial CAN adapter on a pseudo-terminal
     SOCKETCAN = "socketcan"  # any python-can interface (vcan0 on a Linux bench)
     IN_PROCESS = "in-process"  # rig.emulator.inproc: bus pair and serial line, no kernel
+
+
+class Wiring(enum.Enum):
+    """How the drives' outputs reach the motors (a bench's wiring mistakes, to rehearse them)."""
+
+    NORMAL = "normal"
+    AZ_REVERSED = "az-reversed"  # the azimuth motor turns against its current (phases swapped)
+    EL_REVERSED = "el-reversed"
+    SWAPPED = "swapped"  # the azimuth drive's node turns the elevation motor and vice versa
+
+    @classmethod
+    def named(cls, text: str) -> Wiring:
+        """The wiring called ``text``.
+
+        Raises
+        ------
+        ValueError
+            an unknown name (the message lists the known ones)
+        """
+        try:
+            return cls(text)
+        except ValueError:
+            known = ", ".join(repr(w.value) for w in cls)
+            raise ValueError(f"wiring = {text!r} must be one of {known}") from None
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +136,8 @@ class EmulatorConfig:
         its own process; 0 = sleep only, the right choice in-process)
     faults : faults to inject, each at a sample after the master's first SYNC
         (see :mod:`rig.emulator.faults`)
+    wiring : the drives to the motors as wired (:class:`Wiring`; a reversed
+        motor or swapped drives, for the polarity check)
     """
 
     truth: GimbalTruth = field(default_factory=GimbalTruth)
@@ -128,6 +155,7 @@ class EmulatorConfig:
     drive_profile: str = "lenient"
     realtime_spin_s: float = 0.0
     faults: tuple[FaultSpec, ...] = ()
+    wiring: Wiring = Wiring.NORMAL
 
     def __post_init__(self) -> None:
         if not 125.0 <= self.sample_rate_Hz <= 2000.0:

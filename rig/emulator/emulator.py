@@ -29,7 +29,7 @@ import canopen
 import numpy as np
 
 from drivers.cia402.codec import HEARTBEAT_COB_BASE, SYNC_COB_ID
-from rig.emulator.config import DriveEmulation, EmulatorConfig, TimeMode, Transport
+from rig.emulator.config import DriveEmulation, EmulatorConfig, TimeMode, Transport, Wiring
 from rig.emulator.drive import EmulatedDrive
 from rig.emulator.faults import FaultKind, FaultSpec
 from rig.emulator.gyro import GyroLine
@@ -130,6 +130,7 @@ class Emulator:
         self._plant = self.model.stepper()  # stepped in place, one product per sample
         self._rng = np.random.default_rng(cfg.seed)
         self._noisy = bool(np.any(self.model.noise_std_rad_s > 0))
+        self._miswired = cfg.wiring is not Wiring.NORMAL
         self.gyro = GyroLine(cfg.gyro, None if self.link is None else self.link.serial)
         self._synchronous = self.link is not None and cfg.time_mode is TimeMode.LOCKSTEP
         self._lockstep = cfg.time_mode is TimeMode.LOCKSTEP
@@ -420,9 +421,23 @@ class Emulator:
         noise = None
         if self._noisy:
             noise = self._rng.standard_normal(2) * self.model.noise_std_rad_s
-        rate = self._plant.step(self.az.current_ref_A, self.el.current_ref_A, noise)
+        i_az, i_el = self.az.current_ref_A, self.el.current_ref_A
+        if self._miswired:
+            i_az, i_el = self._motor_currents(i_az, i_el)
+        rate = self._plant.step(i_az, i_el, noise)
         self._last_rate = rate
         return rate
+
+    def _motor_currents(self, i_az_A: float, i_el_A: float) -> tuple[float, float]:
+        """The drives' currents (az node, el node) as the motors (az, el) get them, per the wiring."""
+        w = self.config.wiring
+        if w is Wiring.SWAPPED:
+            return i_el_A, i_az_A
+        if w is Wiring.AZ_REVERSED:
+            return -i_az_A, i_el_A
+        if w is Wiring.EL_REVERSED:
+            return i_az_A, -i_el_A
+        return i_az_A, i_el_A
 
     def _housekeeping(self) -> None:
         self._run_calls()

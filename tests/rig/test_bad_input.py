@@ -117,6 +117,7 @@ RIG_FILES: dict[str, tuple[str | bytes | None, str]] = {
     "unknown-key": (_text(DEFAULT_TEXT, "[rig.limits]\n", "[rig.limits]\nmax_fun = 1\n"), "unknown key 'max_fun' in [rig.limits]"),
     "section-is-a-value": (_rig(_set("rig", 3)), "[rig] must be a table"),
     "time-mode": (_rig(_set("emulator.time_mode", "fast")), "time_mode = 'fast' must be 'lockstep' or 'realtime'"),
+    "wiring": (_rig(_set("emulator.wiring", "crossed")), "wiring = 'crossed' must be one of 'normal', 'az-reversed', 'el-reversed', 'swapped'"),
     "gyro-rate": (_rig(_set("emulator.gyro_sample_rate_hz", 100.0)), "gyro_sample_rate_hz = 100 must be 0 (the rig's rate) or 125..2000"),
     "fault-text": (_rig(_set("emulator.faults", ["gyro-stop@soon"])), "fault 'gyro-stop@soon': when 'soon'"),
     "fault-kind": (_rig(_set("emulator.faults", ["meteor@1s"])), "unknown kind 'meteor'"),
@@ -140,6 +141,7 @@ RIG_COMMANDS: dict[str, Callable[[Path, Path], list[str]]] = {
     "demo": lambda rig, d: ["demo", "--config", str(rig), "--runs", str(d / "runs")],
     "emulate": lambda rig, d: ["emulate", "--config", str(rig)],
     "scan": lambda rig, d: ["scan", "--config", str(rig)],
+    "check-polarity": lambda rig, d: ["check-polarity", "--config", str(rig), "--runs", str(d / "runs")],
     "reset": lambda rig, d: ["reset", "--config", str(rig), "--yes"],
 }
 
@@ -223,6 +225,10 @@ def _options(d: Path) -> list[tuple[str, list[str], str]]:
         ("run-duration-1e400", ["run", "--duration", "1e400"], "1e400 s: must be a finite number"),
         ("run-duration-below-a-sample", ["run", "--duration", "1e-9", "--runs", str(d / "runs")], "shorter than one sample period"),
         ("run-cpu-99", ["run", "--cpu", "99"], "--cpu 99: this process may run on CPUs"),
+        ("polarity-current-above-limit", ["check-polarity", "--polarity-current", "10", "--runs", str(d / "runs")], "polarity check current 10.0 A must be > 0 and <= the rig's [rig.limits] current_limit_A = 4 A"),
+        ("polarity-pulse-long", ["check-polarity", "--polarity-pulse", "5", "--runs", str(d / "runs")], "polarity check pulse 5.0 s must be 0.001 s (two samples) to 0.2 s"),
+        ("run-polarity-current-above-limit", ["run", "--check-polarity", "--polarity-current", "10", "--runs", str(d / "runs")], "polarity check current 10.0 A"),
+        ("polarity-current-negative", ["check-polarity", "--polarity-current", "-1"], "-1"),
         ("run-cpu-negative", ["run", "--cpu", "-1"], "--cpu -1: this process may run on CPUs"),
         ("run-cpu-text", ["run", "--cpu", "one"], "argument --cpu: invalid int value: 'one'"),
         ("run-priority-1000", ["run", "--rt-priority", "1000"], "--rt-priority 1000: must be 0 (none) or 1..99"),
