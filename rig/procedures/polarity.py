@@ -155,15 +155,15 @@ class AxisPolarity:
 
 
 def polarity_procedure(plan: PolarityPlan) -> Procedure:
-    """Per axis: baseline, ``+i``, ``-i``, zero and settle (the windows labelled ``(axis, part)``)."""
+    """Per axis: baseline, ``+i``, ``-i``, zero and settle (the windows labelled ``"az push"`` and so on)."""
     for axis in plan.axes:
-        yield Dwell(plan.baseline_samples, label=(axis, "baseline"))
+        yield Dwell(plan.baseline_samples, label=f"{axis} baseline")
         yield SetCurrent(axis, Constant(plan.current_A))
-        yield Dwell(plan.pulse_samples, label=(axis, "push"))
+        yield Dwell(plan.pulse_samples, label=f"{axis} push")
         yield SetCurrent(axis, Constant(-plan.current_A))
-        yield Dwell(plan.pulse_samples, label=(axis, "brake"))
+        yield Dwell(plan.pulse_samples, label=f"{axis} brake")
         yield SetCurrent(axis, Zero())
-        yield Dwell(plan.settle_samples, label=(axis, "settle"))
+        yield Dwell(plan.settle_samples, label=f"{axis} settle")
 
 
 def _signed_extremum(x: np.ndarray) -> float:
@@ -196,7 +196,7 @@ def polarity_verdicts(
         other = _OTHER[axis]
         name = f"axis {axis} (node {w.node_id}, gyro {w.channel})"
         pulse = f"{plan.current_A:+.3g} A for {pulse_s * 1e3:.0f} ms"
-        base, push, settle = (by_label.get((axis, part)) for part in ("baseline", "push", "settle"))
+        base, push, settle = (by_label.get(f"{axis} {part}") for part in ("baseline", "push", "settle"))
         if base is None or push is None or settle is None or settle.stop > len(rows):
             out.append(
                 AxisPolarity(axis, w.node_id, w.channel, plan.current_A, pulse_s, math.nan, math.nan,

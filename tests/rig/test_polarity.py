@@ -93,10 +93,10 @@ def _rows(own_az: np.ndarray, other_el: np.ndarray, noise_std: float = 0.0) -> n
 
 PLAN = PolarityPlan(0.2, 40, 40, 60, axes=("az",))
 WINDOWS = [
-    SampleWindow(("az", "baseline"), 0, 40),
-    SampleWindow(("az", "push"), 40, 80),
-    SampleWindow(("az", "brake"), 80, 120),
-    SampleWindow(("az", "settle"), 120, 180),
+    SampleWindow("az baseline", 0, 40),
+    SampleWindow("az push", 40, 80),
+    SampleWindow("az brake", 80, 120),
+    SampleWindow("az settle", 120, 180),
 ]
 WIRING = {"az": AxisWiring("az", 1, "+Z", 0.1), "el": AxisWiring("el", 2, "+Y", 0.28)}
 
