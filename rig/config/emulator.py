@@ -5,7 +5,14 @@ from __future__ import annotations
 from dataclasses import replace
 
 from rig.config.rigfile import EmulatedAxisSection, RigConfig
-from rig.emulator.config import CanEndpoint, DriveEmulation, EmulatorConfig, GyroEmulation, TimeMode
+from rig.emulator.config import (
+    CanEndpoint,
+    DriveEmulation,
+    EmulatorConfig,
+    GyroEmulation,
+    TimeMode,
+    Wiring,
+)
 from rig.emulator.faults import parse_faults
 from rig.emulator.plant import AxisTruth, BaseMotion, GimbalTruth, Resonance
 
@@ -49,6 +56,7 @@ def emulator_config(cfg: RigConfig) -> EmulatorConfig:
     return EmulatorConfig(
         truth=truth,
         sample_rate_Hz=cfg.rig.sample_rate_hz,
+        gyro_rate_Hz=e.gyro_sample_rate_hz or None,
         substeps=e.substeps,
         time_mode=TimeMode(e.time_mode),
         az=DriveEmulation(cfg.axes.az.node_id, p.amplifier_gain_A_per_A, p.torque_constant_Nm_per_A),
@@ -59,6 +67,7 @@ def emulator_config(cfg: RigConfig) -> EmulatorConfig:
         seed=e.seed,
         drive_profile=e.drive_profile,
         faults=parse_faults(e.faults),
+        wiring=Wiring.named(e.wiring),
     )
 
 
