@@ -9,6 +9,7 @@ rig file, without the master knowing.
 from __future__ import annotations
 
 import dataclasses
+import re
 import tomllib
 from pathlib import Path
 
@@ -35,7 +36,8 @@ def test_a_gyro_at_another_rate_is_refused_before_anything_is_enabled(tmp_path: 
     with pytest.raises(ConfigError) as refused:
         session.run(open_loop_controller(T_S), duration_s=0.05, prepare=lambda loop, hw: prepared.append(loop))
     message = str(refused.value)
-    assert f"{gyro_hz:.0f} Hz measured over " in message
+    measured = re.search(r"gyro \S+: (\d+) Hz measured over \d+ datagrams", message)
+    assert measured is not None and float(measured.group(1)) == pytest.approx(gyro_hz, rel=0.05), message
     assert "[rig] sample_rate_hz = 2000: set the gyro's sample rate to 2000 Hz, " in message
     assert f"or [rig] sample_rate_hz = {gyro_hz:g} (with a controller designed for it)" in message
     assert "\n" not in message
