@@ -25,6 +25,13 @@ from rig.session.session import Session
 from tests.rig.loop_helpers import T_S
 
 
+def measured_rate_hz(message: str) -> float:
+    """The rate a refusal says was measured (a measurement: 999 or 1001 Hz for the emulator's 1000)."""
+    found = re.search(r"gyro \S+: (\d+) Hz measured over \d+ datagrams", message)
+    assert found is not None, message
+    return float(found.group(1))
+
+
 def with_gyro_at(rate_hz: float) -> RigConfig:
     return dataclasses.replace(DEFAULT, emulator=dataclasses.replace(DEFAULT.emulator, gyro_sample_rate_hz=rate_hz))
 
@@ -36,8 +43,7 @@ def test_a_gyro_at_another_rate_is_refused_before_anything_is_enabled(tmp_path: 
     with pytest.raises(ConfigError) as refused:
         session.run(open_loop_controller(T_S), duration_s=0.05, prepare=lambda loop, hw: prepared.append(loop))
     message = str(refused.value)
-    measured = re.search(r"gyro \S+: (\d+) Hz measured over \d+ datagrams", message)
-    assert measured is not None and float(measured.group(1)) == pytest.approx(gyro_hz, rel=0.05), message
+    assert measured_rate_hz(message) == pytest.approx(gyro_hz, rel=0.05), message
     assert "[rig] sample_rate_hz = 2000: set the gyro's sample rate to 2000 Hz, " in message
     assert f"or [rig] sample_rate_hz = {gyro_hz:g} (with a controller designed for it)" in message
     assert "\n" not in message
@@ -71,4 +77,5 @@ def test_the_command_refuses_in_one_line_naming_both_rates_and_the_key(
     code = main(["run", "--config", str(rig), "--realtime", "--duration", "0.05", "--runs", str(tmp_path / "runs")])
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("gimbal-rig")]
     assert code == 2, err
-    assert len(err) == 1 and "1000 Hz measured" in err[0] and "[rig] sample_rate_hz = 2000" in err[0], err
+    assert len(err) == 1 and "[rig] sample_rate_hz = 2000" in err[0], err
+    assert measured_rate_hz(err[0]) == pytest.approx(1000.0, rel=0.05), err
