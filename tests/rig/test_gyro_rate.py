@@ -21,6 +21,7 @@ from rig.config.rigfile import DEFAULT, RigConfig, default_config_text
 from rig.emulator.config import TimeMode
 from rig.errors import ConfigError
 from rig.jobs.run import open_loop_controller
+from rig.session.hardware import GYRO_RATE_TOLERANCE
 from rig.session.session import Session
 from tests.rig.loop_helpers import T_S
 
@@ -43,7 +44,7 @@ def test_a_gyro_at_another_rate_is_refused_before_anything_is_enabled(tmp_path: 
     with pytest.raises(ConfigError) as refused:
         session.run(open_loop_controller(T_S), duration_s=0.05, prepare=lambda loop, hw: prepared.append(loop))
     message = str(refused.value)
-    assert measured_rate_hz(message) == pytest.approx(gyro_hz, rel=0.05), message
+    assert gyro_hz / GYRO_RATE_TOLERANCE <= measured_rate_hz(message) <= gyro_hz * GYRO_RATE_TOLERANCE, message
     assert "[rig] sample_rate_hz = 2000: set the gyro's sample rate to 2000 Hz, " in message
     assert f"or [rig] sample_rate_hz = {gyro_hz:g} (with a controller designed for it)" in message
     assert "\n" not in message
@@ -78,4 +79,5 @@ def test_the_command_refuses_in_one_line_naming_both_rates_and_the_key(
     err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("gimbal-rig")]
     assert code == 2, err
     assert len(err) == 1 and "[rig] sample_rate_hz = 2000" in err[0], err
-    assert measured_rate_hz(err[0]) == pytest.approx(1000.0, rel=0.05), err
+    # a measurement in real time beside other tests: within the check's own band around 1000 Hz
+    assert 1000.0 / GYRO_RATE_TOLERANCE <= measured_rate_hz(err[0]) <= 1000.0 * GYRO_RATE_TOLERANCE, err
