@@ -28,10 +28,10 @@ import can
 
 from drivers.cia402.cyclic import TRACE_REMOTE, TRACE_RX, FrameTrace
 
-__all__ = ["TRACE_ERROR", "OffCycleRecorder", "SendMessage", "SharedFrameTrace"]
+__all__ = ["TRACE_ERROR", "TRACE_EXTENDED", "OffCycleRecorder", "SendMessage", "SharedFrameTrace"]
 
-#: flag of a traced error frame (the other flags are the cyclic path's)
-TRACE_ERROR = 4
+#: flags of a traced error frame and of a 29-bit frame (the other flags are the cyclic path's)
+TRACE_ERROR, TRACE_EXTENDED = 4, 8
 
 SendMessage = Callable[..., None]
 
@@ -57,6 +57,8 @@ class OffCycleRecorder(can.Listener):
             flags |= TRACE_REMOTE
         if msg.is_error_frame:
             flags |= TRACE_ERROR
+        if msg.is_extended_id:
+            flags |= TRACE_EXTENDED
         self._record(time.monotonic(), msg.arbitration_id, msg.data, flags)
 
     def sent(self, timestamp_s: float, msg: can.Message) -> None:

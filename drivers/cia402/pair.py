@@ -43,6 +43,26 @@ _NO_TORQUE = (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT)
 WATCH_PERIOD_S = 0.01
 
 
+class _StandardFramesOnly(can.Listener):
+    """canopen's listener, handed 11-bit frames only.
+
+    canopen dispatches by the identifier's number alone (it drops remote and
+    error frames, not 29-bit ones): another protocol's 29-bit frame numbered
+    0x081 or 0x581 on a shared bus (J1939 is the common one) would be taken
+    for a drive's EMCY or SDO answer. The cyclic path drops them itself.
+    """
+
+    def __init__(self, inner: can.Listener) -> None:
+        self._inner = inner
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if not msg.is_extended_id:
+            self._inner.on_message_received(msg)
+
+    def stop(self) -> None:
+        self._inner.stop()
+
+
 class _StopOnError(can.Listener):
     """Ends the notifier's thread at the bus's first receive error (a dead adapter).
 
@@ -242,7 +262,8 @@ class CurrentAmplifierPair:
                 # the recorder ahead of canopen's listener: an answer is recorded
                 # before the request it unblocks sends the next one
                 first = [] if self._offcycle is None else [self._offcycle]
-                listeners = [*first, *self.network.listeners, stop_on_error]
+                canopens = [_StandardFramesOnly(listener) for listener in self.network.listeners]
+                listeners = [*first, *canopens, stop_on_error]
                 notifier = can.Notifier([], listeners, timeout=_NOTIFIER_POLL_S)
                 stop_on_error.notifier = notifier
                 notifier.add_bus(self._bus)

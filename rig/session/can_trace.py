@@ -20,7 +20,7 @@ RAW OUT`` converts it again.
 
 The raw file: the 16-byte header ``b"GRCANTR1"`` + the float64 epoch time of
 monotonic zero, then 24-byte records ``<d I B B 2x 8s``: the monotonic time
-(s), the identifier, flags (bit 0 received, bit 1 remote, bit 2 error), the
+(s), the identifier, flags (bit 0 received, bit 1 remote, bit 2 error, bit 3 a 29-bit identifier), the
 length and the data (zero-padded).
 """
 
@@ -42,7 +42,7 @@ from rig.config.run_records import TraceFormat
 MAGIC = b"GRCANTR1"
 HEADER = struct.Struct("<8sd")
 RECORD = struct.Struct("<dIBB2x8s")
-RX, REMOTE, ERROR = 1, 2, 4
+RX, REMOTE, ERROR, EXTENDED = 1, 2, 4, 8
 #: The converter writes a frame once it has read one this much later: a
 #: shared frame is in the file at most a flush interval (50 ms) plus its
 #: ``send`` after its time, far less than this.
@@ -353,7 +353,8 @@ def convert(raw: Path, out: Path, follow_stdin: bool = False) -> int:
                         can.Message(
                             timestamp=t + offset_s,
                             arbitration_id=can_id,
-                            is_extended_id=can_id > 0x7FF,
+                            # a 29-bit frame may have a small number (0x081 is not node 1's EMCY then)
+                            is_extended_id=bool(flags & EXTENDED) or can_id > 0x7FF,
                             is_remote_frame=bool(flags & REMOTE),
                             is_error_frame=bool(flags & ERROR),
                             is_rx=bool(flags & RX),

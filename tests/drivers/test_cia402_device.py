@@ -332,6 +332,22 @@ def test_a_remote_frame_on_a_drives_tpdo_identifier_does_not_stop_the_run(rig: R
     pair.send_currents(0.0, 0.0)
 
 
+def test_a_29_bit_frame_numbered_like_a_drives_emcy_is_ignored_during_set_up(rig: Rig) -> None:
+    """canopen dispatches by number alone: another protocol's 29-bit frame
+    0x00000081 (J1939 shares buses with CANopen) was taken during set-up for
+    node 1's EMCY "over-current, error register 0x01", and the drive refused
+    to enable."""
+    rig.start_peer()
+    pair = rig.make_pair()
+    assert not pair.cyclic  # the notifier dispatches
+    rig.peer_bus.send(can.Message(arbitration_id=0x081, data=encode_emcy(0x2310, 0x01, b"\x11"), is_extended_id=True))
+    rig.peer_bus.send(can.Message(arbitration_id=0x082, is_remote_frame=True, dlc=8, is_extended_id=False))
+    time.sleep(0.1)  # dispatched by now, if at all (the notifier polls every few ms)
+    assert (pair.az.emergency, pair.el.emergency) == (None, None)
+    pair.enable()
+    assert rig.drives["az"].state is S.OPERATION_ENABLED
+
+
 def test_the_cyclic_phase_has_one_reader_and_any_sdo_ends_it(rig: Rig) -> None:
     rig.start_peer()
     pair = rig.make_pair()

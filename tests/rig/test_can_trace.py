@@ -13,6 +13,7 @@ import can
 import numpy as np
 import pytest
 
+from drivers.cia402.offcycle import OffCycleRecorder
 from rig.config.run_records import TraceFormat
 from rig.session.can_trace import RX, CanTrace, read_raw
 
@@ -172,6 +173,24 @@ def test_a_run_with_the_trace_off_has_none(tmp_path: Path) -> None:
     out = _stabilizing_run(tmp_path, TraceFormat.OFF)
     assert "can_trace" not in out.summary
     assert not list(out.run_dir.glob("can-trace.*"))
+
+
+@pytest.mark.parametrize(
+    ("trace_format", "reader"), [(TraceFormat.BLF, can.BLFReader), (TraceFormat.ASC, can.ASCReader)]
+)
+def test_a_29_bit_frame_with_a_small_number_stays_a_29_bit_frame_in_the_trace(
+    tmp_path: Path, trace_format: TraceFormat, reader: type
+) -> None:
+    """A 29-bit 0x00000081 (another protocol's) was written as an 11-bit 0x081:
+    node 1's EMCY, in a trace that a bench reads to find why a drive stopped."""
+    trace = CanTrace(tmp_path, trace_format)
+    received = OffCycleRecorder(trace)
+    received.on_message_received(can.Message(arbitration_id=0x081, data=b"\x10\x23\x01", is_extended_id=True))
+    received.on_message_received(can.Message(arbitration_id=0x081, data=b"\x10\x23\x01", is_extended_id=False))
+    summary = trace.close()
+    assert summary.converted, summary
+    got = [(m.arbitration_id, m.is_extended_id, m.is_rx, bytes(m.data)) for m in reader(summary.path)]
+    assert got == [(0x081, True, True, b"\x10\x23\x01"), (0x081, False, True, b"\x10\x23\x01")]
 
 
 def test_frames_from_other_threads_are_counted_and_come_out_in_time_order(tmp_path: Path) -> None:
