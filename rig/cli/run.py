@@ -40,10 +40,11 @@ def main(args: argparse.Namespace) -> int:
         return 1
     latency = outcome.summary.get("latency_s") or {}
     assert isinstance(latency, dict)
+    own_limit = f" (the drives' own limit {r.drive_limited_time_s:.3f} s)" if r.drive_limited_time_s else ""
     print(
         f"stopped: {r.reason.value}{': ' + r.detail if r.detail else ''}\n"
         f"{r.samples} samples, {r.lost_samples} lost, RMS rate error az {r.rms_error_rad_s[0] * 1e3:.4f} "
-        f"el {r.rms_error_rad_s[1] * 1e3:.4f} mrad/s, saturated {r.saturated_time_s:.3f} s\n"
+        f"el {r.rms_error_rad_s[1] * 1e3:.4f} mrad/s, saturated {r.saturated_time_s:.3f} s{own_limit}\n"
         f"latency p50 {latency.get('p50', float('nan')) * 1e6:.0f} us, "
         f"p99 {latency.get('p99', float('nan')) * 1e6:.0f} us\n"
         f"run directory: {outcome.run_dir}"

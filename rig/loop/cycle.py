@@ -320,6 +320,8 @@ class LoopResult:
     gyro_status: dict[str, object] = field(default_factory=dict)
     #: what the safe stop confirmed, per drive, and what failed (``StopReport.summary``)
     safe_stop: dict[str, object] = field(default_factory=dict)
+    #: of ``saturated_time_s``, how long a drive limited its current itself (statusword bit 11)
+    drive_limited_time_s: float = 0.0
 
     @property
     def fault(self) -> bool:
@@ -339,6 +341,7 @@ class LoopResult:
             },
             "gyro_status": self.gyro_status,
             "saturated_time_s": self.saturated_time_s,
+            "drive_limited_time_s": self.drive_limited_time_s,
             "rms_error_az_rad_s": self.rms_error_rad_s[0],
             "rms_error_el_rad_s": self.rms_error_rad_s[1],
             "latency_s": self.latency_s,
@@ -560,6 +563,7 @@ class ControlLoop:
             tuple(s.stalls),
             dict(self.status_policy.summary()),
             safe_stop,
+            s.drive_limited_samples * self.settings.sample_time_s,
         )
 
     def _safe_stop(self) -> tuple[bool, dict[str, object]]:

@@ -140,5 +140,9 @@ def test_a_drive_limiting_its_current_itself_is_saturation_to_the_loop() -> None
     assert result.reason is StopReason.SATURATION, (result.reason, result.detail)
     assert "the drive of az and el limits its current itself (statusword bit 11" in result.detail
     assert stats.drive_limited_samples == stats.saturated_samples > 0.1 * 1000
+    # and the summary a bench keeps says how long the drives limited themselves
+    assert result.summary()["drive_limited_time_s"] == result.saturated_time_s == pytest.approx(
+        stats.saturated_samples / 1000.0
+    )
     assert result.samples < 1000  # stopped within the bound, not at the end of the run
     assert result.safe_stop_ok
