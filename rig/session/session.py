@@ -75,6 +75,7 @@ from rig.session.status import StatusLine
 from rig.session.stream import SampleStream
 
 __all__ = [
+    "NOT_STARTED",
     "REALTIME_SPIN_S",
     "RealtimePolicy",
     "RunOutcome",
@@ -84,6 +85,9 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: ``stop_reason`` of a run refused before its loop started (nothing was enabled)
+NOT_STARTED = "not started"
 
 #: Real time: the loop polls the gyro this long before and after a sample is
 #: due, so that the CPU is not idle when it arrives (an idle virtual CPU ran
@@ -293,6 +297,7 @@ class Session:
         # the GIL at times, and at normal priority any busy process could
         # preempt them holding it, and so delay the master heartbeat.
         with (
+            _summary_if_not_started(run_dir, self.cfg, started) as loop_started,
             _session_log(run_dir),
             self._can_trace(run_dir, helpers) as trace,
             self._pinned() as pin_line,
@@ -341,6 +346,7 @@ class Session:
                         if self.status is not None:
                             self.status.write(f"{rt_line}\n")
                             self.status.flush()
+                    loop_started.set()
                     if procedure is None:
                         result = loop.run(duration_s)
                     else:
@@ -466,6 +472,36 @@ class Session:
                 os.sched_setscheduler(0, policy, param)
             if p.lock_memory:
                 _munlockall()
+
+
+@contextlib.contextmanager
+def _summary_if_not_started(run_dir: Path, cfg: RigConfig, started_unix_s: float) -> Iterator[threading.Event]:
+    """A ``summary.json`` for a run refused before its loop started (the body sets the event then).
+
+    A refusal (the gyro at another rate, a bus that cannot be opened, Ctrl-C
+    during the bring-up) leaves the run directory with the resolved rig file
+    and the session log: the summary says why nothing ran, and that the
+    drives were never enabled (only the loop enables them).
+    """
+    loop_started = threading.Event()
+    try:
+        yield loop_started
+    except BaseException as exc:
+        if not loop_started.is_set():
+            detail = "interrupted before the loop started" if isinstance(exc, KeyboardInterrupt) else _os_error_text(exc)
+            doc = {
+                "stop_reason": NOT_STARTED,
+                "stop_detail": detail,
+                "drives_enabled": False,
+                "rig": cfg.source,
+                "started_unix_s": started_unix_s,
+                "sample_rate_hz": cfg.rig.sample_rate_hz,
+            }
+            try:
+                write_json(run_dir / "summary.json", doc)
+            except OSError as write_error:  # the refusal itself is what the caller reports
+                log.warning("summary.json could not be written to %s: %s", run_dir, _os_error_text(write_error))
+        raise
 
 
 def _os_error_text(exc: BaseException) -> str:

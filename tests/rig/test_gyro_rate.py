@@ -9,6 +9,7 @@ rig file, without the master knowing.
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import tomllib
 from pathlib import Path
@@ -49,6 +50,12 @@ def test_a_gyro_at_another_rate_is_refused_before_anything_is_enabled(tmp_path: 
     assert f"or [rig] sample_rate_hz = {gyro_hz:g} (with a controller designed for it)" in message
     assert "\n" not in message
     assert prepared == []  # no loop was made: the drives were never enabled
+    # the run directory says so too (it held the rig file and the log, and no summary)
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert (summary["stop_reason"], summary["stop_detail"], summary["drives_enabled"]) == ("not started", message, False)
+    assert main(["report", str(run_dir)]) == 0  # a page that says why nothing ran
+    assert "not started" in (run_dir / "report.html").read_text()
 
 
 def test_a_gyro_at_the_rig_rate_passes_and_the_measured_rate_is_in_the_summary(tmp_path: Path) -> None:
