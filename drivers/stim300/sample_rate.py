@@ -24,7 +24,10 @@ from dataclasses import dataclass
 from drivers.errors import GyroConfigError, GyroTimeoutError
 from drivers.roles import RateGyro
 
-__all__ = ["SampleRateMeasurement", "estimate_period_s", "measure_sample_rate"]
+__all__ = ["STIM300_RATES_HZ", "SampleRateMeasurement", "estimate_period_s", "measure_sample_rate"]
+
+#: The rates a STIM300 can be set to, Hz.
+STIM300_RATES_HZ = (125.0, 250.0, 500.0, 1000.0, 2000.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -49,11 +49,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "--rp-limit", type=str, default=None,
         help=f"robust-performance limit of eq 25 (default: the rig file's rp_limit, {a.rp_limit:g})",
     )  # fmt: skip
-    sp.add_argument(
-        "--plant", type=Path, default=None,
-        help="plant-parameters.json the controller was designed with (design --plant): its axes' J and B_v "
+    common.add_plant(
+        sp,
+        "plant-parameters.json the controller was designed with (design --plant): its axes' J and B_v "
         "override the rig file's",
-    )  # fmt: skip
+    )
     sp.add_argument("--serial", default="", help="the unit's serial number, for the records")
     sp.add_argument("--operator", default="", help="who runs the test (default: the rig file's)")
     sp.add_argument("--station", default="", help="the test station (default: the rig file's)")
@@ -89,11 +89,7 @@ def main(args: argparse.Namespace) -> int:
     from rig.jobs.accept import AcceptanceOptions, result_lines, run_acceptance
     from rig.jobs.accept_plan import FrequencyOption
 
-    cfg = common.load_config(args)
-    if args.plant is not None:
-        from rig.config.plant_file import with_plant_parameters
-
-        cfg = with_plant_parameters(cfg, args.plant)
+    cfg = common.with_plant(args, common.load_config(args))
     try:
         # every option checked before anything runs: one line, exit status 2
         method = Method(args.method) if args.method else cfg.acceptance.method

@@ -70,6 +70,20 @@ def add_loop_options(sp: argparse.ArgumentParser) -> None:
     )  # fmt: skip
 
 
+def add_plant(sp: argparse.ArgumentParser, help: str) -> None:
+    """``--plant plant-parameters.json`` (from identify): its axes' J and B_v override the rig file's."""
+    sp.add_argument("--plant", type=Path, default=None, help=help)
+
+
+def with_plant(args: argparse.Namespace, cfg: RigConfig) -> RigConfig:
+    """``cfg`` with the plant parameters of ``--plant``, if given."""
+    if args.plant is None:
+        return cfg
+    from rig.config.plant_file import with_plant_parameters
+
+    return with_plant_parameters(cfg, args.plant)
+
+
 def load_config(args: argparse.Namespace) -> RigConfig:
     from rig.config.rigfile import load_config as load
 

@@ -33,10 +33,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )  # fmt: skip
     common.add_runs(sp)
     sp.add_argument("--no-plots", action="store_true")
-    sp.add_argument(
-        "--plant", type=Path, default=None,
-        help="plant-parameters.json from identify: its axes' J and B_v override the rig file's",
-    )  # fmt: skip
+    common.add_plant(sp, "plant-parameters.json from identify: its axes' J and B_v override the rig file's")
     sp.set_defaults(handler=main)
 
 
@@ -45,11 +42,8 @@ def main(args: argparse.Namespace) -> int:
     from rig.jobs.design import design_to_directory, summary_lines
     from rig.session.runlog import new_run_directory
 
-    cfg = common.load_config(args)
+    cfg = common.with_plant(args, common.load_config(args))
     if args.plant is not None:
-        from rig.config.plant_file import with_plant_parameters
-
-        cfg = with_plant_parameters(cfg, args.plant)
         common.progress(f"design inputs: {cfg.source}")
     if args.rate is not None:
         from rig.config.rigfile import with_sample_rate

@@ -20,7 +20,7 @@ import can
 from drivers.cia402 import AmplifierConfig, CurrentAmplifierPair, DriveAxisConfig, open_bus
 from drivers.cia402.offcycle import SharedFrameTrace
 from drivers.stim300 import Stim300Gyro, open_stim300
-from drivers.stim300.sample_rate import SampleRateMeasurement, measure_sample_rate
+from drivers.stim300.sample_rate import STIM300_RATES_HZ, SampleRateMeasurement, measure_sample_rate
 from rig.config.emulator import emulator_config
 from rig.config.rigfile import AxisSection, RigConfig
 from rig.emulator.config import CanEndpoint, TimeMode, Transport
@@ -30,9 +30,6 @@ from rig.realtime import current_cpu
 from rig.session.lock import RigLock, lock_rig
 
 _log = logging.getLogger(__name__)
-
-#: The rates a STIM300 can be set to, Hz.
-STIM300_RATES_HZ = (125.0, 250.0, 500.0, 1000.0, 2000.0)
 
 #: A measured gyro rate within this factor of the rig file's passes. The
 #: STIM300's rates are a factor of 2 apart, so a gyro set to another one is
