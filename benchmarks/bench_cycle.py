@@ -123,6 +123,7 @@ class _Enabled:
 
     def __init__(self, pair: CurrentAmplifierPair) -> None:
         self.pair = pair
+        self.az, self.el = pair.az, pair.el  # their statusword bit 11, as the loop reads it
 
     def enable(self) -> None:
         pass

@@ -137,8 +137,29 @@ class RateGyro(Protocol):
     def close(self) -> None: ...
 
 
+class DriveLimitFlag(Protocol):
+    """One drive as the loop reads it each cycle."""
+
+    @property
+    def internal_limit(self) -> bool:
+        """The drive limits its current itself (CiA 402 statusword bit 11,
+        "internal limit active", from its latest TPDO1): saturation the
+        controller does not see. A drive that cannot tell says False."""
+        ...
+
+
 class CurrentAmplifiers(Protocol):
-    """The two axes' current amplifiers on one bus, driven cyclically."""
+    """The two axes' current amplifiers on one bus, driven cyclically.
+
+    ``az`` and ``el`` are the two drives; the loop reads their
+    ``internal_limit`` after each command.
+    """
+
+    @property
+    def az(self) -> DriveLimitFlag: ...
+
+    @property
+    def el(self) -> DriveLimitFlag: ...
 
     def enable(self) -> None:
         """Bring both drives to "operation enabled" in current (torque) mode."""

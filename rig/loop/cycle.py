@@ -58,7 +58,7 @@ from drivers.errors import (
     GyroError,
     GyroTimeoutError,
 )
-from drivers.roles import Arrival, RateGyro, StopReport
+from drivers.roles import Arrival, DriveLimitFlag, RateGyro, StopReport
 from rig.loop.gyro_status import GyroStatusPolicy
 from rig.loop.injection import AxisInjection
 
@@ -84,30 +84,15 @@ def hand_over_gil() -> None:
 class CyclicAmplifiers(Protocol):
     """What the loop needs of the amplifiers (``CurrentAmplifierPair``)."""
 
+    @property
+    def az(self) -> DriveLimitFlag: ...
+    @property
+    def el(self) -> DriveLimitFlag: ...
     def enable(self) -> None: ...
     def send_currents(self, current_az_A: float, current_el_A: float) -> None: ...
     def receive(self) -> None: ...
     def disable(self) -> StopReport: ...
     def stop_heartbeat(self) -> None: ...
-
-
-class DriveLimitFlag(Protocol):
-    """A drive's "internal limit active" (statusword bit 11, from its latest TPDO1)."""
-
-    internal_limit: bool
-
-
-class _NeverLimited:
-    internal_limit = False
-
-
-def drive_limit_flags(amps: object) -> tuple[DriveLimitFlag, DriveLimitFlag]:
-    """The amplifiers' two drives (``amps.az``, ``amps.el``) where they report their own
-    current limiting; stand-ins that never do otherwise (an amplifier double in a test)."""
-    az, el = getattr(amps, "az", None), getattr(amps, "el", None)
-    if hasattr(az, "internal_limit") and hasattr(el, "internal_limit"):
-        return az, el  # type: ignore[return-value]
-    return _NeverLimited(), _NeverLimited()
 
 
 class Recorder(Protocol):
@@ -607,7 +592,7 @@ class ControlLoop:
         status_policy = self.status_policy
         sat_since = -1  # the gyro sample number at which the current saturation began
         # a drive limiting its current itself (its own motor data's limit) is saturation too
-        drive_az, drive_el = drive_limit_flags(amps)
+        drive_az, drive_el = amps.az, amps.el
         stop = self._stop
         monotonic = time.monotonic
         n_lat = len(latencies)
