@@ -155,8 +155,15 @@ def check_fits(
     where: str = "rig",
     plant: tuple[AxisParameters, AxisParameters] | None = None,
 ) -> None:
-    """Refuse an artifact designed for another sample time, or (``plant``: the
-    (azimuth, elevation) parameters the caller's figures rest on) for another plant.
+    """Refuse an artifact designed for another sample time, one whose design
+    found its own sampled-data loop unstable, or (``plant``: the (azimuth,
+    elevation) parameters the caller's figures rest on) one designed for another plant.
+
+    The design writes its artifact whatever its verdict, for the record; its
+    sampled-data figures (``robustness.discrete``: the plant it was designed
+    for, the hold and the computation delay at its rate) say whether the loop
+    it closes is stable. An unstable one would drive the gimbal until the
+    saturation watchdog stops it.
 
     An acceptance judges the measured S_o against the nominal plant: on a
     controller designed for other parameters (an identified plant file) its
@@ -172,6 +179,14 @@ def check_fits(
             f"controller artifact {artifact.path or ''} was discretized at {artifact.sample_time_s * 1e3:g} ms "
             f"({1 / artifact.sample_time_s:g} Hz) but the {where} samples at {sample_time_s * 1e3:g} ms "
             f"({1 / sample_time_s:g} Hz); run `gimbal-rig design` for this rig"
+        )
+    sampled = artifact.robustness.get("discrete")
+    if isinstance(sampled, dict) and sampled.get("closed_loop_stable") is False:
+        raise ArtifactError(
+            f"controller artifact {artifact.path or ''}: its design found the sampled-data loop it closes unstable "
+            f"(at {1 / artifact.sample_time_s:g} Hz with {artifact.computation_delay_samples} sample(s) of "
+            "computation delay; robustness.discrete.closed_loop_stable = false): design again for another rate, "
+            "delay or method"
         )
     if plant is None:
         return

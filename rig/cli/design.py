@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from rig.cli import common
@@ -57,4 +58,12 @@ def main(args: argparse.Namespace) -> int:
     for line in summary_lines(out.result, out.comparison):
         print(line)
     print(f"wrote {out.controller_path}, {out.report_path}" + "".join(f", {p}" for p in out.plot_paths))
+    if not out.result.figures_discrete.closed_loop_stable:
+        # written for the record; run, accept and export refuse it (check_fits)
+        print(
+            f"gimbal-rig design: the sampled-data loop this controller closes at {cfg.rig.sample_rate_hz:g} Hz "
+            "is unstable: run, accept and export refuse it; design for another rate, delay or method",
+            file=sys.stderr,
+        )
+        return 1
     return 0

@@ -164,6 +164,43 @@ def test_run_and_accept_refuse_a_1_khz_controller_on_the_2_khz_rig(
         assert err.endswith("but the rig samples at 0.5 ms (2000 Hz); run `gimbal-rig design` for this rig\n")
 
 
+def test_a_controller_whose_sampled_loop_is_unstable_is_written_but_run_accept_and_export_refuse_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """At 125 Hz with 10 samples of computation delay (both within the rig
+    file's ranges) the paper's controller closes an unstable sampled-data
+    loop. The design said "FAIL (unstable)" and exited 0; run then drove it."""
+    rig = tmp_path / "rig.toml"
+    text = default_config_text().replace("sample_rate_hz = 2000.0", "sample_rate_hz = 125.0")
+    rig.write_text(text.replace("computation_delay_samples = 1", "computation_delay_samples = 10"))
+    out = tmp_path / "out"
+    argv = ["--config", str(rig), "--method", "paper", "--no-compare", "--out", str(out), "--no-plots"]
+    assert main(["design", *argv]) == 1
+    captured = capsys.readouterr()
+    assert "sampled, 125 Hz            NO       inf       inf       inf   FAIL (unstable)" in captured.out
+    assert captured.err.splitlines()[-1] == (
+        "gimbal-rig design: the sampled-data loop this controller closes at 125 Hz is unstable: "
+        "run, accept and export refuse it; design for another rate, delay or method"
+    )
+    controller = out / "controller.json"
+    assert load_artifact(controller).robustness["discrete"]["closed_loop_stable"] is False  # kept for the record
+    refusal = (
+        f"controller artifact {controller}: its design found the sampled-data loop it closes unstable (at 125 Hz "
+        "with 10 sample(s) of computation delay; robustness.discrete.closed_loop_stable = false): design again "
+        "for another rate, delay or method\n"
+    )
+    runs = str(tmp_path / "runs")
+    options = {
+        "run": ["--lockstep", "--duration", "0.1", "--runs", runs],
+        "accept": ["--lockstep", "--runs", runs],
+        "export": ["--c", str(tmp_path / "c")],
+    }
+    for command, extra in options.items():
+        code = main([command, "--config", str(rig), "--controller", str(controller), *extra])
+        assert (code, capsys.readouterr().err) == (2, f"gimbal-rig {command}: {refusal}")
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "c").exists()  # refused before anything was made
+
+
 def test_design_rejects_a_design_other_than_1_or_2(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as info:
         main(["design", "--design", "3"])
