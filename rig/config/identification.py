@@ -30,6 +30,20 @@ class IdentificationSection:
     duration_s: float = setting(
         10.0, "the session's limit, s: it stops earlier when the estimates have converged", gt=0.0
     )
+    max_rate_deg_s: float = setting(
+        300.0,
+        "refuse an excitation whose rate on the rig file's plant would exceed this, deg/s "
+        "(a STIM300 measures up to 400)",
+        gt=0.0,
+        le=1e4,
+    )
+    max_travel_deg: float = setting(
+        45.0,
+        "refuse an excitation that would turn an axis further than this from where it starts, on the rig "
+        "file's plant, deg (the gimbal's travel)",
+        gt=0.0,
+        le=360.0,
+    )
     delay_model: DelayModel = setting(
         DelayModel.LAG,
         "the EKF's gyro delay: 'lag' (the paper's eq 12 and 15), 'samples' (the delay itself, whole samples "

@@ -38,6 +38,7 @@ from identification.consistency import Adequacy
 from rig.config.files import parse_json, read_text_file, write_json
 from rig.config.rigfile import RigConfig, inertia_setting, viscous_friction_setting
 from rig.config.schema import build, check_document, optional_section, setting
+from rig.errors import ConfigError
 
 __all__ = ["AXES", "AxisEstimate", "load_plant_parameters", "with_plant_parameters", "write_plant_parameters"]
 
@@ -142,6 +143,20 @@ def load_plant_parameters(path: Path) -> dict[str, AxisEstimate]:
     return {a: getattr(axes, a) for a in AXES if getattr(axes, a) is not None}
 
 
+def _no_result(e: AxisEstimate) -> str:
+    """Why an axis' estimate is not a plant to design for, from its own evidence ('' if it is)."""
+    if e.adequacy is Adequacy.INADEQUATE:
+        return "adequacy = 'inadequate': the identification found its model does not fit the data"
+    evidence = e.data.get("identification")
+    if not isinstance(evidence, dict):  # written by hand: nothing to judge by
+        return ""
+    if "parameters_released_at_s" in evidence and evidence["parameters_released_at_s"] is None:
+        return "data.identification.parameters_released_at_s = null: the filter never updated J and B_v, they are its initial guesses"
+    if "converged_at_s" in evidence and evidence["converged_at_s"] is None:
+        return "data.identification.converged_at_s = null: the estimates had not converged"
+    return ""
+
+
 def write_plant_parameters(path: Path, estimates: dict[str, AxisEstimate], merge: bool = True) -> None:
     """Write ``estimates``; with ``merge`` an existing valid file's other axes are kept.
 
@@ -168,9 +183,17 @@ def with_plant_parameters(cfg: RigConfig, path: Path) -> RigConfig:
     Raises
     ------
     ConfigError
-        If the file is malformed (see :func:`load_plant_parameters`).
+        If the file is malformed (see :func:`load_plant_parameters`), or an
+        axis' own evidence says it is no result: the model found inadequate,
+        the parameters never updated by the filter (the initial guesses) or
+        not converged. ``identify`` writes none of those; an older or edited
+        file may hold one.
     """
     estimates = load_plant_parameters(path)
+    for axis, e in estimates.items():
+        why = _no_result(e)
+        if why:
+            raise ConfigError(f"plant file {path}: [axes.{axis}] {why}: identify this axis again")
     axes = cfg.axes
     for axis, e in estimates.items():
         section = replace(

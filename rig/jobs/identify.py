@@ -55,6 +55,7 @@ from rig.procedures.identification import (
     AXES,
     AxisExcitation,
     check_excitations,
+    check_motion,
     identification_procedure,
 )
 from rig.realtime import default_cpus
@@ -219,6 +220,8 @@ def identify_session(
     freqs = {"az": ic.frequency_az_hz, "el": ic.frequency_el_hz, **(frequencies_hz or {})}
     excitations = [AxisExcitation(a, amplitude_A, freqs[a]) for a in axes]  # type: ignore[arg-type]
     check_excitations(excitations, T, cfg.rig.limits.current_limit_A)
+    plants = {a: cfg.axis_parameters(a) for a in axes}  # what the bench knows of the gimbal before this
+    check_motion(excitations, plants, ic.max_rate_deg_s, ic.max_travel_deg)
     try:
         criterion = criterion or ConvergenceCriterion(
             ic.relative_std, ic.relative_drift, ic.drift_window_s, ic.min_time_s
@@ -350,14 +353,27 @@ def _problems(
             f"the model ({bad[0].result.structure.label}) does not fit the data of {', '.join(o.axis for o in bad)} ({reasons})",
             notes,
         )
+    # The estimates of an axis whose parameters were never updated are its
+    # initial guesses, and a model that was never excited "fits" its noise;
+    # an unconverged one is somewhere on the way. Neither is a plant to design for.
+    held = [o.axis for o in results.values() if o.result.parameters_released_at_s is None]
+    if held:
+        return (
+            f"the filter never updated J and B_v of {', '.join(held)}: the rate never rose out of the gyro noise, "
+            "so the estimates are the initial guesses; raise the amplitude (--amplitude-A) or the duration (--duration)",
+            notes,
+        )
+    unconverged = [o.axis for o in results.values() if o.result.converged_at_s is None]
+    if unconverged:
+        return (
+            f"{', '.join(unconverged)} not converged within {duration_s:g} s (the criterion's sigma and drift "
+            "not met): the estimates are still moving; run longer (--duration) or raise the amplitude (--amplitude-A)",
+            notes,
+        )
     for o in results.values():
         if o.verdict is Adequacy.INCONCLUSIVE and o.result.consistency is not None:
             notes.append(
                 f"{o.axis}: the model's fit is inconclusive ({o.result.consistency.reasons[0]})"
-            )
-        if o.result.converged_at_s is None:
-            notes.append(
-                f"{o.axis}: not converged within {duration_s:g} s (the criterion's sigma and drift not met)"
             )
     return "", notes
 

@@ -11,14 +11,17 @@ scheduler's final safe step takes the currents back to zero.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
+from controller.plant import AxisParameters
 from rig.errors import ConfigError
 from rig.loop.injection import Sine
 from rig.procedures.scheduler import Axis, Procedure, SetCurrent, WaitUntil
 
-__all__ = ["AXES", "AxisExcitation", "check_excitations", "identification_procedure"]
+__all__ = ["AXES", "AxisExcitation", "check_excitations", "check_motion", "identification_procedure"]
 
 AXES: tuple[Axis, ...] = ("az", "el")
 
@@ -35,6 +38,29 @@ class AxisExcitation:
     axis: Axis
     amplitude_A: float
     frequency_hz: float
+
+    def predicted_motion(self, plant: AxisParameters) -> tuple[float, float]:
+        """(peak |rate|, farthest angle from the start) of the axis on ``plant``, rad/s and rad.
+
+        Open loop from rest, eq 11 without the gyro: J dw/dt + B_v w = K i
+        (K = K_a K_t), i = A sin(w_e t). The rate is the steady sine of
+        amplitude R = K A / |B_v + j J w_e| and phase phi = -atan(w_e tau)
+        (tau = J / B_v) less a transient R sin(phi) e^(-t/tau); the transient's
+        mean walks the angle off by (R / w_e) sqrt(1 + (w_e tau)^2) around
+        which it then swings by R / w_e (the paper's elevation at 1 A and
+        3.3 Hz: to 28 deg, settling about 20 deg). Evaluated on the closed
+        form over five tau and two periods.
+        """
+        w = 2.0 * math.pi * self.frequency_hz
+        J, B = plant.inertia_kgm2, plant.viscous_friction_Nms_per_rad
+        tau = J / B
+        R = plant.amplifier_gain_A_per_A * plant.torque_constant_Nm_per_A * self.amplitude_A / abs(complex(B, J * w))
+        phi = -math.atan(w * tau)
+        t = np.linspace(0.0, 5.0 * tau + 2.0 / self.frequency_hz, 4000)
+        decay = np.exp(-t / tau)
+        rate = R * (np.sin(w * t + phi) - math.sin(phi) * decay)
+        angle = (R / w) * (math.cos(phi) - np.cos(w * t + phi)) - R * math.sin(phi) * tau * (1.0 - decay)
+        return float(np.max(np.abs(rate))), float(np.max(np.abs(angle)))
 
 
 def check_excitations(
@@ -83,6 +109,43 @@ def check_excitations(
             )
 
 
+def check_motion(
+    excitations: Sequence[AxisExcitation],
+    plants: Mapping[str, AxisParameters],
+    max_rate_deg_s: float,
+    max_travel_deg: float,
+) -> None:
+    """Refuse an excitation that would move an axis faster or further than the rig allows.
+
+    The motion is predicted on ``plants`` (the rig file's plant of each
+    axis: what the bench knows of the gimbal before it is identified). The
+    current limit alone lets 4 A into the paper's elevation: up to 876 deg/s
+    (beyond a STIM300's 400) and 113 deg from where it starts.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the axis, the excitation, the predicted motion and the key it exceeds.
+    """
+    for e in excitations:
+        rate_rad_s, angle_rad = e.predicted_motion(plants[e.axis])
+        rate_deg_s, travel_deg = math.degrees(rate_rad_s), math.degrees(angle_rad)
+        over = [
+            f"{what} = {limit:g}"
+            for what, value, limit in (
+                ("max_rate_deg_s", rate_deg_s, max_rate_deg_s),
+                ("max_travel_deg", travel_deg, max_travel_deg),
+            )
+            if value > limit
+        ]
+        if over:
+            raise ConfigError(
+                f"excitation {e.amplitude_A:g} A at {e.frequency_hz:g} Hz on {e.axis} would turn it at up to "
+                f"{rate_deg_s:.0f} deg/s and {travel_deg:.1f} deg from where it starts on the rig file's plant, beyond "
+                f"[identification] {' and '.join(over)}: lower the amplitude or raise the frequency"
+            )
+
+
 def identification_procedure(
     excitations: Sequence[AxisExcitation],
     sample_time_s: float,
@@ -90,6 +153,13 @@ def identification_procedure(
     max_samples: int,
 ) -> Procedure:
     """The sines on, then hold until ``converged()`` or ``max_samples`` samples.
+
+    Each starts at phase 0: a smooth start. A sine started where the steady
+    rate passes through zero (no drift of the angle) begins with a current
+    step, and one ramped in over a period or two spreads its spectrum: on
+    the built-in emulator's exact gyro delay both made the default lag
+    model inadequate (innovations correlated), so the drift is bounded
+    instead (:func:`check_motion`).
 
     ``converged`` is asked from the procedure's thread every few ms (a live
     consumer's flag: it must be cheap and never block). The final safe step

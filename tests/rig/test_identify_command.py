@@ -194,6 +194,55 @@ def test_one_axis_at_a_time_and_merging_into_a_plant_file(tmp_path: Path) -> Non
 
 
 @pytest.mark.slow
+def test_the_motion_the_excitation_check_predicts_is_the_motion_the_emulator_makes(tmp_path: Path) -> None:
+    """The refusal of too fast or too far an excitation rests on a closed form
+    (first order, no gyro); the emulator's truth has the gyro's dynamics, its
+    delay and noise, integrated sample by sample. Started from rest, the
+    elevation walks off to 28 deg at 1 A and 3.3 Hz."""
+    cfg = emulator(PAPER)
+    slow = ConvergenceCriterion(4e-4, 4e-4, 0.25, min_time_s=1.5)  # 1.5 s of motion: past the drift's transient
+    out = identify_session(session(cfg, tmp_path), duration_s=3.0, criterion=slow)
+    rows = read_samples(out.run_dir)
+    assert rows.size >= 3000
+    for axis, rate_deg_s, travel_deg in (("az", 81, 10.8), ("el", 219, 28.1)):
+        e = out.axes[axis].excitation
+        predicted_rate, predicted_angle = e.predicted_motion(cfg.axis_parameters(axis))
+        assert (round(math.degrees(predicted_rate)), round(math.degrees(predicted_angle), 1)) == (rate_deg_s, travel_deg)
+        rate = np.asarray(rows[f"rate_{axis}_rad_s"])
+        angle = np.cumsum(rate) * 5e-4
+        assert np.abs(angle).max() == pytest.approx(predicted_angle, rel=0.03), axis
+        assert np.abs(rate).max() == pytest.approx(predicted_rate, rel=0.05), axis  # the gyro noise on the peak
+
+
+@pytest.mark.slow
+def test_an_excitation_lost_in_the_gyro_noise_leaves_the_guesses_and_is_not_written(tmp_path: Path) -> None:
+    """0.01 A for 0.6 s: the filter never released azimuth's J and B_v (the
+    lighter elevation moved enough), its estimates stayed the initial guesses
+    (twice the truth), the white innovations of an unexcited model called it
+    "adequate", and design --plant took it."""
+    guesses = {a: (2.0 * J, 2.0 * B) for a, (J, B) in PAPER.items()}
+    out = identify_session(session(emulator(PAPER), tmp_path), duration_s=0.6, amplitude_A=0.01, initial_guesses=guesses)
+    assert not out.written and out.plant_path is None
+    assert out.problem == (
+        "the filter never updated J and B_v of az: the rate never rose out of the gyro noise, so the estimates "
+        "are the initial guesses; raise the amplitude (--amplitude-A) or the duration (--duration)"
+    )
+    az = out.axes["az"].result
+    assert az.parameters_released_at_s is None and az.inertia is not None
+    assert az.inertia.value == guesses["az"][0]  # the guess, to the last digit
+    assert not (out.run_dir / "plant-parameters.json").exists()
+    assert (out.run_dir / "identification.json").is_file()  # the evidence is kept
+
+
+@pytest.mark.slow
+def test_estimates_that_have_not_converged_are_not_written(tmp_path: Path) -> None:
+    out = identify_session(session(emulator(PAPER), tmp_path), ("az",), duration_s=0.6, amplitude_A=0.3)
+    assert out.axes["az"].result.parameters_released_at_s is not None
+    assert out.axes["az"].result.converged_at_s is None
+    assert not out.written and out.problem.startswith("az not converged within 0.6 s (the criterion's sigma and drift")
+
+
+@pytest.mark.slow
 def test_coulomb_friction_is_flagged_by_the_default_model_and_not_written(tmp_path: Path) -> None:
     cfg = emulator(PAPER, coulomb_az_Nm=0.2)
     out = identify_session(session(cfg, tmp_path), duration_s=3.0)
@@ -316,8 +365,15 @@ def test_cli_an_inadequate_session_exits_1_with_the_evidence_kept(tmp_path: Path
         (["--axis", "roll"], "--axis 'roll': must be az, el or both"),
         (["--frequency-el-hz", "1500"], "below the Nyquist frequency 1000 Hz"),
         (["--guess-az", "0.2"], "initial guess of az [0.2] must be J B_v or J B_v F_c"),
+        # within the current limit, but the paper's azimuth would turn at up to 323 deg/s (a STIM300 reads 400)
+        (["--amplitude-A", "4"], "excitation 4 A at 4 Hz on az would turn it at up to 323 deg/s and 43.4 deg from "
+         "where it starts on the rig file's plant, beyond [identification] max_rate_deg_s = 300: lower the amplitude "
+         "or raise the frequency"),
+        # and the elevation at 2 Hz would walk off 52.5 deg (the drift of the start from rest, then the swing)
+        (["--axis", "el", "--frequency-el-hz", "2"], "excitation 1 A at 2 Hz on el would turn it at up to 280 deg/s "
+         "and 52.5 deg from where it starts on the rig file's plant, beyond [identification] max_travel_deg = 45:"),
     ],
-)
+)  # fmt: skip
 def test_cli_bad_input_is_one_line_and_nothing_written(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str], message: str
 ) -> None:
@@ -383,6 +439,34 @@ def test_a_malformed_plant_file_is_one_clear_error(tmp_path: Path) -> None:
         with pytest.raises(ConfigError) as info:
             with_plant_parameters(DEFAULT, path)
         assert str(info.value) == f"plant file {path}: {message}"
+
+
+@pytest.mark.parametrize(
+    ("evidence", "why"),
+    [
+        ({"adequacy": "inadequate"}, "adequacy = 'inadequate': the identification found its model does not fit the data"),
+        ({"data": {"identification": {"parameters_released_at_s": None, "converged_at_s": None}}},
+         "data.identification.parameters_released_at_s = null: the filter never updated J and B_v, they are its "
+         "initial guesses"),
+        ({"data": {"identification": {"parameters_released_at_s": 0.1, "converged_at_s": None}}},
+         "data.identification.converged_at_s = null: the estimates had not converged"),
+    ],
+)  # fmt: skip
+def test_design_refuses_a_plant_file_whose_own_evidence_says_it_is_no_result(
+    tmp_path: Path, evidence: dict[str, object], why: str
+) -> None:
+    """An older or edited file: identify no longer writes these, design took them."""
+    entry = {"inertia_kgm2": 0.3472, "inertia_std_kgm2": 0.3, "viscous_friction_Nms_per_rad": 2.3,
+             "viscous_friction_std_Nms_per_rad": 3.2, **evidence}  # fmt: skip
+    path = tmp_path / "plant.json"
+    path.write_text(json.dumps({"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"el": entry}}))
+    with pytest.raises(ConfigError) as info:
+        with_plant_parameters(DEFAULT, path)
+    assert str(info.value) == f"plant file {path}: [axes.el] {why}: identify this axis again"
+    entry.pop("adequacy", None)
+    entry["data"] = {"identification": {"parameters_released_at_s": 0.1, "converged_at_s": 0.9}}
+    path.write_text(json.dumps({"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"el": entry}}))
+    assert with_plant_parameters(DEFAULT, path).axes.el.inertia_kgm2 == 0.3472  # a converged one is taken
 
 
 def test_design_with_a_malformed_plant_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
