@@ -51,6 +51,8 @@ import numpy as np
 from controller.delay_aware import DesignMethod
 from controller.errors import ArtifactError
 from controller.plant import AxisParameters
+from controller.robustness import is_stable, sampled_loop_sensitivities
+from controller.sampled_data import LoopDelay
 
 SCHEMA = "gimbal-rig/controller"
 SCHEMA_VERSION = 1
@@ -154,6 +156,7 @@ def check_fits(
     sample_time_s: float,
     where: str = "rig",
     plant: tuple[AxisParameters, AxisParameters] | None = None,
+    loop: tuple[ct.StateSpace, LoopDelay] | None = None,
 ) -> None:
     """Refuse an artifact designed for another sample time, one whose design
     found its own sampled-data loop unstable, or (``plant``: the (azimuth,
@@ -164,6 +167,12 @@ def check_fits(
     for, the hold and the computation delay at its rate) say whether the loop
     it closes is stable. An unstable one would drive the gimbal until the
     saturation watchdog stops it.
+
+    ``loop`` (the caller's plant, continuous, and its computation delay):
+    the loop the artifact's discrete controller closes with it, through the
+    hold and the delay, must be stable. That is computed here, not read from
+    the file: a sign, an output order or a matrix changed after the design
+    shows, whatever the file says of itself.
 
     An acceptance judges the measured S_o against the nominal plant: on a
     controller designed for other parameters (an identified plant file) its
@@ -188,6 +197,16 @@ def check_fits(
             "computation delay; robustness.discrete.closed_loop_stable = false): design again for another rate, "
             "delay or method"
         )
+    if loop is not None:
+        loop_plant, delay = loop
+        sensitivity, _ = sampled_loop_sensitivities(loop_plant, artifact.discrete, delay.samples, delay.fraction)
+        if not is_stable(sensitivity):
+            raise ArtifactError(
+                f"controller artifact {artifact.path or ''}: its discrete controller closes an unstable loop with the "
+                f"{where}'s plant ({1 / artifact.sample_time_s:g} Hz, {delay} of computation delay): its matrices are "
+                "not a stabilizing controller of this gimbal (a sign, the axis order or a value changed after the "
+                "design?); design again for this rig"
+            )
     if plant is None:
         return
     differences = []

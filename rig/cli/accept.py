@@ -116,7 +116,9 @@ def main(args: argparse.Namespace) -> int:
             from rig.config.artifact_file import load_artifact
             from rig.jobs.accept import designed_plant
 
-            check_fits(load_artifact(args.controller), cfg.rig.sample_time_s, plant=designed_plant(cfg))
+            check_fits(
+                load_artifact(args.controller), cfg.rig.sample_time_s, plant=designed_plant(cfg), loop=cfg.sampled_loop()
+            )
         if args.check_polarity:
             polarity.check_pulse_options(args, cfg)
             if not polarity.run_check(args, session, "gimbal-rig accept"):

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -43,6 +43,11 @@ from rig.emulator.config import Wiring
 from rig.emulator.faults import parse_faults
 from rig.emulator.profiles import PROFILES, profile_named
 from rig.errors import ConfigError
+
+if TYPE_CHECKING:
+    import control as ct
+
+    from controller.sampled_data import LoopDelay
 
 
 @dataclass(frozen=True)
@@ -514,6 +519,11 @@ class RigConfig:
     def gyro_mapping(self) -> AxisMapping:
         """Which gyro channel (and sign) measures each axis."""
         return AxisMapping.from_strings(self.gyro.azimuth_channel, self.gyro.elevation_channel)
+
+    def sampled_loop(self) -> tuple[ct.StateSpace, LoopDelay]:
+        """The rig's plant (continuous, eq 11 per axis and the coupling) and the computation delay its loop has."""
+        spec = self.design_spec()
+        return spec.plant(), spec.loop_delay
 
     def design_spec(
         self, design: int | None = None, rho: float | None = None, method: DesignMethod | None = None

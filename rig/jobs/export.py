@@ -55,7 +55,7 @@ def export_to_directory(cfg: RigConfig, controller_path: Path, out_dir: Path, pr
         If the prefix is not a C identifier.
     """
     artifact = load_artifact(controller_path)
-    check_fits(artifact, cfg.rig.sample_time_s)
+    check_fits(artifact, cfg.rig.sample_time_s, loop=cfg.sampled_loop())
     ctrl = runtime_controller(cfg, artifact, AntiWindup.OBSERVER)
     lim = cfg.rig.limits
     sd = artifact.robustness.get("discrete") or {}

@@ -68,11 +68,11 @@ def run_controller(
             f"duration {duration_s!r} s is shorter than one sample period ({cfg.rig.sample_time_s:g} s)"
         )
     if controller_path is not None:  # a bad artifact is refused before a run directory is made
-        check_fits(load_artifact(controller_path), cfg.rig.sample_time_s)
+        check_fits(load_artifact(controller_path), cfg.rig.sample_time_s, loop=cfg.sampled_loop())
     run_dir = session.new_run_directory(label)
     path = controller_for(cfg, controller_path, run_dir)
     artifact = load_artifact(path)
-    check_fits(artifact, cfg.rig.sample_time_s)
+    check_fits(artifact, cfg.rig.sample_time_s, loop=cfg.sampled_loop())
     return session.run(
         runtime_controller(cfg, artifact, anti_windup),
         duration_s=duration_s,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -199,6 +200,38 @@ def test_a_controller_whose_sampled_loop_is_unstable_is_written_but_run_accept_a
         code = main([command, "--config", str(rig), "--controller", str(controller), *extra])
         assert (code, capsys.readouterr().err) == (2, f"gimbal-rig {command}: {refusal}")
     assert not (tmp_path / "runs").exists() and not (tmp_path / "c").exists()  # refused before anything was made
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "edit",
+    [
+        pytest.param(lambda d: {k: [[-v for v in row] for row in d[k]] for k in ("C", "D")}, id="sign-of-K"),
+        pytest.param(lambda d: {k: d[k][::-1] for k in ("C", "D")}, id="az-el-outputs-swapped"),
+        pytest.param(lambda d: {"B": [[10.0 * v for v in row] for row in d["B"]]}, id="B-times-10"),
+    ],
+)
+def test_an_artifact_edited_after_its_design_is_refused_by_the_loop_it_would_close(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], edit: Any
+) -> None:
+    """Each edit loads (shapes, finite, a stable controller) and its file still
+    says its design passed; the loop with the rig's plant, computed at the
+    check, is unstable."""
+    out = tmp_path / "out"
+    assert main(["design", "--no-compare", "--out", str(out), "--no-plots"]) == 0
+    doc = json.loads((out / "controller.json").read_text())
+    doc["discrete"].update(edit(doc["discrete"]))
+    edited = tmp_path / "edited.json"
+    edited.write_text(json.dumps(doc))
+    load_artifact(edited)  # a well-formed artifact
+    capsys.readouterr()
+    assert main(["run", "--lockstep", "--duration", "0.1", "--controller", str(edited), "--runs", str(tmp_path / "runs")]) == 2
+    assert capsys.readouterr().err == (
+        f"gimbal-rig run: controller artifact {edited}: its discrete controller closes an unstable loop with the rig's "
+        "plant (2000 Hz, 1 sample(s) of computation delay): its matrices are not a stabilizing controller of this "
+        "gimbal (a sign, the axis order or a value changed after the design?); design again for this rig\n"
+    )
+    assert not (tmp_path / "runs").exists()
 
 
 def test_design_rejects_a_design_other_than_1_or_2(capsys: pytest.CaptureFixture[str]) -> None:
