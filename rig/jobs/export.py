@@ -25,8 +25,9 @@ from controller.artifact import check_fits
 from controller.export_c import CExport, export_c, float_error_bound
 from controller.runtime import AntiWindup, RuntimeController
 from rig.config.artifact_file import load_artifact
+from rig.config.files import make_directory
 from rig.config.rigfile import RigConfig
-from rig.errors import CompilerError
+from rig.errors import CompilerError, RecordError
 from rig.jobs.run import runtime_controller
 
 #: The flags the export is checked with: strict ISO C99 (GCC's ISO modes do
@@ -72,11 +73,14 @@ def export_to_directory(cfg: RigConfig, controller_path: Path, out_dir: Path, pr
         f"limits from {cfg.source}: +-{lim.current_limit_A:g} A, {lim.slew_limit_A_per_s:g} A/s; observer anti-windup",
     ]
     export = export_c(ctrl, prefix, description)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    make_directory(out_dir, "export folder")
     paths = []
     for name, text in export.files().items():
         path = out_dir / name
-        path.write_text(text)
+        try:
+            path.write_text(text)
+        except OSError as exc:
+            raise RecordError(f"{path} cannot be written ({exc.strerror or exc})") from None
         paths.append(path)
     return ExportOutputs(export, ctrl, paths)
 

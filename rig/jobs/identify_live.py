@@ -464,10 +464,10 @@ class LiveIdentification:
     def finish(self, timeout_s: float = 60.0) -> LiveOutcome:
         """Wait for the consumer's results (it finishes what it has after the loop ended).
 
-        Raises
-        ------
-        TimeoutError
-            It sent nothing within ``timeout_s`` beyond what its backlog needs.
+        A consumer that sends nothing within ``timeout_s`` (beyond what its
+        backlog needs) or ended without a result gives a failed outcome (its
+        ``error`` says which): the session then writes its evidence and
+        reports it in one line, as for any failed identification.
         """
         if self._outcome is not None:
             return self._outcome
@@ -479,7 +479,8 @@ class LiveIdentification:
                 )
                 return self._outcome
             if time.monotonic() > deadline:
-                raise TimeoutError(f"the live identification sent no result within {timeout_s:g} s")
+                self._outcome = _failed(f"the live identification sent no result within {timeout_s:g} s")
+                return self._outcome
         try:
             self._outcome = self._conn.recv()
         except EOFError:

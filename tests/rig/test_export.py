@@ -207,6 +207,16 @@ def test_export_of_a_bad_prefix_is_one_line(tmp_path: Path, capsys: pytest.Captu
     assert err.startswith("gimbal-rig export: prefix 'a-b' must be a C identifier") and err.count("\n") == 1
 
 
+def test_export_into_a_file_instead_of_a_folder_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    design_to_directory(DEFAULT, tmp_path / "d", plots=False)
+    in_the_way = tmp_path / "c"
+    in_the_way.write_text("not a folder")
+    code = main(["export", "--controller", str(tmp_path / "d" / "controller.json"), "--c", str(in_the_way)])
+    assert (code, capsys.readouterr().err) == (
+        2, f"gimbal-rig export: export folder {in_the_way}: a file is in the way, a folder is needed\n"
+    )
+
+
 @pytest.mark.slow
 def test_export_refuses_an_artifact_of_another_rate(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], delay_aware_1khz: tuple[Path, RuntimeController]

@@ -36,7 +36,7 @@ from rig.config.rigfile import DEFAULT, RigConfig
 from rig.emulator.config import TimeMode
 from rig.errors import ConfigError, IdentificationFailedError
 from rig.jobs.identify import IdentifyOutcome, identify_session
-from rig.jobs.identify_live import AxisSnapshot, status_text
+from rig.jobs.identify_live import AxisSnapshot, LiveIdentification, status_text
 from rig.loop.cycle import StopReason
 from rig.session.runlog import read_samples
 from rig.session.session import Session
@@ -382,6 +382,27 @@ def test_cli_bad_input_is_one_line_and_nothing_written(
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1, err
     assert not out.exists()
+
+
+def test_a_consumer_that_hangs_is_a_failed_outcome_not_a_traceback() -> None:
+    """finish() raised TimeoutError, which no command catches: a traceback,
+    and no identification.json. A failed outcome goes the way of any failed
+    identification (the evidence written, one line)."""
+
+    class Silent:
+        def poll(self, timeout_s: float) -> bool:
+            return False
+
+    class Alive:
+        exitcode = None
+
+        def is_alive(self) -> bool:
+            return True
+
+    live = object.__new__(LiveIdentification)
+    live._outcome, live._conn, live._process = None, Silent(), Alive()  # type: ignore[assignment]
+    outcome = live.finish(timeout_s=0.1)
+    assert outcome.error == "the live identification sent no result within 0.1 s" and outcome.results == {}
 
 
 def test_the_identification_section_of_the_rig_file_is_validated(tmp_path: Path) -> None:
