@@ -199,7 +199,7 @@ class IdentificationResult:
 
     Attributes
     ----------
-    time_s : the time of each sample (k T), shape (N,)
+    time_s : the time of each sample on the gyro's clock (k T, lost samples counted), shape (N,)
     inertia_kgm2, inertia_std_kgm2 : J and its filter σ after each sample's update
     viscous_friction_Nms_per_rad, viscous_friction_std_Nms_per_rad : the same for B_v
     innovation_rad_s : y_k minus the predicted x1, per sample
@@ -285,7 +285,8 @@ class IdentificationResult:
 
 
 class _History:
-    """Per-sample rows [theta (p), the upper triangle of its covariance, nu, S], grown by doubling."""
+    """Per-sample rows [theta (p), the upper triangle of its covariance, nu, S], grown by doubling,
+    and each sample's time in sample periods (lost samples included)."""
 
     def __init__(self, p: int, capacity: int) -> None:
         self.p = p
@@ -293,11 +294,14 @@ class _History:
         self._flat = np.ravel_multi_index(self._iu, (p, p))
         self.width = p + self._flat.size + 2
         self.rows = np.empty((max(capacity, 16), self.width))
+        self.periods = np.empty(self.rows.shape[0], dtype=np.int64)
         self.n = 0
 
-    def append(self, theta: np.ndarray, cov: np.ndarray, nu: float, S: float) -> None:
+    def append(self, theta: np.ndarray, cov: np.ndarray, nu: float, S: float, period: int) -> None:
         if self.n == self.rows.shape[0]:
             self.rows = np.concatenate([self.rows, np.empty_like(self.rows)])
+            self.periods = np.concatenate([self.periods, np.empty_like(self.periods)])
+        self.periods[self.n] = period
         row = self.rows[self.n]
         p = self.p
         row[:p] = theta
@@ -398,6 +402,8 @@ class OnlineIdentifier:
         self._converged = False
         self._converged_at: int | None = None
         self._failure: FilterDivergedError | None = None
+        self._held_A = 0.0  # the current applied from the last sample fed
+        self._periods = 0  # sample periods since the first sample (lost ones included)
 
     # -- feeding ------------------------------------------------------------------
 
@@ -413,48 +419,80 @@ class OnlineIdentifier:
         if self.reference_structure is not None:
             self._reference = ParameterEKF(*args, rate_rad_s, structure=self.reference_structure, initial_coulomb_Nm=F0)
 
-    def feed(self, current_ref_A: float, rate_rad_s: float) -> None:
+    def feed(self, current_ref_A: float, rate_rad_s: float, lost_before: int = 0) -> None:
         """One sample: its measured rate and the current reference applied from it to the next.
+
+        Parameters
+        ----------
+        current_ref_A : u_k, applied from this sample to the next
+        rate_rad_s : y_k, measured before u_k acts
+        lost_before : gyro samples lost between the previous sample and this
+            one (the log's ``lost_samples``). Nothing was sent for them, so
+            the drive held the previous current over ``lost_before + 1``
+            periods: the filters predict that many times before this update.
+            Fed as one period apart, a loss reads as a jump in the rate that
+            the model cannot make (the consistency test then blames the model,
+            and J comes out low).
 
         Raises
         ------
         FilterDivergedError
             A filter diverged (now or before).
+        IdentificationError
+            ``lost_before`` negative.
         """
         if self._failure is not None:
             raise self._failure
+        if lost_before < 0:
+            raise IdentificationError(f"lost_before must be >= 0, got {lost_before!r}")
         if self._filter is None:
             self._start(float(rate_rad_s))
+            lost_before = 0  # no earlier sample: nothing was held
         ekf = self._filter
         assert ekf is not None
         try:
+            for _ in range(lost_before):
+                ekf.predict(self._held_A)
+                if self._reference is not None:
+                    self._reference.predict(self._held_A)
+            self._periods += lost_before
             nu = ekf.update(rate_rad_s)
-            self._history.append(ekf.theta_view, ekf.theta_covariance_view, nu, ekf.innovation_variance_rad2_s2)
+            self._history.append(ekf.theta_view, ekf.theta_covariance_view, nu, ekf.innovation_variance_rad2_s2, self._periods)
             ekf.predict(current_ref_A)
             if self._reference is not None:
                 self._reference.step(current_ref_A, rate_rad_s)
         except FilterDivergedError as exc:
             self._failure = exc
             raise
+        self._held_A = current_ref_A
+        self._periods += 1
         n = self._history.n
         if n % self._every == 0:
             self._check_convergence(n)
 
-    def feed_block(self, current_ref_A: np.ndarray, rate_rad_s: np.ndarray) -> None:
-        """Several samples in order (a consumer catching up).
+    def feed_block(
+        self, current_ref_A: np.ndarray, rate_rad_s: np.ndarray, lost_before: np.ndarray | None = None
+    ) -> None:
+        """Several samples in order (a consumer catching up); ``lost_before`` as in :meth:`feed`.
 
         Raises
         ------
         IdentificationError
-            Arrays of different lengths, not one-dimensional or not finite.
+            Arrays of different lengths, not one-dimensional or not finite;
+            a negative or fractional lost count.
         FilterDivergedError
             A filter diverged.
         """
         u = np.asarray(current_ref_A, dtype=float)
         y = np.asarray(rate_rad_s, dtype=float)
         _check_arrays(u, y)
-        for uk, yk in zip(u.tolist(), y.tolist(), strict=True):
-            self.feed(uk, yk)
+        if lost_before is None:
+            for uk, yk in zip(u.tolist(), y.tolist(), strict=True):
+                self.feed(uk, yk)
+            return
+        lost = _lost_counts(lost_before, u.size)
+        for uk, yk, nk in zip(u.tolist(), y.tolist(), lost, strict=True):
+            self.feed(uk, yk, nk)
 
     # -- polling --------------------------------------------------------------------
 
@@ -481,7 +519,7 @@ class OnlineIdentifier:
             np.all(std <= c.relative_std * scale) and np.all(drift <= c.relative_drift * scale)
         )
         if self._converged and self._converged_at is None:
-            self._converged_at = n
+            self._converged_at = int(self._history.periods[n - 1]) + 1
 
     @property
     def converged(self) -> bool:
@@ -490,7 +528,7 @@ class OnlineIdentifier:
 
     @property
     def converged_at_s(self) -> float | None:
-        """When the criterion first held (None: not yet)."""
+        """When the criterion first held (None: not yet), on the gyro's clock (lost samples included)."""
         return None if self._converged_at is None else self._converged_at * self.sample_period_s
 
     def _estimates(self) -> tuple[ParameterEstimate, ...]:
@@ -531,11 +569,15 @@ class OnlineIdentifier:
         rows = h.rows[h.n - w : h.n]
         nis = float(np.mean(rows[:, -2] ** 2 / rows[:, -1])) if w else math.nan
         T = self.sample_period_s
-        released = ekf.parameters_released_at
         return LiveEstimate(
-            h.n, h.n * T, est[0], est[1], est[2] if len(est) > 2 else None, self._converged,
-            self.converged_at_s, None if released < 0 else released * T, nis,
+            h.n, self._periods * T, est[0], est[1], est[2] if len(est) > 2 else None, self._converged,
+            self.converged_at_s, self._released_at_s(), nis,
         )  # fmt: skip
+
+    def _released_at_s(self) -> float | None:
+        """When the filter released the parameters (None: never), on the gyro's clock."""
+        released = self._filter.parameters_released_at if self._filter is not None else -1
+        return None if released < 0 else float(self._history.periods[released]) * self.sample_period_s
 
     def result(self) -> IdentificationResult:
         """Everything so far: the histories, the final estimates, the consistency verdict.
@@ -567,9 +609,8 @@ class OnlineIdentifier:
         T = self.sample_period_s
         coulomb = self.structure.coulomb
         report = innovation_consistency(rows[:, -2], rows[:, -1], T, self.consistency_settings)
-        released = ekf.parameters_released_at
         return IdentificationResult(
-            time_s=np.arange(h.n) * T,
+            time_s=h.periods[: h.n] * T,
             inertia_kgm2=values[:, 0].copy(),
             inertia_std_kgm2=stds[:, 0].copy(),
             viscous_friction_Nms_per_rad=values[:, 1].copy(),
@@ -587,7 +628,7 @@ class OnlineIdentifier:
             reference_structure=self.reference_structure,
             consistency=report,
             converged_at_s=self.converged_at_s,
-            parameters_released_at_s=None if released < 0 else released * T,
+            parameters_released_at_s=self._released_at_s(),
             initial_guess=dict(self.initial_guess),
         )
 
@@ -601,6 +642,15 @@ def _check_arrays(u: np.ndarray, y: np.ndarray) -> None:
         raise IdentificationError(f"current_ref_A and rate_rad_s must have the same length, got {u.size} and {y.size}")
     if not (np.isfinite(u).all() and np.isfinite(y).all()):
         raise IdentificationError("current_ref_A and rate_rad_s must be finite (no NaN or inf)")
+
+
+def _lost_counts(lost_before: np.ndarray, n: int) -> list[int]:
+    lost = np.asarray(lost_before, dtype=float)
+    if lost.shape != (n,):
+        raise IdentificationError(f"lost_before must have one count per sample ({n}), got shape {lost.shape}")
+    if not (np.isfinite(lost).all() and (lost >= 0).all() and (lost == np.round(lost)).all()):
+        raise IdentificationError("lost_before must be whole numbers >= 0 (samples lost before each sample)")
+    return [int(v) for v in lost.tolist()]
 
 
 def identify_axis(
@@ -619,6 +669,7 @@ def identify_axis(
     criterion: ConvergenceCriterion | None = None,
     consistency: ConsistencySettings | None = None,
     estimate_model_error: bool = True,
+    lost_before: np.ndarray | None = None,
 ) -> IdentificationResult:
     """Run the CD-EKF over recorded data of one axis (:class:`OnlineIdentifier` over a log).
 
@@ -635,6 +686,8 @@ def identify_axis(
     initial_coulomb_Nm : the guess of F_c (with the Coulomb term)
     criterion, consistency : see :class:`ConvergenceCriterion`, :class:`~identification.consistency.ConsistencySettings`
     estimate_model_error : also run the reference model for the model error
+    lost_before : the gyro samples lost before each sample (the log's
+        ``lost_samples``; default none), see :meth:`OnlineIdentifier.feed`
 
     Returns
     -------
@@ -662,8 +715,9 @@ def identify_axis(
         capacity_s=u.size * float(sample_period_s),
     )  # fmt: skip
     n = u.size
-    for k, (uk, yk) in enumerate(zip(u.tolist(), y.tolist(), strict=True)):
-        ident.feed(uk, yk)
+    lost = [0] * n if lost_before is None else _lost_counts(lost_before, n)
+    for k, (uk, yk, nk) in enumerate(zip(u.tolist(), y.tolist(), lost, strict=True)):
+        ident.feed(uk, yk, nk)
         if progress is not None and ((k + 1) % progress_every == 0 or k + 1 == n):
             progress(k + 1, n)
     return ident.result()

@@ -144,7 +144,7 @@ class LiveOutcome:
     stopped_on_convergence : it stopped feeding because every axis had converged
     max_backlog_rows : the most rows that waited for it at once
     behind_episodes : how often the backlog exceeded :data:`BEHIND_S` (and it caught up)
-    lost_samples : gyro samples lost within the fed rows (the filters assume none)
+    lost_samples : gyro samples lost within the fed rows (the filters predict over them with the current held)
     cpu_s : the consumer's CPU time
     feed_cpu_s : of which feeding the live filters (what has to keep up with the loop)
     """
@@ -240,12 +240,12 @@ def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, 
                 time.sleep(_IDLE_S)
                 continue
             rows = reader.rows(fed, stop)
-            lost += int(np.count_nonzero(rows[:, lost_column]))
             for start in range(0, rows.shape[0], chunk):
                 block = rows[start : start + chunk]
+                lost += int(block[:, lost_column].sum())  # of the rows fed, not of those read
                 for i, (ident, (cu, cy)) in enumerate(zip(idents, columns, strict=True)):
                     try:
-                        ident.feed_block(block[:, cu], block[:, cy])
+                        ident.feed_block(block[:, cu], block[:, cy], block[:, lost_column])
                     except FilterDivergedError as exc:
                         raise _AxisDivergedError(plan.axes[i].axis, exc) from exc
                 fed += block.shape[0]
@@ -267,7 +267,7 @@ def _consume(plan: LivePlan, stream_name: str, capacity: int, status_name: str, 
             try:
                 live = ident.result()
                 ref = a.identifier(T, fed * T, reference_structure_for(a.structure))
-                ref.feed_block(rows[:, cu], rows[:, cy])
+                ref.feed_block(rows[:, cu], rows[:, cy], rows[:, lost_column])
                 results[a.axis] = _with_model_error(live, ref.result())
             except FilterDivergedError as exc:
                 raise _AxisDivergedError(a.axis, exc) from exc

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from identification.consistency import Adequacy
 from identification.ekf import AxisModel, ParameterEKF
 from identification.errors import FilterDivergedError, IdentificationError
 from identification.model import DelayModel, ModelStructure
@@ -145,6 +146,57 @@ def test_after_a_divergence_every_call_raises(log: tuple[np.ndarray, np.ndarray]
         with pytest.raises(FilterDivergedError) as again:
             call()
         assert again.value is first.value
+
+
+def _with_lost_samples(every: int, seconds: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A log of which every ``every``-th gyro sample was lost: nothing was sent
+    for it, so the drive held the previous current over two periods. Returns
+    the kept (u, y, lost_before) and the whole (u, y) the gyro would have given."""
+    u = sine(seconds)
+    lost = np.zeros(u.size, dtype=bool)
+    lost[5::every] = True
+    for k in np.flatnonzero(lost):
+        u[k] = u[k - 1]
+    y = measured_rates(u, seed=3)
+    kept = ~lost
+    return u[kept], y[kept], np.roll(lost, 1)[kept].astype(int), u, y
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("structure", [ModelStructure(), ModelStructure(delay=DelayModel.SAMPLES)], ids=["lag", "samples"])
+def test_lost_samples_are_predicted_over_with_the_current_held(structure: ModelStructure) -> None:
+    """One sample in 20 lost: fed with the log's lost counts, the estimates are
+    those of the whole data to within 0.05 % and the model is adequate; fed as
+    one period apart, the gap reads as a jump no model makes (J 5 % low, the
+    model blamed)."""
+    u, y, lost_before, u_all, y_all = _with_lost_samples(20)
+    assert lost_before.sum() == 200
+    whole = identify_axis(AxisModel(), T_S, u_all, y_all, 0.5 * J, 2 * B, structure=structure)
+    fed = identify_axis(AxisModel(), T_S, u, y, 0.5 * J, 2 * B, structure=structure, lost_before=lost_before)
+    ignored = identify_axis(AxisModel(), T_S, u, y, 0.5 * J, 2 * B, structure=structure)
+    assert fed.inertia is not None and fed.viscous_friction is not None and fed.consistency is not None
+    assert fed.inertia.value == pytest.approx(whole.inertia.value, rel=5e-4)  # type: ignore[union-attr]
+    assert fed.viscous_friction.value == pytest.approx(whole.viscous_friction.value, rel=5e-4)  # type: ignore[union-attr]
+    assert abs(fed.inertia.value / J - 1.0) < 0.01
+    assert fed.consistency.verdict is Adequacy.ADEQUATE
+    # on the gyro's clock: the last sample at the whole log's end, the gaps in the time axis
+    assert fed.time_s[-1] == pytest.approx(whole.time_s[-1]) and fed.time_s.size == u.size
+    assert fed.converged_at_s is not None and fed.converged_at_s == pytest.approx(whole.converged_at_s, abs=0.03)  # type: ignore[arg-type]
+    assert ignored.inertia is not None and ignored.consistency is not None
+    assert ignored.inertia.value / J - 1.0 < -0.04
+    assert ignored.consistency.verdict is Adequacy.INADEQUATE
+
+
+def test_lost_counts_must_be_whole_and_one_per_sample() -> None:
+    ident = OnlineIdentifier(AxisModel(), T_S, J, B)
+    with pytest.raises(IdentificationError, match=r"lost_before must have one count per sample \(3\), got shape \(2,\)"):
+        ident.feed_block(np.zeros(3), np.zeros(3), np.zeros(2))
+    with pytest.raises(IdentificationError, match="lost_before must be whole numbers >= 0"):
+        ident.feed_block(np.zeros(2), np.zeros(2), np.array([0.0, -1.0]))
+    with pytest.raises(IdentificationError, match="lost_before must be whole numbers >= 0"):
+        ident.feed_block(np.zeros(2), np.zeros(2), np.array([0.5, 0.0]))
+    with pytest.raises(IdentificationError, match="lost_before must be >= 0, got -2"):
+        ident.feed(0.0, 0.0, -2)
 
 
 def test_bad_settings_are_refused() -> None:

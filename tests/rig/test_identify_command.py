@@ -235,6 +235,31 @@ def test_an_excitation_lost_in_the_gyro_noise_leaves_the_guesses_and_is_not_writ
 
 
 @pytest.mark.slow
+def test_lost_gyro_samples_are_bridged_with_the_current_the_drive_held(tmp_path: Path) -> None:
+    """One datagram in 20 dropped (each gap one sample, within the loop's limit
+    of lost samples in a row): the filters predict over each gap with the
+    current the drive held, and the result is the truth's as without losses."""
+    drops = tuple(f"gyro-drop@{k}" for k in range(105, 8000, 20))
+    cfg = emulator(PAPER)
+    cfg = dataclasses.replace(cfg, emulator=dataclasses.replace(cfg.emulator, faults=drops))
+    out = identify_session(session(cfg, tmp_path), ("az",), duration_s=3.0)
+    assert out.written, out.problem
+    # the losses within the rows fed (the consumer stops at convergence, the loop a little later)
+    fed_rows = read_samples(out.run_dir)[: out.live.fed]
+    lost = int(fed_rows["lost_samples"].sum())
+    assert lost > 20 and out.live.lost_samples == lost
+    assert fed_rows["lost_samples"].max() == 1  # one datagram a gap
+    assert out.axes["az"].result.time_s[-1] == pytest.approx((out.live.fed + lost - 1) / 2000)  # the gyro's clock
+    evidence = json.loads((out.run_dir / "identification.json").read_text())
+    assert evidence["live"]["lost_samples_in_data"] == lost
+    az = out.axes["az"]
+    assert az.verdict is Adequacy.ADEQUATE
+    assert az.result.inertia is not None and az.result.viscous_friction is not None
+    assert relative_error(az.result.inertia.value, PAPER["az"][0]) < 0.01
+    assert relative_error(az.result.viscous_friction.value, PAPER["az"][1]) < 0.02
+
+
+@pytest.mark.slow
 def test_estimates_that_have_not_converged_are_not_written(tmp_path: Path) -> None:
     out = identify_session(session(emulator(PAPER), tmp_path), ("az",), duration_s=0.6, amplitude_A=0.3)
     assert out.axes["az"].result.parameters_released_at_s is not None
