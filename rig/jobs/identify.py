@@ -344,6 +344,16 @@ def _problems(
         return "interrupted before the end: the estimates are not a result", notes
     if loop.fault:
         return f"the loop stopped on a fault ({loop.reason.value}: {loop.detail})", notes
+    # The filters are fed the current the loop applied; a drive at its own
+    # limit made less, and the estimates fit a motor weaker than the real one.
+    limited = {a: t for a, t in loop.drive_limited_time_by_axis_s.items() if a in results and t > 0.0}
+    if limited:
+        return (
+            "the drive of " + " and ".join(f"{a} limited its current itself for {t:.3g} s" for a, t in limited.items())
+            + " (statusword bit 11, internal limit active): the motor did not get the current the filter was fed; "
+            "lower the amplitude (--amplitude-A) or raise the drive's own current limit",
+            notes,
+        )
     bad = [o for o in results.values() if o.verdict is Adequacy.INADEQUATE]
     if bad:
         reasons = "; ".join(

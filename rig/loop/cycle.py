@@ -272,6 +272,9 @@ class LoopStats:
     saturated_samples: int = 0
     #: of those, samples in which a drive reported "internal limit active" (statusword bit 11)
     drive_limited_samples: int = 0
+    #: the same per drive
+    drive_limited_samples_az: int = 0
+    drive_limited_samples_el: int = 0
     stale_samples: int = 0
     stall_count: int = 0
     longest_stall_s: float = 0.0
@@ -307,6 +310,8 @@ class LoopResult:
     safe_stop: dict[str, object] = field(default_factory=dict)
     #: of ``saturated_time_s``, how long a drive limited its current itself (statusword bit 11)
     drive_limited_time_s: float = 0.0
+    #: the same per axis (``{"az": s, "el": s}``)
+    drive_limited_time_by_axis_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def fault(self) -> bool:
@@ -327,6 +332,7 @@ class LoopResult:
             "gyro_status": self.gyro_status,
             "saturated_time_s": self.saturated_time_s,
             "drive_limited_time_s": self.drive_limited_time_s,
+            "drive_limited_time_by_axis_s": self.drive_limited_time_by_axis_s,
             "rms_error_az_rad_s": self.rms_error_rad_s[0],
             "rms_error_el_rad_s": self.rms_error_rad_s[1],
             "latency_s": self.latency_s,
@@ -531,6 +537,7 @@ class ControlLoop:
             reason, detail = self._trip  # tripped while a stop was under way
         s = self.stats
         n = s.samples
+        T = self.settings.sample_time_s
         rms = s.rms_error_rad_s()
         return LoopResult(
             reason,
@@ -549,6 +556,7 @@ class ControlLoop:
             dict(self.status_policy.summary()),
             safe_stop,
             s.drive_limited_samples * self.settings.sample_time_s,
+            {"az": s.drive_limited_samples_az * T, "el": s.drive_limited_samples_el * T},
         )
 
     def _safe_stop(self) -> tuple[bool, dict[str, object]]:
@@ -717,8 +725,11 @@ class ControlLoop:
             sat_el = sat_el or clamp_el or drive_el.internal_limit
             if sat_az or sat_el:
                 stats.saturated_samples += 1
-                if drive_az.internal_limit or drive_el.internal_limit:
+                limited_az, limited_el = drive_az.internal_limit, drive_el.internal_limit
+                if limited_az or limited_el:
                     stats.drive_limited_samples += 1
+                    stats.drive_limited_samples_az += limited_az
+                    stats.drive_limited_samples_el += limited_el
                 if sat_since < 0:
                     sat_since = n_gyro
                 elif n_gyro - sat_since >= max_sat:

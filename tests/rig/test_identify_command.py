@@ -34,6 +34,7 @@ from rig.config.artifact_file import load_artifact
 from rig.config.plant_file import load_plant_parameters, with_plant_parameters
 from rig.config.rigfile import DEFAULT, RigConfig
 from rig.emulator.config import TimeMode
+from rig.emulator.profiles import PROFILES
 from rig.errors import ConfigError, IdentificationFailedError
 from rig.jobs.identify import IdentifyOutcome, identify_session
 from rig.jobs.identify_live import AxisSnapshot, LiveIdentification, status_text
@@ -257,6 +258,37 @@ def test_lost_gyro_samples_are_bridged_with_the_current_the_drive_held(tmp_path:
     assert az.result.inertia is not None and az.result.viscous_friction is not None
     assert relative_error(az.result.inertia.value, PAPER["az"][0]) < 0.01
     assert relative_error(az.result.viscous_friction.value, PAPER["az"][1]) < 0.02
+
+
+@pytest.mark.slow
+def test_a_drive_limiting_its_current_itself_is_refused_as_no_result(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """EPOS4-like drives whose own output current limit (0x3001:2, which the
+    master does not set) is 1.5 A of motor current, 0.75 A of i_ref: the 1 A
+    excitation is cut at each peak (statusword bit 11), at 1 kHz. The filters were fed
+    the 1 A the loop applied, so the estimates describe a weaker motor; the
+    consistency test saw it only as "the model does not fit", which sent the
+    operator to the wrong cause."""
+    monkeypatch.setitem(PROFILES, "epos4", dataclasses.replace(PROFILES["epos4"], max_current_permille=300))
+    cfg = emulator(PAPER)
+    cfg = dataclasses.replace(
+        cfg,
+        rig=dataclasses.replace(cfg.rig, sample_rate_hz=1000.0),  # the EPOS4's shortest cycle
+        emulator=dataclasses.replace(cfg.emulator, drive_profile="epos4"),
+    )
+    out = identify_session(session(cfg, tmp_path), ("az",), duration_s=2.0)
+    assert not out.written and out.plant_path is None
+    limited_s = out.loop.drive_limited_time_by_axis_s
+    assert limited_s["az"] > 0.1 and limited_s["el"] == 0.0  # the idle axis' drive never limited
+    assert out.problem == (
+        f"the drive of az limited its current itself for {limited_s['az']:.3g} s (statusword bit 11, internal "
+        "limit active): the motor did not get the current the filter was fed; lower the amplitude "
+        "(--amplitude-A) or raise the drive's own current limit"
+    )
+    summary = json.loads((out.run_dir / "summary.json").read_text())
+    assert summary["drive_limited_time_by_axis_s"] == limited_s
+    assert not (out.run_dir / "plant-parameters.json").exists()
 
 
 @pytest.mark.slow
