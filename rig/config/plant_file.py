@@ -29,6 +29,7 @@ overrides only the axes present.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, ClassVar
@@ -40,11 +41,29 @@ from rig.config.rigfile import RigConfig, inertia_setting, viscous_friction_sett
 from rig.config.schema import build, check_document, optional_section, setting
 from rig.errors import ConfigError
 
-__all__ = ["AXES", "AxisEstimate", "load_plant_parameters", "with_plant_parameters", "write_plant_parameters"]
+__all__ = [
+    "AXES",
+    "IDENTIFIED_THROUGH",
+    "AxisEstimate",
+    "load_plant_parameters",
+    "with_plant_parameters",
+    "write_plant_parameters",
+]
 
 SCHEMA = "gimbal-rig/plant-parameters"
 SCHEMA_VERSION = 2
 AXES = ("az", "el")
+
+#: The rig file's ``[plant]`` keys an identification's J and B_v rest on
+#: (the torque per ampere K_a K_t, and the gyro's model the filter used); an
+#: identification records them under ``data.plant``.
+IDENTIFIED_THROUGH = (
+    "amplifier_gain_A_per_A",
+    "torque_constant_Nm_per_A",
+    "gyro_natural_frequency_rad_s",
+    "gyro_damping",
+    "gyro_delay_s",
+)
 
 _VERSION_1 = (
     "version 1 spelled J_kgm2 and B_v_Nms_per_rad: identify again, or rename them inertia_kgm2 and "
@@ -157,6 +176,19 @@ def _no_result(e: AxisEstimate) -> str:
     return ""
 
 
+def _other_plant(e: AxisEstimate, cfg: RigConfig) -> str:
+    """The ``[plant]`` values the estimate was identified through that the rig file states otherwise ('' if none)."""
+    identified = e.data.get("plant")
+    if not isinstance(identified, dict):  # an older file, or written by hand
+        return ""
+    differences = []
+    for name in IDENTIFIED_THROUGH:
+        then, now = identified.get(name), getattr(cfg.plant, name)
+        if isinstance(then, int | float) and not isinstance(then, bool) and not math.isclose(then, now, rel_tol=1e-9):
+            differences.append(f"{name} = {then:g} (the rig file: {now:g})")
+    return ", ".join(differences)
+
+
 def write_plant_parameters(path: Path, estimates: dict[str, AxisEstimate], merge: bool = True) -> None:
     """Write ``estimates``; with ``merge`` an existing valid file's other axes are kept.
 
@@ -187,13 +219,22 @@ def with_plant_parameters(cfg: RigConfig, path: Path) -> RigConfig:
         axis' own evidence says it is no result: the model found inadequate,
         the parameters never updated by the filter (the initial guesses) or
         not converged. ``identify`` writes none of those; an older or edited
-        file may hold one.
+        file may hold one. Also if an axis was identified through other
+        ``[plant]`` values (``data.plant``: K_a, K_t, the gyro's model) than
+        ``cfg`` states: its J and B_v are in those values' terms.
     """
     estimates = load_plant_parameters(path)
     for axis, e in estimates.items():
         why = _no_result(e)
         if why:
             raise ConfigError(f"plant file {path}: [axes.{axis}] {why}: identify this axis again")
+        other = _other_plant(e, cfg)
+        if other:
+            raise ConfigError(
+                f"plant file {path}: [axes.{axis}] was identified through another [plant] than the rig file's "
+                f"{cfg.source}: {other}; J and B_v were estimated through those values (torque = K_a K_t i, the "
+                "gyro's model): identify again with this rig file, or design with the rig file it was identified with"
+            )
     axes = cfg.axes
     for axis, e in estimates.items():
         section = replace(

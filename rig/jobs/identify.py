@@ -44,7 +44,12 @@ from identification.errors import IdentificationError
 from identification.model import AxisModel, DelayModel, ModelStructure
 from identification.online import ConvergenceCriterion, IdentificationResult
 from rig.config.files import check_writable, write_json
-from rig.config.plant_file import AxisEstimate, load_plant_parameters, write_plant_parameters
+from rig.config.plant_file import (
+    IDENTIFIED_THROUGH,
+    AxisEstimate,
+    load_plant_parameters,
+    write_plant_parameters,
+)
 from rig.config.rigfile import RigConfig
 from rig.emulator.config import TimeMode
 from rig.errors import ConfigError, IdentificationFailedError, SafetyStopError
@@ -435,6 +440,9 @@ def _estimate(
         },
         "columns": [f"applied_{e.axis}_A", f"rate_{e.axis}_rad_s"],
         "initial_guess": dict(r.initial_guess),
+        # J and B_v are identified through these (torque = K_a K_t i, the gyro's
+        # model): a design on another rig file's values would misread them
+        "plant": {name: getattr(cfg.plant, name) for name in IDENTIFIED_THROUGH},
         "method": f"CD-EKF (eq 15) live beside the loop, model {r.structure.label}",
         "identification": r.document(),
         "identified_unix_s": time.time(),

@@ -131,9 +131,14 @@ def test_the_session_writes_the_result_with_both_uncertainties_and_the_evidence(
         assert "bias bound" in ident["estimates"]["J_kgm2"]["model_error_is"]
         assert entry["data"]["excitation"]["frequency_hz"] == {"az": 4.0, "el": 3.3}[axis]
         assert entry["data"]["stopped_on_convergence"] is True
-    # the file is what design reads
+        assert entry["data"]["plant"] == {
+            "amplifier_gain_A_per_A": 2.0, "torque_constant_Nm_per_A": 2.18, "gyro_natural_frequency_rad_s": 1646.0,
+            "gyro_damping": 0.8, "gyro_delay_s": 0.0045,
+        }  # fmt: skip
+    # the file is what design reads, with the rig file it was identified through
     loaded = load_plant_parameters(out.plant_path)
     assert loaded["el"].inertia_kgm2 == out.axes["el"].result.inertia.value  # type: ignore[union-attr]
+    assert with_plant_parameters(cfg, out.plant_path).axes.el.inertia_kgm2 == loaded["el"].inertia_kgm2
     # the excitation in the log: a sine on each axis at its own frequency, zero after the final step
     data = read_samples(out.run_dir)
     t = np.arange(data.size) / 2000
@@ -545,6 +550,31 @@ def test_design_refuses_a_plant_file_whose_own_evidence_says_it_is_no_result(
     entry["data"] = {"identification": {"parameters_released_at_s": 0.1, "converged_at_s": 0.9}}
     path.write_text(json.dumps({"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"el": entry}}))
     assert with_plant_parameters(DEFAULT, path).axes.el.inertia_kgm2 == 0.3472  # a converged one is taken
+
+
+def test_design_refuses_a_plant_file_identified_through_another_K_a_K_t_or_gyro(tmp_path: Path) -> None:
+    """J and B_v come out of torque = K_a K_t i and the gyro's model: a rig file
+    whose [plant] says otherwise would design for a gimbal the estimates are not of."""
+    identified = {name: getattr(DEFAULT.plant, name) for name in
+                  ("amplifier_gain_A_per_A", "torque_constant_Nm_per_A", "gyro_natural_frequency_rad_s",
+                   "gyro_damping", "gyro_delay_s")}  # fmt: skip
+    entry = {"inertia_kgm2": 0.3472, "inertia_std_kgm2": 3e-4, "viscous_friction_Nms_per_rad": 2.3,
+             "viscous_friction_std_Nms_per_rad": 3e-3, "data": {"plant": identified}}  # fmt: skip
+    path = tmp_path / "plant.json"
+    path.write_text(json.dumps({"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"az": entry}}))
+    assert with_plant_parameters(DEFAULT, path).axes.az.inertia_kgm2 == 0.3472
+    other = dataclasses.replace(DEFAULT, plant=dataclasses.replace(DEFAULT.plant, amplifier_gain_A_per_A=2.5, gyro_delay_s=0.003))
+    with pytest.raises(ConfigError) as info:
+        with_plant_parameters(other, path)
+    assert str(info.value) == (
+        f"plant file {path}: [axes.az] was identified through another [plant] than the rig file's {other.source}: "
+        "amplifier_gain_A_per_A = 2 (the rig file: 2.5), gyro_delay_s = 0.0045 (the rig file: 0.003); J and B_v were "
+        "estimated through those values (torque = K_a K_t i, the gyro's model): identify again with this rig file, "
+        "or design with the rig file it was identified with"
+    )
+    del entry["data"]
+    path.write_text(json.dumps({"schema": "gimbal-rig/plant-parameters", "schema_version": 2, "axes": {"az": entry}}))
+    assert with_plant_parameters(other, path).axes.az.inertia_kgm2 == 0.3472  # written by hand: nothing to compare
 
 
 def test_design_with_a_malformed_plant_file_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
