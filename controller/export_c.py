@@ -13,6 +13,13 @@ function with the clamp, the slew limit and the anti-windup of
   last +- limit·T, with the same NaN rules;
 - ``x+ += H (u_applied - u)`` only when an output was limited.
 
+One addition the Python step has no need of: a NaN or infinite error (a
+failed sensor read on the target) is refused, the state untouched and zero
+current written out, with a nonzero return. In the rig a NaN current never
+reaches a drive (its scaling refuses it and the loop stops); on the target a
+NaN converted to the drive's integer is undefined behaviour, and the state
+would stay NaN for good.
+
 The state lives in a caller-owned struct; nothing is allocated and there
 are no globals but the constant tables. The double step is bit-for-bit the
 Python step when the compiler does not contract ``a * b + c`` into a fused
@@ -115,12 +122,23 @@ static void {pfx}_window_{suffix}({pfx}_state_{suffix} *s)
     }}
 }}
 
-void {pfx}_step_{suffix}({pfx}_state_{suffix} *s, const {ctype} e[{P}_N_INPUTS], {ctype} u_applied[{P}_N_OUTPUTS])
+int {pfx}_step_{suffix}({pfx}_state_{suffix} *s, const {ctype} e[{P}_N_INPUTS], {ctype} u_applied[{P}_N_OUTPUTS])
 {{
     {ctype} z[{P}_N_STATES + {P}_N_INPUTS];
     {ctype} ux[{P}_N_OUTPUTS + {P}_N_STATES];
     int i, j;
     int limited = 0;
+    /* a non-finite error (a failed sensor read) would make the state NaN for
+       good, and a NaN converted to a drive's integer is undefined behaviour:
+       refused, the state untouched, zero current out */
+    for (j = 0; j < {P}_N_INPUTS; ++j) {{
+        if (!isfinite(e[j])) {{
+            for (i = 0; i < {P}_N_OUTPUTS; ++i) {{
+                u_applied[i] = 0;
+            }}
+            return {P}_BAD_INPUT;
+        }}
+    }}
     for (j = 0; j < {P}_N_STATES; ++j) {{
         z[j] = s->x[j];
     }}
@@ -168,6 +186,7 @@ void {pfx}_step_{suffix}({pfx}_state_{suffix} *s, const {ctype} e[{P}_N_INPUTS],
     for (i = 0; i < {P}_N_OUTPUTS; ++i) {{
         u_applied[i] = s->u_applied[i];
     }}
+    return 0;
 }}
 """
 
@@ -246,6 +265,7 @@ extern "C" {{
 #define {P}_N_INPUTS {m_in}   /* rate errors of az, el [rad/s] */
 #define {P}_N_OUTPUTS {p}  /* current references of az, el [A] */
 #define {P}_SAMPLE_TIME_S {_hex_double(controller.sample_time_s)} /* {controller.sample_time_s:g} s */
+#define {P}_BAD_INPUT 1  /* a step's return: an error was NaN or infinite */
 
 {_state_struct(pfx, P, "d", "double")}
 {_state_struct(pfx, P, "f", "float")}
@@ -253,9 +273,12 @@ extern "C" {{
 void {pfx}_init_d({pfx}_state_d *s);
 void {pfx}_init_f({pfx}_state_f *s);
 
-/* One sample: e (rate errors) -> u_applied (limited current references). */
-void {pfx}_step_d({pfx}_state_d *s, const double e[{P}_N_INPUTS], double u_applied[{P}_N_OUTPUTS]);
-void {pfx}_step_f({pfx}_state_f *s, const float e[{P}_N_INPUTS], float u_applied[{P}_N_OUTPUTS]);
+/* One sample: e (rate errors) -> u_applied (limited current references); returns 0.
+   An error that is NaN or infinite (a failed sensor read) is refused: the step
+   returns {P}_BAD_INPUT, leaves the state as it was and writes 0 A into
+   u_applied; stop the drive then, as a sensor fault. */
+int {pfx}_step_d({pfx}_state_d *s, const double e[{P}_N_INPUTS], double u_applied[{P}_N_OUTPUTS]);
+int {pfx}_step_f({pfx}_state_f *s, const float e[{P}_N_INPUTS], float u_applied[{P}_N_OUTPUTS]);
 
 #ifdef __cplusplus
 }}

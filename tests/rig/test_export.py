@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,7 @@ from rig.cli.main import main
 from rig.config.rigfile import DEFAULT, default_config_text, with_sample_rate
 from rig.jobs.design import design_to_directory
 from rig.jobs.export import (
+    C_FLAGS,
     build_check_program,
     check_export,
     check_sequence,
@@ -143,6 +145,77 @@ def test_the_float_bound_is_not_vacuous(paper_2khz: RuntimeController, tmp_path:
     assert np.abs(c_float[:, 2:4] - ua).max() > float_error_bound(ctrl, errors).bound_A
 
 
+#: A caller of the exported step, written here: good errors, then NaN, +inf and
+#: -inf in one input each, then good errors again; it prints every step's
+#: return, its u_applied and whether the state is the one of a controller
+#: that was only ever given the good errors.
+_BAD_INPUT_CALLER = r"""
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+#include "gimbal_ctrl.h"
+
+int main(void)
+{
+    const double good[3][2] = {{0.01, -0.02}, {0.03, 0.005}, {-0.04, 0.02}};
+    double bad[3][2];
+    double u[2], u_ref[2];
+    gimbal_ctrl_state_d s, ref;
+    int k, r;
+    bad[0][0] = NAN; bad[0][1] = 0.0;
+    bad[1][0] = 0.0; bad[1][1] = INFINITY;
+    bad[2][0] = -INFINITY; bad[2][1] = 0.0;
+    gimbal_ctrl_init_d(&s);
+    gimbal_ctrl_init_d(&ref);
+    for (k = 0; k < 3; ++k) {
+        r = gimbal_ctrl_step_d(&s, good[k], u);
+        gimbal_ctrl_step_d(&ref, good[k], u_ref);
+        printf("good %d %.17g %.17g\n", r, u[0], u[1]);
+    }
+    for (k = 0; k < 3; ++k) {
+        u[0] = u[1] = 99.0;
+        r = gimbal_ctrl_step_d(&s, bad[k], u);
+        printf("bad %d %.17g %.17g state %s\n", r, u[0], u[1], memcmp(&s, &ref, sizeof s) ? "changed" : "kept");
+    }
+    r = gimbal_ctrl_step_d(&s, good[0], u);
+    gimbal_ctrl_step_d(&ref, good[0], u_ref);
+    printf("after %d %s\n", r, memcmp(u, u_ref, sizeof u) == 0 && memcmp(&s, &ref, sizeof s) == 0 ? "same" : "differs");
+    {
+        gimbal_ctrl_state_f sf;
+        float ef[2], uf[2];
+        gimbal_ctrl_init_f(&sf);
+        ef[0] = NAN; ef[1] = 0.0f;
+        uf[0] = uf[1] = 99.0f;
+        r = gimbal_ctrl_step_f(&sf, ef, uf);
+        printf("float %d %g %g\n", r, uf[0], uf[1]);
+    }
+    return 0;
+}
+"""
+
+
+@needs_compiler
+def test_a_nan_or_infinite_error_is_refused_with_zero_current_and_the_state_kept(
+    paper_2khz: RuntimeController, tmp_path: Path
+) -> None:
+    """A NaN would make the state NaN for good and, converted to a drive's
+    integer, is undefined behaviour in C: the step returns GIMBAL_CTRL_BAD_INPUT."""
+    exported = export_c(paper_2khz)
+    assert "#define GIMBAL_CTRL_BAD_INPUT 1" in exported.header
+    for name, text in exported.files().items():
+        (tmp_path / name).write_text(text)
+    (tmp_path / "caller.c").write_text(_BAD_INPUT_CALLER)
+    exe = tmp_path / "caller"
+    subprocess.run(
+        [str(COMPILER), *C_FLAGS, "-o", str(exe), str(tmp_path / exported.source_name), str(tmp_path / "caller.c"), "-lm"],
+        check=True, capture_output=True,
+    )  # fmt: skip
+    lines = subprocess.run([str(exe)], check=True, capture_output=True, text=True).stdout.splitlines()
+    assert [line.split()[:2] for line in lines[:3]] == [["good", "0"]] * 3
+    assert lines[3:6] == ["bad 1 0 0 state kept"] * 3
+    assert lines[6:] == ["after 0 same", "float 1 0 0"]
+
+
 @pytest.mark.slow
 @needs_compiler
 def test_gimbal_rig_export_check_prints_the_figures(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -170,7 +243,7 @@ def test_the_source_has_no_mutable_globals_and_allocates_nothing(paper_2khz: Run
     assert file_scope_objects and all(line.startswith("static const ") for line in file_scope_objects)
     for text in (ex.header, ex.source):
         assert not re.search(r"\b(malloc|calloc|realloc|free|alloca)\b", text)
-    assert "#define AZ_EL_N_STATES 12" in ex.header and "void az_el_step_f(az_el_state_f *s" in ex.header
+    assert "#define AZ_EL_N_STATES 12" in ex.header and "int az_el_step_f(az_el_state_f *s" in ex.header
     assert ex.files().keys() == {"az_el.h", "az_el.c", "az_el_check.c"}
 
 
