@@ -224,7 +224,7 @@ def identify_session(
     amplitude_A = ic.amplitude_A if amplitude_A is None else amplitude_A
     freqs = {"az": ic.frequency_az_hz, "el": ic.frequency_el_hz, **(frequencies_hz or {})}
     excitations = [AxisExcitation(a, amplitude_A, freqs[a]) for a in axes]  # type: ignore[arg-type]
-    check_excitations(excitations, T, cfg.rig.limits.current_limit_A)
+    check_excitations(excitations, T, cfg.rig.limits.current_limit_A, cfg.rig.limits.slew_limit_A_per_s)
     plants = {a: cfg.axis_parameters(a) for a in axes}  # what the bench knows of the gimbal before this
     check_motion(excitations, plants, ic.max_rate_deg_s, ic.max_travel_deg)
     try:

@@ -64,7 +64,10 @@ class AxisExcitation:
 
 
 def check_excitations(
-    excitations: Sequence[AxisExcitation], sample_time_s: float, current_limit_A: float
+    excitations: Sequence[AxisExcitation],
+    sample_time_s: float,
+    current_limit_A: float,
+    slew_limit_A_per_s: float = math.inf,
 ) -> None:
     """Refuse an excitation the rig cannot run as asked, before anything is enabled.
 
@@ -74,7 +77,10 @@ def check_excitations(
         One line naming the value and what is allowed: an unknown or repeated
         axis, an amplitude that is not > 0 or would exceed the current limit
         (the loop is open: the command is the sine alone), a frequency not
-        below Nyquist, two frequencies equal or harmonics of each other.
+        below Nyquist, a sine that changes the current between two samples by
+        more than the slew limit allows (the injected current is clamped,
+        not slew-limited, so it would reach the drive as asked), two
+        frequencies equal or harmonics of each other.
     """
     if not excitations:
         raise ConfigError("no axis to excite: give 'az', 'el' or both")
@@ -97,6 +103,14 @@ def check_excitations(
             raise ConfigError(
                 f"excitation frequency {e.frequency_hz!r} Hz on {e.axis} must be > 0 and below the Nyquist "
                 f"frequency {nyquist_hz:g} Hz"
+            )
+        # the largest change of A sin(2 pi f k T) from one sample to the next
+        step_A = 2.0 * e.amplitude_A * abs(math.sin(math.pi * e.frequency_hz * sample_time_s))
+        if step_A > slew_limit_A_per_s * sample_time_s * (1.0 + 1e-12):
+            raise ConfigError(
+                f"excitation on {e.axis}, {e.amplitude_A:g} A at {e.frequency_hz:g} Hz, changes the current by up to "
+                f"{step_A / sample_time_s:.4g} A/s, beyond the rig's slew limit {slew_limit_A_per_s:g} A/s "
+                "([rig.limits] slew_limit_A_per_s): lower the amplitude or the frequency"
             )
     if len(excitations) == 2:
         lo, hi = sorted(e.frequency_hz for e in excitations)

@@ -39,6 +39,7 @@ from rig.errors import ConfigError, IdentificationFailedError
 from rig.jobs.identify import IdentifyOutcome, identify_session
 from rig.jobs.identify_live import AxisSnapshot, LiveIdentification, status_text
 from rig.loop.cycle import StopReason
+from rig.procedures.identification import AxisExcitation, check_excitations
 from rig.session.runlog import read_samples
 from rig.session.session import Session
 from rig.session.status import MAX_WIDTH
@@ -372,6 +373,23 @@ def test_bad_input_is_refused_before_anything_runs(tmp_path: Path, kwargs: dict[
         identify_session(Session(DEFAULT, tmp_path / "runs"), **kwargs)  # type: ignore[arg-type]
     assert "\n" not in str(info.value)
     assert not (tmp_path / "runs").exists()
+
+
+def test_an_excitation_faster_than_the_slew_limit_is_refused(tmp_path: Path) -> None:
+    """The injected current is clamped, not slew-limited: a sine whose change
+    from one sample to the next exceeds the rig's slew limit would reach the
+    drive as asked. 1 A at 400 Hz at 2 kHz steps by up to 2 sin(pi/5) A =
+    1.176 A a sample (2351 A/s), against a limit of 2000 A/s; 300 Hz (1816 A/s) is allowed."""
+    limits = dataclasses.replace(DEFAULT.rig.limits, slew_limit_A_per_s=2000.0)
+    cfg = dataclasses.replace(DEFAULT, rig=dataclasses.replace(DEFAULT.rig, limits=limits))
+    with pytest.raises(ConfigError) as info:
+        identify_session(Session(cfg, tmp_path / "runs"), ("az",), frequencies_hz={"az": 400.0})
+    assert str(info.value) == (
+        "excitation on az, 1 A at 400 Hz, changes the current by up to 2351 A/s, beyond the rig's slew limit "
+        "2000 A/s ([rig.limits] slew_limit_A_per_s): lower the amplitude or the frequency"
+    )
+    assert not (tmp_path / "runs").exists()
+    check_excitations([AxisExcitation("az", 1.0, 300.0)], 5e-4, 4.0, 2000.0)  # within: no error
 
 
 @pytest.mark.slow
