@@ -37,7 +37,11 @@ Thresholds, and why:
   itself within the block or the closing dwell: a time constant under about
   0.27 s over the 0.25 s dwell) is a transient of a lightly damped but
   stable mode, ringing longer than the design's loop said: it is noted, not
-  failed. An unstable mode grows, a limit cycle keeps its amplitude.
+  failed. An unstable mode grows, a limit cycle keeps its amplitude. Each
+  such mode is kept (:class:`Mode`, with its decay time constant): a
+  frequency grid that steps over it has not measured S_o's peak there, and
+  the validity check asks for a measured frequency within its
+  :attr:`Mode.resolution_hz`.
 - Growth counts when the component ends more than ``growth_factor`` larger
   than it started, significant, and above q (half the allowance): the
   quantizer's limit cycle, once there, keeps its amplitude, at most q.
@@ -103,6 +107,34 @@ class Component:
         return f"{self.amplitude_A * 1e3:.3g} mA at {self.frequency_hz:.4g} Hz on {AXES[self.axis]} ({self.where})"
 
 
+@dataclass(frozen=True)
+class Mode:
+    """A lightly damped, stable mode seen ringing and dying out.
+
+    Attributes
+    ----------
+    axis : 0 (az) or 1 (el)
+    frequency_hz : where it rings
+    time_constant_s : of its envelope's decay, e^(-t/tau): tau = 1 / (zeta w_n)
+    """
+
+    axis: int
+    frequency_hz: float
+    time_constant_s: float
+
+    @property
+    def resolution_hz(self) -> float:
+        """Half its half-power half-bandwidth, 1 / (4 pi tau): a frequency this
+        close reads its resonance's peak within 1 dB (|1 / (1 + j/2)|)."""
+        return 1.0 / (4.0 * math.pi * self.time_constant_s) if self.time_constant_s > 0.0 else math.inf
+
+    def text(self) -> str:
+        return (
+            f"a lightly damped mode at {self.frequency_hz:.4g} Hz on {AXES[self.axis]} "
+            f"(decay time constant {self.time_constant_s:.3g} s)"
+        )
+
+
 @dataclass
 class StabilityEvidence:
     """What the run shows; :attr:`stable` is the check's verdict."""
@@ -119,6 +151,7 @@ class StabilityEvidence:
     notes: list[str] = field(default_factory=list)
     conclusive: bool = False  # the closing quiet dwell was measured
     ringing: list[int] = field(default_factory=list)  # axes whose closing dwell holds a dying transient
+    modes: list[Mode] = field(default_factory=list)  # the lightly damped modes seen dying out
 
     @property
     def stable(self) -> bool:
@@ -170,6 +203,17 @@ class _Spectrum:
         """The component at ``f_hz`` dies out within the block: its envelope over the
         last quarter is below ``DECAYED`` of that over the first (a transient
         ringing, not a sustained oscillation); False when a quarter is not measured."""
+        ratio = self._envelope_ratio(f_hz, T)
+        return ratio is not None and ratio < DECAYED
+
+    def time_constant_s(self, f_hz: float, T: float) -> float:
+        """The decay time constant of the component at ``f_hz`` from its envelope's
+        ratio between the block's first and last quarter (3/4 of the block apart)."""
+        ratio = self._envelope_ratio(f_hz, T)
+        span_s = 0.75 * self.residual.size * T
+        return -span_s / math.log(ratio) if ratio is not None and 0.0 < ratio < 1.0 else 0.0
+
+    def _envelope_ratio(self, f_hz: float, T: float) -> float | None:
         n = self.residual.size // 4
         phasor = np.exp(-2j * math.pi * f_hz * np.arange(self.residual.size) * T)
         z = self.residual * phasor
@@ -177,9 +221,9 @@ class _Spectrum:
         for part in (slice(0, n), slice(self.residual.size - n, self.residual.size)):
             m = self.measured[part]
             if np.sum(m) < 0.25 * n:
-                return False
+                return None
             quarters.append(abs(np.sum(z[part][m])) / np.sum(m))
-        return quarters[0] > 0 and quarters[1] / quarters[0] < DECAYED
+        return quarters[1] / quarters[0] if quarters[0] > 0 else None
 
 
 def _hann_amplitude(x: np.ndarray, T: float) -> tuple[np.ndarray, np.ndarray]:
@@ -356,6 +400,7 @@ def stability_evidence(
         if significant and comp.amplitude_A > thresholds.allowance_A:
             if s.dying(comp.frequency_hz, T):
                 dying.append(comp)
+                ev.modes.append(Mode(axis, comp.frequency_hz, s.time_constant_s(comp.frequency_hz, T)))
             else:
                 detections.append(comp)
     ev.strongest = best
@@ -411,6 +456,7 @@ def _quiet(
                 # a stable, lightly damped mode still ringing after the injection: it dies out
                 tau = -(e1 - e0) * T / math.log(ratio) if ratio > 0 else 0.0
                 ev.ringing.append(AXES.index(a_name))
+                ev.modes.append(Mode(AXES.index(a_name), f_end, tau))
                 ev.notes.append(f"{grew}, decaying: time constant {tau:.3g} s): a lightly damped mode, stable")
             else:
                 ev.fail(f"{grew}, not decaying)", f_end)
@@ -514,4 +560,4 @@ def _saturation(
         )
 
 
-__all__ = ["Component", "StabilityEvidence", "StabilityThresholds", "stability_evidence"]
+__all__ = ["Component", "Mode", "StabilityEvidence", "StabilityThresholds", "stability_evidence"]

@@ -12,10 +12,11 @@ from __future__ import annotations
 import math
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
 import control as ct
+import numpy as np
 
 from rig.analysis.criteria import (
     Band,
@@ -28,7 +29,7 @@ from rig.analysis.criteria import (
 )
 from rig.analysis.frf import FrequencyResponse
 from rig.analysis.measurement import Accuracy
-from rig.analysis.stability import StabilityEvidence
+from rig.analysis.stability import Mode, StabilityEvidence
 from rig.config.acceptance import Check, CheckId, Verdict, VerdictPolicy
 
 NAMES = {
@@ -68,9 +69,14 @@ def _timed(check_id: CheckId, policy: VerdictPolicy, work: Callable[[], tuple[Ve
 
 
 def validity(
-    m: FrequencyResponse | None, incomplete: str, accuracy: Accuracy, band: Band | None = None
+    m: FrequencyResponse | None,
+    incomplete: str,
+    accuracy: Accuracy,
+    band: Band | None = None,
+    modes: Sequence[Mode] = (),
 ) -> tuple[Verdict, str]:
-    """Complete; the measured frequencies cover ``band``; no saturation, no
+    """Complete; the measured frequencies cover ``band`` and resolve each
+    lightly damped mode the stability check saw (``modes``); no saturation, no
     lost, stale or status-flagged sample where measured; noise (and distortion) per point within the
     accuracy asked for."""
     problems = []
@@ -81,6 +87,7 @@ def validity(
     short = band.shortfall(m.frequencies_hz[m.measured]) if band is not None else ""
     if short:
         problems.append(short)
+    problems += _unresolved(m.frequencies_hz[m.measured], modes)
     for k, f in enumerate(m.frequencies_hz):
         for j, a in enumerate(("az", "el")):
             if m.saturated[k, j]:
@@ -118,6 +125,27 @@ def validity(
     return Verdict.PASSED, "; ".join(parts + ([dist] if dist else []))
 
 
+def _unresolved(f_hz: np.ndarray, modes: Sequence[Mode]) -> list[str]:
+    """The modes no measured frequency comes close enough to: between two grid
+    points a resonance's peak in S_o is not measured, and the checks on the
+    sup of S_o would pass on the points beside it."""
+    problems = []
+    for mode in modes:
+        if f_hz.size and float(np.min(np.abs(f_hz - mode.frequency_hz))) <= mode.resolution_hz:
+            continue
+        below = f_hz[f_hz < mode.frequency_hz]
+        above = f_hz[f_hz > mode.frequency_hz]
+        between = (
+            f"between the measured {below.max():.4g} and {above.min():.4g} Hz" if below.size and above.size
+            else "outside the measured frequencies"
+        )  # fmt: skip
+        problems.append(
+            f"{mode.text()} rings {between}: S_o's peak there is not measured; measure again with a frequency "
+            f"within {mode.resolution_hz:.2g} Hz of it (the multisine's bins, or --frequencies)"
+        )
+    return problems
+
+
 def evaluate(
     policy: VerdictPolicy,
     evidence: Callable[[], StabilityEvidence],
@@ -148,7 +176,8 @@ def evaluate(
         except ValueError as exc:
             return validity(None, incomplete or str(exc), accuracy, band)
         m_box.append(m)
-        return validity(m, incomplete, accuracy, band)
+        modes = ev_box[0].modes if ev_box else ()
+        return validity(m, incomplete, accuracy, band, modes)
 
     out.checks.append(_timed(CheckId.STABLE, policy, stable))
     out.checks.append(_timed(CheckId.VALID, policy, valid))

@@ -167,6 +167,39 @@ def test_the_stepped_sine_steps_over_the_50_hz_mode_and_still_fails_stability(tm
 
 
 @pytest.mark.slow
+def test_a_light_170_hz_mode_between_the_stepped_points_makes_the_measurement_invalid(tmp_path: Path, designed: Path) -> None:
+    """An elevation mode at 170 Hz (damping 0.005, gain 4) between the stepped
+    grid's 149.5 and 207.5 Hz: stable, so it rings and dies out after each
+    tone, and every check on the grid's points passed under both policies
+    (RS 0.44 on the grid against 0.78 true, the unit 2.6 outside the set).
+    The ringing gives its frequency and decay (tau = 1/(zeta w_n) = 0.187 s):
+    with no measured point within 1/(4 pi tau) of it, S_o's peak there is
+    not measured, and the measurement is not valid."""
+    cfg = with_truth(el=dict(resonance_hz=170.0, resonance_damping=0.005, resonance_peak_gain=4.0))
+    result = accept(cfg, tmp_path, designed, method=Method.STEPPED)
+    assert result.verdicts == {"paper": False, "production": False} and not result.passed
+    assert result.evidence is not None
+    (mode,) = result.evidence.modes
+    assert mode.axis == 1 and 169.5 < mode.frequency_hz < 171.0
+    assert mode.time_constant_s == pytest.approx(1 / (0.005 * 2 * math.pi * 170.0), rel=0.1)
+    valid = result.checks[1]
+    assert valid.id is CheckId.VALID and valid.verdict is Verdict.FAILED and valid.decides
+    assert re.fullmatch(
+        r"a lightly damped mode at 170\.\d Hz on el \(decay time constant 0\.1\d\d s\) rings between the measured "
+        r"149\.\d and 207\.\d Hz: S_o's peak there is not measured; measure again with a frequency within 0\.4\d Hz "
+        r"of it \(the multisine's bins, or --frequencies\)",
+        valid.detail,
+    ), valid.detail
+    assert [c.verdict for c in result.checks[2:]] == [Verdict.SKIPPED] * 3
+    # the multisine's 0.8 Hz bins resolve it: measured, the unit is found outside the set
+    multisine = accept(cfg, tmp_path, designed)
+    assert multisine.checks[1].verdict is Verdict.PASSED
+    by_id = {c.id: c for c in multisine.checks}
+    assert by_id[CheckId.IN_SET].verdict is Verdict.FAILED and multisine.evaluation.figures["in set"].value > 2.0
+    assert not multisine.passed
+
+
+@pytest.mark.slow
 def test_three_times_the_delay_limit_cycles_against_the_clamp_and_fails_stability(tmp_path: Path, designed: Path) -> None:
     cfg = with_truth(delay_s=3 * 4.5e-3)
     result = accept(cfg, tmp_path, designed)
