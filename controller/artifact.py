@@ -53,6 +53,7 @@ from controller.errors import ArtifactError
 from controller.plant import AxisParameters
 from controller.robustness import is_stable, sampled_loop_sensitivities
 from controller.sampled_data import LoopDelay
+from controller.weights import Weights
 
 SCHEMA = "gimbal-rig/controller"
 SCHEMA_VERSION = 1
@@ -157,6 +158,7 @@ def check_fits(
     where: str = "rig",
     plant: tuple[AxisParameters, AxisParameters] | None = None,
     loop: tuple[ct.StateSpace, LoopDelay] | None = None,
+    weights: Weights | None = None,
 ) -> None:
     """Refuse an artifact designed for another sample time, one whose design
     found its own sampled-data loop unstable, or (``plant``: the (azimuth,
@@ -178,6 +180,11 @@ def check_fits(
     controller designed for other parameters (an identified plant file) its
     nominal loop, grid and certificate would all be another design's. An
     artifact without design inputs (written by hand) cannot be compared.
+
+    ``weights`` (the caller's W_e and W_1, eq 18, 20-21): an acceptance judges
+    the measured S_o with them, so the artifact must have been designed with
+    them: looser weights in the rig file (a smaller epsilon, a larger peak
+    M_s) would pass a unit the design's own weights reject.
 
     Raises
     ------
@@ -207,6 +214,8 @@ def check_fits(
                 "not a stabilizing controller of this gimbal (a sign, the axis order or a value changed after the "
                 "design?); design again for this rig"
             )
+    if weights is not None:
+        _check_weights(artifact, weights, where)
     if plant is None:
         return
     differences = []
@@ -222,4 +231,41 @@ def check_fits(
         raise ArtifactError(
             f"controller artifact {artifact.path or ''} was designed for another plant: {', '.join(differences)}; "
             "give the plant-parameter file its design used (--plant) or design for this rig"
+        )
+
+
+#: The weights an acceptance judges with (the design-2 shaping weight is the design's own business).
+_JUDGED_WEIGHTS = ("performance", "uncertainty_az", "uncertainty_el")
+
+
+def _flat(prefix: str, value: Any) -> dict[str, Any]:
+    if isinstance(value, dict):
+        return {k: v for key, item in value.items() for k, v in _flat(f"{prefix}.{key}", item).items()}
+    if isinstance(value, list):
+        return {k: v for i, item in enumerate(value) for k, v in _flat(f"{prefix}[{i}]", item).items()}
+    return {prefix: value}
+
+
+def _check_weights(artifact: ControllerArtifact, weights: Weights, where: str) -> None:
+    designed = artifact.design_inputs.get("weights")
+    if not isinstance(designed, dict):  # written by hand: nothing to compare
+        return
+    ours = _to_jsonable(weights)
+    differences = []
+    for name in _JUDGED_WEIGHTS:
+        if name not in designed:
+            continue
+        then, now = _flat(name, designed[name]), _flat(name, ours[name])
+        for key in sorted(set(then) | set(now)):
+            a, b = then.get(key), now.get(key)
+            same = (
+                isinstance(a, int | float) and isinstance(b, int | float) and math.isclose(a, b, rel_tol=1e-9)
+            ) or a == b
+            if not same:
+                differences.append(f"{key} {a} (the {where}: {b})")
+    if differences:
+        raise ArtifactError(
+            f"controller artifact {artifact.path or ''} was designed with other weights than the {where}'s: "
+            f"{', '.join(differences)}; the acceptance judges S_o with the {where}'s weights and the design's "
+            "certificate covers its own: design again with these weights, or restore the ones it was designed with"
         )

@@ -117,8 +117,9 @@ def main(args: argparse.Namespace) -> int:
             from rig.jobs.accept import designed_plant
 
             check_fits(
-                load_artifact(args.controller), cfg.rig.sample_time_s, plant=designed_plant(cfg), loop=cfg.sampled_loop()
-            )
+                load_artifact(args.controller), cfg.rig.sample_time_s, plant=designed_plant(cfg), loop=cfg.sampled_loop(),
+                weights=cfg.design_spec().weights,
+            )  # fmt: skip
         if args.check_polarity:
             polarity.check_pulse_options(args, cfg)
             if not polarity.run_check(args, session, "gimbal-rig accept"):

@@ -126,7 +126,9 @@ def run_acceptance(
     run_dir = session.new_run_directory("accept")
     controller_path = controller_for(cfg, controller_path, run_dir)
     artifact = load_artifact(controller_path)
-    check_fits(artifact, cfg.rig.sample_time_s, plant=designed_plant(cfg), loop=cfg.sampled_loop())
+    check_fits(
+        artifact, cfg.rig.sample_time_s, plant=designed_plant(cfg), loop=cfg.sampled_loop(), weights=cfg.design_spec().weights
+    )
     model = predicted_loop(cfg, artifact)
     plan = method_plan(
         cfg, artifact, model, method, options.frequencies, options.amplitude_rad_s, PLAN_CURRENT_TOLERANCE_A,

@@ -114,6 +114,37 @@ def test_the_help_states_the_defaults_the_options_take() -> None:
 
 
 @pytest.mark.slow
+def test_a_rig_file_with_other_weights_than_the_design_is_refused(tmp_path: Path) -> None:
+    """The acceptance judges S_o with the rig file's W_e and W_1: a looser
+    epsilon (0.1 for 0.01) takes a unit with 1.7 times the friction from NP
+    1.26 to 0.96 (its sampled loop, 0.01 Hz to Nyquist), a pass of eq 23 the
+    design's own weight refuses."""
+    from rig.config.rigfile import default_config_text
+
+    design = subprocess.run(
+        [sys.executable, "-m", "rig.cli.main", "design", "--out", str(tmp_path / "d"), "--no-plots", "--no-compare"],
+        cwd=ROOT, capture_output=True, text=True,
+    )  # fmt: skip
+    assert design.returncode == 0, design.stderr
+    controller = tmp_path / "d" / "controller.json"
+    rig = tmp_path / "rig.toml"
+    text = default_config_text()
+    assert text.count("epsilon = 0.01\n") == 1
+    rig.write_text(text.replace("epsilon = 0.01\n", "epsilon = 0.1\n"))
+    runs = tmp_path / "runs"
+    bad = subprocess.run(
+        [*CLI, "--config", str(rig), "--runs", str(runs), "--controller", str(controller)], cwd=ROOT, capture_output=True, text=True
+    )  # fmt: skip
+    assert bad.returncode == 2
+    assert bad.stderr.strip() == (
+        f"gimbal-rig accept: controller artifact {controller} was designed with other weights than the rig's: "
+        "performance.epsilon 0.01 (the rig: 0.1); the acceptance judges S_o with the rig's weights and the design's "
+        "certificate covers its own: design again with these weights, or restore the ones it was designed with"
+    ), bad.stderr
+    assert not runs.exists()
+
+
+@pytest.mark.slow
 def test_a_controller_designed_for_another_plant_is_accepted_only_against_that_plant(tmp_path: Path) -> None:
     plant = tmp_path / "plant-parameters.json"
     entry = {"inertia_kgm2": 0.2, "inertia_std_kgm2": 1e-4, "viscous_friction_Nms_per_rad": 1.3, "viscous_friction_std_Nms_per_rad": 1e-3}
