@@ -217,7 +217,9 @@ def evaluate(
             out.figures["in set"] = fig
             cert = design_certificate(nominal_plant, controller, We, W1)
             out.certificate = cert
-            text = f"max sigma(W_1^-1 E_o) = {fig.text()}"
+            # the set is only shown where the unit's plant is measured: above the
+            # grid the loop gain is too small to back the plant out of S_o
+            text = f"max sigma(W_1^-1 E_o) = {fig.text()} over the measured {cv.f_hz.min():.3g}..{cv.f_hz.max():.4g} Hz"
             if not cert.stable:
                 return Verdict.FAILED, text + "; the design's nominal sampled loop is unstable: it covers no set"
             cert_text = f"the design's certificate RP {cert.rp_peak:.4f} at {cert.rp_peak_hz:.3g} Hz covers the set"
