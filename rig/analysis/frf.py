@@ -74,6 +74,9 @@ class FrequencyResponse:
     status_samples : (nf, 2) rows with a gyro status flag set (counted, acted on), or None: none
     distortion : relative level of the nonlinear distortion, where measured
         (multisine), else NaN
+    noise_dof : the degrees of freedom of ``std`` (the fewest of any point):
+        a multisine's spread over P periods has 2 (P - 1), a stepped-sine
+        dwell's noise level two per neighbouring bin it is read from
     """
 
     frequencies_hz: np.ndarray
@@ -86,6 +89,7 @@ class FrequencyResponse:
     notes: tuple[str, ...] = field(default=())
     stale_samples: np.ndarray | None = None
     status_samples: np.ndarray | None = None
+    noise_dof: float = math.inf
 
     @property
     def stale(self) -> np.ndarray:
@@ -132,7 +136,7 @@ class FrequencyResponse:
         k = self.measured
         return FrequencyResponse(
             self.frequencies_hz[k], self.S_o[k], self.std[k], self.saturated[k], self.lost_samples[k],
-            self.complete, self.distortion, self.notes, self.stale[k], self.flagged[k],
+            self.complete, self.distortion, self.notes, self.stale[k], self.flagged[k], self.noise_dof,
         )  # fmt: skip
 
     def frd(self) -> ct.FrequencyResponseData:
@@ -157,6 +161,7 @@ class ToneEstimate:
     lost_samples: int
     stale_samples: int = 0
     status_samples: int = 0
+    noise_dof: float = math.inf  # of ``std``: two per bin its noise level is read from
 
 
 def tone_dft(x: np.ndarray, cycles: int) -> complex:
@@ -169,16 +174,20 @@ def tone_dft(x: np.ndarray, cycles: int) -> complex:
 NoiseShape = Callable[[np.ndarray, int], np.ndarray]
 
 
+def _noise_bins(cycles: int, n_bins: int) -> list[int]:
+    """The bins a dwell's noise level is read from: around the tone's, not its
+    harmonics (with one period: the even harmonics), not DC."""
+    if cycles == 1:
+        return [b for b in range(2, 2 * NOISE_BINS + 1, 2) if b < n_bins]
+    near = range(cycles - NOISE_BINS, cycles + NOISE_BINS + 1)
+    return [b for b in near if b % cycles and 1 <= b < n_bins]
+
+
 def _noise_level(x: np.ndarray, cycles: int, f_tone_hz: float, shape: NoiseShape | None, output: int) -> float:
-    """The (2/N)-scaled DFT's noise at the tone's bin, from the bins around it
-    that are not its harmonics (with one period: the even harmonics), not DC,
+    """The (2/N)-scaled DFT's noise at the tone's bin, from :func:`_noise_bins`,
     referred through ``shape`` (module docstring)."""
     X = 2.0 / x.size * np.fft.rfft(x - x.mean())
-    if cycles == 1:
-        bins = [b for b in range(2, 2 * NOISE_BINS + 1, 2) if b < X.size]
-    else:
-        near = range(cycles - NOISE_BINS, cycles + NOISE_BINS + 1)
-        bins = [b for b in near if b % cycles and 1 <= b < X.size]
+    bins = _noise_bins(cycles, X.size)
     if not bins:
         return math.nan
     power = np.abs(X[bins]) ** 2
@@ -217,9 +226,10 @@ def estimate_tone(
         std[i] = _noise_level(y, segment.cycles, segment.frequency_hz, noise_shape, i) / abs(D)
     window = rows[start:stop]
     saturated = bool(np.any(window["saturated_az"]) or np.any(window["saturated_el"]))
+    dof = 2.0 * len(_noise_bins(segment.cycles, (b - a) // 2 + 1))
     return ToneEstimate(
         segment.axis, segment.frequency_hz, col, std, saturated, int(np.sum(window["lost_samples"])),
-        *_flagged_rows(window),
+        *_flagged_rows(window), noise_dof=dof,
     )  # fmt: skip
 
 
@@ -247,8 +257,10 @@ def assemble_tones(tones: Sequence[ToneEstimate], complete: bool = True) -> Freq
         lost[k, t.axis] += t.lost_samples
         stale[k, t.axis] += t.stale_samples
         flagged[k, t.axis] += t.status_samples
+    dof = min((t.noise_dof for t in tones), default=math.inf)
     return FrequencyResponse.sorted(
-        np.array(freqs), S, std, sat, lost, complete=complete, stale_samples=stale, status_samples=flagged
+        np.array(freqs), S, std, sat, lost, complete=complete, stale_samples=stale, status_samples=flagged,
+        noise_dof=dof,
     )  # fmt: skip
 
 
@@ -317,6 +329,7 @@ def multisine_estimate(
     distortion = _distortion(rows, by, k, N)
     return FrequencyResponse.sorted(
         f, S_mean, std, saturated, lost_samples, complete=complete, distortion=distortion,
+        noise_dof=2.0 * (len(pairs) - 1) if len(pairs) > 1 else math.inf,
         stale_samples=np.full((k.size, 2), stale), status_samples=np.full((k.size, 2), flagged),
     )  # fmt: skip
 

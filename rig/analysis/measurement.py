@@ -16,6 +16,8 @@ from collections.abc import Hashable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
+import scipy.stats
+
 AXES = ("az", "el")
 
 
@@ -95,6 +97,8 @@ class Accuracy:
     Attributes
     ----------
     coverage : the coverage factor of a stated uncertainty (2: about 95 %)
+        when the standard deviation is known; for one estimated from few
+        degrees of freedom see :meth:`coverage_for`
     """
 
     magnitude_db: float = 0.3
@@ -109,6 +113,17 @@ class Accuracy:
                 raise ValueError(f"accuracy {name} must be > 0, got {value!r}")
         if not math.isfinite(self.floor_db):
             raise ValueError(f"accuracy floor_db must be finite, got {self.floor_db!r}")
+
+    def coverage_for(self, degrees_of_freedom: float) -> float:
+        """The coverage factor of a standard deviation estimated with ``degrees_of_freedom``:
+        Student's t quantile at the confidence ``coverage`` gives a known one
+        (2: 97.7 % one-sided, 95.4 % two-sided). A multisine's three periods
+        give four (the complex spread over P periods has 2 (P - 1)): 2.87, not 2."""
+        if not math.isfinite(degrees_of_freedom):
+            return self.coverage
+        if degrees_of_freedom < 1.0:
+            return math.inf
+        return float(scipy.stats.t.ppf(scipy.stats.norm.cdf(self.coverage), degrees_of_freedom))
 
     @property
     def relative(self) -> float:

@@ -112,7 +112,7 @@ class AcceptanceSection:
     accuracy_floor_db: float = setting(-30.0, "below this |S_o| the accuracy is absolute (that at the floor), dB", lt=0.0)
     multisine_f_min_hz: float = setting(0.8, "multisine: lowest frequency = the resolution (period 1/f, at most 10 s), Hz", ge=0.1)
     multisine_f_max_fraction: float = setting(0.2, "multisine: highest frequency, a fraction of the sample rate", gt=0.0, lt=0.5)
-    multisine_periods: int = setting(3, "multisine: measured periods per experiment", ge=2, le=100)
+    multisine_periods: int = setting(5, "multisine: measured periods per experiment", ge=2, le=100)
     stepped_f_min_hz: float = setting(0.8, "stepped sine: lowest frequency, Hz", gt=0.0)
     stepped_f_max_fraction: float = setting(0.2, "stepped sine: highest frequency, a fraction of the sample rate", gt=0.0, lt=0.5)
     stepped_points: int = setting(20, "stepped sine: log-spaced frequencies (the design's peaks are added)", ge=1, le=1000)

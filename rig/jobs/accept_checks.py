@@ -98,7 +98,7 @@ def validity(
                 problems.append(f"{a} at {f:.4g} Hz: {m.stale[k, j]} stale samples (not acted on)")
             elif m.flagged[k, j]:
                 problems.append(f"{a} at {f:.4g} Hz: {m.flagged[k, j]} samples with a gyro status flag")
-    noise = accuracy.coverage * m.relative_noise(accuracy)
+    noise = accuracy.coverage_for(m.noise_dof) * m.relative_noise(accuracy)
     allowed = accuracy.relative
     for k, f in enumerate(m.frequencies_hz):
         for j, a in enumerate(("az", "el")):
@@ -120,9 +120,16 @@ def validity(
     parts = [
         f"{m.frequencies_hz.size} frequencies, complete, no saturation, no lost sample",
         *([f"they cover {band.text()}"] if band is not None else []),
-        f"noise at most {100 * worst_noise:.2f} % of S_o (coverage {accuracy.coverage:g}; allowed {100 * allowed:.2f} %)",
+        f"noise at most {100 * worst_noise:.2f} % of S_o ({_coverage_text(accuracy, m.noise_dof)}; allowed {100 * allowed:.2f} %)",
     ]
     return Verdict.PASSED, "; ".join(parts + ([dist] if dist else []))
+
+
+def _coverage_text(accuracy: Accuracy, dof: float) -> str:
+    k = accuracy.coverage_for(dof)
+    if not math.isfinite(dof):
+        return f"coverage {k:g}"
+    return f"coverage {k:.3g}: {accuracy.coverage:g} sigma's confidence with {dof:g} degrees of freedom"
 
 
 def _unresolved(f_hz: np.ndarray, modes: Sequence[Mode]) -> list[str]:
@@ -190,7 +197,7 @@ def evaluate(
         why = ""
     We, W1 = weights
     if not why and m is not None:
-        c = accuracy.coverage
+        c = accuracy.coverage_for(m.noise_dof)
         box: dict[str, Curves] = {}
 
         def paper() -> tuple[Verdict, str]:

@@ -73,7 +73,9 @@ def write_report(
         {"policy": result.policy.value, "method": result.plan.method.value, "complete": complete,
          "rig_time_s": f"{rig_time_s:.3f}", **{f"verdict_{p}": ok for p, ok in result.verdicts.items()}},
     )  # fmt: skip
-    coverage = accuracy_of(cfg).coverage
+    # the coverage factor of the measurement's standard deviations (Student's t for their degrees of freedom)
+    noise_dof = result.measurement.noise_dof if result.measurement is not None else float("inf")
+    coverage = accuracy_of(cfg).coverage_for(noise_dof)
     doc: dict[str, Any] = {
         "schema": "gimbal-rig/acceptance",
         "schema_version": 2,
@@ -92,6 +94,8 @@ def write_report(
         "loop_time_s": r.samples * cfg.rig.sample_time_s,
         "wall_time_s": r.wall_time_s,
         "coverage": coverage,
+        "coverage_sigma": accuracy_of(cfg).coverage,
+        "noise_degrees_of_freedom": noise_dof if math.isfinite(noise_dof) else None,
         "criteria": {
             "np_limit": limits.np_limit, "rs_limit": limits.rs_limit, "rp_limit": limits.rp_limit, "in_set_limit": 1.0,
             "accuracy_db": cfg.acceptance.accuracy_db, "accuracy_deg": cfg.acceptance.accuracy_deg,

@@ -311,7 +311,7 @@ def _refinement(
     if m.frequencies_hz.size < 3:
         return []
     figures = refine_on(m.frequencies_hz, m.S_o)
-    noise = plan.accuracy.coverage * np.max(m.relative_noise(plan.accuracy), axis=1)
+    noise = plan.accuracy.coverage_for(m.noise_dof) * np.max(m.relative_noise(plan.accuracy), axis=1)
     wanted = refinement_frequencies(
         m.frequencies_hz, figures, plan.accuracy.relative / 2.0, [t.frequency_hz for t in grid], noise
     )

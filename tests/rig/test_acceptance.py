@@ -105,7 +105,7 @@ def test_the_default_gimbal_passes_both_policies_and_the_multisine_meets_the_acc
     assert verdicts(result) == [Verdict.PASSED] * 5, result.checks
     assert result.verdicts == {"paper": True, "production": True} and result.passed
     assert [c.id for c in result.checks] == list(CheckId)
-    assert result.measurement_time_s <= 11.0  # the multisine's rig time (10.6 s: a 1.25 s period, from 0.8 Hz)
+    assert result.measurement_time_s <= 16.0  # the multisine's rig time (15.6 s: a 1.25 s period, from 0.8 Hz)
     m = result.measurement
     assert m is not None and m.frequencies_hz.size == 500 and m.frequencies_hz[0] == 0.8
     assert np.all(np.diff(m.frequencies_hz) > 0)

@@ -285,5 +285,5 @@ def test_demo_prints_the_attenuation_next_to_the_analytic_sensitivity(
     (accept_dir,) = tmp_path.glob("*-accept")
     assert {"acceptance.json", "figure9.png", "junit.xml", "S_o.npz"} <= {p.name for p in accept_dir.iterdir()}
     report = json.loads((accept_dir / "acceptance.json").read_text())
-    # the default multisine: a 1.25 s period (its grid reaches below the design's NP peak), 2 x 3 periods
-    assert report["method"] == "multisine" and report["rig_time_s"] <= 11.0
+    # the default multisine: a 1.25 s period (its grid reaches below the design's NP peak), 2 x 5 periods
+    assert report["method"] == "multisine" and report["rig_time_s"] <= 16.0

@@ -369,3 +369,27 @@ def test_a_ringing_transient_that_dies_out_is_a_stable_mode_not_an_instability()
     ev = stability_evidence(log, segs, T_S, StabilityThresholds(2.5e-3), 4.0, lambda s: 0.0)
     assert ev.stable, ev.detail()
     assert any("dies out" in n and " Hz on az" in n for n in ev.notes)
+
+
+@pytest.mark.parametrize("periods", [3, 5])
+def test_the_coverage_of_a_spread_over_few_periods_holds_its_confidence(periods: int) -> None:
+    """A multisine bin's S_o is the mean of P periods and its standard deviation
+    their complex spread over sqrt(P) (2 (P - 1) degrees of freedom). Simulated
+    with circular Gaussian noise, a real part's error exceeds coverage_for(dof)
+    times its standard deviation as often as a known sigma's exceeds 2 (4.55 %);
+    with a factor of 2 it did 11.6 % of the time at 3 periods, 8.0 % at 5."""
+    rng = np.random.default_rng(7)
+    trials = 200_000
+    noise = (rng.standard_normal((trials, periods)) + 1j * rng.standard_normal((trials, periods))) / math.sqrt(2)
+    mean = noise.mean(axis=1)
+    complex_std = np.sqrt(np.sum(np.abs(noise - mean[:, None]) ** 2, axis=1) / (periods - 1) / periods)
+    real_std = complex_std / math.sqrt(2)  # circular noise: half the variance in each part
+    accuracy = Accuracy()
+    k = accuracy.coverage_for(2 * (periods - 1))
+    assert k == pytest.approx({3: 2.869, 5: 2.366}[periods], abs=1e-3)
+    known_sigma = 2 * (1 - 0.9772498680518208)  # P(|N(0,1)| > 2)
+    outside = float(np.mean(np.abs(mean.real) > k * real_std))
+    assert outside == pytest.approx(known_sigma, abs=0.003)
+    with_two = float(np.mean(np.abs(mean.real) > 2 * real_std))
+    assert with_two == pytest.approx({3: 0.116, 5: 0.080}[periods], abs=0.004)
+    assert accuracy.coverage_for(math.inf) == 2.0
