@@ -52,6 +52,7 @@ the loop's business (``rig.loop.cycle.hand_over_gil``).
 from __future__ import annotations
 
 import enum
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg as la
@@ -80,6 +81,22 @@ def anti_windup_gain(A: np.ndarray, B: np.ndarray, C: np.ndarray) -> np.ndarray:
     R = np.eye(p)
     P = la.solve_discrete_are(A.T, C.T, Q, R)
     return np.asarray(A @ P @ C.T @ np.linalg.inv(C @ P @ C.T + R))
+
+
+class ScalarStepParameters(NamedTuple):
+    """A 2-input, 2-output controller's step for a compiled cycle
+    (:meth:`RuntimeController.cyclic_parameters`).
+
+    ``M`` is ``[[A, B], [C, D]]`` row by row ((n + 2) x (n + 2)), ``H`` the
+    anti-windup gain row by row (n x 2); each row's products are summed left
+    to right, as :func:`controller.scalar_step.scalar_form` generates them.
+    """
+
+    n_states: int
+    M: tuple[float, ...]
+    H: tuple[float, ...]
+    limit_A: tuple[float, ...]
+    max_step_A: tuple[float, ...]
 
 
 class RuntimeController:
@@ -249,6 +266,44 @@ class RuntimeController:
     @property
     def n_states(self) -> int:
         return int(self.A.shape[0])
+
+    # --- a compiled cycle's hand-over (the loop's steady-state cycle) ----------
+    #: the fields of :meth:`cyclic_state` after the n states, in order
+    CYCLIC_STATE = ("cx0", "cx1", "ul0", "ul1", "ua0", "ua1", "lo0", "lo1", "hi0", "hi1", "sat0", "sat1", "limited")
+
+    def cyclic_parameters(self) -> ScalarStepParameters | None:
+        """The step's coefficients for a compiled cycle that steps this controller
+        itself, in the scalar form's order (see :mod:`controller.scalar_step`), or
+        None: the array form, or other than 2 inputs and 2 outputs."""
+        if self._scalar is None or self._m != 2 or self._p != 2:
+            return None
+        M = np.block([[self.A, self.B], [self.C, self.D]])
+        return ScalarStepParameters(
+            self._n, tuple(M.ravel().tolist()), tuple(self.H.ravel().tolist()),
+            tuple(self._lim_l), tuple(self._step_l),
+        )  # fmt: skip
+
+    def cyclic_state(self) -> list[float]:
+        """The state a compiled cycle carries on: x, then :attr:`CYCLIC_STATE`
+        (a step begun with :meth:`output_values` is completed first)."""
+        self.update_state()
+        return [
+            *self._xl, *self._cx, *self._ul, *self._ua, *self._lo, *self._hi,
+            float(self._sat[0]), float(self._sat[1]), float(self._limited),
+        ]  # fmt: skip
+
+    def restore_cyclic_state(self, state: list[float]) -> None:
+        """Carry on after a compiled cycle stepped the controller (no step pending)."""
+        n = self._n
+        self._xl = state[:n]
+        self._cx = state[n : n + 2]
+        self._ul = state[n + 2 : n + 4]
+        self._ua = state[n + 4 : n + 6]
+        self._lo = state[n + 6 : n + 8]
+        self._hi = state[n + 8 : n + 10]
+        self._sat = [state[n + 10] != 0.0, state[n + 11] != 0.0]
+        self._limited = state[n + 12] != 0.0
+        self._pending = False
 
     def reset(self) -> None:
         """Zero the state and the output history."""

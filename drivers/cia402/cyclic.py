@@ -197,6 +197,14 @@ class SlcanCyclic:
         if n != len(out):
             self._bus.send_encoded(out[n:])  # the rest, waiting for room as the bus does
 
+    def cyclic_text(self) -> tuple[bytearray, tuple[int, ...], int, int]:
+        """The cycle's text for a compiled cycle that sends it itself: the text
+        (all frames, then the heartbeat frames), where each variable frame's 8
+        data digits go, the length without the heartbeat frames, the descriptor.
+        A write that leaves a rest hands it to the bus's ``send_encoded``, as
+        :meth:`send` does."""
+        return self._text, tuple(at for _, at in self._slots), self._n_plain, self._fd
+
     def receive(self) -> None:
         lines = self._bus.take_frame_lines()
         if not lines:

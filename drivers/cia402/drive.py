@@ -12,10 +12,12 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import struct
 import time
 from collections.abc import Callable
 from contextlib import AbstractContextManager
+from typing import NamedTuple
 
 import can
 import canopen
@@ -79,6 +81,28 @@ _ACTUAL_MISMATCHES_TO_STOP = 3
 _TARGET_HISTORY = 32
 #: Bounded list of warning EMCYs kept for the report.
 _MAX_WARNINGS = 32
+
+
+class DriveCycleParameters(NamedTuple):
+    """One drive as a compiled cycle packs and watches it (:meth:`Cia402Drive.cyclic_parameters`).
+
+    The RPDO1 data (``rpdo_data``, 4 bytes: controlword 0x0F, target torque)
+    is written in place; the target torque is
+    :func:`~drivers.cia402.codec.current_to_target_torque` with ``gain`` and
+    ``limit``. TPDO1: ``tpdo_bytes`` long, the statusword first, the torque
+    and current actual values at 16-bit fields ``torque_at`` / ``current_at``
+    (0: not mapped).
+    """
+
+    rpdo_data: bytearray
+    tpdo_cob_id: int
+    tpdo_bytes: int
+    torque_at: int
+    current_at: int
+    every_n_sync: int
+    gain: float
+    limit: int
+    tpdo_timeout_s: float
 
 
 class Cia402Drive:
@@ -394,6 +418,61 @@ class Cia402Drive:
                 f"one expected every {self._config.tpdo_every_n_sync}; limit tpdo_timeout_s = {limit:g} s)",
                 AmplifierTimeoutError,
             )
+
+    # --- a compiled cycle's hand-over (rig.loop.fastcycle) ---------------------
+    #: the fields of :meth:`cyclic_state`, in order; then the ring of the last
+    #: ``_TARGET_HISTORY`` target torques
+    CYCLIC_STATE = (
+        "usable", "tpdo_in_python", "syncs_since_tpdo", "tpdo_due_s", "statusword", "torque_actual",
+        "current_actual", "tpdo_count", "internal_limit", "internal_limit_tpdos", "tpdos_since_enable",
+        "cycles_packed",
+    )  # fmt: skip
+    TARGET_HISTORY = _TARGET_HISTORY
+
+    def cyclic_parameters(self) -> DriveCycleParameters | None:
+        """What a compiled cycle needs to pack this drive's RPDO1 and take its
+        TPDO1 as :meth:`pack_current` and the TPDO1 handler do; None before
+        :meth:`configure` (no scaling)."""
+        scaling = self.scaling
+        if scaling is None:
+            return None
+        return DriveCycleParameters(
+            self.rpdo.data, self._tpdo_cob_id, self._tpdo_struct.size, self._torque_at, self._current_at,
+            self._config.tpdo_every_n_sync, scaling.gain_permille_per_A, scaling.limit_permille,
+            self._config.tpdo_timeout_s,
+        )  # fmt: skip
+
+    def cyclic_state(self, tpdo_elsewhere: bool) -> list[float]:
+        """The state a compiled cycle carries on (:attr:`CYCLIC_STATE`, then the
+        ring). ``usable``: armed and nothing blocks the cyclic path;
+        ``tpdo_in_python``: a TPDO1 needs more than bookkeeping (the scaling
+        check still runs) or ``tpdo_elsewhere`` (another listener on its
+        identifier): the compiled cycle hands each TPDO1 back then."""
+        due = self._tpdo_due_s
+        return [
+            float(self._armed and self._block is None),
+            float(bool(self._actual_tpdos_left) or tpdo_elsewhere),
+            float(self._syncs_since_tpdo), math.nan if due is None else due, float(self.statusword),
+            float(self.torque_actual_permille), float(self.current_actual_permille), float(self.tpdo_count),
+            float(self.internal_limit), float(self.internal_limit_tpdos), float(self._tpdos_since_enable),
+            float(self._cycles_packed), *map(float, self._recent_targets),
+        ]  # fmt: skip
+
+    def restore_cyclic_state(self, state: list[float]) -> None:
+        """Carry on after a compiled cycle packed the RPDO1 and took TPDO1s as this class does."""
+        n = len(self.CYCLIC_STATE)
+        due = state[3]
+        self._syncs_since_tpdo = int(state[2])
+        self._tpdo_due_s = None if math.isnan(due) else due
+        self.statusword = int(state[4])
+        self.torque_actual_permille = int(state[5])
+        self.current_actual_permille = int(state[6])
+        self.tpdo_count = int(state[7])
+        self.internal_limit = state[8] != 0.0
+        self.internal_limit_tpdos = int(state[9])
+        self._tpdos_since_enable = int(state[10])
+        self._cycles_packed = int(state[11])
+        self._recent_targets = [int(v) for v in state[n : n + _TARGET_HISTORY]]
 
     def pack_current(self, current_A: float) -> bool:
         """Write controlword "enable operation" and the scaled current into :attr:`rpdo`.

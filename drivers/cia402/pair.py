@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
+from typing import NamedTuple
 
 import can
 import canopen
@@ -20,8 +22,9 @@ from drivers.cia402.codec import (
     decode_state,
 )
 from drivers.cia402.config import AmplifierConfig
-from drivers.cia402.cyclic import CyclicLink, FrameTrace, GenericCyclic, cyclic_link
-from drivers.cia402.drive import Cia402Drive
+from drivers.cia402.cyclic import CyclicLink, FrameTrace, GenericCyclic, SlcanCyclic, cyclic_link
+from drivers.cia402.drive import Cia402Drive, DriveCycleParameters
+from drivers.cia402.slcan import SlcanBus
 from drivers.cia402.offcycle import OffCycleRecorder, SharedFrameTrace
 from drivers.errors import AmplifierConfigError, AmplifierError, BusError
 from drivers.roles import DriveStop, StopReport
@@ -41,6 +44,31 @@ _NO_TORQUE = (DriveState.SWITCH_ON_DISABLED, DriveState.FAULT)
 #: How often the background heartbeat looks whether the cycle still runs: after
 #: a stall it sends at most one more heartbeat, within this time.
 WATCH_PERIOD_S = 0.01
+
+
+class PairCycleParameters(NamedTuple):
+    """The pair's cyclic path for a compiled cycle (:meth:`CurrentAmplifierPair.cyclic_parameters`).
+
+    Sending: both drives' RPDO1 data hex-encoded into ``text`` at ``slots``
+    (az, el), then one write of its first ``n_plain`` bytes, or all of it on
+    a heartbeat cycle (every ``hb_every``-th); a rest or an error goes to
+    ``write_rest(written, heartbeat, errno)``. Receiving: ``fd`` read under
+    ``rx_lock``; acknowledgements and identifiers not in ``subscribers`` are
+    skipped, a drive's bookkeeping TPDO1 taken; what is not handled goes to
+    ``unread`` and the pair's :meth:`~CurrentAmplifierPair.receive` runs.
+    """
+
+    az: DriveCycleParameters
+    el: DriveCycleParameters
+    fd: int
+    text: bytearray
+    slots: tuple[int, ...]
+    n_plain: int
+    hb_every: int
+    subscribers: Mapping[int, object]
+    rx_lock: object
+    unread: Callable[[bytes], None]
+    write_rest: Callable[[int, bool, int], None]
 
 
 class _StandardFramesOnly(can.Listener):
@@ -514,11 +542,101 @@ class CurrentAmplifierPair:
             self._link.receive()
         except can.CanError as exc:
             raise BusError(f"{self._channel}: cannot receive: {exc}") from exc
-        now = time.monotonic()
-        self.az.watch_tpdo(now)
-        self.el.watch_tpdo(now)
+        self.watch(time.monotonic())
+
+    def watch(self, now_s: float) -> None:
+        """The end of :meth:`receive`: both drives' TPDO1 watchdog at ``now_s``, then their checks.
+
+        Raises
+        ------
+        AmplifierFaultError, AmplifierEmergencyError, AmplifierTimeoutError
+            As :meth:`receive`.
+        """
+        self.az.watch_tpdo(now_s)
+        self.el.watch_tpdo(now_s)
         self.az.check()
         self.el.check()
+
+    # --- a compiled cycle's hand-over (rig.loop.fastcycle) -------------------
+    #: the fields of :meth:`cyclic_state`, in order
+    CYCLIC_STATE = (
+        "hb_countdown", "cyclic_heartbeats", "heartbeat_on", "clamped_az", "clamped_el", "hangups",
+        "empty_reads", "rx_clean",
+    )  # fmt: skip
+
+    def cyclic_parameters(self) -> PairCycleParameters | None:
+        """What a compiled cycle needs to do :meth:`send_currents` and
+        :meth:`receive` itself, in the cyclic phase on a plain SLCAN link (no
+        trace); None otherwise (SocketCAN, python-can's generic path, a traced
+        run, a drive not configured): the Python cycle then runs."""
+        link = self._link
+        if type(link) is not SlcanCyclic or self._trace is not None or not self.cyclic:
+            return None
+        bus = self._bus
+        assert isinstance(bus, SlcanBus)  # SlcanCyclic is made on one only
+        az, el = self.az.cyclic_parameters(), self.el.cyclic_parameters()
+        if az is None or el is None:
+            return None
+        text, slots, n_plain, fd = link.cyclic_text()
+        lock, unread = bus.cyclic_reception()
+        return PairCycleParameters(
+            az, el, fd, text, slots, n_plain, self._hb_every, self.network.subscribers, lock, unread,
+            self._write_rest,
+        )  # fmt: skip
+
+    def _tpdo_elsewhere(self, drive: Cia402Drive) -> bool:
+        """Whether a TPDO1 of ``drive`` does more than its own handler (another
+        listener, or canopen's scanner not knowing the node yet)."""
+        callbacks = self.network.subscribers.get(drive.tpdo_cob_id, [])
+        ours = len(callbacks) == 1 and callbacks[0] == drive._on_tpdo
+        return not ours or drive.node_id not in self.network.scanner.nodes
+
+    def cyclic_state(self) -> list[float]:
+        """The pair's part of the state a compiled cycle carries on (:attr:`CYCLIC_STATE`)."""
+        bus = self._bus
+        assert isinstance(bus, SlcanBus)
+        hangups, empty_reads, clean = bus.cyclic_state()
+        return [
+            float(self._hb_countdown), float(self._cyclic_heartbeats), float(self._frames_hb is not self._frames),
+            float(self.clamped_az), float(self.clamped_el), hangups, empty_reads, clean,
+        ]  # fmt: skip
+
+    def drive_states(self) -> tuple[list[float], list[float]]:
+        """Both drives' :meth:`Cia402Drive.cyclic_state`."""
+        return (
+            self.az.cyclic_state(self._tpdo_elsewhere(self.az)),
+            self.el.cyclic_state(self._tpdo_elsewhere(self.el)),
+        )
+
+    def restore_cyclic_state(self, state: list[float], az: list[float], el: list[float]) -> None:
+        """Carry on after a compiled cycle sent and received as :meth:`send_currents`
+        and :meth:`receive` do."""
+        self._hb_countdown = int(state[0])
+        self._cyclic_heartbeats = int(state[1])
+        self.clamped_az = state[3] != 0.0
+        self.clamped_el = state[4] != 0.0
+        bus = self._bus
+        assert isinstance(bus, SlcanBus)
+        bus.restore_cyclic_state(state[5], state[6])
+        self.az.restore_cyclic_state(az)
+        self.el.restore_cyclic_state(el)
+
+    def _write_rest(self, written: int, heartbeat: bool, errno: int) -> None:
+        """A compiled cycle's write that did not take all: the rest as :class:`SlcanCyclic`
+        sends it, or its error as :meth:`send_currents` raises it."""
+        link = self._link
+        assert isinstance(link, SlcanCyclic)
+        text, _, n_plain, _ = link.cyclic_text()
+        out = memoryview(text)[: len(text) if heartbeat else n_plain]
+        try:
+            if errno:
+                error = OSError(errno, os.strerror(errno))
+                raise can.CanOperationError(f"Could not write to serial device: {error}") from error
+            bus = self._bus
+            assert isinstance(bus, SlcanBus)
+            bus.send_encoded(out[written:])
+        except can.CanError as exc:
+            raise BusError(f"{self._channel}: cyclic frames not sent: {exc}") from exc
 
     def quick_stop(self) -> None:
         """Quick stop both drives (each is attempted even if the other fails).
@@ -636,4 +754,4 @@ class CurrentAmplifierPair:
         self.el.close()
 
 
-__all__ = ["CurrentAmplifierPair"]
+__all__ = ["CurrentAmplifierPair", "PairCycleParameters"]

@@ -27,7 +27,7 @@ import select
 import threading
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import can
@@ -74,6 +74,7 @@ class SlcanBus(slcanBus):
     def __init__(self, channel: Any, *args: Any, **kwargs: Any) -> None:
         self._rx_lock = threading.Lock()
         self._rx_buffer = bytearray()
+        self._unread = b""  # read by a compiled cycle and handed back (see unread)
         self._frames: deque[can.Message] = deque()
         self._fd: int | None = None
         self._hangups = 0  # readable by select(), then nothing read: in a row
@@ -233,10 +234,13 @@ class SlcanBus(slcanBus):
             if self._frames:
                 out.extend(self._frames)
                 self._frames.clear()
+            unread, self._unread = self._unread, b""
             try:
-                chunk = os.read(fd, 65536)
+                chunk = unread + os.read(fd, 65536)
             except BlockingIOError:
-                return out
+                if not unread:
+                    return out
+                chunk = unread
             except OSError as exc:
                 raise can.CanOperationError(f"Could not read from serial device: {exc}") from exc
             if not chunk:
@@ -268,8 +272,31 @@ class SlcanBus(slcanBus):
             out.extend(line for line in lines if line and line[0] in _FRAME_KINDS)
             return out
 
+    # --- a compiled cycle's hand-over (rig.loop.fastcycle) ---------------------------
+    def cyclic_reception(self) -> tuple[threading.Lock, Callable[[bytes], None]]:
+        """For a compiled cycle that reads the line itself: the lock every reader
+        holds while it reads, and where bytes it read and did not handle go back
+        (:meth:`take_frame_lines` takes them first)."""
+        return self._rx_lock, self.unread
+
+    def unread(self, data: bytes) -> None:
+        """Bytes read from the line by someone else, to be taken before what follows them."""
+        self._unread += data
+
+    def cyclic_state(self) -> list[float]:
+        """``[hangups, empty_reads, clean]``: the read counters of :meth:`take_frame_lines`,
+        and whether nothing is buffered or queued (a compiled cycle reads only then)."""
+        clean = not (self._rx_buffer or self._frames or self._unread)
+        return [float(self._hangups), float(self._empty_reads), float(clean)]
+
+    def restore_cyclic_state(self, hangups: float, empty_reads: float) -> None:
+        """Carry on after a compiled cycle read the line as :meth:`take_frame_lines` does."""
+        self._hangups = int(hangups)
+        self._empty_reads = int(empty_reads)
+
     def flush(self) -> None:
         with self._rx_lock:
+            self._unread = b""
             self._rx_buffer.clear()
             self._frames.clear()
         super().flush()

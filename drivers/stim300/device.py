@@ -22,6 +22,7 @@ __all__ = [
     "DEFAULT_BAUDRATE",
     "AxisMapping",
     "GyroChannel",
+    "GyroCycleParameters",
     "SerialPortLike",
     "Stim300Gyro",
     "enable_low_latency",
@@ -180,6 +181,21 @@ def open_serial_port(
         ) from exc
     enabled = enable_low_latency(port) if low_latency else False
     return port, enabled
+
+
+@dataclass(frozen=True, slots=True)
+class GyroCycleParameters:
+    """What a compiled cycle needs to read the gyro itself (:meth:`Stim300Gyro.cyclic_parameters`).
+
+    ``rate_az = raw[az_channel] * az_scale`` (and el), raw the 24-bit channel
+    value of a 0x90 datagram, exactly as :meth:`Stim300Gyro.read` computes it.
+    """
+
+    fd: int
+    az_channel: int
+    az_scale: float
+    el_channel: int
+    el_scale: float
 
 
 class Stim300Gyro:
@@ -521,6 +537,59 @@ class Stim300Gyro:
             self._port.close()
         except OSError as exc:
             _log.debug("gyro %s: close failed: %s", self.port_name, exc)
+
+    # --- the compiled cycle's hand-over (rig.loop.fastcycle) -----------------------
+    #: the fields of :meth:`cyclic_state`, in order
+    CYCLIC_STATE = ("last_counter", "samples", "bytes_received", "datagram_bytes", "waited")
+
+    def cyclic_parameters(self) -> GyroCycleParameters | None:
+        """How a compiled cycle reads this gyro itself, or None where it cannot
+        (a port without a file descriptor, another clock than ``time.monotonic``,
+        0x90 not among the sample identifiers): the descriptor, and per axis
+        the channel and the signed scale [rad/s per LSB] :meth:`read` applies."""
+        if self._fd is None or self._clock is not time.monotonic or RATE_DATAGRAM_ID not in self._sample_identifiers:
+            return None
+        return GyroCycleParameters(
+            self._fd, self._az_index - 1, self._az_scale, self._el_index - 1, self._el_scale
+        )
+
+    def cyclic_state(self) -> list[float] | None:
+        """The state a compiled cycle carries on (:attr:`CYCLIC_STATE`), or None
+        when a sample is queued or bytes are buffered (then :meth:`read` goes first)."""
+        state = self._parser.steady_state()
+        if state is None or self._queue:
+            return None
+        return [float(v) for v in state] + [float(self._waited)]
+
+    def restore_cyclic_state(self, state: list[float]) -> None:
+        """Carry on after a compiled cycle read datagrams as :meth:`read` does."""
+        last, samples, received, datagram_bytes, waited = (int(v) for v in state)
+        self._parser.resume(last, samples, received, datagram_bytes)
+        self._waited = bool(waited)
+
+    def take_bytes(self, data: bytes) -> None:
+        """Bytes a reader took from the descriptor (one ``read`` of up to
+        ``_FD_READ_BYTES``) and did not handle: parsed and queued as
+        :meth:`read` does with what its own read returned, so that the next
+        :meth:`read` returns their samples (what is left of a datagram waits
+        for the rest)."""
+        parser = self._parser
+        parsed = parser.feed(data)
+        if not parsed:
+            return
+        now = self._clock()
+        waited, self._waited = self._waited, False
+        queue = self._queue
+        if len(parsed) == 1 and not parser.pending_bytes and len(data) < _FD_READ_BYTES:
+            queue.append(self._to_sample(parsed[0], now, Arrival.WAITED if waited else Arrival.WAITING))
+            return
+        last = len(parsed) - 1
+        for i, item in enumerate(parsed):
+            queue.append(self._to_sample(item, now, Arrival.BACKLOG, last - i))
+
+    def timeout_error(self, timeout_s: float) -> GyroTimeoutError:
+        """The error :meth:`read` raises when nothing valid came within ``timeout_s``."""
+        return self._timeout_error(timeout_s)
 
     # --- extras ----------------------------------------------------------------
     @property

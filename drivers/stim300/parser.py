@@ -165,6 +165,26 @@ class Stim300Parser:
         """Bytes buffered, waiting for the rest of a datagram."""
         return len(self._buf)
 
+    def steady_state(self) -> tuple[int, int, int, int] | None:
+        """What :meth:`feed_rate` changes, for a reader that does its work
+        elsewhere (a compiled cycle): ``(last_counter, samples, bytes_received,
+        datagram_bytes)``, the last counter -1 before the first sample; None
+        while bytes are buffered or 0x90 is not a sample identifier (then only
+        :meth:`feed` may take the next bytes)."""
+        if self._buf or not self._rate_is_sample:
+            return None
+        return self._last_counter, self.samples, self.bytes_received, self.datagram_bytes
+
+    def resume(self, last_counter: int, samples: int, bytes_received: int, datagram_bytes: int) -> None:
+        """Take over :meth:`steady_state` after that many more datagrams were
+        taken exactly as :meth:`feed_rate` takes them (no sample lost)."""
+        if samples != self.samples:
+            self._crlf_at = 0  # as feed_rate leaves it: a CR LF may follow the last datagram
+        self._last_counter = last_counter
+        self.samples = samples
+        self.bytes_received = bytes_received
+        self.datagram_bytes = datagram_bytes
+
     def bytes_needed(self) -> int:
         """Bytes that must still arrive before :meth:`feed` can return a sample.
 

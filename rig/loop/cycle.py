@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import enum
 import gc
+import logging
 import math
 import threading
 import time
@@ -59,8 +60,11 @@ from drivers.errors import (
     GyroTimeoutError,
 )
 from drivers.roles import Arrival, DriveLimitFlag, RateGyro, StopReport
+from rig.loop import fastcycle
 from rig.loop.gyro_status import GyroStatusPolicy
 from rig.loop.injection import AxisInjection
+
+_log = logging.getLogger(__name__)
 
 _GIL_A, _GIL_B, _GIL_OUT = np.ones((1, 1)), np.ones(1), np.zeros(1)
 
@@ -211,6 +215,7 @@ class LoopSettings:
     status_stop : the gyro status flags that stop the loop (see
         :class:`rig.loop.gyro_status.GyroStatusPolicy`); the others are counted
     used_channels : the gyro channels (0 = X, 1 = Y, 2 = Z) that measure an axis
+    compiled_cycle : see :mod:`rig.loop.fastcycle` (False: the Python cycle only)
     """
 
     sample_time_s: float
@@ -226,6 +231,9 @@ class LoopSettings:
     #: The clamp of a command with an injected current in it (the
     #: controller clamps its own output; the sum is clamped here).
     current_limit_A: float = math.inf
+    #: Run the steady-state cycles compiled (:mod:`rig.loop.fastcycle`) where
+    #: the configuration allows; False: always the Python cycle (the reference).
+    compiled_cycle: bool = True
 
     @property
     def max_lost_samples(self) -> int:
@@ -312,6 +320,10 @@ class LoopResult:
     drive_limited_time_s: float = 0.0
     #: the same per axis (``{"az": s, "el": s}``)
     drive_limited_time_by_axis_s: dict[str, float] = field(default_factory=dict)
+    #: which cycle ran: "compiled" (with the Python cycle for what it hands
+    #: back) or "python", and why not compiled ("" when it was)
+    cycle: str = "python"
+    cycle_note: str = ""
 
     @property
     def fault(self) -> bool:
@@ -339,6 +351,8 @@ class LoopResult:
             "safe_stop_ok": self.safe_stop_ok,
             "safe_stop": self.safe_stop,
             "wall_time_s": self.wall_time_s,
+            "cycle": self.cycle,
+            "cycle_note": self.cycle_note,
         }
 
 
@@ -400,6 +414,11 @@ class ControlLoop:
         self._actions: list[ScheduledAction] = []  # sorted by at_sample
         self._actions_lock = threading.Lock()
         self._next_action_sample: float = math.inf  # read by the cycle, once a sample
+        # the stop flag and the next action's sample for the compiled cycle, written with them
+        self._control = array("d", (0.0, math.inf))
+        #: which cycle the last run used ("compiled" or "python") and why not compiled
+        self.cycle = "python"
+        self.cycle_note = ""
         self.finished = threading.Event()  # set when run() has returned or will at once
         self._trip: tuple[StopReason, str] | None = None
         self._stall_start = (0, 0, 0.0)  # (sample, counter, age) of the stall under way
@@ -412,10 +431,12 @@ class ControlLoop:
         The first trip wins."""
         if self._trip is None:
             self._trip = (reason, detail)
+        self._control[0] = 1.0
         self._stop.set()
 
     def stop(self) -> None:
         """Ask the loop to stop at the next sample boundary (thread-safe)."""
+        self._control[0] = 1.0
         self._stop.set()
 
     def at_sample(self, sample: int, call: Callable[[], None]) -> ScheduledAction:
@@ -432,21 +453,25 @@ class ControlLoop:
                 return action
             self._actions.append(action)
             self._actions.sort(key=lambda a: a.at_sample)
-            self._next_action_sample = self._actions[0].at_sample
+            self._set_next_action(self._actions[0].at_sample)
         return action
+
+    def _set_next_action(self, sample: float) -> None:
+        self._next_action_sample = sample
+        self._control[1] = sample
 
     def _withdraw(self, action: ScheduledAction) -> None:
         with self._actions_lock:
             if action in self._actions:
                 self._actions.remove(action)
-                self._next_action_sample = self._actions[0].at_sample if self._actions else math.inf
+                self._set_next_action(self._actions[0].at_sample if self._actions else math.inf)
                 action._done.set()
 
     def _run_actions(self, k: int) -> None:
         with self._actions_lock:
             due = [a for a in self._actions if a.at_sample <= k]
             self._actions = [a for a in self._actions if a.at_sample > k]
-            self._next_action_sample = self._actions[0].at_sample if self._actions else math.inf
+            self._set_next_action(self._actions[0].at_sample if self._actions else math.inf)
         try:
             for a in due:
                 a.call()  # an exception ends the loop (EXCEPTION) ...
@@ -459,7 +484,7 @@ class ControlLoop:
         with self._actions_lock:
             self.finished.set()
             pending, self._actions = self._actions, []
-            self._next_action_sample = math.inf
+            self._set_next_action(math.inf)
         for a in pending:
             a._done.set()
 
@@ -480,6 +505,7 @@ class ControlLoop:
         )
         self._trip = None
         self._in_stall = False
+        self.cycle, self.cycle_note = "python", ""
         self.status_policy = GyroStatusPolicy(self.settings.status_stop, self.settings.used_channels)
         self.finished.clear()
         reason, detail = StopReason.COMPLETED, ""
@@ -557,6 +583,8 @@ class ControlLoop:
             safe_stop,
             s.drive_limited_samples * self.settings.sample_time_s,
             {"az": s.drive_limited_samples_az * T, "el": s.drive_limited_samples_el * T},
+            self.cycle,
+            self.cycle_note,
         )
 
     def _safe_stop(self) -> tuple[bool, dict[str, object]]:
@@ -619,7 +647,46 @@ class ControlLoop:
         n_gyro = 0  # the gyro's sample clock: samples since the first, lost ones included
         u_az = u_el = 0.0  # what the drives were last sent
         k = 0
+        fast = self._compiled_cycle(buffers, max_sat, spin_s, wait is not None)
+        if fast is not None:
+            S = fast.loop_state
+            codes = fast.codes
         while k < n_samples and not stop.is_set():
+            if fast is not None and k and not behind:
+                # Whole steady-state cycles compiled; at what they hand back the
+                # Python cycle below takes over (rig.loop.fastcycle).
+                S[0:13] = array("d", (k, n_gyro, sat_since, u_az, u_el, t_prev, due, timeout, sq_az, sq_el,
+                                      stats.saturated_samples, stats.drive_limited_samples, stats.last_latency_s))  # fmt: skip
+                code, data = fast.run(n_samples)
+                if code is not None:
+                    k, n_gyro, sat_since = int(S[0]), int(S[1]), int(S[2])
+                    u_az, u_el, t_prev, due, timeout, sq_az, sq_el = S[3:10].tolist()
+                    stats.saturated_samples, stats.drive_limited_samples = int(S[10]), int(S[11])
+                    stats.last_latency_s = S[12]
+                    stats.samples = k
+                    if code == codes.AGAIN:
+                        continue
+                    if code == codes.RECEIVE:
+                        amps.receive()
+                        continue
+                    if code == codes.WATCH:
+                        fast.watch(S[13])
+                        continue
+                    if code == codes.SATURATED:
+                        raise _SafetyTripError(
+                            StopReason.SATURATION,
+                            f"current saturated for {(n_gyro - sat_since + 1) * T:.3f} s "
+                            f"(limit {cfg.max_saturation_s} s)" + _drive_limiting(drive_az, drive_el),
+                        )
+                    if code == codes.TIMEOUT:
+                        raise fast.timeout_error(timeout)
+                    if code == codes.SEND:
+                        amps.send_currents(u_az, u_el)  # raises for the NaN current
+                        raise AssertionError(f"currents {u_az!r}, {u_el!r} sent; the compiled cycle refused them")
+                    if code == codes.GYRO:
+                        fast.take_bytes(data)  # then this sample in the Python cycle
+                    if not (k < n_samples and not stop.is_set()):
+                        break
             if wait is not None and k:
                 wait(due - spin_s, due + spin_s)
             sample = gyro.read(timeout)
@@ -782,6 +849,27 @@ class ControlLoop:
             # What the drives sent, after this sample's row is logged: the
             # command that preceded a fault or an EMCY is in the record.
             amps.receive()
+
+    def _compiled_cycle(
+        self, buffers: _StatsBuffers, max_sat: int, spin_s: float, use_wait: bool
+    ) -> fastcycle.FastCycle | None:
+        """The run's compiled cycle where the configuration allows it (see :mod:`rig.loop.fastcycle`)."""
+        self._control[0] = float(self._stop.is_set())
+        self._control[1] = self._next_action_sample
+        if not self.settings.compiled_cycle:
+            self.cycle, self.cycle_note = "python", "the compiled cycle is switched off"
+            return None
+        fast, why = fastcycle.prepare(
+            self.gyro, self.amplifiers, self.controller, self.recorder,
+            stats=self.stats, control=self._control, injections=(self.az, self.el),
+            buffers=(buffers.sum_sq, buffers.last_rate, buffers.latencies),
+            sample_time_s=self.settings.sample_time_s, gyro_timeout_s=self.settings.gyro_timeout_s,
+            spin_s=spin_s, use_wait=use_wait, max_saturation_samples=max_sat,
+        )  # fmt: skip
+        self.cycle, self.cycle_note = ("compiled", "") if fast is not None else ("python", why)
+        if fast is None:
+            _log.info("cycle: python (%s)", why)
+        return fast
 
     def _stale(self, k: int, counter: int, age_s: float, behind: bool) -> None:
         """A stale sample: counted; the start of a stall unless one is under way

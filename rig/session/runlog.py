@@ -222,6 +222,28 @@ class SampleRecorder:
         elif row == self._look_at_row:
             self._look_at_writer()
 
+    def cyclic_room(self) -> tuple[object, int, int]:
+        """For a compiled cycle that writes the rows itself: the current block
+        (a writable buffer of doubles), the index of the next row's first
+        value, and how many rows may go in before :meth:`cyclic_written` must
+        be told (the block's end, or the row at which :meth:`record` would
+        look at the writer process)."""
+        row = self._row
+        stop = self.block_rows
+        if row < self._look_at_row < stop:
+            stop = self._look_at_row
+        return self._current, self._at, stop - row
+
+    def cyclic_written(self, rows: int) -> None:
+        """``rows`` rows were written in place (at most :meth:`cyclic_room`'s):
+        what :meth:`record` does after as many."""
+        self._at += rows * self._width
+        self._row = row = self._row + rows
+        if row == self.block_rows:
+            self._hand_over()
+        elif row == self._look_at_row:
+            self._look_at_writer()
+
     def _hand_over(self) -> None:
         if self._process is not None:
             self._hand_over_to_process()

@@ -1,0 +1,440 @@
+"""The compiled steady-state cycle against the Python cycle, its reference.
+
+Each case runs the same input through the loop twice, once with the Python
+cycle only (``compiled_cycle=False``) and once with the compiled one: a real
+:class:`~drivers.cia402.CurrentAmplifierPair` brought up on an SLCAN
+pseudo-terminal against the emulator's drives (then stopped: the test holds
+the adapter's end, reads what the master sends and writes what the drives
+would), and a :class:`~drivers.stim300.Stim300Gyro` on a ``SOCK_SEQPACKET``
+socket pair filled with the datagrams beforehand (each message is one read).
+The recorded rows (every column but the times), the CAN frames sent, the
+controller's state and every counter must be the same, bit for bit; so must
+the result of every case in which the compiled cycle hands back (lost
+sample, status flag, CRC error, two datagrams at once, a partial one, an
+EMCY, a statusword change, a scheduled call, a stop, a saturation trip, a
+block full).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import select
+import socket
+import threading
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from controller.runtime import RuntimeController
+from drivers.cia402 import CurrentAmplifierPair, open_bus
+from drivers.stim300 import Stim300Gyro
+from drivers.stim300.codec import encode_rate_datagram
+from rig.config.rigfile import DEFAULT
+from rig.emulator.config import EmulatorConfig
+from rig.emulator.emulator import Emulator
+from rig.emulator.slcan import SlcanAdapter
+from rig.loop import fastcycle
+from rig.loop.cycle import ControlLoop, LoopResult, StopReason
+from rig.session.hardware import amplifier_config
+from rig.session.runlog import COLUMNS, SampleRecorder, read_samples
+from rig.session.session import REALTIME_SPIN_S, loop_settings
+
+pytestmark = pytest.mark.skipif(bool(fastcycle.UNAVAILABLE), reason=fastcycle.UNAVAILABLE or "built")
+
+T_S = DEFAULT.rig.sample_time_s
+#: columns compared exactly (the times and the latency are the machine's)
+EXACT = [c for c in COLUMNS if c not in ("time_s", "latency_s", "age_s")]
+BLOCK_ROWS = 50
+#: the default rig's node ids (rig.config.rigfile.AXIS_DEFAULTS)
+AZ_NODE, EL_NODE = DEFAULT.axes.az.node_id, DEFAULT.axes.el.node_id
+
+
+class _Port:
+    """A socket end as the gyro's port (what Stim300Gyro uses of a pyserial port)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self.sock = sock
+        self.fd = sock.fileno()
+        self.timeout: float | None = None
+        self.port = "seqpacket"
+
+    @property
+    def in_waiting(self) -> int:
+        return 0
+
+    def read(self, size: int = 1) -> bytes:
+        return self.sock.recv(size)
+
+    def reset_input_buffer(self) -> None:
+        pass
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class _Enabled:
+    """The pair enabled once, outside the run (as the cycle benchmark has it)."""
+
+    def __init__(self, pair: CurrentAmplifierPair) -> None:
+        self.pair = pair
+        self.az, self.el = pair.az, pair.el
+
+    def cyclic_pair(self) -> CurrentAmplifierPair:
+        return self.pair
+
+    def enable(self) -> None:
+        pass
+
+    def send_currents(self, current_az_A: float, current_el_A: float) -> None:
+        self.pair.send_currents(current_az_A, current_el_A)
+
+    def receive(self) -> None:
+        self.pair.receive()
+
+    def disable(self) -> None:
+        pass
+
+    def stop_heartbeat(self) -> None:
+        pass
+
+
+class _CanEnd:
+    """The adapter's end of the pty: what the master sends is collected (a thread
+    reads it, so that the line never fills), what the drives send is written."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        os.set_blocking(fd, False)
+        self.sent = bytearray()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.fd], [], [], 0.01)
+            if ready:
+                try:
+                    self.sent += os.read(self.fd, 65536)
+                except BlockingIOError:
+                    pass
+                except OSError:  # the master closed its end
+                    return
+
+    def write(self, data: bytes) -> None:
+        os.write(self.fd, data)
+
+    def close(self) -> bytes:
+        self._stop.set()
+        self._thread.join()
+        with contextlib.suppress(OSError):  # nothing left, or the master's end closed
+            self.sent += os.read(self.fd, 65536)
+        os.close(self.fd)
+        return bytes(self.sent)
+
+
+class _Recorder(SampleRecorder):
+    """The sample recorder, which writes the drives' frames of block j into the
+    CAN line when block j is full: in the same cycle in either run, before its
+    reception."""
+
+    def __init__(self, run_dir: Path, can_end: _CanEnd, frames: dict[int, bytes]) -> None:
+        super().__init__(run_dir, BLOCK_ROWS)
+        self._can_end, self._frames = can_end, frames
+
+    def _hand_over(self) -> None:
+        frames = self._frames.get(self._block_index)
+        super()._hand_over()
+        if frames:
+            self._can_end.write(frames)
+
+
+def _controller() -> RuntimeController:
+    """A 6-state 2 x 2 controller with strong gains (its clamp, slew limit and anti-windup act)."""
+    rng = np.random.default_rng(15)
+    n = 6
+    A = rng.normal(size=(n, n))
+    A *= 0.95 / max(abs(np.linalg.eigvals(A)))
+    B = rng.normal(size=(n, 2))
+    C = rng.normal(size=(2, n)) * 3.0
+    D = rng.normal(size=(2, 2)) * 20.0
+    lim = DEFAULT.rig.limits
+    return RuntimeController(A, B, C, D, T_S, lim.current_limit_A, lim.slew_limit_A_per_s)
+
+
+def datagrams(n: int, seed: int = 1, start: int = 0) -> list[bytes]:
+    """``n`` rate datagrams with the next counters and rates up to about +-6 deg/s."""
+    rng = np.random.default_rng(seed)
+    raw = rng.integers(-100_000, 100_000, size=(n, 3))
+    return [
+        encode_rate_datagram(tuple(int(v) for v in raw[i]), counter=(start + i) & 0xFF) for i in range(n)
+    ]  # fmt: skip
+
+
+@dataclass
+class Outcome:
+    result: LoopResult
+    rows: np.ndarray
+    can_lines: list[bytes]
+    heartbeats: int
+    controller: list[float]
+    drives: list[tuple[object, ...]]
+    gyro: tuple[object, ...]
+    stats: tuple[object, ...]
+    extra: dict[str, object] = field(default_factory=dict)
+
+
+def _feed(w: socket.socket, stream: list[bytes]) -> None:
+    with contextlib.suppress(OSError):
+        for message in stream:
+            w.send(message)
+
+
+def _open_pair(name: str, tpdo_timeout_s: float) -> tuple[CurrentAmplifierPair, can.BusABC, int]:
+    cfg = DEFAULT
+    amp_cfg = replace(amplifier_config(cfg), tpdo_timeout_s=tpdo_timeout_s)
+    adapter = SlcanAdapter(name)
+    adapter.start()
+    virtual = can.Bus(interface="virtual", channel=name, ignore_config=True)
+    emu = Emulator(EmulatorConfig(), bus=virtual)
+    emu.start()
+    try:
+        bus = open_bus("slcan", adapter.path, cfg.can.bitrate)
+        pair = CurrentAmplifierPair(bus, amp_cfg)
+        pair.enable()
+        end = os.dup(adapter.fileno())  # keeps the pty open once the adapter stops
+    finally:
+        adapter.stop()
+        emu.stop()
+        virtual.shutdown()
+    return pair, bus, end
+
+
+def run_case(
+    tmp_path: Path,
+    compiled: bool,
+    stream: list[bytes],
+    n_samples: int | None = None,
+    *,
+    can_frames: dict[int, bytes] | None = None,
+    prepare: Callable[[ControlLoop], None] | None = None,
+    spin_s: float = 0.0,
+    tpdo_timeout_s: float = 0.0,
+    max_saturation_s: float = 10.0,
+) -> Outcome:
+    """The loop on ``stream`` (one message each, filled beforehand), the compiled cycle on or off."""
+    name = f"fast-{'c' if compiled else 'p'}-{os.getpid()}-{id(stream)}"
+    pair, bus, end = _open_pair(name, tpdo_timeout_s)
+    pair.stop_heartbeat()  # no background heartbeat frame at a random time: the cycle's are counted
+    pair._frames_hb = (*pair._frames, pair._heartbeat_msg)  # but the cycle still sends its own
+    os.set_blocking(end, False)
+    with contextlib.suppress(BlockingIOError):
+        while os.read(end, 65536):
+            pass
+    can_end = _CanEnd(end)
+    w, r = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    # the socket holds a few hundred messages: a thread keeps it filled, in order
+    feeder = threading.Thread(target=_feed, args=(w, stream), daemon=True)
+    feeder.start()
+    gyro = Stim300Gyro(_Port(r), DEFAULT.gyro_mapping())
+    controller = _controller()
+    settings = replace(
+        loop_settings(DEFAULT), spin_before_sample_s=spin_s, compiled_cycle=compiled, status_stop=frozenset(),
+        max_saturation_s=max_saturation_s, gyro_timeout_s=0.05,
+    )  # fmt: skip
+    run_dir = tmp_path / ("compiled" if compiled else "python")
+    rec = _Recorder(run_dir, can_end, can_frames or {})
+    try:
+        loop = ControlLoop(gyro, _Enabled(pair), controller, settings, rec, None, gyro.wait_for_input)
+        if prepare is not None:
+            prepare(loop)
+        n = n_samples if n_samples is not None else len(stream)
+        result = loop.run(n * T_S)
+        rec.close()
+        rows = read_samples(run_dir)
+        drives = [
+            (d.statusword, d.tpdo_count, d.internal_limit, d.internal_limit_tpdos, d._syncs_since_tpdo,
+             d._tpdo_due_s is None, d._tpdos_since_enable, d._cycles_packed, tuple(d._recent_targets),
+             bytes(d.rpdo.data), d._block)
+            for d in (pair.az, pair.el)
+        ]  # fmt: skip
+        stats = loop.stats
+        outcome = Outcome(
+            result,
+            rows,
+            [],
+            pair._cyclic_heartbeats,
+            controller.cyclic_state(),
+            drives,
+            (gyro.stats(), gyro.queued),
+            (stats.samples, stats.lost_samples, stats.saturated_samples, stats.drive_limited_samples,
+             stats.stale_samples, stats.sum_sq_error_rad_s.tolist(), stats.last_rate_rad_s.tolist(),
+             pair._hb_countdown, pair.clamped_az, pair.clamped_el),
+        )  # fmt: skip
+    finally:
+        r.close()  # a feeder still sending (the run ended early) fails and ends
+        feeder.join()
+        pair.close()
+        bus.shutdown()
+        sent = can_end.close()
+        w.close()
+        gyro.close()
+    outcome.can_lines = sent.split(b"\r")
+    return outcome
+
+
+def assert_same(python: Outcome, compiled: Outcome) -> None:
+    """Every recorded value but the times, every frame, every counter: equal."""
+    assert compiled.result.cycle == "compiled", compiled.result.cycle_note
+    assert python.result.cycle == "python"
+    rp, rc = python.result, compiled.result
+    assert (rc.reason, rc.detail, rc.samples, rc.lost_samples, rc.stale_samples) == (
+        rp.reason, rp.detail, rp.samples, rp.lost_samples, rp.stale_samples,
+    )  # fmt: skip
+    assert rc.saturated_time_s == rp.saturated_time_s
+    assert rc.rms_error_rad_s == rp.rms_error_rad_s
+    assert rc.gyro_status == rp.gyro_status
+    assert len(compiled.rows) == len(python.rows)
+    for column in EXACT:
+        np.testing.assert_array_equal(compiled.rows[column], python.rows[column], err_msg=column)
+    # a sample's age: one of periods in a backlog, or (stale after a scheduled call) the machine's time
+    fresh = python.rows["stale"] == 0.0
+    np.testing.assert_allclose(compiled.rows["age_s"][fresh], python.rows["age_s"][fresh], rtol=0, atol=1e-9)
+    assert compiled.can_lines == python.can_lines
+    assert compiled.heartbeats == python.heartbeats
+    assert compiled.controller == python.controller
+    assert compiled.drives == python.drives
+    assert compiled.gyro == python.gyro
+    assert compiled.stats == python.stats
+
+
+@pytest.fixture
+def both(tmp_path: Path) -> Iterator[Callable[..., tuple[Outcome, Outcome]]]:
+    def run(stream: list[bytes], n: int | None = None, **kw: object) -> tuple[Outcome, Outcome]:
+        python = run_case(tmp_path, False, stream, n, **kw)  # type: ignore[arg-type]
+        compiled = run_case(tmp_path, True, stream, n, **kw)  # type: ignore[arg-type]
+        assert_same(python, compiled)
+        return python, compiled
+
+    yield run
+
+
+def test_steady_state_is_the_python_cycle_bit_for_bit(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    python, compiled = both(datagrams(420))
+    assert python.result.reason is StopReason.COMPLETED
+    assert len(python.rows) == 420
+    # the case exercises what it is meant to: the clamp and the slew limit acted
+    assert 0 < python.result.saturated_time_s < 420 * T_S
+    # every RPDO pair and SYNC went out: 421 cycles (the prime's included)
+    assert sum(1 for line in python.can_lines if line == b"t0800") == 421
+    assert python.heartbeats >= 2
+
+
+def test_with_the_real_time_spin(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    both(datagrams(120), spin_s=REALTIME_SPIN_S)
+
+
+@pytest.mark.parametrize(
+    "case",
+    ["lost", "status", "crc", "two_at_once", "split", "crlf_after"],
+)
+def test_gyro_hand_backs(case: str, both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    stream = datagrams(160)
+    if case == "lost":
+        stream = stream[:60] + datagrams(100, seed=2, start=61)  # counter 60 never came
+    elif case == "status":
+        stream[70] = encode_rate_datagram((1000, 2000, 3000), status=0x02, counter=70)
+    elif case == "crc":
+        bad = bytearray(stream[80])
+        bad[5] ^= 0x10
+        stream[80] = bytes(bad)
+    elif case == "two_at_once":
+        stream[90:92] = [stream[90] + stream[91]]
+    elif case == "split":
+        stream[90:91] = [stream[90][:7], stream[90][7:]]
+    elif case == "crlf_after":
+        stream[90] = stream[90] + b"\r\n"
+    python, _ = both(stream, 150)
+    rows = python.rows
+    if case == "lost":
+        assert rows["lost_samples"][60] == 1
+    elif case == "status":
+        assert rows["gyro_status"][70] == 2
+    elif case == "crc":
+        assert python.gyro[0].crc_errors >= 1
+        assert 80 not in rows["counter"].tolist()[:149]
+    elif case == "two_at_once":
+        assert python.result.samples == 150
+
+
+def _tpdo(node: int, statusword: int, torque: int = 0, current: int = 0) -> bytes:
+    data = statusword.to_bytes(2, "little") + torque.to_bytes(2, "little", signed=True)
+    data += current.to_bytes(2, "little", signed=True)
+    return b"t%03X6%s\r" % (0x180 + node, data.hex().upper().encode())
+
+
+def test_tpdos_acks_and_other_nodes(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    az, el = AZ_NODE, EL_NODE
+    frames = {
+        j: b"z\rz\rz\r" + _tpdo(az, 0x1237, 100, 90) + _tpdo(el, 0x1237, -5, -4) + b"t1236112233445566\r"
+        for j in range(7)
+    }
+    frames[3] += _tpdo(az, 0x1A37, 300, 250)  # bit 11: the drive limits its current itself
+    python, _ = both(datagrams(400), can_frames=frames)
+    assert python.drives[0][1] == 8 and python.drives[1][1] == 7
+    assert python.drives[0][3] == 1  # one TPDO1 with the internal limit
+
+
+def test_an_emcy_ends_the_run_as_in_python(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    az = AZ_NODE
+    frames = {2: b"z\r" + b"t%03X8%s\r" % (0x80 + az, b"1023110000000000")}
+    python, _ = both(datagrams(300), can_frames=frames)
+    assert python.result.reason is StopReason.EMERGENCY
+    assert python.result.samples == 3 * BLOCK_ROWS
+
+
+def test_a_statusword_change_and_a_partial_line(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    el = EL_NODE
+    frames = {1: b"z\r" + _tpdo(el, 0x1237)[:6], 2: _tpdo(el, 0x1237)[6:] + _tpdo(el, 0x0040)}
+    python, _ = both(datagrams(300), can_frames=frames)
+    assert python.result.reason is StopReason.DRIVE_FAULT
+    assert "left 'operation enabled'" in python.result.detail
+
+
+def test_the_tpdo_watchdog(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    python, _ = both(datagrams(300), tpdo_timeout_s=1e-6)
+    assert python.result.reason is StopReason.DRIVE_FAULT
+    assert "no TPDO1" in python.result.detail
+
+
+def test_a_scheduled_call_and_a_stop(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    def prepare(loop: ControlLoop) -> None:
+        from rig.loop.injection import Constant
+
+        loop.at_sample(57, lambda: loop.az.set_disturbance(Constant(0.01)))
+        loop.at_sample(90, lambda: loop.az.set_disturbance(loop.az.reference))  # zero again
+        loop.at_sample(233, loop.stop)
+
+    python, _ = both(datagrams(300), prepare=prepare)
+    assert python.result.reason is StopReason.REQUESTED
+    assert python.result.samples == 234  # the stop is seen at the boundary after sample 233
+    assert python.rows["disturbance_az_rad_s"][57] == 0.01
+    assert python.rows["disturbance_az_rad_s"][90] == 0.0
+
+
+def test_a_saturation_trip(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    stream = [encode_rate_datagram((2_000_000, 2_000_000, 2_000_000), counter=i & 0xFF) for i in range(300)]
+    python, _ = both(stream, max_saturation_s=0.05)
+    assert python.result.reason is StopReason.SATURATION
+    assert python.result.samples == 100  # 0.05 s of 2 kHz samples
+
+
+def test_a_gyro_timeout(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    python, _ = both(datagrams(130), 200)
+    assert python.result.reason is StopReason.GYRO_TIMEOUT
+    assert python.result.samples == 130
