@@ -24,8 +24,8 @@ from drivers.cia402.codec import (
 from drivers.cia402.config import AmplifierConfig
 from drivers.cia402.cyclic import CyclicLink, FrameTrace, GenericCyclic, SlcanCyclic, cyclic_link
 from drivers.cia402.drive import Cia402Drive, DriveCycleParameters
-from drivers.cia402.slcan import SlcanBus
 from drivers.cia402.offcycle import OffCycleRecorder, SharedFrameTrace
+from drivers.cia402.slcan import SlcanBus
 from drivers.errors import AmplifierConfigError, AmplifierError, BusError
 from drivers.roles import DriveStop, StopReport
 

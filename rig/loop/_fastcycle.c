@@ -64,6 +64,8 @@ enum {
 #define DATAGRAM 18
 #define RATE_ID 0x90
 #define ROW_WIDTH 21
+/* drivers/cia402/slcan.py: _EMPTY_READS_BEFORE_LOOK */
+#define EMPTY_READS_BEFORE_LOOK 4
 
 typedef struct {
     double *d;
@@ -464,7 +466,12 @@ static int receive(Cycle *self, PyObject **rest) {
     if (n < 0) {
         result = err == EAGAIN || err == EWOULDBLOCK ? 0 : 1; /* an error: the Python read raises it */
     } else if (n == 0) {
-        result = 1; /* nothing, or a hang-up: the Python read tells them apart */
+        /* a raw tty's "nothing" (VMIN 0), or a hang-up: as take_frame_lines tells them apart,
+         * by a select once the line was empty a few times in a row; a hang-up goes to it */
+        if (++P[P_EMPTY_READS] >= EMPTY_READS_BEFORE_LOOK && fd_ready(self->can_fd)) {
+            P[P_EMPTY_READS] -= 1.0; /* its own read counts this one */
+            result = 1;
+        }
     } else {
         P[P_HANGUPS] = 0.0;
         P[P_EMPTY_READS] = 0.0;

@@ -419,6 +419,8 @@ class ControlLoop:
         #: which cycle the last run used ("compiled" or "python") and why not compiled
         self.cycle = "python"
         self.cycle_note = ""
+        #: what the compiled cycle handed back to the Python cycle in the last run, by kind
+        self.cycle_handbacks: dict[str, int] = {}
         self.finished = threading.Event()  # set when run() has returned or will at once
         self._trip: tuple[StopReason, str] | None = None
         self._stall_start = (0, 0, 0.0)  # (sample, counter, age) of the stall under way
@@ -683,7 +685,7 @@ class ControlLoop:
                     if code == codes.SEND:
                         amps.send_currents(u_az, u_el)  # raises for the NaN current
                         raise AssertionError(f"currents {u_az!r}, {u_el!r} sent; the compiled cycle refused them")
-                    if code == codes.GYRO:
+                    if code == codes.GYRO and data is not None:
                         fast.take_bytes(data)  # then this sample in the Python cycle
                     if not (k < n_samples and not stop.is_set()):
                         break
@@ -867,6 +869,7 @@ class ControlLoop:
             spin_s=spin_s, use_wait=use_wait, max_saturation_samples=max_sat,
         )  # fmt: skip
         self.cycle, self.cycle_note = ("compiled", "") if fast is not None else ("python", why)
+        self.cycle_handbacks = {} if fast is None else fast.handbacks
         if fast is None:
             _log.info("cycle: python (%s)", why)
         return fast

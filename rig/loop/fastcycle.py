@@ -27,6 +27,7 @@ names (``LOOP_STATE``, ``GYRO_STATE`` ...); an owner whose fields differ
 
 from __future__ import annotations
 
+import importlib
 import logging
 import math
 from array import array
@@ -35,8 +36,9 @@ from typing import Any
 
 _log = logging.getLogger(__name__)
 
+_ext: Any
 try:
-    from rig.loop import _fastcycle as _ext
+    _ext = importlib.import_module("rig.loop._fastcycle")  # the C extension (no stubs)
 except ImportError as exc:  # built optionally: no compiler at install time
     _ext = None
     UNAVAILABLE = f"the compiled cycle is not built ({exc})"
@@ -47,7 +49,10 @@ else:
 #: owners' state, stale meanwhile except the loop's figures, is then fresh)
 MAX_CYCLES = 1000
 
-__all__ = ["MAX_CYCLES", "UNAVAILABLE", "FastCycle", "prepare"]
+#: the extension's return codes by value
+CODES = ("boundary", "again", "gyro", "timeout", "send", "saturated", "receive", "watch")
+
+__all__ = ["CODES", "MAX_CYCLES", "UNAVAILABLE", "FastCycle", "prepare"]
 
 
 class FastCycle:
@@ -70,6 +75,8 @@ class FastCycle:
         self.timeout_error: Callable[[float], Exception] = self._gyro.timeout_error
         self._n = n_states
         self.codes = ext
+        #: how often each code was returned (``CODES``' names): what the Python cycle took over
+        self.handbacks: dict[str, int] = dict.fromkeys(CODES, 0)
 
     def run(self, n_samples: float) -> tuple[int, bytes | None]:
         """The owners' state into the arrays, compiled cycles, the arrays back into the owners.
@@ -89,7 +96,9 @@ class FastCycle:
         self._az_state[:] = array("d", az)
         self._el_state[:] = array("d", el)
         try:
-            return self._cycle.run(n_samples)  # type: ignore[no-any-return]
+            code, data = self._cycle.run(n_samples)
+            self.handbacks[CODES[code]] += 1
+            return code, data
         finally:
             self._gyro.restore_cyclic_state(self._gyro_state.tolist())
             self._ctrl.restore_cyclic_state(self._ctrl_state.tolist())
@@ -131,8 +140,8 @@ def prepare(
     gyro_params = _call(gyro, "cyclic_parameters")
     if gyro_params is None:
         return None, f"the gyro ({type(gyro).__name__}) is not read on a file descriptor by the compiled cycle"
-    pair = getattr(amplifiers, "cyclic_pair", None)
-    pair = pair() if callable(pair) else amplifiers
+    get_pair = getattr(amplifiers, "cyclic_pair", None)
+    pair: Any = get_pair() if callable(get_pair) else amplifiers
     pair_params = _call(pair, "cyclic_parameters")
     if pair_params is None:
         return None, (

@@ -186,7 +186,7 @@ class Outcome:
     drives: list[tuple[object, ...]]
     gyro: tuple[object, ...]
     stats: tuple[object, ...]
-    extra: dict[str, object] = field(default_factory=dict)
+    handbacks: dict[str, int] = field(default_factory=dict)
 
 
 def _feed(w: socket.socket, stream: list[bytes]) -> None:
@@ -197,7 +197,8 @@ def _feed(w: socket.socket, stream: list[bytes]) -> None:
 
 def _open_pair(name: str, tpdo_timeout_s: float) -> tuple[CurrentAmplifierPair, can.BusABC, int]:
     cfg = DEFAULT
-    amp_cfg = replace(amplifier_config(cfg), tpdo_timeout_s=tpdo_timeout_s)
+    # the scaling check on the first two TPDO1s only (the compiled cycle leaves those to Python)
+    amp_cfg = replace(amplifier_config(cfg), tpdo_timeout_s=tpdo_timeout_s, actual_check_sync=2)
     adapter = SlcanAdapter(name)
     adapter.start()
     virtual = can.Bus(interface="virtual", channel=name, ignore_config=True)
@@ -275,6 +276,7 @@ def run_case(
             (stats.samples, stats.lost_samples, stats.saturated_samples, stats.drive_limited_samples,
              stats.stale_samples, stats.sum_sq_error_rad_s.tolist(), stats.last_rate_rad_s.tolist(),
              pair._hb_countdown, pair.clamped_az, pair.clamped_el),
+            dict(loop.cycle_handbacks),
         )  # fmt: skip
     finally:
         r.close()  # a feeder still sending (the run ended early) fails and ends
@@ -333,6 +335,8 @@ def test_steady_state_is_the_python_cycle_bit_for_bit(both: Callable[..., tuple[
     # every RPDO pair and SYNC went out: 421 cycles (the prime's included)
     assert sum(1 for line in python.can_lines if line == b"t0800") == 421
     assert python.heartbeats >= 2
+    # and the compiled cycle ran every cycle but the first: one hand-back, at the end
+    assert compiled.handbacks == {**dict.fromkeys(fastcycle.CODES, 0), "boundary": 1}
 
 
 def test_with_the_real_time_spin(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
@@ -385,9 +389,11 @@ def test_tpdos_acks_and_other_nodes(both: Callable[..., tuple[Outcome, Outcome]]
         for j in range(7)
     }
     frames[3] += _tpdo(az, 0x1A37, 300, 250)  # bit 11: the drive limits its current itself
-    python, _ = both(datagrams(400), can_frames=frames)
+    python, compiled = both(datagrams(400), can_frames=frames)
     assert python.drives[0][1] == 8 and python.drives[1][1] == 7
     assert python.drives[0][3] == 1  # one TPDO1 with the internal limit
+    # the first TPDO1s after the enable go to the drive's scaling check (Python), the rest are bookkeeping
+    assert compiled.handbacks["receive"] == 1  # block 0: one TPDO1 of each drive checked
 
 
 def test_an_emcy_ends_the_run_as_in_python(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
