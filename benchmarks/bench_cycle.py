@@ -21,8 +21,10 @@ A cycle's cost is the time between consecutive samples' decoding (median
 over every batch). The system calls both make per cycle (a poll and a read
 of the gyro, a write and a read on the CAN pty) are timed alone on the same
 descriptors and subtracted: what is left is the pure-CPU cycle. Target: the
-project's <= 5 µs. The project's cycle runs with its step in each form
-(``controller.runtime.StepForm``), and the step alone is timed in both.
+project's <= 5 µs. The project's cycle runs compiled
+(:mod:`rig.loop.fastcycle`, the scalar step) and as the Python cycle with
+its step in each form (``controller.runtime.StepForm``); the step alone is
+timed in both forms.
 Also printed: the latency from the datagram decoded to the SYNC sent within
 the cycle, the same span the real-time figures of ``bench_loop.py`` measure,
 without the machine's wake-ups in it.
@@ -125,6 +127,10 @@ class _Enabled:
         self.pair = pair
         self.az, self.el = pair.az, pair.el  # their statusword bit 11, as the loop reads it
 
+    def cyclic_pair(self) -> CurrentAmplifierPair:
+        """The pair itself, for the compiled cycle (rig.loop.fastcycle)."""
+        return self.pair
+
     def enable(self) -> None:
         pass
 
@@ -145,9 +151,12 @@ def _median_interval_us(t: np.ndarray) -> float:
     return float(np.median(np.diff(t))) * 1e6
 
 
-def project_cycle_us(batches: int, batch: int, form: StepForm = StepForm.AUTO) -> tuple[float, float, float]:
+def project_cycle_us(
+    batches: int, batch: int, form: StepForm = StepForm.AUTO, compiled: bool = True
+) -> tuple[float, float, float]:
     """The project's cycle, its system calls alone, and its datagram decoded -> SYNC sent
-    (median µs each), the step in ``form``."""
+    (median µs each), the step in ``form``, the compiled cycle where it applies
+    (``compiled``; it needs the scalar form) or the Python cycle."""
     cfg = DEFAULT
     amp_cfg = replace(amplifier_config(cfg), tpdo_timeout_s=0.0)  # the bench sends no TPDO
     adapter = SlcanAdapter("bench-cycle")
@@ -168,7 +177,7 @@ def project_cycle_us(batches: int, batch: int, form: StepForm = StepForm.AUTO) -
     controller = RuntimeController(
         k.A, k.B, k.C, k.D, cfg.rig.sample_time_s, lim.current_limit_A, lim.slew_limit_A_per_s, form=form
     )
-    settings = replace(loop_settings(cfg), spin_before_sample_s=REALTIME_SPIN_S)
+    settings = replace(loop_settings(cfg), spin_before_sample_s=REALTIME_SPIN_S, compiled_cycle=compiled)
     intervals: list[float] = []
     with tempfile.TemporaryDirectory(prefix="bench-cycle-") as d:
         recorder = SampleRecorder(Path(d))
@@ -179,6 +188,8 @@ def project_cycle_us(batches: int, batch: int, form: StepForm = StepForm.AUTO) -
             _drain(adapter_end)
             if result.reason is not StopReason.COMPLETED:
                 raise RuntimeError(f"project cycle: {result.reason.value}: {result.detail}")
+            if compiled and form is StepForm.SCALAR and result.cycle != "compiled":
+                raise RuntimeError(f"project cycle: not compiled ({result.cycle_note})")
         recorder.close()
         samples = read_samples(Path(d))
         t = np.asarray(samples["time_s"])
@@ -279,24 +290,33 @@ def summary_lines(batches: int = 50, batch: int = 100, rt_priority: int = 50) ->
     """The pure-CPU cycle of the project (its step in both forms) and of the floor, and the step alone."""
     with _realtime(rt_priority) as rt:
         floor_cycle, floor_sys, floor_latency = floor_cycle_us(batches, batch)
-        projects = {form: project_cycle_us(batches, batch, form) for form in (StepForm.SCALAR, StepForm.ARRAYS)}
+        projects = {
+            (form, compiled): project_cycle_us(batches, batch, form, compiled)
+            for form, compiled in ((StepForm.SCALAR, True), (StepForm.SCALAR, False), (StepForm.ARRAYS, False))
+        }
         steps = {form: step_us(form) for form in (StepForm.SCALAR, StepForm.ARRAYS)}
     floor_cpu = floor_cycle - floor_sys
     lines = []
-    for form, (project_cycle, project_sys, _) in projects.items():
+    for (form, compiled), (project_cycle, project_sys, _) in projects.items():
         project_cpu = project_cycle - project_sys
+        kind = "compiled cycle" if compiled else "Python cycle"
+        # The system calls are timed alone from Python: the compiled cycle makes
+        # them from C, without the interpreter's calls, so its difference can
+        # come out below zero; the whole cycle is the figure to compare then.
         lines.append(
-            f"pure-CPU cycle (cycle minus its system calls timed alone), step in {form.value} form: project "
-            f"{project_cpu:.1f} µs ({project_cycle:.1f} - {project_sys:.1f}), floor {floor_cpu:.1f} µs "
-            f"({floor_cycle:.1f} - {floor_sys:.1f}), ratio {project_cpu / floor_cpu:.2f}x; median over {batches} "
-            f"batches of {batch} cycles" + (" (target: project <= 5 µs)" if form is StepForm.SCALAR else "")
+            f"{kind}, step in {form.value} form: whole cycle (system calls included) project "
+            f"{project_cycle:.1f} µs, floor {floor_cycle:.1f} µs, ratio {project_cycle / floor_cycle:.2f}x; "
+            f"pure-CPU (minus the system calls timed alone from Python, {project_sys:.1f} / {floor_sys:.1f} µs) "
+            f"project {project_cpu:.1f} µs, floor {floor_cpu:.1f} µs; median over {batches} batches of "
+            f"{batch} cycles" + (" (target: project pure-CPU <= 5 µs)" if compiled else "")
         )
-    project_latency = projects[StepForm.SCALAR][2]
-    lines.append(
-        f"datagram decoded -> SYNC sent within the cycle (the write included), step in scalar form: project "
-        f"{project_latency:.1f} µs, floor {floor_latency:.1f} µs, ratio {project_latency / floor_latency:.2f}x; "
-        f"median of every cycle"
-    )
+    for compiled in (True, False):
+        project_latency = projects[StepForm.SCALAR, compiled][2]
+        lines.append(
+            f"datagram decoded -> SYNC sent within the cycle (the write included), "
+            f"{'compiled' if compiled else 'Python'} cycle: project {project_latency:.1f} µs, floor "
+            f"{floor_latency:.1f} µs, ratio {project_latency / floor_latency:.2f}x; median of every cycle"
+        )
     lines.append(
         f"run-time step alone, tight loop: scalar form {steps[StepForm.SCALAR]:.2f} µs, "
         f"array form {steps[StepForm.ARRAYS]:.2f} µs (the cycle runs the scalar form: cold, in real time, "
