@@ -630,9 +630,6 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         /* the Python loop's condition and the boundary's checks, before anything is read */
         if (!(L[L_K] < n_samples) || ctl[0] != 0.0 || L[L_K] >= ctl[1]) RETURN(R_BOUNDARY);
         if (az->st.d[D_USABLE] == 0.0 || el->st.d[D_USABLE] == 0.0) RETURN(R_BOUNDARY);
-        int inj = injection_active(self);
-        if (inj < 0) goto error;
-        if (inj) RETURN(R_BOUNDARY);
         if (cycles >= self->max_cycles) RETURN(R_AGAIN);
         cycles++;
         /* wait_for_input, then read: the Stim300Gyro's descriptor path */
@@ -676,8 +673,12 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         }
         const unsigned char *p = chunk;
         int counter = got == DATAGRAM ? p[11] : -1; /* ident, 3 x 3 rate bytes, status, counter */
-        if (got != DATAGRAM || p[0] != RATE_ID || !crc_ok(p) || p[10] != 0 || G[G_LAST_COUNTER] < 0.0 ||
-            counter != (((int)G[G_LAST_COUNTER] + 1) & 0xFF)) {
+        /* the Python cycle looks at the scheduled calls and the injection after its read: a
+         * call scheduled or a signal set meanwhile (while this waited) applies to this sample */
+        int inj = injection_active(self);
+        if (inj < 0) goto error;
+        if (inj || L[L_K] >= ctl[1] || got != DATAGRAM || p[0] != RATE_ID || !crc_ok(p) || p[10] != 0 ||
+            G[G_LAST_COUNTER] < 0.0 || counter != (((int)G[G_LAST_COUNTER] + 1) & 0xFF)) {
             bytes_out = PyBytes_FromStringAndSize((const char *)chunk, got);
             if (bytes_out == NULL) goto error;
             RETURN(R_GYRO);

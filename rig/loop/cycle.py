@@ -654,7 +654,7 @@ class ControlLoop:
             S = fast.loop_state
             codes = fast.codes
         while k < n_samples and not stop.is_set():
-            if fast is not None and k and not behind:
+            if fast is not None and k and not behind and not (az.active or el.active):
                 # Whole steady-state cycles compiled; at what they hand back the
                 # Python cycle below takes over (rig.loop.fastcycle).
                 S[0:13] = array("d", (k, n_gyro, sat_since, u_az, u_el, t_prev, due, timeout, sq_az, sq_el,
