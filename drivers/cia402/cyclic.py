@@ -342,9 +342,23 @@ class TracedLink:
 
     def send(self, heartbeat: bool) -> None:
         self._link.send(heartbeat)
+        self.record_sent(heartbeat)
+
+    def record_sent(self, heartbeat: bool) -> None:
+        """The cycle's frames into the trace, as sent just now (:meth:`send`
+        after its link's; a compiled cycle that sent them itself calls it)."""
         t, record = time.monotonic(), self._record
         for m in self._all if heartbeat else self._plain:
             record(t, m.arbitration_id, m.data, TRACE_REMOTE if m.is_remote_frame else 0)
+
+    def record_received(self, can_id: int, data: bytes | bytearray) -> None:
+        """A frame handed on, into the trace (what :func:`traced_notify` records)."""
+        self._record(time.monotonic(), can_id, data, TRACE_RX)
+
+    @property
+    def inner(self) -> CyclicLink:
+        """The link that sends and receives."""
+        return self._link
 
     def receive(self) -> None:
         self._link.receive()

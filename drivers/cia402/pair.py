@@ -22,7 +22,7 @@ from drivers.cia402.codec import (
     decode_state,
 )
 from drivers.cia402.config import AmplifierConfig
-from drivers.cia402.cyclic import CyclicLink, FrameTrace, GenericCyclic, SlcanCyclic, cyclic_link
+from drivers.cia402.cyclic import CyclicLink, FrameTrace, GenericCyclic, SlcanCyclic, TracedLink, cyclic_link
 from drivers.cia402.drive import Cia402Drive, DriveCycleParameters
 from drivers.cia402.offcycle import OffCycleRecorder, SharedFrameTrace
 from drivers.cia402.slcan import SlcanBus
@@ -56,6 +56,8 @@ class PairCycleParameters(NamedTuple):
     ``rx_lock``; acknowledgements and identifiers not in ``subscribers`` are
     skipped, a drive's bookkeeping TPDO1 taken; what is not handled goes to
     ``unread`` and the pair's :meth:`~CurrentAmplifierPair.receive` runs.
+    In a traced run what is sent and taken goes into the trace as the traced
+    link records it.
     """
 
     az: DriveCycleParameters
@@ -69,6 +71,10 @@ class PairCycleParameters(NamedTuple):
     rx_lock: object
     unread: Callable[[bytes], None]
     write_rest: Callable[[int, bool, int], None]
+    #: a traced run (else None): the cycle's frames into the trace once sent
+    #: (``trace_sent(heartbeat)``), and each TPDO1 taken (``trace_received(can_id, data)``)
+    trace_sent: Callable[[bool], None] | None = None
+    trace_received: Callable[[int, bytes | bytearray], None] | None = None
 
 
 class _StandardFramesOnly(can.Listener):
@@ -566,11 +572,12 @@ class CurrentAmplifierPair:
 
     def cyclic_parameters(self) -> PairCycleParameters | None:
         """What a compiled cycle needs to do :meth:`send_currents` and
-        :meth:`receive` itself, in the cyclic phase on a plain SLCAN link (no
-        trace); None otherwise (SocketCAN, python-can's generic path, a traced
-        run, a drive not configured): the Python cycle then runs."""
-        link = self._link
-        if type(link) is not SlcanCyclic or self._trace is not None or not self.cyclic:
+        :meth:`receive` itself, in the cyclic phase on an SLCAN link (traced
+        or not); None otherwise (SocketCAN, python-can's generic path, a drive
+        not configured): the Python cycle then runs."""
+        traced = self._link if isinstance(self._link, TracedLink) else None
+        link = traced.inner if traced is not None else self._link
+        if type(link) is not SlcanCyclic or not self.cyclic:
             return None
         bus = self._bus
         assert isinstance(bus, SlcanBus)  # SlcanCyclic is made on one only
@@ -581,7 +588,8 @@ class CurrentAmplifierPair:
         lock, unread = bus.cyclic_reception()
         return PairCycleParameters(
             az, el, fd, text, slots, n_plain, self._hb_every, self.network.subscribers, lock, unread,
-            self._write_rest,
+            self._write_rest, None if traced is None else traced.record_sent,
+            None if traced is None else traced.record_received,
         )  # fmt: skip
 
     def _tpdo_elsewhere(self, drive: Cia402Drive) -> bool:
@@ -624,7 +632,7 @@ class CurrentAmplifierPair:
     def _write_rest(self, written: int, heartbeat: bool, errno: int) -> None:
         """A compiled cycle's write that did not take all: the rest as :class:`SlcanCyclic`
         sends it, or its error as :meth:`send_currents` raises it."""
-        link = self._link
+        link = self._link.inner if isinstance(self._link, TracedLink) else self._link
         assert isinstance(link, SlcanCyclic)
         text, _, n_plain, _ = link.cyclic_text()
         out = memoryview(text)[: len(text) if heartbeat else n_plain]

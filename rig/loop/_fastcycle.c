@@ -105,7 +105,7 @@ typedef struct {
     PyObject *text_obj;
     Py_ssize_t slot[2], n_plain, n_all;
     long long hb_every;
-    PyObject *subscribers, *lock, *unread, *write_rest;
+    PyObject *subscribers, *lock, *unread, *write_rest, *trace_sent, *trace_received;
     /* the recorder (None: none) */
     PyObject *rec_room, *rec_written;
     Py_buffer block;
@@ -233,6 +233,8 @@ static void Cycle_dealloc(Cycle *self) {
     Py_XDECREF(self->lock);
     Py_XDECREF(self->unread);
     Py_XDECREF(self->write_rest);
+    Py_XDECREF(self->trace_sent);
+    Py_XDECREF(self->trace_received);
     Py_XDECREF(self->rec_room);
     Py_XDECREF(self->rec_written);
     Py_TYPE(self)->tp_free((PyObject *)self);
@@ -339,6 +341,8 @@ static int Cycle_init(Cycle *self, PyObject *args, PyObject *kwds) {
     if ((self->lock = get_obj(params, "rx_lock")) == NULL) return -1;
     if ((self->unread = get_obj(params, "unread")) == NULL) return -1;
     if ((self->write_rest = get_obj(params, "write_rest")) == NULL) return -1;
+    if ((self->trace_sent = get_obj(params, "trace_sent")) == NULL) return -1;
+    if ((self->trace_received = get_obj(params, "trace_received")) == NULL) return -1;
     if ((self->rec_room = get_obj(params, "recorder_room")) == NULL) return -1;
     if ((self->rec_written = get_obj(params, "recorder_written")) == NULL) return -1;
     return 0;
@@ -520,6 +524,18 @@ static int receive(Cycle *self, PyObject **rest) {
             if (dv == NULL || !tpdo_line(dv, line, len)) {
                 result = 1;
                 break;
+            }
+            if (self->trace_received != Py_None) {
+                /* the frame as the traced notify records it (its data decoded once more) */
+                unsigned char data[8];
+                int dlc = line[4] - '0';
+                for (int i = 0; i < dlc; i++) data[i] = (unsigned char)(hexval(line[5 + 2 * i]) << 4 | hexval(line[6 + 2 * i]));
+                PyObject *r = PyObject_CallFunction(self->trace_received, "ly#", id, (const char *)data, (Py_ssize_t)dlc);
+                if (r == NULL) {
+                    result = -1;
+                    break;
+                }
+                Py_DECREF(r);
             }
             pos += len + 1;
         }
@@ -762,6 +778,11 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
             if (wrote < 0 && (werr == EAGAIN || werr == EWOULDBLOCK)) wrote = 0;
             PyObject *r = PyObject_CallFunction(self->write_rest, "nii", (Py_ssize_t)(wrote < 0 ? 0 : wrote),
                                                 heartbeat, wrote < 0 ? werr : 0);
+            if (r == NULL) goto error;
+            Py_DECREF(r);
+        }
+        if (self->trace_sent != Py_None) {
+            PyObject *r = PyObject_CallOneArg(self->trace_sent, heartbeat ? Py_True : Py_False);
             if (r == NULL) goto error;
             Py_DECREF(r);
         }

@@ -12,7 +12,7 @@ buffer) and the Python cycle takes that sample, or the rest of that cycle.
 It applies only where it does all of the cycle itself: a
 :class:`~drivers.stim300.Stim300Gyro` read on its file descriptor with the
 monotonic clock, a :class:`~drivers.cia402.CurrentAmplifierPair` on a plain
-SLCAN link (no CAN trace; SocketCAN and python-can's generic path stay on
+SLCAN link (traced or not; SocketCAN and python-can's generic path stay on
 the Python cycle), a :class:`~controller.runtime.RuntimeController` in its
 scalar form with two inputs and two outputs, and the sample recorder of
 :mod:`rig.session.runlog` (or none). Each of them hands over its own
@@ -145,8 +145,8 @@ def prepare(
     pair_params = _call(pair, "cyclic_parameters")
     if pair_params is None:
         return None, (
-            f"the amplifiers ({type(pair).__name__}) are not on a plain SLCAN link "
-            "(SocketCAN, python-can's generic path and a traced run use the Python cycle)"
+            f"the amplifiers ({type(pair).__name__}) are not on an SLCAN link "
+            "(SocketCAN and python-can's generic path use the Python cycle)"
         )
     ctrl_params = _call(controller, "cyclic_parameters")
     if ctrl_params is None:
@@ -213,6 +213,8 @@ def prepare(
         "rx_lock": pair_params.rx_lock,
         "unread": pair_params.unread,
         "write_rest": pair_params.write_rest,
+        "trace_sent": pair_params.trace_sent,
+        "trace_received": pair_params.trace_received,
         "recorder_room": record_room,
         "recorder_written": record_written,
     }

@@ -22,6 +22,8 @@ import os
 import select
 import socket
 import threading
+import time
+from array import array
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -30,7 +32,7 @@ import can
 import numpy as np
 import pytest
 
-from controller.runtime import RuntimeController
+from controller.runtime import RuntimeController, StepForm
 from drivers.cia402 import CurrentAmplifierPair, open_bus
 from drivers.stim300 import Stim300Gyro
 from drivers.stim300.codec import encode_rate_datagram
@@ -107,8 +109,9 @@ class _CanEnd:
     """The adapter's end of the pty: what the master sends is collected (a thread
     reads it, so that the line never fills), what the drives send is written."""
 
-    def __init__(self, fd: int) -> None:
+    def __init__(self, fd: int, delay_s: float = 0.0) -> None:
         self.fd = fd
+        self._delay_s = delay_s
         os.set_blocking(fd, False)
         self.sent = bytearray()
         self._stop = threading.Event()
@@ -116,6 +119,7 @@ class _CanEnd:
         self._thread.start()
 
     def _read(self) -> None:
+        time.sleep(self._delay_s)  # meanwhile the line fills
         while not self._stop.is_set():
             ready, _, _ = select.select([self.fd], [], [], 0.01)
             if ready:
@@ -187,6 +191,7 @@ class Outcome:
     gyro: tuple[object, ...]
     stats: tuple[object, ...]
     handbacks: dict[str, int] = field(default_factory=dict)
+    trace: list[tuple[int, bytes, int]] = field(default_factory=list)
 
 
 def _feed(w: socket.socket, stream: list[bytes]) -> None:
@@ -195,7 +200,21 @@ def _feed(w: socket.socket, stream: list[bytes]) -> None:
             w.send(message)
 
 
-def _open_pair(name: str, tpdo_timeout_s: float) -> tuple[CurrentAmplifierPair, can.BusABC, int]:
+class _Trace:
+    """A CAN trace that keeps every frame (the run's trace, for comparison)."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[int, bytes, int]] = []
+
+    def record(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
+        self.frames.append((can_id, bytes(data), flags))
+
+    record_shared = record
+
+
+def _open_pair(
+    name: str, tpdo_timeout_s: float, trace: _Trace | None = None
+) -> tuple[CurrentAmplifierPair, can.BusABC, int]:
     cfg = DEFAULT
     # the scaling check on the first two TPDO1s only (the compiled cycle leaves those to Python)
     amp_cfg = replace(amplifier_config(cfg), tpdo_timeout_s=tpdo_timeout_s, actual_check_sync=2)
@@ -206,7 +225,7 @@ def _open_pair(name: str, tpdo_timeout_s: float) -> tuple[CurrentAmplifierPair, 
     emu.start()
     try:
         bus = open_bus("slcan", adapter.path, cfg.can.bitrate)
-        pair = CurrentAmplifierPair(bus, amp_cfg)
+        pair = CurrentAmplifierPair(bus, amp_cfg, trace)
         pair.enable()
         end = os.dup(adapter.fileno())  # keeps the pty open once the adapter stops
     finally:
@@ -227,23 +246,38 @@ def run_case(
     spin_s: float = 0.0,
     tpdo_timeout_s: float = 0.0,
     max_saturation_s: float = 10.0,
+    controller: RuntimeController | None = None,
+    can_delay_s: float = 0.0,
+    on_write_rest: Callable[[int], None] | None = None,
+    trace: bool = False,
 ) -> Outcome:
     """The loop on ``stream`` (one message each, filled beforehand), the compiled cycle on or off."""
     name = f"fast-{'c' if compiled else 'p'}-{os.getpid()}-{id(stream)}"
-    pair, bus, end = _open_pair(name, tpdo_timeout_s)
+    frame_trace = _Trace() if trace else None
+    pair, bus, end = _open_pair(name, tpdo_timeout_s, frame_trace)
+    if frame_trace is not None:
+        frame_trace.frames.clear()  # the bring-up's
     pair.stop_heartbeat()  # no background heartbeat frame at a random time: the cycle's are counted
     pair._frames_hb = (*pair._frames, pair._heartbeat_msg)  # but the cycle still sends its own
     os.set_blocking(end, False)
     with contextlib.suppress(BlockingIOError):
         while os.read(end, 65536):
             pass
-    can_end = _CanEnd(end)
+    if on_write_rest is not None:
+        write_rest = pair._write_rest
+
+        def counted(written: int, heartbeat: bool, errno: int) -> None:
+            on_write_rest(written)
+            write_rest(written, heartbeat, errno)
+
+        pair._write_rest = counted  # type: ignore[method-assign]
+    can_end = _CanEnd(end, can_delay_s)
     w, r = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
     # the socket holds a few hundred messages: a thread keeps it filled, in order
     feeder = threading.Thread(target=_feed, args=(w, stream), daemon=True)
     feeder.start()
     gyro = Stim300Gyro(_Port(r), DEFAULT.gyro_mapping())
-    controller = _controller()
+    controller = controller if controller is not None else _controller()
     settings = replace(
         loop_settings(DEFAULT), spin_before_sample_s=spin_s, compiled_cycle=compiled, status_stop=frozenset(),
         max_saturation_s=max_saturation_s, gyro_timeout_s=0.05,
@@ -287,6 +321,8 @@ def run_case(
         w.close()
         gyro.close()
     outcome.can_lines = sent.split(b"\r")
+    if frame_trace is not None:
+        outcome.trace = frame_trace.frames
     return outcome
 
 
@@ -313,6 +349,7 @@ def assert_same(python: Outcome, compiled: Outcome) -> None:
     assert compiled.drives == python.drives
     assert compiled.gyro == python.gyro
     assert compiled.stats == python.stats
+    assert compiled.trace == python.trace
 
 
 @pytest.fixture
@@ -396,6 +433,18 @@ def test_tpdos_acks_and_other_nodes(both: Callable[..., tuple[Outcome, Outcome]]
     assert compiled.handbacks["receive"] == 1  # block 0: one TPDO1 of each drive checked
 
 
+def test_a_traced_run(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """The CAN trace holds the same frames, sent and received, in the same order."""
+    frames = {j: b"z\rz\rz\r" + _tpdo(AZ_NODE, 0x1237, 100, 90) + _tpdo(EL_NODE, 0x1237, -5, -4) for j in range(7)}
+    frames[4] += b"t%03X8%s\r" % (0x80 + EL_NODE, b"1023110000000000")
+    python, compiled = both(datagrams(400), can_frames=frames, trace=True)
+    assert python.result.reason is StopReason.EMERGENCY
+    sent = [f for f in python.trace if f[2] == 0]
+    assert len(sent) >= 3 * 5 * BLOCK_ROWS  # two RPDOs and a SYNC per cycle
+    assert sum(1 for f in python.trace if f[2] == 1) == 11  # the TPDO1s of blocks 0-4 and the EMCY
+    assert compiled.handbacks["receive"] == 2  # block 0 (the scaling check), block 4 (the EMCY)
+
+
 def test_an_emcy_ends_the_run_as_in_python(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     az = AZ_NODE
     frames = {2: b"z\r" + b"t%03X8%s\r" % (0x80 + az, b"1023110000000000")}
@@ -444,3 +493,38 @@ def test_a_gyro_timeout(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     python, _ = both(datagrams(130), 200)
     assert python.result.reason is StopReason.GYRO_TIMEOUT
     assert python.result.samples == 130
+
+
+def test_the_python_cycle_where_the_compiled_one_does_not_apply(tmp_path: Path) -> None:
+    """An array-form controller, a gyro without a descriptor, no extension: the Python cycle, and why."""
+    ctrl = _controller()
+    arrays = RuntimeController(ctrl.A, ctrl.B, ctrl.C, ctrl.D, T_S, ctrl.limit_A, ctrl.max_step_A / T_S, form=StepForm.ARRAYS)
+    kw = dict(
+        stats=object(), control=array("d", (0.0, 0.0)), injections=(object(), object()),
+        buffers=(array("d", (0.0, 0.0)), array("d", (0.0, 0.0)), array("d", (0.0,))),
+        sample_time_s=T_S, gyro_timeout_s=0.05, spin_s=0.0, use_wait=False, max_saturation_samples=10,
+    )  # fmt: skip
+    fast, why = fastcycle.prepare(object(), object(), ctrl, None, **kw)  # type: ignore[arg-type]
+    assert fast is None
+    assert why == "the gyro (object) is not read on a file descriptor by the compiled cycle"
+    python = run_case(tmp_path, True, datagrams(60), controller=arrays)
+    assert python.result.cycle == "python"
+    assert python.result.cycle_note == "the controller (RuntimeController) has no 2 x 2 scalar form"
+    assert python.result.summary()["cycle"] == "python"
+
+
+def test_no_extension_runs_the_python_cycle(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(fastcycle, "_ext", None)
+    monkeypatch.setattr(fastcycle, "UNAVAILABLE", "the compiled cycle is not built (no compiler)")
+    python = run_case(tmp_path, True, datagrams(60))
+    assert python.result.reason is StopReason.COMPLETED
+    assert (python.result.cycle, python.result.cycle_note) == ("python", "the compiled cycle is not built (no compiler)")
+
+
+def test_a_full_line_hands_the_rest_of_the_write_to_the_bus(tmp_path: Path) -> None:
+    """The CAN end is not read for a while: writes come back short and the bus sends the rest."""
+    calls: list[int] = []
+    python = run_case(tmp_path, False, datagrams(3000), can_delay_s=0.3)
+    compiled = run_case(tmp_path, True, datagrams(3000), can_delay_s=0.3, on_write_rest=calls.append)
+    assert_same(python, compiled)
+    assert calls  # the compiled cycle's write did come back short
