@@ -22,7 +22,14 @@ from drivers.cia402.codec import (
     decode_state,
 )
 from drivers.cia402.config import AmplifierConfig
-from drivers.cia402.cyclic import CyclicLink, FrameTrace, GenericCyclic, SlcanCyclic, TracedLink, cyclic_link
+from drivers.cia402.cyclic import (
+    CyclicLink,
+    FrameTrace,
+    GenericCyclic,
+    SlcanCyclic,
+    TracedLink,
+    cyclic_link,
+)
 from drivers.cia402.drive import Cia402Drive, DriveCycleParameters
 from drivers.cia402.offcycle import OffCycleRecorder, SharedFrameTrace
 from drivers.cia402.slcan import SlcanBus
