@@ -46,7 +46,8 @@ def main(args: argparse.Namespace) -> int:
         f"{r.samples} samples, {r.lost_samples} lost, RMS rate error az {r.rms_error_rad_s[0] * 1e3:.4f} "
         f"el {r.rms_error_rad_s[1] * 1e3:.4f} mrad/s, saturated {r.saturated_time_s:.3f} s{own_limit}\n"
         f"latency p50 {latency.get('p50', float('nan')) * 1e6:.0f} us, "
-        f"p99 {latency.get('p99', float('nan')) * 1e6:.0f} us\n"
+        f"p99 {latency.get('p99', float('nan')) * 1e6:.0f} us, "
+        f"cycle: {r.cycle}{' (' + r.cycle_note + ')' if r.cycle_note else ''}\n"
         f"run directory: {outcome.run_dir}"
     )
     if r.reason is StopReason.INTERRUPTED:
