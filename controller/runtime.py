@@ -269,7 +269,10 @@ class RuntimeController:
 
     # --- a compiled cycle's hand-over (the loop's steady-state cycle) ----------
     #: the fields of :meth:`cyclic_state` after the n states, in order
-    CYCLIC_STATE = ("cx0", "cx1", "ul0", "ul1", "ua0", "ua1", "lo0", "lo1", "hi0", "hi1", "sat0", "sat1", "limited")
+    CYCLIC_STATE = (
+        "cx0", "cx1", "ul0", "ul1", "ua0", "ua1", "lo0", "lo1", "hi0", "hi1", "sat0", "sat1", "limited",
+        "e0", "e1", "pending",
+    )  # fmt: skip
 
     def cyclic_parameters(self) -> ScalarStepParameters | None:
         """The step's coefficients for a compiled cycle that steps this controller
@@ -289,11 +292,13 @@ class RuntimeController:
         self.update_state()
         return [
             *self._xl, *self._cx, *self._ul, *self._ua, *self._lo, *self._hi,
-            float(self._sat[0]), float(self._sat[1]), float(self._limited),
+            float(self._sat[0]), float(self._sat[1]), float(self._limited), 0.0, 0.0, 0.0,
         ]  # fmt: skip
 
     def restore_cyclic_state(self, state: list[float]) -> None:
-        """Carry on after a compiled cycle stepped the controller (no step pending)."""
+        """Carry on after a compiled cycle stepped the controller (a step it left
+        pending, its output formed and not its next state, completes as
+        :meth:`output_values`' does)."""
         n = self._n
         self._xl = state[:n]
         self._cx = state[n : n + 2]
@@ -303,7 +308,8 @@ class RuntimeController:
         self._hi = state[n + 8 : n + 10]
         self._sat = [state[n + 10] != 0.0, state[n + 11] != 0.0]
         self._limited = state[n + 12] != 0.0
-        self._pending = False
+        self._e = state[n + 13 : n + 15]
+        self._pending = state[n + 15] != 0.0
 
     def reset(self) -> None:
         """Zero the state and the output history."""

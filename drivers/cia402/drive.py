@@ -15,6 +15,7 @@ import logging
 import math
 import struct
 import time
+from array import array
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from typing import NamedTuple
@@ -103,6 +104,8 @@ class DriveCycleParameters(NamedTuple):
     gain: float
     limit: int
     tpdo_timeout_s: float
+    #: ``[1.0]`` while the drive may not be driven (read each cycle; see :meth:`Cia402Drive.check`)
+    blocked: array[float]
 
 
 class Cia402Drive:
@@ -193,6 +196,9 @@ class Cia402Drive:
         self._follow_grace_tpdo = 1
         self._actual_tpdos_left = 0
         self._actual_mismatches = 0
+        #: 1.0 while :meth:`check` raises (a compiled cycle reads it each cycle: a
+        #: block set from another thread, the notifier's, is seen at once)
+        self.cyclic_blocked = array("d", (1.0,))
         self._block: tuple[type[AmplifierError], str] | None = (
             AmplifierFaultError,
             f"node {self.node_id}: not enabled (call enable() first)",
@@ -210,11 +216,11 @@ class Cia402Drive:
     def _on_tpdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         fmt = self._tpdo_struct
         if len(data) != fmt.size:
-            self._block = (
+            self._set_block((
                 AmplifierFaultError,
                 f"node {self.node_id}: TPDO1 of {len(data)} bytes, expected "
                 f"{fmt.size} (check the 0x1A00 mapping)",
-            )
+            ))
             return
         values = fmt.unpack(data)
         sw = values[0]
@@ -245,9 +251,13 @@ class Cia402Drive:
             self._actual_tpdos_left -= 1
             self._check_actual(syncs_before)
 
+    def _set_block(self, block: tuple[type[AmplifierError], str] | None) -> None:
+        self._block = block
+        self.cyclic_blocked[0] = 0.0 if block is None else 1.0
+
     def _trip(self, text: str, cls: type[AmplifierError] = AmplifierFaultError) -> None:
         self._armed = False
-        self._block = (cls, text)
+        self._set_block((cls, text))
 
     def _check_cst_bits(self, sw: int) -> None:
         """Statusword bits 9 (remote) and 12 (target followed) in "operation enabled"."""
@@ -341,10 +351,10 @@ class Cia402Drive:
 
     def _on_emcy(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if len(data) != EMCY_STRUCT.size:
-            self._block = (
+            self._set_block((
                 AmplifierEmergencyError,
                 f"node {self.node_id}: EMCY of {len(data)} bytes, expected {EMCY_STRUCT.size}",
-            )
+            ))
             return
         emcy = Emergency(*EMCY_STRUCT.unpack(data))
         if emcy.is_reset:
@@ -439,7 +449,7 @@ class Cia402Drive:
         return DriveCycleParameters(
             self.rpdo.data, self._tpdo_cob_id, self._tpdo_struct.size, self._torque_at, self._current_at,
             self._config.tpdo_every_n_sync, scaling.gain_permille_per_A, scaling.limit_permille,
-            self._config.tpdo_timeout_s,
+            self._config.tpdo_timeout_s, self.cyclic_blocked,
         )  # fmt: skip
 
     def cyclic_state(self, tpdo_elsewhere: bool) -> list[float]:
@@ -706,7 +716,7 @@ class Cia402Drive:
         if self.scaling is None:
             raise AmplifierConfigError(f"node {self.node_id}: configure() before enable()")
         self._armed = False
-        self._block = (AmplifierFaultError, f"node {self.node_id}: enable() in progress")
+        self._set_block((AmplifierFaultError, f"node {self.node_id}: enable() in progress"))
         RPDO1_STRUCT.pack_into(self.rpdo.data, 0, Controlword.SHUTDOWN, 0)
         self.sdo_write(0x6071, 0, I16, 0)
         sw, state = self.read_state()
@@ -747,7 +757,7 @@ class Cia402Drive:
         self._cycles_packed = 0
         self.internal_limit = False
         self.internal_limit_tpdos = 0
-        self._block = None
+        self._set_block(None)
         self._armed = True
 
     def fault_reset(self) -> None:
@@ -825,12 +835,12 @@ class Cia402Drive:
         self.internal_limit = False
         RPDO1_STRUCT.pack_into(self.rpdo.data, 0, Controlword.DISABLE_VOLTAGE, 0)
         if self.emergency is None:
-            self._block = (AmplifierFaultError, f"node {self.node_id}: {why}")
+            self._set_block((AmplifierFaultError, f"node {self.node_id}: {why}"))
 
     def close(self) -> None:
         """Stop listening to this node's frames (does not touch the drive)."""
         self._armed = False
-        self._block = (AmplifierFaultError, f"node {self.node_id}: closed")
+        self._set_block((AmplifierFaultError, f"node {self.node_id}: closed"))
         for cob_id, cb in (
             (self._tpdo_cob_id, self._on_tpdo),
             (EMCY_COB_BASE + self.node_id, self._on_emcy),

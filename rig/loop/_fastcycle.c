@@ -44,9 +44,10 @@ static const char *drive_fields[] = {"usable", "tpdo_in_python", "syncs_since_tp
                                      "internal_limit", "internal_limit_tpdos", "tpdos_since_enable",
                                      "cycles_packed", NULL}; /* then the ring of RING targets */
 /* controller: x[n], then these */
-enum { C_CX, C_UL = 2, C_UA = 4, C_LO = 6, C_HI = 8, C_SAT = 10, C_LIMITED = 12, C_SIZE = 13 };
+enum { C_CX, C_UL = 2, C_UA = 4, C_LO = 6, C_HI = 8, C_SAT = 10, C_LIMITED = 12, C_E = 13, C_PENDING = 15,
+       C_SIZE = 16 };
 static const char *ctrl_fields[] = {"cx0", "cx1", "ul0", "ul1", "ua0", "ua1", "lo0", "lo1", "hi0", "hi1",
-                                    "sat0", "sat1", "limited", NULL};
+                                    "sat0", "sat1", "limited", "e0", "e1", "pending", NULL};
 
 /* what run() returns: where the Python cycle takes over */
 enum {
@@ -74,7 +75,7 @@ typedef struct {
 } dbuf;
 
 typedef struct {
-    dbuf st;
+    dbuf st, blocked; /* the state; [1.0] while the drive's check() raises */
     unsigned char *rpdo; /* the drive's RPDO1 data (4 bytes) */
     PyObject *rpdo_obj;
     long cob_id;
@@ -218,7 +219,8 @@ static double *get_doubles(PyObject *params, const char *key, Py_ssize_t n) {
 
 static void Cycle_dealloc(Cycle *self) {
     dbuf *bufs[] = {&self->loop, &self->control, &self->sum_sq, &self->last_rate, &self->latencies,
-                    &self->ctrl, &self->gyro, &self->pair, &self->drv[0].st, &self->drv[1].st};
+                    &self->ctrl, &self->gyro, &self->pair, &self->drv[0].st, &self->drv[1].st,
+                    &self->drv[0].blocked, &self->drv[1].blocked};
     for (size_t i = 0; i < sizeof bufs / sizeof bufs[0]; i++) release_dbuf(bufs[i]);
     if (self->block_held) PyBuffer_Release(&self->block);
     PyMem_Free(self->M);
@@ -245,6 +247,7 @@ static int drive_init(PyObject *params, const char *which, drive_t *d) {
     long long v;
 #define KEY(name) (snprintf(key, sizeof key, "%s_%s", which, name), key)
     if (get_dbuf(params, KEY("state"), &d->st, D_SIZE) < 0) return -1;
+    if (get_dbuf(params, KEY("blocked"), &d->blocked, 1) < 0) return -1;
     d->rpdo_obj = get_obj(params, KEY("rpdo"));
     if (d->rpdo_obj == NULL) return -1;
     if (!PyByteArray_Check(d->rpdo_obj) || PyByteArray_GET_SIZE(d->rpdo_obj) != 4) {
@@ -742,13 +745,18 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
             hi[i] = (h2 > lim || lim != lim) ? lim : h2;
         }
         X[n + C_LIMITED] = limited;
+        X[n + C_E] = e[0];
+        X[n + C_E + 1] = e[1];
+        X[n + C_PENDING] = 1.0; /* until the next state is formed, after the command */
         double u_az = ua[0], u_el = ua[1];
         L[L_U_AZ] = u_az;
         L[L_U_EL] = u_el;
         /* send_currents: the two packs, the heartbeat's countdown, the text, one write */
         long tq_az, tq_el;
         int cl_az, cl_el;
-        /* a NaN: nothing packed, the pair's send_currents packs and raises as it does */
+        /* a drive blocked meanwhile (by another thread) or a NaN: nothing packed, the pair's
+         * send_currents checks, packs and raises as it does */
+        if (az->blocked.d[0] != 0.0 || el->blocked.d[0] != 0.0) RETURN(R_SEND);
         if (to_torque(u_az, az, &tq_az, &cl_az) < 0 || to_torque(u_el, el, &tq_el, &cl_el) < 0) RETURN(R_SEND);
         P[P_CLAMPED_AZ] = cl_az;
         pack(az, tq_az);
@@ -805,6 +813,7 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
             }
         }
         memcpy(x, xn, sizeof(double) * n);
+        X[n + C_PENDING] = 0.0;
         for (int i = 0; i < 2; i++) {
             const double *row = self->M + (size_t)(n + i) * w;
             double acc = row[0] * x[0];
@@ -862,6 +871,8 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
                 RETURN(R_WATCH);
             }
         }
+        /* receive()'s checks: a block set meanwhile raises there (the pair's watch) */
+        if (az->blocked.d[0] != 0.0 || el->blocked.d[0] != 0.0) RETURN(R_WATCH);
     }
 out:
     if (rec_flush(self) < 0) {

@@ -229,6 +229,7 @@ def prepare(
             f"{axis}_gain": d.gain,
             f"{axis}_limit": float(d.limit),
             f"{axis}_tpdo_timeout_s": d.tpdo_timeout_s,
+            f"{axis}_blocked": d.blocked,
         })  # fmt: skip
     if len(pair_params.slots) != 2 or not all(math.isfinite(v) for v in (*ctrl_params.M, *ctrl_params.H)):
         return None, "the cyclic frames or the coefficients do not fit the compiled cycle"

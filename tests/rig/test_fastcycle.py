@@ -52,6 +52,8 @@ T_S = DEFAULT.rig.sample_time_s
 #: columns compared exactly (the times and the latency are the machine's)
 EXACT = [c for c in COLUMNS if c not in ("time_s", "latency_s", "age_s")]
 BLOCK_ROWS = 50
+#: datagrams in the gyro's socket before the run (the rest come from a thread)
+PREFILL = 100
 #: the default rig's node ids (rig.config.rigfile.AXIS_DEFAULTS)
 AZ_NODE, EL_NODE = DEFAULT.axes.az.node_id, DEFAULT.axes.el.node_id
 
@@ -147,15 +149,20 @@ class _Recorder(SampleRecorder):
     CAN line when block j is full: in the same cycle in either run, before its
     reception."""
 
-    def __init__(self, run_dir: Path, can_end: _CanEnd, frames: dict[int, bytes]) -> None:
+    def __init__(
+        self, run_dir: Path, can_end: _CanEnd, frames: dict[int, bytes], calls: dict[int, Callable[[], None]]
+    ) -> None:
         super().__init__(run_dir, BLOCK_ROWS)
-        self._can_end, self._frames = can_end, frames
+        self._can_end, self._frames, self._calls = can_end, frames, calls
 
     def _hand_over(self) -> None:
         frames = self._frames.get(self._block_index)
+        call = self._calls.get(self._block_index)
         super()._hand_over()
         if frames:
             self._can_end.write(frames)
+        if call is not None:
+            call()
 
 
 def _controller() -> RuntimeController:
@@ -246,19 +253,27 @@ def run_case(
     spin_s: float = 0.0,
     tpdo_timeout_s: float = 0.0,
     max_saturation_s: float = 10.0,
+    gyro_timeout_s: float = 1.0,
     controller: RuntimeController | None = None,
     can_delay_s: float = 0.0,
     on_write_rest: Callable[[int], None] | None = None,
     trace: bool = False,
+    block_calls: dict[int, Callable[[CurrentAmplifierPair], None]] | None = None,
 ) -> Outcome:
     """The loop on ``stream`` (one message each, filled beforehand), the compiled cycle on or off."""
     name = f"fast-{'c' if compiled else 'p'}-{os.getpid()}-{id(stream)}"
     frame_trace = _Trace() if trace else None
     pair, bus, end = _open_pair(name, tpdo_timeout_s, frame_trace)
-    if frame_trace is not None:
-        frame_trace.frames.clear()  # the bring-up's
     pair.stop_heartbeat()  # no background heartbeat frame at a random time: the cycle's are counted
     pair._frames_hb = (*pair._frames, pair._heartbeat_msg)  # but the cycle still sends its own
+    # what the emulated drives sent before they stopped (their heartbeats) is dropped unread
+    quiet_since = time.monotonic()
+    while time.monotonic() - quiet_since < 0.05:
+        if bus.take_frame_lines():  # type: ignore[attr-defined]
+            quiet_since = time.monotonic()
+        time.sleep(0.005)
+    if frame_trace is not None:
+        frame_trace.frames.clear()  # the bring-up's, and the background heartbeat's
     os.set_blocking(end, False)
     with contextlib.suppress(BlockingIOError):
         while os.read(end, 65536):
@@ -273,17 +288,20 @@ def run_case(
         pair._write_rest = counted  # type: ignore[method-assign]
     can_end = _CanEnd(end, can_delay_s)
     w, r = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-    # the socket holds a few hundred messages: a thread keeps it filled, in order
-    feeder = threading.Thread(target=_feed, args=(w, stream), daemon=True)
+    # the socket holds a few hundred messages: the first go in now, a thread sends the rest in order
+    for message in stream[:PREFILL]:
+        w.send(message)
+    feeder = threading.Thread(target=_feed, args=(w, stream[PREFILL:]), daemon=True)
     feeder.start()
     gyro = Stim300Gyro(_Port(r), DEFAULT.gyro_mapping())
     controller = controller if controller is not None else _controller()
     settings = replace(
         loop_settings(DEFAULT), spin_before_sample_s=spin_s, compiled_cycle=compiled, status_stop=frozenset(),
-        max_saturation_s=max_saturation_s, gyro_timeout_s=0.05,
+        max_saturation_s=max_saturation_s, gyro_timeout_s=gyro_timeout_s,
     )  # fmt: skip
     run_dir = tmp_path / ("compiled" if compiled else "python")
-    rec = _Recorder(run_dir, can_end, can_frames or {})
+    calls = {j: (lambda f=f: f(pair)) for j, f in (block_calls or {}).items()}
+    rec = _Recorder(run_dir, can_end, can_frames or {}, calls)
     try:
         loop = ControlLoop(gyro, _Enabled(pair), controller, settings, rec, None, gyro.wait_for_input)
         if prepare is not None:
@@ -461,6 +479,14 @@ def test_a_statusword_change_and_a_partial_line(both: Callable[..., tuple[Outcom
     assert "left 'operation enabled'" in python.result.detail
 
 
+def test_a_drive_blocked_by_another_thread_is_not_driven(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """A block set outside the cycle (here inside it, as the notifier's thread could): the next send raises."""
+    python, _ = both(datagrams(300), block_calls={2: lambda pair: pair.el.disarm("blocked by the test")})
+    assert python.result.reason is StopReason.DRIVE_FAULT
+    assert python.result.detail == f"node {EL_NODE}: blocked by the test"
+    assert python.result.samples == 3 * BLOCK_ROWS
+
+
 def test_the_tpdo_watchdog(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     python, _ = both(datagrams(300), tpdo_timeout_s=1e-6)
     assert python.result.reason is StopReason.DRIVE_FAULT
@@ -490,7 +516,7 @@ def test_a_saturation_trip(both: Callable[..., tuple[Outcome, Outcome]]) -> None
 
 
 def test_a_gyro_timeout(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
-    python, _ = both(datagrams(130), 200)
+    python, _ = both(datagrams(130), 200, gyro_timeout_s=0.1)
     assert python.result.reason is StopReason.GYRO_TIMEOUT
     assert python.result.samples == 130
 
