@@ -67,6 +67,7 @@ from rig.emulator.emulator import Emulator  # noqa: E402
 from rig.emulator.slcan import SlcanAdapter  # noqa: E402
 from rig.loop.cycle import ControlLoop, StopReason  # noqa: E402
 from rig.realtime import apply_realtime, default_cpus  # noqa: E402
+from rig.session.can_trace import CanTrace  # noqa: E402
 from rig.session.hardware import amplifier_config  # noqa: E402
 from rig.session.runlog import SampleRecorder, read_samples  # noqa: E402
 from rig.session.session import REALTIME_SPIN_S, loop_settings  # noqa: E402
@@ -152,11 +153,24 @@ def _median_interval_us(t: np.ndarray) -> float:
 
 
 def project_cycle_us(
-    batches: int, batch: int, form: StepForm = StepForm.AUTO, compiled: bool = True
+    batches: int, batch: int, form: StepForm = StepForm.AUTO, compiled: bool = True, traced: bool = False
 ) -> tuple[float, float, float]:
     """The project's cycle, its system calls alone, and its datagram decoded -> SYNC sent
     (median µs each), the step in ``form``, the compiled cycle where it applies
-    (``compiled``; it needs the scalar form) or the Python cycle."""
+    (``compiled``; it needs the scalar form) or the Python cycle; with ``traced``
+    the frames also go into a run's CAN trace (as a session's default rig file has it)."""
+    with tempfile.TemporaryDirectory(prefix="bench-cycle-trace-") as d:
+        trace = CanTrace(Path(d)) if traced else None
+        try:
+            return _project_cycle_us(batches, batch, form, compiled, trace)
+        finally:
+            if trace is not None:
+                trace.close()
+
+
+def _project_cycle_us(
+    batches: int, batch: int, form: StepForm, compiled: bool, trace: CanTrace | None
+) -> tuple[float, float, float]:
     cfg = DEFAULT
     amp_cfg = replace(amplifier_config(cfg), tpdo_timeout_s=0.0)  # the bench sends no TPDO
     adapter = SlcanAdapter("bench-cycle")
@@ -164,7 +178,7 @@ def project_cycle_us(
     emu = Emulator(EmulatorConfig(), bus=can.Bus(interface="virtual", channel="bench-cycle", ignore_config=True))
     emu.start()
     bus = open_bus("slcan", adapter.path, cfg.can.bitrate)
-    pair = CurrentAmplifierPair(bus, amp_cfg)
+    pair = CurrentAmplifierPair(bus, amp_cfg, trace)
     pair.enable()  # the real bring-up, against the emulated drives
     adapter_end = os.dup(adapter.fileno())  # keeps the pty open once the adapter stops
     adapter.stop()
@@ -291,15 +305,18 @@ def summary_lines(batches: int = 50, batch: int = 100, rt_priority: int = 50) ->
     with _realtime(rt_priority) as rt:
         floor_cycle, floor_sys, floor_latency = floor_cycle_us(batches, batch)
         projects = {
-            (form, compiled): project_cycle_us(batches, batch, form, compiled)
-            for form, compiled in ((StepForm.SCALAR, True), (StepForm.SCALAR, False), (StepForm.ARRAYS, False))
-        }
+            (form, compiled, traced): project_cycle_us(batches, batch, form, compiled, traced)
+            for form, compiled, traced in (
+                (StepForm.SCALAR, True, False), (StepForm.SCALAR, True, True),
+                (StepForm.SCALAR, False, False), (StepForm.ARRAYS, False, False),
+            )
+        }  # fmt: skip
         steps = {form: step_us(form) for form in (StepForm.SCALAR, StepForm.ARRAYS)}
     floor_cpu = floor_cycle - floor_sys
     lines = []
-    for (form, compiled), (project_cycle, project_sys, _) in projects.items():
+    for (form, compiled, traced), (project_cycle, project_sys, _) in projects.items():
         project_cpu = project_cycle - project_sys
-        kind = "compiled cycle" if compiled else "Python cycle"
+        kind = ("compiled cycle" if compiled else "Python cycle") + (" with the CAN trace" if traced else "")
         # The system calls are timed alone from Python: the compiled cycle makes
         # them from C, without the interpreter's calls, so its difference can
         # come out below zero; the whole cycle is the figure to compare then.
@@ -308,10 +325,10 @@ def summary_lines(batches: int = 50, batch: int = 100, rt_priority: int = 50) ->
             f"{project_cycle:.1f} µs, floor {floor_cycle:.1f} µs, ratio {project_cycle / floor_cycle:.2f}x; "
             f"pure-CPU (minus the system calls timed alone from Python, {project_sys:.1f} / {floor_sys:.1f} µs) "
             f"project {project_cpu:.1f} µs, floor {floor_cpu:.1f} µs; median over {batches} batches of "
-            f"{batch} cycles" + (" (target: project pure-CPU <= 5 µs)" if compiled else "")
+            f"{batch} cycles" + (" (target: project pure-CPU <= 5 µs)" if compiled and not traced else "")
         )
     for compiled in (True, False):
-        project_latency = projects[StepForm.SCALAR, compiled][2]
+        project_latency = projects[StepForm.SCALAR, compiled, False][2]
         lines.append(
             f"datagram decoded -> SYNC sent within the cycle (the write included), "
             f"{'compiled' if compiled else 'Python'} cycle: project {project_latency:.1f} µs, floor "
