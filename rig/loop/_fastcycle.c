@@ -65,6 +65,7 @@ enum {
 #define DATAGRAM 18
 #define RATE_ID 0x90
 #define ROW_WIDTH 21
+#define RX_BYTES 65536 /* one read of the SLCAN line, as take_frame_lines reads it */
 /* drivers/cia402/slcan.py: _EMPTY_READS_BEFORE_LOOK */
 #define EMPTY_READS_BEFORE_LOOK 4
 
@@ -107,6 +108,7 @@ typedef struct {
     Py_ssize_t slot[2], n_plain, n_all;
     long long hb_every;
     PyObject *subscribers, *lock, *unread, *write_rest, *trace_sent, *trace_received;
+    unsigned char *rx; /* the reception's buffer (RX_BYTES) */
     /* the recorder (None: none) */
     PyObject *rec_room, *rec_written;
     Py_buffer block;
@@ -225,6 +227,7 @@ static void Cycle_dealloc(Cycle *self) {
     if (self->block_held) PyBuffer_Release(&self->block);
     PyMem_Free(self->M);
     PyMem_Free(self->H);
+    PyMem_Free(self->rx);
     Py_XDECREF(self->stats);
     Py_XDECREF(self->inj_az);
     Py_XDECREF(self->inj_el);
@@ -348,6 +351,10 @@ static int Cycle_init(Cycle *self, PyObject *args, PyObject *kwds) {
     if ((self->trace_received = get_obj(params, "trace_received")) == NULL) return -1;
     if ((self->rec_room = get_obj(params, "recorder_room")) == NULL) return -1;
     if ((self->rec_written = get_obj(params, "recorder_written")) == NULL) return -1;
+    if ((self->rx = PyMem_Malloc(RX_BYTES)) == NULL) {
+        PyErr_NoMemory();
+        return -1;
+    }
     return 0;
 }
 
@@ -466,8 +473,8 @@ static int receive(Cycle *self, PyObject **rest) {
     int locked = got == Py_True;
     Py_DECREF(got);
     if (!locked) return 1; /* another reader (an SDO's notifier): the Python receive waits for it */
-    unsigned char buf[65536];
-    ssize_t n = read(self->can_fd, buf, sizeof buf);
+    unsigned char *buf = self->rx;
+    ssize_t n = read(self->can_fd, buf, RX_BYTES);
     int err = errno;
     int result = 0;
     if (n < 0) {

@@ -463,6 +463,16 @@ def test_a_traced_run(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     assert compiled.handbacks["receive"] == 2  # block 0 (the scaling check), block 4 (the EMCY)
 
 
+def test_the_drives_heartbeats_go_to_python(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """A drive's heartbeat has canopen's own listener besides the drive's: the Python reception's."""
+    frames = {j: b"t%03X105\rz\rt%03X105\r" % (0x700 + AZ_NODE, 0x700 + EL_NODE) for j in range(5)}
+    frames[5] = b"t%03X17F\r" % (0x700 + EL_NODE)
+    python, compiled = both(datagrams(400), can_frames=frames)
+    assert python.result.reason is StopReason.DRIVE_FAULT
+    assert python.result.detail == f"node {EL_NODE}: left NMT operational (now pre-operational, was operational)"
+    assert compiled.handbacks["receive"] == 6
+
+
 def test_an_emcy_ends_the_run_as_in_python(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     az = AZ_NODE
     frames = {2: b"z\r" + b"t%03X8%s\r" % (0x80 + az, b"1023110000000000")}
