@@ -674,8 +674,8 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         }
         got = read(fd, chunk, sizeof chunk);
         err = errno;
-        if (got < 0 && (err == EAGAIN || err == EWOULDBLOCK)) {
-            /* nothing there: wait for it, up to the timeout (the read's select) */
+        /* nothing there (a raw tty's 0 bytes, or EAGAIN): wait for it, up to the timeout (the read's select) */
+        if (got == 0 || (got < 0 && (err == EAGAIN || err == EWOULDBLOCK))) {
             waited = 1;
             double deadline = monotonic_s() + timeout;
             for (;;) {
@@ -687,16 +687,13 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
                 select_for(fd, remaining);
                 got = read(fd, chunk, sizeof chunk);
                 err = errno;
-                if (!(got < 0 && (err == EAGAIN || err == EWOULDBLOCK))) break;
+                if (got > 0 || (got < 0 && err != EAGAIN && err != EWOULDBLOCK)) break;
             }
         }
         Py_END_ALLOW_THREADS
         G[G_WAITED] = waited;
         if (timed_out) RETURN(R_TIMEOUT);
-        if (got <= 0) {
-            /* an error or the end of the line: the Python read raises for it */
-            RETURN(R_BOUNDARY);
-        }
+        if (got < 0) RETURN(R_BOUNDARY); /* a read error: the Python read raises it */
         const unsigned char *p = chunk;
         int counter = got == DATAGRAM ? p[11] : -1; /* ident, 3 x 3 rate bytes, status, counter */
         /* the Python cycle looks at the scheduled calls and the injection after its read: a

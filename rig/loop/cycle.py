@@ -324,6 +324,8 @@ class LoopResult:
     #: back) or "python", and why not compiled ("" when it was)
     cycle: str = "python"
     cycle_note: str = ""
+    #: what the compiled cycle handed to the Python cycle, by kind (``rig.loop.fastcycle.CODES``)
+    cycle_handbacks: dict[str, int] = field(default_factory=dict)
 
     @property
     def fault(self) -> bool:
@@ -353,6 +355,7 @@ class LoopResult:
             "wall_time_s": self.wall_time_s,
             "cycle": self.cycle,
             "cycle_note": self.cycle_note,
+            "cycle_handbacks": self.cycle_handbacks,
         }
 
 
@@ -507,7 +510,7 @@ class ControlLoop:
         )
         self._trip = None
         self._in_stall = False
-        self.cycle, self.cycle_note = "python", ""
+        self.cycle, self.cycle_note, self.cycle_handbacks = "python", "", {}
         self.status_policy = GyroStatusPolicy(self.settings.status_stop, self.settings.used_channels)
         self.finished.clear()
         reason, detail = StopReason.COMPLETED, ""
@@ -587,6 +590,7 @@ class ControlLoop:
             {"az": s.drive_limited_samples_az * T, "el": s.drive_limited_samples_el * T},
             self.cycle,
             self.cycle_note,
+            dict(self.cycle_handbacks),
         )
 
     def _safe_stop(self) -> tuple[bool, dict[str, object]]:

@@ -23,6 +23,7 @@ import select
 import socket
 import threading
 import time
+import tty
 from array import array
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
@@ -81,6 +82,28 @@ class _Port:
         self.sock.close()
 
 
+class _PtyPort:
+    """The slave end of a raw pseudo-terminal as the gyro's port (a tty: no input reads as 0 bytes)."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.timeout: float | None = None
+        self.port = "pty"
+
+    @property
+    def in_waiting(self) -> int:
+        return 0
+
+    def read(self, size: int = 1) -> bytes:
+        return os.read(self.fd, size)
+
+    def reset_input_buffer(self) -> None:
+        pass
+
+    def close(self) -> None:
+        os.close(self.fd)
+
+
 class _Enabled:
     """The pair enabled once, outside the run (as the cycle benchmark has it)."""
 
@@ -111,9 +134,12 @@ class _CanEnd:
     """The adapter's end of the pty: what the master sends is collected (a thread
     reads it, so that the line never fills), what the drives send is written."""
 
-    def __init__(self, fd: int, delay_s: float = 0.0) -> None:
+    def __init__(self, fd: int, delay_s: float = 0.0, lockstep: tuple[int, list[bytes]] | None = None) -> None:
         self.fd = fd
         self._delay_s = delay_s
+        # lockstep: (the gyro pty's master, its datagrams): datagram i is written once SYNC i is seen
+        self._lockstep = lockstep
+        self._syncs = 0
         os.set_blocking(fd, False)
         self.sent = bytearray()
         self._stop = threading.Event()
@@ -131,6 +157,12 @@ class _CanEnd:
                     pass
                 except OSError:  # the master closed its end
                     return
+                if self._lockstep is not None:
+                    gyro_fd, stream = self._lockstep
+                    syncs = self.sent.count(b"t0800\r")
+                    for i in range(self._syncs, min(syncs, len(stream))):
+                        os.write(gyro_fd, stream[i])
+                    self._syncs = syncs
 
     def write(self, data: bytes) -> None:
         os.write(self.fd, data)
@@ -259,6 +291,7 @@ def run_case(
     on_write_rest: Callable[[int], None] | None = None,
     trace: bool = False,
     block_calls: dict[int, Callable[[CurrentAmplifierPair], None]] | None = None,
+    gyro_pty: bool = False,
 ) -> Outcome:
     """The loop on ``stream`` (one message each, filled beforehand), the compiled cycle on or off."""
     name = f"fast-{'c' if compiled else 'p'}-{os.getpid()}-{id(stream)}"
@@ -286,14 +319,22 @@ def run_case(
             write_rest(written, heartbeat, errno)
 
         pair._write_rest = counted  # type: ignore[method-assign]
-    can_end = _CanEnd(end, can_delay_s)
     w, r = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
-    # the socket holds a few hundred messages: the first go in now, a thread sends the rest in order
-    for message in stream[:PREFILL]:
-        w.send(message)
-    feeder = threading.Thread(target=_feed, args=(w, stream[PREFILL:]), daemon=True)
+    if gyro_pty:  # lockstep: each datagram once the SYNC before it is out (the reads wait for it)
+        master, slave = os.openpty()
+        for fd in (master, slave):
+            tty.setraw(fd)
+        can_end = _CanEnd(end, can_delay_s, (master, stream))
+        gyro = Stim300Gyro(_PtyPort(slave), DEFAULT.gyro_mapping())
+        feeder = threading.Thread(target=lambda: None)
+    else:
+        can_end = _CanEnd(end, can_delay_s)
+        # the socket holds a few hundred messages: the first go in now, a thread sends the rest in order
+        for message in stream[:PREFILL]:
+            w.send(message)
+        feeder = threading.Thread(target=_feed, args=(w, stream[PREFILL:]), daemon=True)
+        gyro = Stim300Gyro(_Port(r), DEFAULT.gyro_mapping())
     feeder.start()
-    gyro = Stim300Gyro(_Port(r), DEFAULT.gyro_mapping())
     controller = controller if controller is not None else _controller()
     settings = replace(
         loop_settings(DEFAULT), spin_before_sample_s=spin_s, compiled_cycle=compiled, status_stop=frozenset(),
@@ -336,6 +377,8 @@ def run_case(
         pair.close()
         bus.shutdown()
         sent = can_end.close()
+        if gyro_pty:
+            os.close(master)
         w.close()
         gyro.close()
     outcome.can_lines = sent.split(b"\r")
@@ -392,6 +435,28 @@ def test_steady_state_is_the_python_cycle_bit_for_bit(both: Callable[..., tuple[
     assert python.heartbeats >= 2
     # and the compiled cycle ran every cycle but the first: one hand-back, at the end
     assert compiled.handbacks == {**dict.fromkeys(fastcycle.CODES, 0), "boundary": 1}
+
+
+@pytest.mark.parametrize("case", ["steady", "lost", "status", "crc"])
+def test_a_gyro_on_a_tty_in_lockstep(case: str, both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """A raw tty reads no input as 0 bytes (not EAGAIN): the compiled read waits for the datagram then."""
+    stream = datagrams(260)
+    if case == "lost":
+        stream = stream[:60] + datagrams(200, seed=2, start=61)
+    elif case == "status":
+        stream[70] = encode_rate_datagram((1000, 2000, 3000), status=0x02, counter=70)
+    elif case == "crc":
+        bad = bytearray(stream[80])
+        bad[5] ^= 0x10
+        stream[80] = bytes(bad)
+    python, compiled = both(stream, gyro_pty=True, gyro_timeout_s=0.2)
+    if case == "crc":  # no sample, so no SYNC for the next datagram: lockstep waits in vain
+        assert (python.result.reason, python.result.samples) == (StopReason.GYRO_TIMEOUT, 80)
+        assert "1 CRC errors" in python.result.detail
+    else:
+        assert python.result.reason is StopReason.COMPLETED
+    expected = {"steady": 0, "lost": 1, "status": 1, "crc": 1}[case]
+    assert compiled.handbacks["gyro"] == expected
 
 
 def test_with_the_real_time_spin(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
