@@ -1,4 +1,5 @@
-# One entry point for people and CI. `make demo` and `make test` each set up
+# One entry point for people and CI. A change of the compiled cycle (rig/loop/_fastcycle.c)
+# reinstalls, which rebuilds it. `make demo` and `make test` each set up
 # the virtual environment first (python3 -m venv + pip), so both work on a
 # fresh machine.
 VENV := .venv
@@ -7,7 +8,7 @@ STAMP := $(VENV)/.installed
 
 .PHONY: setup demo test test-fast lint bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml setup.py rig/loop/_fastcycle.c
 	python3 -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check --upgrade pip
 	$(PY) -m pip install --quiet --disable-pip-version-check -e '.[dev]'
