@@ -32,6 +32,11 @@ A sample older than ``max_sample_age_s`` when the loop takes it is stale: it
 is recorded (``stale`` = 1) but not acted on, nothing is sent for it, and the
 loop resynchronizes on the first fresh one; each such stall is in the result.
 A stall longer than ``max_stall_s`` is a safe stop ("loop stalled").
+
+Compiled. Where the configuration allows it the steady-state cycles run in
+C (:mod:`rig.loop.fastcycle`), bit for bit this cycle's, which takes over
+for everything else; ``LoopResult.cycle`` says which ran. This cycle is the
+reference.
 """
 
 from __future__ import annotations
