@@ -26,10 +26,11 @@
 
 /* ---- state layouts (exported as tuples of names; the owners' fields) ---- */
 enum { L_K, L_N_GYRO, L_SAT_SINCE, L_U_AZ, L_U_EL, L_T_PREV, L_DUE, L_TIMEOUT, L_SQ_AZ, L_SQ_EL,
-       L_SATURATED, L_DRIVE_LIMITED, L_LAST_LATENCY, L_NOW, L_SIZE };
+       L_SATURATED, L_DRIVE_LIMITED, L_LAST_LATENCY, L_DRIVE_LIMITED_AZ, L_DRIVE_LIMITED_EL, L_NOW, L_SIZE };
 static const char *loop_fields[] = {"k", "n_gyro", "sat_since", "u_az", "u_el", "t_prev", "due", "timeout",
                                     "sq_az", "sq_el", "saturated_samples", "drive_limited_samples",
-                                    "last_latency_s", "now", NULL};
+                                    "last_latency_s", "drive_limited_samples_az", "drive_limited_samples_el",
+                                    "now", NULL};
 enum { G_LAST_COUNTER, G_SAMPLES, G_BYTES, G_DATAGRAM_BYTES, G_WAITED, G_SIZE };
 static const char *gyro_fields[] = {"last_counter", "samples", "bytes_received", "datagram_bytes", "waited", NULL};
 enum { P_COUNTDOWN, P_HEARTBEATS, P_HB_ON, P_CLAMPED_AZ, P_CLAMPED_EL, P_HANGUPS, P_EMPTY_READS, P_RX_CLEAN,
@@ -833,7 +834,11 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         int sat_az = sat[0] != 0.0 || lim_az, sat_el = sat[1] != 0.0 || lim_el;
         if (sat_az || sat_el) {
             L[L_SATURATED] += 1.0;
-            if (lim_az || lim_el) L[L_DRIVE_LIMITED] += 1.0;
+            if (lim_az || lim_el) {
+                L[L_DRIVE_LIMITED] += 1.0;
+                L[L_DRIVE_LIMITED_AZ] += lim_az;
+                L[L_DRIVE_LIMITED_EL] += lim_el;
+            }
             if (L[L_SAT_SINCE] < 0.0) {
                 L[L_SAT_SINCE] = L[L_N_GYRO];
             } else if (L[L_N_GYRO] - L[L_SAT_SINCE] >= (double)self->max_sat) {

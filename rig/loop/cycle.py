@@ -666,14 +666,16 @@ class ControlLoop:
             if fast is not None and k and not behind and not (az.active or el.active):
                 # Whole steady-state cycles compiled; at what they hand back the
                 # Python cycle below takes over (rig.loop.fastcycle).
-                S[0:13] = array("d", (k, n_gyro, sat_since, u_az, u_el, t_prev, due, timeout, sq_az, sq_el,
-                                      stats.saturated_samples, stats.drive_limited_samples, stats.last_latency_s))  # fmt: skip
+                S[0:15] = array("d", (k, n_gyro, sat_since, u_az, u_el, t_prev, due, timeout, sq_az, sq_el,
+                                      stats.saturated_samples, stats.drive_limited_samples, stats.last_latency_s,
+                                      stats.drive_limited_samples_az, stats.drive_limited_samples_el))  # fmt: skip
                 code, data = fast.run(n_samples)
                 if code is not None:
                     k, n_gyro, sat_since = int(S[0]), int(S[1]), int(S[2])
                     u_az, u_el, t_prev, due, timeout, sq_az, sq_el = S[3:10].tolist()
                     stats.saturated_samples, stats.drive_limited_samples = int(S[10]), int(S[11])
                     stats.last_latency_s = S[12]
+                    stats.drive_limited_samples_az, stats.drive_limited_samples_el = int(S[13]), int(S[14])
                     stats.samples = k
                     if code == codes.AGAIN:
                         continue
@@ -681,7 +683,7 @@ class ControlLoop:
                         amps.receive()
                         continue
                     if code == codes.WATCH:
-                        fast.watch(S[13])
+                        fast.watch(S[15])
                         continue
                     if code == codes.SATURATED:
                         raise _SafetyTripError(

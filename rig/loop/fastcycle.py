@@ -49,6 +49,13 @@ else:
 #: owners' state, stale meanwhile except the loop's figures, is then fresh)
 MAX_CYCLES = 1000
 
+#: the loop's part of the state, as rig.loop.cycle writes and reads it (``FastCycle.loop_state``)
+_LOOP_STATE = (
+    "k", "n_gyro", "sat_since", "u_az", "u_el", "t_prev", "due", "timeout", "sq_az", "sq_el",
+    "saturated_samples", "drive_limited_samples", "last_latency_s", "drive_limited_samples_az",
+    "drive_limited_samples_el", "now",
+)  # fmt: skip
+
 #: the extension's return codes by value
 CODES = ("boundary", "again", "gyro", "timeout", "send", "saturated", "receive", "watch")
 
@@ -158,6 +165,8 @@ def prepare(
         record_written = getattr(recorder, "cyclic_written", None)
         if record_room is None or record_written is None or getattr(recorder, "_width", 21) != 21:
             return None, f"the recorder ({type(recorder).__name__}) does not take rows in place"
+    if ext.LOOP_STATE != _LOOP_STATE:
+        return None, f"the compiled cycle's loop state {ext.LOOP_STATE!r} is not the loop's {_LOOP_STATE!r}"
     for owner, name, expected in (
         (gyro, "GYRO_STATE", ext.GYRO_STATE),
         (controller, "CONTROLLER_STATE", ext.CONTROLLER_STATE),

@@ -367,6 +367,7 @@ def run_case(
             drives,
             (gyro.stats(), gyro.queued),
             (stats.samples, stats.lost_samples, stats.saturated_samples, stats.drive_limited_samples,
+             stats.drive_limited_samples_az, stats.drive_limited_samples_el,
              stats.stale_samples, stats.sum_sq_error_rad_s.tolist(), stats.last_rate_rad_s.tolist(),
              pair._hb_countdown, pair.clamped_az, pair.clamped_el),
             dict(loop.cycle_handbacks),
@@ -396,6 +397,9 @@ def assert_same(python: Outcome, compiled: Outcome) -> None:
         rp.reason, rp.detail, rp.samples, rp.lost_samples, rp.stale_samples,
     )  # fmt: skip
     assert rc.saturated_time_s == rp.saturated_time_s
+    assert (rc.drive_limited_time_s, rc.drive_limited_time_by_axis_s) == (
+        rp.drive_limited_time_s, rp.drive_limited_time_by_axis_s,
+    )  # fmt: skip
     assert rc.rms_error_rad_s == rp.rms_error_rad_s
     assert rc.gyro_status == rp.gyro_status
     assert len(compiled.rows) == len(python.rows)
@@ -512,6 +516,7 @@ def test_tpdos_acks_and_other_nodes(both: Callable[..., tuple[Outcome, Outcome]]
     python, compiled = both(datagrams(400), can_frames=frames)
     assert python.drives[0][1] == 8 and python.drives[1][1] == 7
     assert python.drives[0][3] == 1  # one TPDO1 with the internal limit
+    assert python.stats[4:6] == (BLOCK_ROWS, 0)  # az limited itself until block 4's TPDO1, el never
     # the first TPDO1s after the enable go to the drive's scaling check (Python), the rest are bookkeeping
     assert compiled.handbacks["receive"] == 1  # block 0: one TPDO1 of each drive checked
 
