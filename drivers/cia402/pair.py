@@ -82,6 +82,10 @@ class PairCycleParameters(NamedTuple):
     #: (``trace_sent(heartbeat)``), and each TPDO1 taken (``trace_received(can_id, data)``)
     trace_sent: Callable[[bool], None] | None = None
     trace_received: Callable[[int, bytes | bytearray], None] | None = None
+    #: ``(owner, countdown, heartbeats)``: the attributes of ``owner`` that the
+    #: pair's heartbeat watch reads from its own thread, to be kept up to date
+    #: each cycle (the countdown to the next heartbeat, the heartbeats sent)
+    live: tuple[object, str, str] | None = None
 
 
 class _StandardFramesOnly(can.Listener):
@@ -597,6 +601,8 @@ class CurrentAmplifierPair:
             az, el, fd, text, slots, n_plain, self._hb_every, self.network.subscribers, lock, unread,
             self._write_rest, None if traced is None else traced.record_sent,
             None if traced is None else traced.record_received,
+            # the heartbeat watch looks whether cycles run (see _background_heartbeat)
+            (self, "_hb_countdown", "_cyclic_heartbeats"),
         )  # fmt: skip
 
     def _tpdo_elsewhere(self, drive: Cia402Drive) -> bool:

@@ -109,6 +109,7 @@ typedef struct {
     Py_ssize_t slot[2], n_plain, n_all;
     long long hb_every;
     PyObject *subscribers, *lock, *unread, *write_rest, *trace_sent, *trace_received;
+    PyObject *live, *live_countdown, *live_heartbeats; /* the pair's attributes its watch thread reads */
     unsigned char *rx; /* the reception's buffer (RX_BYTES) */
     /* the recorder (None: none) */
     PyObject *rec_room, *rec_written;
@@ -241,6 +242,9 @@ static void Cycle_dealloc(Cycle *self) {
     Py_XDECREF(self->write_rest);
     Py_XDECREF(self->trace_sent);
     Py_XDECREF(self->trace_received);
+    Py_XDECREF(self->live);
+    Py_XDECREF(self->live_countdown);
+    Py_XDECREF(self->live_heartbeats);
     Py_XDECREF(self->rec_room);
     Py_XDECREF(self->rec_written);
     Py_TYPE(self)->tp_free((PyObject *)self);
@@ -350,6 +354,17 @@ static int Cycle_init(Cycle *self, PyObject *args, PyObject *kwds) {
     if ((self->write_rest = get_obj(params, "write_rest")) == NULL) return -1;
     if ((self->trace_sent = get_obj(params, "trace_sent")) == NULL) return -1;
     if ((self->trace_received = get_obj(params, "trace_received")) == NULL) return -1;
+    PyObject *live = PyDict_GetItemString(params, "live");
+    if (live != NULL && live != Py_None) {
+        PyObject *owner, *a, *b;
+        if (!PyArg_ParseTuple(live, "OUU", &owner, &a, &b)) return -1;
+        Py_INCREF(owner);
+        Py_INCREF(a);
+        Py_INCREF(b);
+        self->live = owner;
+        self->live_countdown = a;
+        self->live_heartbeats = b;
+    }
     if ((self->rec_room = get_obj(params, "recorder_room")) == NULL) return -1;
     if ((self->rec_written = get_obj(params, "recorder_written")) == NULL) return -1;
     if ((self->rx = PyMem_Malloc(RX_BYTES)) == NULL) {
@@ -767,7 +782,7 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         pack(az, tq_az);
         P[P_CLAMPED_EL] = cl_el;
         pack(el, tq_el);
-        int heartbeat = 0;
+        int heartbeat = 0, counted = 0;
         double countdown = P[P_COUNTDOWN] - 1.0;
         if (countdown != 0.0) {
             P[P_COUNTDOWN] = countdown;
@@ -775,6 +790,24 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
             P[P_COUNTDOWN] = (double)self->hb_every;
             P[P_HEARTBEATS] += 1.0;
             heartbeat = P[P_HB_ON] != 0.0;
+            counted = 1;
+        }
+        if (self->live != NULL) {
+            /* the pair's heartbeat watch looks at these from its thread: cycles run, heartbeats go */
+            PyObject *v = PyLong_FromDouble(P[P_COUNTDOWN]);
+            if (v == NULL || PyObject_SetAttr(self->live, self->live_countdown, v) < 0) {
+                Py_XDECREF(v);
+                goto error;
+            }
+            Py_DECREF(v);
+            if (counted) {
+                v = PyLong_FromDouble(P[P_HEARTBEATS]);
+                if (v == NULL || PyObject_SetAttr(self->live, self->live_heartbeats, v) < 0) {
+                    Py_XDECREF(v);
+                    goto error;
+                }
+                Py_DECREF(v);
+            }
         }
         for (int d = 0; d < 2; d++) {
             unsigned char *t = text + self->slot[d];

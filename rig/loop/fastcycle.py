@@ -224,6 +224,7 @@ def prepare(
         "write_rest": pair_params.write_rest,
         "trace_sent": pair_params.trace_sent,
         "trace_received": pair_params.trace_received,
+        "live": pair_params.live,
         "recorder_room": record_room,
         "recorder_written": record_written,
     }

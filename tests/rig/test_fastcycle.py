@@ -463,6 +463,18 @@ def test_a_gyro_on_a_tty_in_lockstep(case: str, both: Callable[..., tuple[Outcom
     assert compiled.handbacks["gyro"] == expected
 
 
+def test_the_heartbeat_watch_sees_the_cycles(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """The pair's heartbeat thread reads its countdown while the cycle runs: kept up to date in C too."""
+    seen: list[tuple[int, int]] = []
+
+    def look(pair: CurrentAmplifierPair) -> None:
+        seen.append((pair._hb_countdown, pair._cyclic_heartbeats))
+
+    both(datagrams(300), block_calls=dict.fromkeys(range(6), look))
+    assert seen[:6] == seen[6:]  # the Python run's looks, then the compiled run's
+    assert len({c for c, _ in seen}) > 1 and seen[5][1] > seen[0][1]
+
+
 def test_with_the_real_time_spin(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     both(datagrams(120), spin_s=REALTIME_SPIN_S)
 
