@@ -429,15 +429,15 @@ static int fd_ready(int fd) {
     return poll(&p, 1, 0) > 0;
 }
 
-static void select_for(int fd, double seconds) {
-    fd_set set;
-    FD_ZERO(&set);
-    FD_SET(fd, &set);
-    struct timeval tv;
+/* 1 when a signal interrupted the wait (its handler is to run: Ctrl-C, SIGTERM) */
+static int select_for(int fd, double seconds) {
+    /* poll, not select: an fd_set holds descriptors below FD_SETSIZE (1024) only */
+    struct pollfd p = {fd, POLLIN, 0};
+    struct timespec ts;
     double whole = floor(seconds);
-    tv.tv_sec = (time_t)whole;
-    tv.tv_usec = (suseconds_t)((seconds - whole) * 1e6);
-    select(fd + 1, &set, NULL, NULL, &tv);
+    ts.tv_sec = (time_t)whole;
+    ts.tv_nsec = (long)((seconds - whole) * 1e9);
+    return ppoll(&p, 1, &ts, NULL) < 0 && errno == EINTR;
 }
 
 /* ---- one drive's TPDO1 line: 1 applied, 0 not for this path ---- */
@@ -570,7 +570,17 @@ static int receive(Cycle *self, PyObject **rest) {
             if (*rest == NULL) result = -1;
         }
     }
+    /* the lock is released with no exception pending (a call with one set is a
+     * SystemError): the error of the reception is kept aside and restored */
+    PyObject *et = NULL, *ev = NULL, *tb = NULL;
+    if (result < 0) PyErr_Fetch(&et, &ev, &tb);
     PyObject *r = PyObject_CallMethodNoArgs(self->lock, s_release);
+    if (result < 0) {
+        Py_XDECREF(r);
+        PyErr_Restore(et, ev, tb);
+        Py_CLEAR(*rest);
+        return -1;
+    }
     if (r == NULL) {
         Py_CLEAR(*rest);
         return -1;
@@ -669,6 +679,9 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
     }
     for (;;) {
         long long k = (long long)L[L_K];
+        /* Ctrl-C / SIGTERM: their handlers run only in Python code, which a
+         * traceless cycle does not reach for up to max_cycles: run them now */
+        if (PyErr_CheckSignals() < 0) goto error;
         /* the Python loop's condition and the boundary's checks, before anything is read */
         if (!(L[L_K] < n_samples) || ctl[0] != 0.0 || L[L_K] >= ctl[1]) RETURN(R_BOUNDARY);
         if (az->st.d[D_USABLE] == 0.0 || el->st.d[D_USABLE] == 0.0) RETURN(R_BOUNDARY);
@@ -677,21 +690,21 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         /* wait_for_input, then read: the Stim300Gyro's descriptor path */
         unsigned char chunk[FD_READ_BYTES];
         ssize_t got;
-        int err, timed_out = 0;
+        int err, timed_out = 0, interrupted = 0;
         double due = L[L_DUE], spin = self->spin_s, timeout = L[L_TIMEOUT];
         int fd = self->gyro_fd, waited = G[G_WAITED] != 0.0;
         Py_BEGIN_ALLOW_THREADS
         if (self->use_wait && !fd_ready(fd)) {
             waited = 1;
             double remaining = (due - spin) - monotonic_s();
-            if (remaining > 0.0) select_for(fd, remaining);
-            while (!fd_ready(fd) && monotonic_s() < due + spin) {
+            if (remaining > 0.0) interrupted = select_for(fd, remaining);
+            while (!interrupted && !fd_ready(fd) && monotonic_s() < due + spin) {
             }
         }
-        got = read(fd, chunk, sizeof chunk);
-        err = errno;
+        got = interrupted ? -1 : read(fd, chunk, sizeof chunk);
+        err = interrupted ? EINTR : errno;
         /* nothing there (a raw tty's 0 bytes, or EAGAIN): wait for it, up to the timeout (the read's select) */
-        if (got == 0 || (got < 0 && (err == EAGAIN || err == EWOULDBLOCK))) {
+        if (!interrupted && (got == 0 || (got < 0 && (err == EAGAIN || err == EWOULDBLOCK)))) {
             waited = 1;
             double deadline = monotonic_s() + timeout;
             for (;;) {
@@ -700,7 +713,11 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
                     timed_out = 1;
                     break;
                 }
-                select_for(fd, remaining);
+                if (select_for(fd, remaining)) {
+                    interrupted = 1;
+                    got = -1;
+                    break;
+                }
                 got = read(fd, chunk, sizeof chunk);
                 err = errno;
                 if (got > 0 || (got < 0 && err != EAGAIN && err != EWOULDBLOCK)) break;
@@ -708,6 +725,10 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         }
         Py_END_ALLOW_THREADS
         G[G_WAITED] = waited;
+        if (interrupted) {
+            if (PyErr_CheckSignals() < 0) goto error; /* KeyboardInterrupt: the loop's safe stop */
+            RETURN(R_BOUNDARY);                       /* a signal that raised nothing: Python reads on */
+        }
         if (timed_out) RETURN(R_TIMEOUT);
         if (got < 0) RETURN(R_BOUNDARY); /* a read error: the Python read raises it */
         const unsigned char *p = chunk;

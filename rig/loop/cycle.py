@@ -669,14 +669,18 @@ class ControlLoop:
                 S[0:15] = array("d", (k, n_gyro, sat_since, u_az, u_el, t_prev, due, timeout, sq_az, sq_el,
                                       stats.saturated_samples, stats.drive_limited_samples, stats.last_latency_s,
                                       stats.drive_limited_samples_az, stats.drive_limited_samples_el))  # fmt: skip
-                code, data = fast.run(n_samples)
-                if code is not None:
+                try:
+                    code, data = fast.run(n_samples)
+                finally:
+                    # what the compiled cycles counted, also when they end in an
+                    # exception (Ctrl-C, a bus error): the result's figures rest on it
                     k, n_gyro, sat_since = int(S[0]), int(S[1]), int(S[2])
                     u_az, u_el, t_prev, due, timeout, sq_az, sq_el = S[3:10].tolist()
                     stats.saturated_samples, stats.drive_limited_samples = int(S[10]), int(S[11])
                     stats.last_latency_s = S[12]
                     stats.drive_limited_samples_az, stats.drive_limited_samples_el = int(S[13]), int(S[14])
                     stats.samples = k
+                if code is not None:
                     if code == codes.AGAIN:
                         continue
                     if code == codes.RECEIVE:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import os
 import select
+import signal
 import socket
 import threading
 import time
@@ -573,16 +574,18 @@ def test_a_statusword_change_and_a_partial_line(both: Callable[..., tuple[Outcom
 
 def test_a_drive_blocked_by_another_thread_is_not_driven(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     """A block set outside the cycle (here inside it, as the notifier's thread could): the next send raises."""
-    python, _ = both(datagrams(300), block_calls={2: lambda pair: pair.el.disarm("blocked by the test")})
+    python, compiled = both(datagrams(300), block_calls={2: lambda pair: pair.el.disarm("blocked by the test")})
     assert python.result.reason is StopReason.DRIVE_FAULT
     assert python.result.detail == f"node {EL_NODE}: blocked by the test"
     assert python.result.samples == 3 * BLOCK_ROWS
+    assert compiled.handbacks["watch"] == 1  # the compiled cycle saw it and handed over
 
 
 def test_the_tpdo_watchdog(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
-    python, _ = both(datagrams(300), tpdo_timeout_s=1e-6)
+    python, compiled = both(datagrams(300), tpdo_timeout_s=1e-6)
     assert python.result.reason is StopReason.DRIVE_FAULT
     assert "no TPDO1" in python.result.detail
+    assert compiled.handbacks["watch"] == 1
 
 
 def test_a_scheduled_call_and_a_stop(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
@@ -602,15 +605,35 @@ def test_a_scheduled_call_and_a_stop(both: Callable[..., tuple[Outcome, Outcome]
 
 def test_a_saturation_trip(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     stream = [encode_rate_datagram((2_000_000, 2_000_000, 2_000_000), counter=i & 0xFF) for i in range(300)]
-    python, _ = both(stream, max_saturation_s=0.05)
+    python, compiled = both(stream, max_saturation_s=0.05)
     assert python.result.reason is StopReason.SATURATION
     assert python.result.samples == 100  # 0.05 s of 2 kHz samples
+    assert compiled.handbacks["saturated"] == 1
 
 
 def test_a_gyro_timeout(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
-    python, _ = both(datagrams(130), 200, gyro_timeout_s=0.1)
+    python, compiled = both(datagrams(130), 200, gyro_timeout_s=0.1)
     assert python.result.reason is StopReason.GYRO_TIMEOUT
     assert python.result.samples == 130
+    assert compiled.handbacks["timeout"] == 1
+
+
+def test_ctrl_c_while_the_compiled_cycle_waits_stops_at_once(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """No CAN trace, so no Python code runs in the compiled cycles: a SIGINT's
+    handler runs only because the cycle checks for signals (and its wait ends
+    on one). 150 datagrams, then the gyro waits (timeout 5 s); Ctrl-C 0.3 s
+    later stops the run then, with every row recorded and the figures counted
+    by the compiled cycles in the result (the clamp acted: saturated time)."""
+    def prepare(loop: ControlLoop) -> None:
+        threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+
+    python, compiled = both(datagrams(150), 10_000, gyro_timeout_s=5.0, prepare=prepare)
+    for out in (python, compiled):
+        assert out.result.reason is StopReason.INTERRUPTED
+        assert out.result.samples == 150 and len(out.rows) == 150
+        assert out.result.wall_time_s < 2.0  # not the gyro's 5 s timeout
+        assert out.result.saturated_time_s > 0.0
+    assert compiled.handbacks == dict.fromkeys(fastcycle.CODES, 0)  # it ended inside the compiled cycle
 
 
 def test_the_python_cycle_where_the_compiled_one_does_not_apply(tmp_path: Path) -> None:
