@@ -627,7 +627,12 @@ def test_ctrl_c_while_the_compiled_cycle_waits_stops_at_once(both: Callable[...,
     def prepare(loop: ControlLoop) -> None:
         threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
 
-    python, compiled = both(datagrams(150), 10_000, gyro_timeout_s=5.0, prepare=prepare)
+    # Python's own Ctrl-C handler, whatever an earlier test of the session left installed
+    handler = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        python, compiled = both(datagrams(150), 10_000, gyro_timeout_s=5.0, prepare=prepare)
+    finally:
+        signal.signal(signal.SIGINT, handler)
     for out in (python, compiled):
         assert out.result.reason is StopReason.INTERRUPTED
         assert out.result.samples == 150 and len(out.rows) == 150
