@@ -404,14 +404,18 @@ def assert_same(python: Outcome, compiled: Outcome) -> None:
     assert rc.rms_error_rad_s == rp.rms_error_rad_s
     assert rc.gyro_status == rp.gyro_status
     assert len(compiled.rows) == len(python.rows)
-    for column in EXACT:
-        np.testing.assert_array_equal(compiled.rows[column], python.rows[column], err_msg=column)
+    for column in EXACT:  # bit for bit: the doubles' bytes (a -0.0 is no 0.0 here)
+        np.testing.assert_array_equal(
+            np.ascontiguousarray(compiled.rows[column]).view(np.uint64),
+            np.ascontiguousarray(python.rows[column]).view(np.uint64),
+            err_msg=column,
+        )
     # a sample's age: one of periods in a backlog, or (stale after a scheduled call) the machine's time
     fresh = python.rows["stale"] == 0.0
     np.testing.assert_allclose(compiled.rows["age_s"][fresh], python.rows["age_s"][fresh], rtol=0, atol=1e-9)
     assert compiled.can_lines == python.can_lines
     assert compiled.heartbeats == python.heartbeats
-    assert compiled.controller == python.controller
+    assert np.array(compiled.controller).view(np.uint64).tolist() == np.array(python.controller).view(np.uint64).tolist()
     assert compiled.drives == python.drives
     assert compiled.gyro == python.gyro
     assert compiled.stats == python.stats
