@@ -426,15 +426,9 @@ class Stim300Gyro:
                     )
                 parsed = parser.feed(data)
                 if parsed:
-                    now = clock()
                     self._waited = False
-                    if len(parsed) == 1 and not parser.pending_bytes and len(data) < _FD_READ_BYTES:
-                        return self._to_sample(parsed[0], now, Arrival.WAITED if waited else Arrival.WAITING)
-                    queue = self._queue
-                    last = len(parsed) - 1
-                    for i, item in enumerate(parsed):
-                        queue.append(self._to_sample(item, now, Arrival.BACKLOG, last - i))
-                    return queue.popleft()
+                    self._queue_parsed(parsed, data, waited)
+                    return self._queue.popleft()
                 continue  # part of a datagram: read again before waiting
             waited = True  # nothing waiting: what comes next arrives while this reader waits
             now = clock()
@@ -573,14 +567,19 @@ class Stim300Gyro:
         :meth:`read` does with what its own read returned, so that the next
         :meth:`read` returns their samples (what is left of a datagram waits
         for the rest)."""
-        parser = self._parser
-        parsed = parser.feed(data)
-        if not parsed:
-            return
+        parsed = self._parser.feed(data)
+        if parsed:
+            waited, self._waited = self._waited, False
+            self._queue_parsed(parsed, data, waited)
+
+    def _queue_parsed(self, parsed: list[ParsedSample], data: bytes, waited: bool) -> None:
+        """Queue the samples one read of ``data`` brought: one datagram with nothing
+        left over from a read that took all that waited arrived alone (``waited``:
+        while the reader waited); several, a partial one left over, or a full
+        read are a backlog (see :meth:`_read_fd`)."""
         now = self._clock()
-        waited, self._waited = self._waited, False
         queue = self._queue
-        if len(parsed) == 1 and not parser.pending_bytes and len(data) < _FD_READ_BYTES:
+        if len(parsed) == 1 and not self._parser.pending_bytes and len(data) < _FD_READ_BYTES:
             queue.append(self._to_sample(parsed[0], now, Arrival.WAITED if waited else Arrival.WAITING))
             return
         last = len(parsed) - 1
