@@ -112,14 +112,10 @@ def main(args: argparse.Namespace) -> int:
         )
         session = common.session(args, cfg)
         if args.controller is not None:  # a bad artifact is refused before a run directory is made
-            from controller.artifact import check_fits
             from rig.config.artifact_file import load_artifact
-            from rig.jobs.accept import designed_plant
+            from rig.jobs.accept import check_acceptable
 
-            check_fits(
-                load_artifact(args.controller), cfg.rig.sample_time_s, plant=designed_plant(cfg), loop=cfg.sampled_loop(),
-                weights=cfg.design_spec().weights,
-            )  # fmt: skip
+            check_acceptable(cfg, load_artifact(args.controller))
         if args.check_polarity:
             polarity.check_pulse_options(args, cfg)
             if not polarity.run_check(args, session, "gimbal-rig accept"):

@@ -20,7 +20,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from controller.artifact import check_fits
+from controller.artifact import ControllerArtifact, check_fits
 from controller.plant import AxisParameters
 from controller.runtime import AntiWindup
 from controller.weights import performance_weight, uncertainty_weight
@@ -101,6 +101,20 @@ def designed_plant(cfg: RigConfig) -> tuple[AxisParameters, AxisParameters]:
     return cfg.axis_parameters("az"), cfg.axis_parameters("el")
 
 
+def check_acceptable(cfg: RigConfig, artifact: ControllerArtifact) -> None:
+    """Refuse an artifact this rig file's acceptance cannot judge (:func:`controller.artifact.check_fits`):
+    another sample time, an unstable loop with the rig's plant, another plant
+    (:func:`designed_plant`) or other weights than the rig file's W_e and W_1.
+
+    Raises
+    ------
+    ArtifactError
+    """
+    check_fits(
+        artifact, cfg.rig.sample_time_s, plant=designed_plant(cfg), loop=cfg.sampled_loop(), weights=cfg.design_spec().weights
+    )
+
+
 def run_acceptance(
     session: Session, controller_path: Path | None = None, options: AcceptanceOptions = AcceptanceOptions()
 ) -> AcceptanceResult:
@@ -126,9 +140,7 @@ def run_acceptance(
     run_dir = session.new_run_directory("accept")
     controller_path = controller_for(cfg, controller_path, run_dir)
     artifact = load_artifact(controller_path)
-    check_fits(
-        artifact, cfg.rig.sample_time_s, plant=designed_plant(cfg), loop=cfg.sampled_loop(), weights=cfg.design_spec().weights
-    )
+    check_acceptable(cfg, artifact)
     model = predicted_loop(cfg, artifact)
     plan = method_plan(
         cfg, artifact, model, method, options.frequencies, options.amplitude_rad_s, PLAN_CURRENT_TOLERANCE_A,
