@@ -486,11 +486,7 @@ class OnlineIdentifier:
         u = np.asarray(current_ref_A, dtype=float)
         y = np.asarray(rate_rad_s, dtype=float)
         _check_arrays(u, y)
-        if lost_before is None:
-            for uk, yk in zip(u.tolist(), y.tolist(), strict=True):
-                self.feed(uk, yk)
-            return
-        lost = _lost_counts(lost_before, u.size)
+        lost = [0] * u.size if lost_before is None else _lost_counts(lost_before, u.size)
         for uk, yk, nk in zip(u.tolist(), y.tolist(), lost, strict=True):
             self.feed(uk, yk, nk)
 

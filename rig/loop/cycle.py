@@ -580,7 +580,7 @@ class ControlLoop:
             detail,
             n,
             s.lost_samples,
-            s.saturated_samples * self.settings.sample_time_s,
+            s.saturated_samples * T,
             (float(rms[0]), float(rms[1])),
             latency_statistics(latencies[: min(n, latencies.size)]),  # the last LATENCY_WINDOW samples
             safe_ok,
@@ -591,7 +591,7 @@ class ControlLoop:
             tuple(s.stalls),
             dict(self.status_policy.summary()),
             safe_stop,
-            s.drive_limited_samples * self.settings.sample_time_s,
+            s.drive_limited_samples * T,
             {"az": s.drive_limited_samples_az * T, "el": s.drive_limited_samples_el * T},
             self.cycle,
             self.cycle_note,
