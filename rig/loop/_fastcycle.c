@@ -403,6 +403,10 @@ static int rec_fetch(Cycle *self) {
 /* the rows written since the last fetch, told to the recorder (which may hand its block over) */
 static int rec_flush(Cycle *self) {
     if (!self->block_held) return 0;
+    /* a pending Ctrl-C's handler runs here, not at the entry of the recorder's
+     * bookkeeping below, where its KeyboardInterrupt would lose the rows told
+     * of: the error path flushes them (the exception set aside) */
+    if (PyErr_CheckSignals() < 0) return -1;
     PyBuffer_Release(&self->block);
     self->block_held = 0;
     if (self->rec_rows == 0) return 0;
@@ -419,7 +423,6 @@ static int rec_row(Cycle *self, const double *row) {
     double *d = (double *)self->block.buf + self->rec_at + self->rec_rows * ROW_WIDTH;
     memcpy(d, row, sizeof(double) * ROW_WIDTH);
     self->rec_rows++;
-    if (self->rec_rows == self->rec_room_rows) return rec_flush(self);
     return 0;
 }
 
@@ -915,8 +918,11 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
                                      latency, 0.0, 0.0, 0.0, 0.0};
             if (rec_row(self, row) < 0) goto error;
         }
+        /* the sample is counted with its row, before any Python code runs (the
+         * recorder's, below): an exception there leaves row and count equal */
         L[L_K] = (double)(k + 1);
         if (set_samples(self, k + 1) < 0) goto error;
+        if (self->block_held && self->rec_rows == self->rec_room_rows && rec_flush(self) < 0) goto error;
         /* receive(): the link's reception, then the TPDO1 watchdog */
         PyObject *rest = NULL;
         int rx = receive(self, &rest);
@@ -938,10 +944,7 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         if (az->blocked.d[0] != 0.0 || el->blocked.d[0] != 0.0) RETURN(R_WATCH);
     }
 out:
-    if (rec_flush(self) < 0) {
-        Py_XDECREF(bytes_out);
-        return NULL;
-    }
+    if (rec_flush(self) < 0) goto error; /* the rows are still flushed there */
     if (bytes_out == NULL) {
         bytes_out = Py_None;
         Py_INCREF(bytes_out);

@@ -763,14 +763,14 @@ class ControlLoop:
             e_el = r_el - (rate_el + d_el)
             if stale:
                 # Too old to act on: recorded, nothing sent, the next one is waited for.
+                latencies[k % n_lat] = _NAN
+                k += 1
+                stats.samples = k  # counted before the recorder's code runs (see below)
                 if rec is not None:
                     rec.record(
                         (t_sample, sample.counter, rate_az, rate_el, d_az, d_el, r_az, r_el, e_az, e_el,
                          u_az, u_el, u_az, u_el, 0.0, 0.0, _NAN, lost, status, age, 1.0)
                     )  # fmt: skip
-                latencies[k % n_lat] = _NAN
-                k += 1
-                stats.samples = k
                 self._stale(k - 1, sample.counter, age, behind)  # a stall too long stops here
                 behind = True
                 amps.receive()  # what the drives sent meanwhile (EMCY, TPDO)
@@ -834,6 +834,11 @@ class ControlLoop:
             last_rate[1] = rate_el
             stats.last_latency_s = latency
             latencies[k % n_lat] = latency
+            # Counted before the recorder's code runs: its block hand-over may
+            # raise (Ctrl-C lands in any Python code) after the row is in, and
+            # the log and the count must agree.
+            k += 1
+            stats.samples = k
             if rec is not None:
                 cmd_az, cmd_el = ctrl.computed_values if output_values is not None else ctrl.u.tolist()  # type: ignore[attr-defined]
                 rec.record(
@@ -861,8 +866,6 @@ class ControlLoop:
                         0.0,
                     )
                 )
-            k += 1
-            stats.samples = k
             # What the drives sent, after this sample's row is logged: the
             # command that preceded a fault or an EMCY is in the record.
             amps.receive()

@@ -622,6 +622,23 @@ def test_a_gyro_timeout(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     assert compiled.handbacks["timeout"] == 1
 
 
+def test_an_interrupt_in_the_recorders_hand_over_leaves_the_log_and_the_count_equal(
+    both: Callable[..., tuple[Outcome, Outcome]],
+) -> None:
+    """Ctrl-C lands in whatever Python code runs: here the recorder's hand-over of
+    its second block, after that block's last row is in. Both cycles count a
+    sample before the recorder's code runs, so the log and the count agree (a
+    run ended in a SIGINT logged 3000 rows for 2999 samples)."""
+
+    def interrupt(pair: CurrentAmplifierPair) -> None:
+        raise KeyboardInterrupt
+
+    python, compiled = both(datagrams(300), block_calls={1: interrupt})
+    for out in (python, compiled):
+        assert out.result.reason is StopReason.INTERRUPTED
+        assert out.result.samples == len(out.rows) == 2 * BLOCK_ROWS
+
+
 def test_ctrl_c_while_the_compiled_cycle_waits_stops_at_once(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     """No CAN trace, so no Python code runs in the compiled cycles: a SIGINT's
     handler runs only because the cycle checks for signals (and its wait ends
