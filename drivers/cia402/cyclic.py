@@ -38,8 +38,9 @@ import os
 import socket
 import struct
 import time
+from array import array
 from collections.abc import Callable, Collection, Mapping, Sequence
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import can
 
@@ -48,6 +49,7 @@ from drivers.cia402.slcan import SlcanBus
 
 __all__ = [
     "CyclicLink",
+    "CyclicTrace",
     "FrameTrace",
     "GenericCyclic",
     "SlcanCyclic",
@@ -94,9 +96,37 @@ TRACE_RX, TRACE_REMOTE = 1, 2
 
 
 class FrameTrace(Protocol):
-    """Where the cycle's frames are copied for the run's CAN trace (cheap: a pack into a ring)."""
+    """Where the cycle's frames are copied for the run's CAN trace (cheap: a pack into a ring).
+
+    A trace whose ring a compiled cycle may write itself also has
+    ``cyclic_ring() -> (ring, capacity_frames, positions, record_format)``
+    (see :class:`CyclicTrace`).
+    """
 
     def record(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None: ...
+
+
+class CyclicTrace(NamedTuple):
+    """A traced link's recording, for a compiled cycle that records as :class:`TracedLink` does.
+
+    ``ring`` holds ``capacity`` records of ``record_format`` (time, identifier,
+    flags, length, eight data bytes); ``positions`` are the frames recorded
+    (the cycle's to advance, after the record is in place), the frames the
+    trace has written out (the ring is full at ``capacity`` between the two)
+    and the frames dropped on a full ring (the cycle's to count). Once the
+    frames are sent, each of ``frames`` (``n_plain`` of them, all on a
+    heartbeat cycle) is recorded, with one time: ``(identifier, flags,
+    data)``, the data re-read each cycle (the RPDOs are packed in place);
+    each TPDO1 taken is recorded with the flag ``rx_flags``.
+    """
+
+    ring: bytearray
+    capacity: int
+    positions: array[int]
+    record_format: str
+    frames: tuple[tuple[int, int, bytes | bytearray], ...]
+    n_plain: int
+    rx_flags: int
 
 
 class CyclicLink(Protocol):
@@ -338,6 +368,7 @@ class TracedLink:
         self._link = link
         self._plain = tuple(frames)
         self._all = (*frames, *heartbeat_frames)
+        self._trace = trace
         self._record = trace.record
 
     def send(self, heartbeat: bool) -> None:
@@ -354,6 +385,17 @@ class TracedLink:
     def record_received(self, can_id: int, data: bytes | bytearray) -> None:
         """A frame handed on, into the trace (what :func:`traced_notify` records)."""
         self._record(time.monotonic(), can_id, data, TRACE_RX)
+
+    def cyclic_trace(self) -> CyclicTrace | None:
+        """What a compiled cycle records as :meth:`record_sent` and
+        :meth:`record_received` do; None when the trace's ring is not to be
+        written from outside (no ``cyclic_ring``)."""
+        ring_of = getattr(self._trace, "cyclic_ring", None)
+        if not callable(ring_of):
+            return None
+        ring, capacity, positions, record_format = ring_of()
+        frames = tuple((m.arbitration_id, TRACE_REMOTE if m.is_remote_frame else 0, m.data) for m in self._all)
+        return CyclicTrace(ring, capacity, positions, record_format, frames, len(self._plain), TRACE_RX)
 
     @property
     def inner(self) -> CyclicLink:

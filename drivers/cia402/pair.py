@@ -24,6 +24,7 @@ from drivers.cia402.codec import (
 from drivers.cia402.config import AmplifierConfig
 from drivers.cia402.cyclic import (
     CyclicLink,
+    CyclicTrace,
     FrameTrace,
     GenericCyclic,
     SlcanCyclic,
@@ -78,10 +79,8 @@ class PairCycleParameters(NamedTuple):
     rx_lock: object
     unread: Callable[[bytes], None]
     write_rest: Callable[[int, bool, int], None]
-    #: a traced run (else None): the cycle's frames into the trace once sent
-    #: (``trace_sent(heartbeat)``), and each TPDO1 taken (``trace_received(can_id, data)``)
-    trace_sent: Callable[[bool], None] | None = None
-    trace_received: Callable[[int, bytes | bytearray], None] | None = None
+    #: a traced run (else None): the frames sent and the TPDO1s taken, into the trace's ring
+    trace: CyclicTrace | None = None
     #: ``(owner, countdown, heartbeats)``: the attributes of ``owner`` that the
     #: pair's heartbeat watch reads from its own thread, to be kept up to date
     #: each cycle (the countdown to the next heartbeat, the heartbeats sent)
@@ -595,12 +594,16 @@ class CurrentAmplifierPair:
         az, el = self.az.cyclic_parameters(), self.el.cyclic_parameters()
         if az is None or el is None:
             return None
+        trace = None
+        if traced is not None:
+            trace = traced.cyclic_trace()
+            if trace is None:
+                return None  # a trace only its record() writes: the Python cycle's
         text, slots, n_plain, fd = link.cyclic_text()
         lock, unread = bus.cyclic_reception()
         return PairCycleParameters(
             az, el, fd, text, slots, n_plain, self._hb_every, self.network.subscribers, lock, unread,
-            self._write_rest, None if traced is None else traced.record_sent,
-            None if traced is None else traced.record_received,
+            self._write_rest, trace,
             # the heartbeat watch looks whether cycles run (see _background_heartbeat)
             (self, "_hb_countdown", "_cyclic_heartbeats"),
         )  # fmt: skip

@@ -66,6 +66,11 @@ enum {
 #define DATAGRAM 18
 #define RATE_ID 0x90
 #define ROW_WIDTH 21
+/* a trace record, CanTrace's RECORD: time (double), identifier (u32), flags, length, 2 pad, 8 data,
+ * little-endian (the host's order: the glue uses the ring only on a little-endian host) */
+#define TRACE_RECORD_FORMAT "<dIBB2x8s"
+#define TRACE_RECORD_BYTES 24
+#define TRACE_FRAMES 8 /* frames of one cycle at most: 2 RPDOs, the SYNC, the heartbeat, guarding */
 #define RX_BYTES 65536 /* one read of the SLCAN line, as take_frame_lines reads it */
 /* drivers/cia402/slcan.py: _EMPTY_READS_BEFORE_LOOK */
 #define EMPTY_READS_BEFORE_LOOK 4
@@ -108,7 +113,16 @@ typedef struct {
     PyObject *text_obj;
     Py_ssize_t slot[2], n_plain, n_all;
     long long hb_every;
-    PyObject *subscribers, *lock, *unread, *write_rest, *trace_sent, *trace_received;
+    PyObject *subscribers, *lock, *unread, *write_rest;
+    /* the CAN trace's ring (an untraced run: trace_on 0), recorded as the traced link does */
+    int trace_on;
+    Py_buffer trace_ring, trace_pos; /* TRACE_RECORD_BYTES records; int64 recorded, written, dropped */
+    int ring_held, pos_held;
+    long long trace_cap;
+    int trace_n_plain, trace_n_all, trace_rx_flags;
+    uint32_t trace_id[TRACE_FRAMES];
+    unsigned char trace_flags[TRACE_FRAMES];
+    PyObject *trace_data[TRACE_FRAMES]; /* bytes or bytearray, re-read each cycle */
     PyObject *live, *live_countdown, *live_heartbeats; /* the pair's attributes its watch thread reads */
     unsigned char *rx; /* the reception's buffer (RX_BYTES) */
     /* the recorder (None: none) */
@@ -121,6 +135,45 @@ typedef struct {
 static PyObject *s_active, *s_acquire, *s_release, *s_samples;
 
 static const char HEX[] = "0123456789ABCDEF";
+
+static double monotonic_s(void);
+
+/* ---- the CAN trace: one record as CanTrace.record packs it (TRACE_RECORD_FORMAT) ---- */
+static void trace_frame(Cycle *self, double t, uint32_t can_id, int flags, const unsigned char *data, Py_ssize_t len) {
+    int64_t *pos = (int64_t *)self->trace_pos.buf;
+    int64_t head = pos[0];
+    if (head - pos[1] >= self->trace_cap) {
+        pos[2] += 1; /* the ring is full: counted, as record() does */
+        return;
+    }
+    unsigned char *r = (unsigned char *)self->trace_ring.buf + (head % self->trace_cap) * TRACE_RECORD_BYTES;
+    memcpy(r, &t, 8);
+    memcpy(r + 8, &can_id, 4);
+    r[12] = (unsigned char)flags;
+    r[13] = (unsigned char)len;
+    memset(r + 14, 0, 10);
+    memcpy(r + 16, data, (size_t)(len < 8 ? len : 8));
+    pos[0] = head + 1; /* after the record: the writer thread reads up to here */
+}
+
+/* the cycle's frames, as sent just now (TracedLink.record_sent) */
+static void trace_sent(Cycle *self, int heartbeat) {
+    double t = monotonic_s();
+    int n = heartbeat ? self->trace_n_all : self->trace_n_plain;
+    for (int i = 0; i < n; i++) {
+        PyObject *d = self->trace_data[i];
+        const unsigned char *data;
+        Py_ssize_t len;
+        if (PyByteArray_Check(d)) {
+            data = (const unsigned char *)PyByteArray_AS_STRING(d);
+            len = PyByteArray_GET_SIZE(d);
+        } else {
+            data = (const unsigned char *)PyBytes_AS_STRING(d);
+            len = PyBytes_GET_SIZE(d);
+        }
+        trace_frame(self, t, self->trace_id[i], self->trace_flags[i], data, len);
+    }
+}
 static uint32_t crc_table[256];
 
 static void make_crc_table(void) {
@@ -209,6 +262,11 @@ static double *get_doubles(PyObject *params, const char *key, Py_ssize_t n) {
         return NULL;
     }
     double *out = PyMem_Malloc(sizeof(double) * (n ? n : 1));
+    if (out == NULL) {
+        Py_DECREF(seq);
+        PyErr_NoMemory();
+        return NULL;
+    }
     for (Py_ssize_t i = 0; i < n; i++) {
         out[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
         if (out[i] == -1.0 && PyErr_Occurred()) {
@@ -240,8 +298,9 @@ static void Cycle_dealloc(Cycle *self) {
     Py_XDECREF(self->lock);
     Py_XDECREF(self->unread);
     Py_XDECREF(self->write_rest);
-    Py_XDECREF(self->trace_sent);
-    Py_XDECREF(self->trace_received);
+    if (self->ring_held) PyBuffer_Release(&self->trace_ring);
+    if (self->pos_held) PyBuffer_Release(&self->trace_pos);
+    for (int i = 0; i < TRACE_FRAMES; i++) Py_XDECREF(self->trace_data[i]);
     Py_XDECREF(self->live);
     Py_XDECREF(self->live_countdown);
     Py_XDECREF(self->live_heartbeats);
@@ -277,6 +336,68 @@ static int drive_init(PyObject *params, const char *which, drive_t *d) {
     if (get_double(params, KEY("limit"), &d->limit) < 0) return -1;
     if (get_double(params, KEY("tpdo_timeout_s"), &d->timeout_s) < 0) return -1;
 #undef KEY
+    return 0;
+}
+
+/* the trace's ring and the frames recorded (a None "trace_frames": an untraced run) */
+static int trace_init(Cycle *self, PyObject *params) {
+    PyObject *frames = PyDict_GetItemString(params, "trace_frames");
+    if (frames == NULL) {
+        PyErr_SetString(PyExc_KeyError, "fast cycle: parameter trace_frames missing");
+        return -1;
+    }
+    if (frames == Py_None) return 0;
+    PyObject *ring = PyDict_GetItemString(params, "trace_ring"), *pos = PyDict_GetItemString(params, "trace_positions");
+    long long cap, n_plain, rx_flags;
+    if (ring == NULL || pos == NULL) {
+        PyErr_SetString(PyExc_KeyError, "fast cycle: parameter trace_ring or trace_positions missing");
+        return -1;
+    }
+    if (get_ll(params, "trace_capacity", &cap) < 0 || get_ll(params, "trace_n_plain", &n_plain) < 0 ||
+        get_ll(params, "trace_rx_flags", &rx_flags) < 0)
+        return -1;
+    if (PyObject_GetBuffer(ring, &self->trace_ring, PyBUF_WRITABLE) < 0) return -1;
+    self->ring_held = 1;
+    if (PyObject_GetBuffer(pos, &self->trace_pos, PyBUF_WRITABLE | PyBUF_FORMAT) < 0) return -1;
+    self->pos_held = 1;
+    if (self->trace_pos.format == NULL || strcmp(self->trace_pos.format, "q") != 0 || self->trace_pos.len != 3 * 8 ||
+        cap < 1 || self->trace_ring.len != cap * TRACE_RECORD_BYTES) {
+        PyErr_SetString(PyExc_ValueError, "fast cycle: the trace's ring or positions do not fit its capacity");
+        return -1;
+    }
+    self->trace_cap = cap;
+    PyObject *seq = PySequence_Fast(frames, "fast cycle: trace_frames must be a sequence");
+    if (seq == NULL) return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(seq);
+    if (n > TRACE_FRAMES || n_plain < 0 || n_plain > n) {
+        Py_DECREF(seq);
+        PyErr_SetString(PyExc_ValueError, "fast cycle: too many traced frames");
+        return -1;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        unsigned long can_id;
+        int flags;
+        PyObject *data;
+        if (!PyArg_ParseTuple(PySequence_Fast_GET_ITEM(seq, i), "kiO", &can_id, &flags, &data)) {
+            Py_DECREF(seq);
+            return -1;
+        }
+        Py_ssize_t len = PyByteArray_Check(data) ? PyByteArray_GET_SIZE(data) : PyBytes_Check(data) ? PyBytes_GET_SIZE(data) : -1;
+        if (len < 0 || len > 8) {
+            Py_DECREF(seq);
+            PyErr_SetString(PyExc_ValueError, "fast cycle: a traced frame's data is bytes or a bytearray of at most 8");
+            return -1;
+        }
+        Py_INCREF(data);
+        self->trace_data[i] = data;
+        self->trace_id[i] = (uint32_t)can_id;
+        self->trace_flags[i] = (unsigned char)flags;
+    }
+    Py_DECREF(seq);
+    self->trace_n_all = (int)n;
+    self->trace_n_plain = (int)n_plain;
+    self->trace_rx_flags = (int)rx_flags;
+    self->trace_on = 1;
     return 0;
 }
 
@@ -352,8 +473,7 @@ static int Cycle_init(Cycle *self, PyObject *args, PyObject *kwds) {
     if ((self->lock = get_obj(params, "rx_lock")) == NULL) return -1;
     if ((self->unread = get_obj(params, "unread")) == NULL) return -1;
     if ((self->write_rest = get_obj(params, "write_rest")) == NULL) return -1;
-    if ((self->trace_sent = get_obj(params, "trace_sent")) == NULL) return -1;
-    if ((self->trace_received = get_obj(params, "trace_received")) == NULL) return -1;
+    if (trace_init(self, params) < 0) return -1;
     PyObject *live = PyDict_GetItemString(params, "live");
     if (live != NULL && live != Py_None) {
         PyObject *owner, *a, *b;
@@ -554,17 +674,12 @@ static int receive(Cycle *self, PyObject **rest) {
                 result = 1;
                 break;
             }
-            if (self->trace_received != Py_None) {
+            if (self->trace_on) {
                 /* the frame as the traced notify records it (its data decoded once more) */
                 unsigned char data[8];
                 int dlc = line[4] - '0';
                 for (int i = 0; i < dlc; i++) data[i] = (unsigned char)(hexval(line[5 + 2 * i]) << 4 | hexval(line[6 + 2 * i]));
-                PyObject *r = PyObject_CallFunction(self->trace_received, "ly#", id, (const char *)data, (Py_ssize_t)dlc);
-                if (r == NULL) {
-                    result = -1;
-                    break;
-                }
-                Py_DECREF(r);
+                trace_frame(self, monotonic_s(), (uint32_t)id, self->trace_rx_flags, data, dlc);
             }
             pos += len + 1;
         }
@@ -851,11 +966,7 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
             if (r == NULL) goto error;
             Py_DECREF(r);
         }
-        if (self->trace_sent != Py_None) {
-            PyObject *r = PyObject_CallOneArg(self->trace_sent, heartbeat ? Py_True : Py_False);
-            if (r == NULL) goto error;
-            Py_DECREF(r);
-        }
+        if (self->trace_on) trace_sent(self, heartbeat);
         double latency = monotonic_s() - t_sample;
         /* update_state: x+ = A x + B e (+ H (u_applied - u) when limited), then C x+ */
         for (int j = 0; j < n; j++) {
@@ -1018,6 +1129,8 @@ PyMODINIT_FUNC PyInit__fastcycle(void) {
         if (t == NULL || PyModule_AddObject(m, layouts[i].name, t) < 0) return NULL;
     }
     if (PyModule_AddIntConstant(m, "RING", RING) < 0) return NULL;
+    if (PyModule_AddStringConstant(m, "TRACE_RECORD_FORMAT", TRACE_RECORD_FORMAT) < 0) return NULL;
+    if (PyModule_AddIntConstant(m, "TRACE_FRAMES", TRACE_FRAMES) < 0) return NULL;
     const char *codes[] = {"BOUNDARY", "AGAIN", "GYRO", "TIMEOUT", "SEND", "SATURATED", "RECEIVE", "WATCH"};
     for (int i = 0; i < 8; i++)
         if (PyModule_AddIntConstant(m, codes[i], i) < 0) return NULL;

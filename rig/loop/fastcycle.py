@@ -30,6 +30,7 @@ from __future__ import annotations
 import importlib
 import logging
 import math
+import sys
 from array import array
 from collections.abc import Callable
 from typing import Any
@@ -222,8 +223,7 @@ def prepare(
         "rx_lock": pair_params.rx_lock,
         "unread": pair_params.unread,
         "write_rest": pair_params.write_rest,
-        "trace_sent": pair_params.trace_sent,
-        "trace_received": pair_params.trace_received,
+        "trace_frames": None,
         "live": pair_params.live,
         "recorder_room": record_room,
         "recorder_written": record_written,
@@ -240,6 +240,23 @@ def prepare(
             f"{axis}_limit": float(d.limit),
             f"{axis}_tpdo_timeout_s": d.tpdo_timeout_s,
             f"{axis}_blocked": d.blocked,
+        })  # fmt: skip
+    trace = pair_params.trace
+    if trace is not None:
+        if trace.record_format != ext.TRACE_RECORD_FORMAT or sys.byteorder != "little":
+            return None, (
+                f"the CAN trace's records ({trace.record_format!r}) are not the compiled cycle's "
+                f"({ext.TRACE_RECORD_FORMAT!r} on a little-endian host)"
+            )
+        if len(trace.frames) > ext.TRACE_FRAMES:
+            return None, f"{len(trace.frames)} frames a cycle to trace, the compiled cycle takes {ext.TRACE_FRAMES}"
+        params.update({
+            "trace_frames": trace.frames,
+            "trace_ring": trace.ring,
+            "trace_positions": trace.positions,
+            "trace_capacity": trace.capacity,
+            "trace_n_plain": trace.n_plain,
+            "trace_rx_flags": trace.rx_flags,
         })  # fmt: skip
     if len(pair_params.slots) != 2 or not all(math.isfinite(v) for v in (*ctrl_params.M, *ctrl_params.H)):
         return None, "the cyclic frames or the coefficients do not fit the compiled cycle"

@@ -33,6 +33,7 @@ import struct
 import sys
 import threading
 import time
+from array import array
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
@@ -106,9 +107,10 @@ class CanTrace:
         self._capacity = int(capacity_frames)
         self._ring = bytearray(self._capacity * RECORD.size)
         self._pack = RECORD.pack_into
-        self._head = 0  # frames recorded; written by the real-time thread only
-        self._tail = 0  # frames written to the file; by the writer only
-        self.frames_dropped = 0
+        # [frames recorded (by the real-time thread only), frames written to
+        # the file (by the writer only), frames dropped on a full ring]: an
+        # array, so that a compiled cycle records into the ring as record() does
+        self._positions = array("q", bytes(8 * 3))
         # the frames off the cycle, from any thread (at most capacity_frames between two flushes)
         self._shared: list[bytes] = []
         self._shared_lock = threading.Lock()
@@ -128,12 +130,26 @@ class CanTrace:
 
     def record(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
         """One frame (real-time thread): a pack into the ring, or a count if it is full."""
-        head = self._head
-        if head - self._tail >= self._capacity:
-            self.frames_dropped += 1
+        positions = self._positions
+        head = positions[0]
+        if head - positions[1] >= self._capacity:
+            positions[2] += 1
             return
         self._pack(self._ring, (head % self._capacity) * RECORD.size, timestamp_s, can_id, flags, len(data), data)
-        self._head = head + 1
+        positions[0] = head + 1
+
+    def cyclic_ring(self) -> tuple[bytearray, int, array[int], str]:
+        """For a compiled cycle that records its frames into the ring itself,
+        as :meth:`record` does: the ring, its capacity in frames, the positions
+        (frames recorded, frames written, frames dropped: the cycle advances
+        the first and counts the third) and the record's layout (a
+        :mod:`struct` format: time, identifier, flags, length, data)."""
+        return self._ring, self._capacity, self._positions, RECORD.format
+
+    @property
+    def frames_dropped(self) -> int:
+        """Frames the real-time thread found no room for in the ring."""
+        return self._positions[2]
 
     def record_shared(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
         """One frame from any thread but the cycle's (off-cycle traffic); after :meth:`close`, ignored."""
@@ -150,14 +166,15 @@ class CanTrace:
     @property
     def frames(self) -> int:
         """Frames recorded so far, both ways in."""
-        return self._head + self._shared_frames
+        return self._positions[0] + self._shared_frames
 
     def _flush(self) -> None:
         self._flush_ring()
         self._flush_shared()
 
     def _flush_ring(self) -> None:
-        head, tail = self._head, self._tail
+        positions = self._positions
+        head, tail = positions[0], positions[1]
         if head == tail:
             return
         view = memoryview(self._ring)
@@ -166,7 +183,7 @@ class CanTrace:
         for chunk in chunks:
             while chunk:
                 chunk = chunk[os.write(self._fd, chunk) :]
-        self._tail = head
+        positions[1] = head
 
     def _flush_shared(self) -> None:
         with self._shared_lock:

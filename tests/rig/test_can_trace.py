@@ -312,3 +312,67 @@ def test_a_run_keeps_the_whole_conversation_from_the_first_sdo_to_the_last_disab
         assert index(disable, stop) > stop
     # and the last exchange of the run (the master's heartbeat runs until the rig closes)
     assert [f for f in frames if f[1] != 0x77F][-2:] == sdo(2, "4041600000000000", "4b41600040020000")
+
+
+@pytest.mark.slow
+def test_the_compiled_cycle_writes_the_ring_as_python_cans_reader_reads_it_back(tmp_path: Path) -> None:
+    """Over SLCAN to an emulator process the compiled cycle records its frames
+    into the run's ring itself: the BLF, converted by python-can's writer and
+    read by its reader, holds each sample's RPDO1s and SYNC with the torque
+    commanded, and the drives' TPDO1s."""
+    import json
+    import tomllib
+
+    import tomli_w
+
+    from rig.config.rigfile import default_config_text, load_config
+    from rig.jobs.design import design_to_directory
+    from rig.jobs.run import run_controller
+    from rig.session.runlog import read_samples
+    from rig.session.session import Session
+
+    rig = tomllib.loads(default_config_text())
+    for axis in ("az", "el"):  # base motion, so that the loop commands currents
+        rig["emulator"][axis]["base_motion_frequencies_hz"] = [5.0, 20.0]
+        rig["emulator"][axis]["base_motion_amplitudes_rad_s"] = [0.02, 0.01]
+    emulator_file = tmp_path / "emulator.toml"
+    emulator_file.write_text(tomli_w.dumps(rig))
+    emulator = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli.main", "emulate", "--transport", "slcan", "--lockstep",
+         "--config", str(emulator_file)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert emulator.stdout is not None
+        endpoints = json.loads(emulator.stdout.readline())
+        rig["can"]["interface"] = "slcan"
+        rig["can"]["channel"] = endpoints["can"]["channel"]
+        rig["gyro"]["port"] = endpoints["gyro"]
+        rig_file = tmp_path / "rig.toml"
+        rig_file.write_text(tomli_w.dumps(rig))
+        cfg = load_config(rig_file)
+        design = design_to_directory(cfg, tmp_path / "design", plots=False)
+        out = run_controller(Session(cfg, tmp_path / "runs"), design.controller_path, 0.5, label="slcan-traced")
+    finally:
+        emulator.terminate()
+        emulator.wait(timeout=10)
+    assert out.summary["cycle"] == "compiled", out.summary.get("cycle_note")
+    doc = out.summary["can_trace"]
+    assert doc["converted"] and doc["error"] is None and doc["frames_dropped"] == 0
+    messages = list(can.BLFReader(doc["path"]))
+    assert len(messages) == doc["frames"]
+    samples = read_samples(out.run_dir)
+    sent = [m for m in messages if not m.is_rx]
+    rpdo_az = [m for m in sent if m.arbitration_id == 0x201]
+    syncs = [m for m in sent if m.arbitration_id == 0x080 and m.dlc == 0]
+    # enable()'s cycle with zero torque, one per sample, one at the safe stop
+    assert len(rpdo_az) == len(syncs) == samples.size + 2 == 1002
+    torque_az = np.array([struct.unpack_from("<Hh", bytes(m.data))[1] for m in rpdo_az[1:-1]])
+    command = np.asarray(samples["applied_az_A"])
+    strong = np.abs(command) > 0.02
+    assert strong.sum() > 100
+    scale = float(torque_az @ command / (command @ command))
+    assert scale > 0 and np.max(np.abs(torque_az - scale * command)) <= 0.51
+    times = np.array([m.timestamp for m in rpdo_az[1:-1]])
+    assert np.all(np.diff(times) > 0)
+    assert {0x181, 0x182} <= {m.arbitration_id for m in messages if m.is_rx}  # the drives' TPDO1s

@@ -44,6 +44,7 @@ from rig.emulator.emulator import Emulator
 from rig.emulator.slcan import SlcanAdapter
 from rig.loop import fastcycle
 from rig.loop.cycle import ControlLoop, LoopResult, StopReason
+from rig.session.can_trace import RECORD
 from rig.session.hardware import amplifier_config
 from rig.session.runlog import COLUMNS, SampleRecorder, read_samples
 from rig.session.session import REALTIME_SPIN_S, loop_settings
@@ -232,6 +233,7 @@ class Outcome:
     stats: tuple[object, ...]
     handbacks: dict[str, int] = field(default_factory=dict)
     trace: list[tuple[int, bytes, int]] = field(default_factory=list)
+    trace_dropped: int = 0
 
 
 def _feed(w: socket.socket, stream: list[bytes]) -> None:
@@ -241,15 +243,43 @@ def _feed(w: socket.socket, stream: list[bytes]) -> None:
 
 
 class _Trace:
-    """A CAN trace that keeps every frame (the run's trace, for comparison)."""
+    """A CAN trace whose ring a compiled cycle writes, as the run's trace's
+    (its records, its positions); kept whole, for comparison. The frames off
+    the cycle are kept apart."""
 
-    def __init__(self) -> None:
-        self.frames: list[tuple[int, bytes, int]] = []
+    def __init__(self, capacity_frames: int) -> None:
+        self.capacity = capacity_frames
+        self.ring = bytearray(capacity_frames * RECORD.size)
+        self.positions = array("q", bytes(8 * 3))  # recorded, written (never here), dropped
+        self.shared: list[tuple[int, bytes, int]] = []
+        self._start = 0
 
     def record(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
-        self.frames.append((can_id, bytes(data), flags))
+        head = self.positions[0]
+        if head >= self.capacity:  # nothing is written out: full for good
+            self.positions[2] += 1
+            return
+        RECORD.pack_into(self.ring, head * RECORD.size, timestamp_s, can_id, flags, len(data), data)
+        self.positions[0] = head + 1
 
-    record_shared = record
+    def record_shared(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
+        self.shared.append((can_id, bytes(data), flags))
+
+    def cyclic_ring(self) -> tuple[bytearray, int, array[int], str]:
+        return self.ring, self.capacity, self.positions, RECORD.format
+
+    def clear(self) -> None:
+        self._start = self.positions[0]
+        self.shared.clear()
+
+    @property
+    def frames(self) -> list[tuple[int, bytes, int]]:
+        """The cycle's frames since :meth:`clear`: (identifier, data, flags)."""
+        out = []
+        for i in range(self._start, self.positions[0]):
+            _, can_id, flags, length, data = RECORD.unpack_from(self.ring, i * RECORD.size)
+            out.append((can_id, data[:length], flags))
+        return out
 
 
 def _open_pair(
@@ -291,12 +321,13 @@ def run_case(
     can_delay_s: float = 0.0,
     on_write_rest: Callable[[int], None] | None = None,
     trace: bool = False,
+    trace_capacity: int = 1 << 16,
     block_calls: dict[int, Callable[[CurrentAmplifierPair], None]] | None = None,
     gyro_pty: bool = False,
 ) -> Outcome:
     """The loop on ``stream`` (one message each, filled beforehand), the compiled cycle on or off."""
     name = f"fast-{'c' if compiled else 'p'}-{os.getpid()}-{id(stream)}"
-    frame_trace = _Trace() if trace else None
+    frame_trace = _Trace(trace_capacity) if trace else None
     pair, bus, end = _open_pair(name, tpdo_timeout_s, frame_trace)
     pair.stop_heartbeat()  # no background heartbeat frame at a random time: the cycle's are counted
     pair._frames_hb = (*pair._frames, pair._heartbeat_msg)  # but the cycle still sends its own
@@ -307,7 +338,7 @@ def run_case(
             quiet_since = time.monotonic()
         time.sleep(0.005)
     if frame_trace is not None:
-        frame_trace.frames.clear()  # the bring-up's, and the background heartbeat's
+        frame_trace.clear()  # the bring-up's, and the background heartbeat's
     os.set_blocking(end, False)
     with contextlib.suppress(BlockingIOError):
         while os.read(end, 65536):
@@ -386,6 +417,7 @@ def run_case(
     outcome.can_lines = sent.split(b"\r")
     if frame_trace is not None:
         outcome.trace = frame_trace.frames
+        outcome.trace_dropped = frame_trace.positions[2]
     return outcome
 
 
@@ -419,7 +451,7 @@ def assert_same(python: Outcome, compiled: Outcome) -> None:
     assert compiled.drives == python.drives
     assert compiled.gyro == python.gyro
     assert compiled.stats == python.stats
-    assert compiled.trace == python.trace
+    assert (compiled.trace, compiled.trace_dropped) == (python.trace, python.trace_dropped)
 
 
 @pytest.fixture
@@ -548,6 +580,15 @@ def test_a_traced_run(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     assert len(sent) >= 3 * 5 * BLOCK_ROWS  # two RPDOs and a SYNC per cycle
     assert sum(1 for f in python.trace if f[2] == 1) == 11  # the TPDO1s of blocks 0-4 and the EMCY
     assert compiled.handbacks["receive"] == 2  # block 0 (the scaling check), block 4 (the EMCY)
+
+
+def test_a_full_trace_ring_drops_and_counts_the_same_frames(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """The ring holds 100 frames and is never emptied: the rest are counted, in both cycles alike."""
+    python, compiled = both(datagrams(300), trace=True, trace_capacity=100)
+    assert python.result.reason is StopReason.COMPLETED
+    assert 0 < len(python.trace) <= 100
+    assert python.trace_dropped > 3 * 250  # three frames a cycle
+    assert (compiled.trace, compiled.trace_dropped) == (python.trace, python.trace_dropped)
 
 
 def test_the_drives_heartbeats_go_to_python(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
