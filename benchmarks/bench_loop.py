@@ -15,11 +15,16 @@
      waiting strategy.
 
    Printed per rate, project | floor | ratio: p50, p99, p99.9 (and max) of
-   the latency from the datagram decoded to the SYNC sent, and end to end
-   from the emulator's write of the datagram to the SYNC sent (the kernel's
-   delivery included; same CLOCK_MONOTONIC in both processes), and the
-   missed samples (counter gaps); the project's samples dropped as stale
-   (stalls) are counted and left out of the figures (no SYNC was sent for
+   the latency from the datagram read and decoded to the SYNC sent, and
+   end to end from the emulator's write of the datagram to the SYNC sent
+   (the kernel's delivery included; same CLOCK_MONOTONIC in both
+   processes), and the missed samples (counter gaps). Both clients take
+   the read's time for every datagram of one read (the project's rows
+   carry the arrival, estimated a period apart in a backlog, and the age
+   at the read: their sum). When the kernel delivers late, a read finds
+   two or more datagrams: the samples read behind another are counted for
+   both; the floor acts on each, the project drops those older than its
+   stale limit (counted, left out of the figures: no SYNC was sent for
    them). Targets: p50 and p99 within 1.5x the floor, no missed sample.
 2. The pure-CPU cycle of both (``benchmarks/bench_cycle.py``). Target: the
    project's <= 5 µs.
@@ -124,6 +129,12 @@ def end_to_end_s(writes_s: np.ndarray, decoded_s: np.ndarray, counters: np.ndarr
     return sent_s[ok] - writes_s[index[ok]]
 
 
+def read_behind(read_s: np.ndarray) -> int:
+    """Samples read behind another in one read (a late delivery: the reader
+    found two or more datagrams), from each sample's read time."""
+    return int(np.count_nonzero(np.diff(read_s) < 1e-6))
+
+
 def realtime_run(rate_hz: float, seconds: float, work: Path, rt_priority: int, controller: Path) -> dict[str, object]:
     """The project's loop (a Session on the separate emulator), SCHED_FIFO on the first CPU."""
     loop_cpu, _ = default_cpus()
@@ -140,18 +151,25 @@ def realtime_run(rate_hz: float, seconds: float, work: Path, rt_priority: int, c
         _stop_emulator(proc)
     r = outcome.result
     rows = _samples(outcome.run_dir)
+    read_s = np.asarray(rows["time_s"]) + np.asarray(rows["age_s"])
     acted_on = np.isfinite(np.asarray(rows["latency_s"]))  # a stale sample was dropped: no SYNC for it
     rows = rows[acted_on]
-    decoded = np.asarray(rows["time_s"])
-    latency = np.asarray(rows["latency_s"])
-    e2e = end_to_end_s(np.load(timing), decoded, np.asarray(rows["counter"]), decoded + latency)
+    # The row's time is the datagram's arrival, which for a datagram read in
+    # a backlog is estimated a period apart before the read; the floor's is
+    # when it read and decoded it. Both are taken from the read here: the
+    # age of a late datagram is in the end-to-end figure, for both.
+    arrival = np.asarray(rows["time_s"])
+    decoded = arrival + np.asarray(rows["age_s"])
+    sent = arrival + np.asarray(rows["latency_s"])
+    e2e = end_to_end_s(np.load(timing), decoded, np.asarray(rows["counter"]), sent)
     return {
         "samples": r.samples,
         "expected": round(seconds * rate_hz),
         "missed": r.lost_samples,
         "stop": r.reason.value + (f": {r.detail}" if r.detail else ""),
-        "latency_s": latency,
+        "latency_s": sent - decoded,
         "end_to_end_s": e2e,
+        "backlog": read_behind(read_s),
         "stale": r.stale_samples,
         "stalls": r.stall_count,
         "rt": outcome.summary.get("realtime", ""),
@@ -187,6 +205,7 @@ def floor_run(rate_hz: float, seconds: float, work: Path, rt_priority: int) -> d
         "stop": "completed",
         "latency_s": sent - decoded,
         "end_to_end_s": end_to_end_s(np.load(timing), decoded, f["counter"], sent),
+        "backlog": read_behind(decoded),
         "rt": str(f["realtime"]),
         "emulator_rt": emu_rt,
     }
@@ -212,7 +231,8 @@ def report(rate_hz: float, seconds: float, project: dict[str, object], floor: di
         lines.append(f"    {what}: " + "; ".join(parts) + f"; max {a.max() * 1e6:.0f} | {b.max() * 1e6:.0f} µs")
     lines.append(
         f"    missed samples {project['missed']} | {floor['missed']}; samples {project['samples']}/{project['expected']} "
-        f"| {floor['samples']}/{floor['expected']}; project stale samples dropped {project['stale']} "
+        f"| {floor['samples']}/{floor['expected']}; samples read behind another in one read "
+        f"{project['backlog']} | {floor['backlog']}; project stale samples dropped {project['stale']} "
         f"in {project['stalls']} stalls; project stop: {project['stop']} "
         "(targets: p50 and p99 within 1.5x the floor, no missed sample)"
     )
