@@ -572,6 +572,16 @@ class Stim300Gyro:
             waited, self._waited = self._waited, False
             self._queue_parsed(parsed, data, waited)
 
+    def take_backlog(self, data: bytes, read_time_s: float) -> None:
+        """The rest of a backlog (whole datagrams of one read at ``read_time_s``,
+        handed back part way by a reader that acted on its first ones): parsed and
+        queued as :meth:`read` queued the read's samples, each with that read's
+        time and how many were read behind it."""
+        parsed = self._parser.feed(data)
+        last = len(parsed) - 1
+        for i, item in enumerate(parsed):
+            self._queue.append(self._to_sample(item, read_time_s, Arrival.BACKLOG, last - i))
+
     def _queue_parsed(self, parsed: list[ParsedSample], data: bytes, waited: bool) -> None:
         """Queue the samples one read of ``data`` brought: one datagram with nothing
         left over from a read that took all that waited arrived alone (``waited``:

@@ -64,6 +64,7 @@ enum {
 
 #define FD_READ_BYTES 4096
 #define DATAGRAM 18
+#define BACKLOG_MAX (FD_READ_BYTES / DATAGRAM) /* datagrams one read can bring */
 #define RATE_ID 0x90
 #define ROW_WIDTH 21
 /* a trace record, CanTrace's RECORD: time (double), identifier (u32), flags, length, 2 pad, 8 data,
@@ -102,6 +103,15 @@ typedef struct {
     dbuf gyro;
     int gyro_fd, az_ch, el_ch;
     double az_scale, el_scale;
+    double stale_after_s;
+    /* one read of the gyro; a backlog (several datagrams read at once) is
+     * acted on datagram by datagram, each with its estimated arrival */
+    unsigned char chunk[FD_READ_BYTES];
+    int pend_at, pend_n;  /* the next datagram of the backlog, how many are left */
+    double pend_t_read;   /* when the backlog was read */
+    double pend_ts[BACKLOG_MAX];
+    PyObject *rest;       /* what was left of a backlog when run() returned (bytes), or NULL */
+    double rest_t_read;
     /* the controller */
     int n;
     double *M, *H; /* (n+2) x (n+2) row-major [[A, B], [C, D]]; n x 2 */
@@ -289,6 +299,7 @@ static void Cycle_dealloc(Cycle *self) {
     PyMem_Free(self->H);
     PyMem_Free(self->rx);
     Py_XDECREF(self->stats);
+    Py_XDECREF(self->rest);
     Py_XDECREF(self->inj_az);
     Py_XDECREF(self->inj_el);
     Py_XDECREF(self->text_obj);
@@ -419,6 +430,7 @@ static int Cycle_init(Cycle *self, PyObject *args, PyObject *kwds) {
     if (get_double(params, "sample_time_s", &self->T) < 0) return -1;
     if (get_double(params, "spin_s", &self->spin_s) < 0) return -1;
     if (get_double(params, "gyro_timeout_s", &self->gyro_timeout_s) < 0) return -1;
+    if (get_double(params, "stale_after_s", &self->stale_after_s) < 0) return -1;
     if (get_ll(params, "max_saturation_samples", &self->max_sat) < 0) return -1;
     if (get_ll(params, "max_cycles", &self->max_cycles) < 0) return -1;
     if (get_ll(params, "use_wait", &v) < 0) return -1;
@@ -766,6 +778,36 @@ static int injection_active(Cycle *self) {
     return 0;
 }
 
+/* how many whole rate datagrams of status 0 with the next counters one read
+ * brought (nothing else with them), or 0: the Python cycle takes the read */
+static int whole_datagrams(const unsigned char *chunk, ssize_t got, double last_counter) {
+    if (got <= 0 || got % DATAGRAM != 0 || got >= FD_READ_BYTES || last_counter < 0.0) return 0;
+    int m = (int)(got / DATAGRAM), last = (int)last_counter;
+    for (int i = 0; i < m; i++) {
+        const unsigned char *p = chunk + (size_t)i * DATAGRAM;
+        if (p[0] != RATE_ID || !crc_ok(p) || p[10] != 0 || p[11] != ((last + 1 + i) & 0xFF)) return 0;
+    }
+    return m;
+}
+
+/* the datagrams of a backlog not yet acted on, for take_backlog() (the gyro queues them) */
+static int keep_rest(Cycle *self) {
+    if (self->pend_n <= 0) return 0;
+    Py_CLEAR(self->rest);
+    self->rest = PyBytes_FromStringAndSize((const char *)self->chunk + (size_t)self->pend_at * DATAGRAM,
+                                           (Py_ssize_t)self->pend_n * DATAGRAM);
+    self->rest_t_read = self->pend_t_read;
+    self->pend_n = 0;
+    return self->rest == NULL ? -1 : 0;
+}
+
+static PyObject *Cycle_take_backlog(Cycle *self, PyObject *unused) {
+    if (self->rest == NULL) Py_RETURN_NONE;
+    PyObject *r = Py_BuildValue("(Od)", self->rest, self->rest_t_read);
+    Py_CLEAR(self->rest);
+    return r;
+}
+
 #define RETURN(code)                                 \
     do {                                             \
         result = (code);                             \
@@ -805,8 +847,22 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         if (az->st.d[D_USABLE] == 0.0 || el->st.d[D_USABLE] == 0.0) RETURN(R_BOUNDARY);
         if (cycles >= self->max_cycles) RETURN(R_AGAIN);
         cycles++;
+        const unsigned char *p;
+        double t_read, t_sample;
+        if (self->pend_n > 0) {
+            /* the next datagram of a backlog: the Python cycle's wait returns at once
+             * for a queued sample, and it looks at the injection after its read */
+            int inj = injection_active(self);
+            if (inj < 0) goto error;
+            if (inj) RETURN(R_BOUNDARY); /* the rest goes back to the gyro's queue (take_backlog) */
+            p = self->chunk + (size_t)self->pend_at * DATAGRAM;
+            t_read = self->pend_t_read;
+            t_sample = self->pend_ts[self->pend_at];
+            self->pend_at++;
+            self->pend_n--;
+        } else {
         /* wait_for_input, then read: the Stim300Gyro's descriptor path */
-        unsigned char chunk[FD_READ_BYTES];
+        unsigned char *chunk = self->chunk;
         ssize_t got;
         int err, timed_out = 0, interrupted = 0;
         double due = L[L_DUE], spin = self->spin_s, timeout = L[L_TIMEOUT];
@@ -819,7 +875,7 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
             while (!interrupted && !fd_ready(fd) && monotonic_s() < due + spin) {
             }
         }
-        got = interrupted ? -1 : read(fd, chunk, sizeof chunk);
+        got = interrupted ? -1 : read(fd, chunk, FD_READ_BYTES);
         err = interrupted ? EINTR : errno;
         /* nothing there (a raw tty's 0 bytes, or EAGAIN): wait for it, up to the timeout (the read's select) */
         if (!interrupted && (got == 0 || (got < 0 && (err == EAGAIN || err == EWOULDBLOCK)))) {
@@ -836,7 +892,7 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
                     got = -1;
                     break;
                 }
-                got = read(fd, chunk, sizeof chunk);
+                got = read(fd, chunk, FD_READ_BYTES);
                 err = errno;
                 if (got > 0 || (got < 0 && err != EAGAIN && err != EWOULDBLOCK)) break;
             }
@@ -849,25 +905,50 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         }
         if (timed_out) RETURN(R_TIMEOUT);
         if (got < 0) RETURN(R_BOUNDARY); /* a read error: the Python read raises it */
-        const unsigned char *p = chunk;
-        int counter = got == DATAGRAM ? p[11] : -1; /* ident, 3 x 3 rate bytes, status, counter */
+        p = chunk;
+        int m = whole_datagrams(chunk, got, G[G_LAST_COUNTER]);
         /* the Python cycle looks at the scheduled calls and the injection after its read: a
          * call scheduled or a signal set meanwhile (while this waited) applies to this sample */
         int inj = injection_active(self);
         if (inj < 0) goto error;
-        if (inj || L[L_K] >= ctl[1] || got != DATAGRAM || p[0] != RATE_ID || !crc_ok(p) || p[10] != 0 ||
-            G[G_LAST_COUNTER] < 0.0 || counter != (((int)G[G_LAST_COUNTER] + 1) & 0xFF)) {
+        if (inj || L[L_K] >= ctl[1] || m == 0) {
             bytes_out = PyBytes_FromStringAndSize((const char *)chunk, got);
             if (bytes_out == NULL) goto error;
             RETURN(R_GYRO);
         }
-        /* the parser's feed_rate and the gyro's sample */
+        t_read = monotonic_s();
+        if (m == 1) {
+            t_sample = t_read; /* the loop: arrival = the read, no lost sample, status 0, fresh */
+        } else {
+            /* a backlog, as the Python cycle times it: a period before the read per
+             * sample read behind it, no later than a period after the previous one;
+             * with one stale (its stall's bookkeeping) the Python cycle takes it all */
+            double t_prev = L[L_T_PREV];
+            for (int i = 0; i < m; i++) {
+                double ts = t_read - (double)(m - 1 - i) * self->T;
+                double t_next = t_prev + self->T;
+                if (t_next < ts) ts = t_next;
+                if (t_read - ts > self->stale_after_s) {
+                    bytes_out = PyBytes_FromStringAndSize((const char *)chunk, got);
+                    if (bytes_out == NULL) goto error;
+                    RETURN(R_GYRO);
+                }
+                self->pend_ts[i] = ts;
+                t_prev = ts;
+            }
+            t_sample = self->pend_ts[0];
+            self->pend_t_read = t_read;
+            self->pend_at = 1;
+            self->pend_n = m - 1;
+        }
+        }
+        int counter = p[11]; /* ident, 3 x 3 rate bytes, status, counter */
+        /* the parser's feed_rate (feed for a backlog) and the gyro's sample */
         G[G_BYTES] += DATAGRAM;
         G[G_DATAGRAM_BYTES] += DATAGRAM;
         G[G_LAST_COUNTER] = counter;
         G[G_SAMPLES] += 1.0;
         G[G_WAITED] = 0.0;
-        double t_read = monotonic_s();
         int32_t raw[3];
         for (int c = 0; c < 3; c++) {
             const unsigned char *f = p + 1 + 3 * c;
@@ -875,8 +956,7 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         }
         double rate_az = (double)raw[self->az_ch] * self->az_scale;
         double rate_el = (double)raw[self->el_ch] * self->el_scale;
-        /* the loop: arrival = the read, no lost sample, status 0, fresh */
-        double t_sample = t_read;
+        double age = t_read - t_sample;
         L[L_T_PREV] = t_sample;
         L[L_DUE] = t_sample + self->T;
         L[L_TIMEOUT] = self->gyro_timeout_s;
@@ -1026,7 +1106,7 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         if (self->rec_room != Py_None) {
             double row[ROW_WIDTH] = {t_sample, (double)counter, rate_az, rate_el, 0.0, 0.0, 0.0, 0.0,
                                      e_az, e_el, ul[0], ul[1], u_az, u_el, (double)sat_az, (double)sat_el,
-                                     latency, 0.0, 0.0, 0.0, 0.0};
+                                     latency, 0.0, 0.0, age, 0.0};
             if (rec_row(self, row) < 0) goto error;
         }
         /* the sample is counted with its row, before any Python code runs (the
@@ -1055,6 +1135,7 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         if (az->blocked.d[0] != 0.0 || el->blocked.d[0] != 0.0) RETURN(R_WATCH);
     }
 out:
+    if (keep_rest(self) < 0) goto error;
     if (rec_flush(self) < 0) goto error; /* the rows are still flushed there */
     if (bytes_out == NULL) {
         bytes_out = Py_None;
@@ -1066,6 +1147,7 @@ error:
     {
         PyObject *et, *ev, *tb;
         PyErr_Fetch(&et, &ev, &tb);
+        if (keep_rest(self) < 0) PyErr_Clear();
         if (rec_flush(self) < 0) PyErr_Clear();
         PyErr_Restore(et, ev, tb);
     }
@@ -1075,6 +1157,8 @@ error:
 static PyMethodDef Cycle_methods[] = {
     {"run", (PyCFunction)(void (*)(void))Cycle_run, METH_FASTCALL,
      "run(n_samples) -> (code, bytes or None): steady-state cycles until the Python cycle must take over"},
+    {"take_backlog", (PyCFunction)Cycle_take_backlog, METH_NOARGS,
+     "take_backlog() -> (bytes, read time) or None: the datagrams of a backlog the last run() did not act on"},
     {NULL, NULL, 0, NULL},
 };
 

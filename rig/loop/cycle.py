@@ -884,7 +884,7 @@ class ControlLoop:
             stats=self.stats, control=self._control, injections=(self.az, self.el),
             buffers=(buffers.sum_sq, buffers.last_rate, buffers.latencies),
             sample_time_s=self.settings.sample_time_s, gyro_timeout_s=self.settings.gyro_timeout_s,
-            spin_s=spin_s, use_wait=use_wait, max_saturation_samples=max_sat,
+            stale_after_s=self.settings.stale_after_s, spin_s=spin_s, use_wait=use_wait, max_saturation_samples=max_sat,
         )  # fmt: skip
         self.cycle, self.cycle_note = ("compiled", "") if fast is not None else ("python", why)
         self.cycle_handbacks = {} if fast is None else fast.handbacks

@@ -2,9 +2,10 @@
 
 The Python cycle (:meth:`rig.loop.cycle.ControlLoop._cycle_all`) is the
 reference. The compiled one runs whole cycles of it, bit for bit, while
-nothing but the usual happens: one valid datagram per read with the next
-counter and status 0, no injection, no scheduled call due, no stop asked;
-on the CAN side acknowledgements, other nodes' frames and the drives'
+nothing but the usual happens: valid datagrams with the next counters and
+status 0 (one per read, or several read at once with none stale: a backlog
+left part way goes back to the gyro's queue, ``take_backlog``), no
+injection, no scheduled call due, no stop asked; on the CAN side acknowledgements, other nodes' frames and the drives'
 bookkeeping TPDO1s. Anything else it hands back before consuming it (bytes
 it read go back to their reader: the gyro's parser, the SLCAN bus's
 buffer) and the Python cycle takes that sample, or the rest of that cycle.
@@ -113,6 +114,9 @@ class FastCycle:
             self._pair.restore_cyclic_state(
                 self._pair_state.tolist(), self._az_state.tolist(), self._el_state.tolist()
             )
+            rest = self._cycle.take_backlog()
+            if rest is not None:  # a backlog read at once, handed back part way: the gyro queues the rest
+                self._gyro.take_backlog(*rest)
 
 
 def _fields_match(owner: object, name: str, expected: tuple[str, ...]) -> str:
@@ -134,6 +138,7 @@ def prepare(
     buffers: tuple[array[float], array[float], array[float]],
     sample_time_s: float,
     gyro_timeout_s: float,
+    stale_after_s: float,
     spin_s: float,
     use_wait: bool,
     max_saturation_samples: int,
@@ -197,6 +202,7 @@ def prepare(
         "sample_time_s": sample_time_s,
         "spin_s": spin_s,
         "gyro_timeout_s": gyro_timeout_s,
+        "stale_after_s": stale_after_s,
         "max_saturation_samples": max_saturation_samples,
         "max_cycles": MAX_CYCLES,
         "use_wait": int(use_wait),

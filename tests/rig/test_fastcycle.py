@@ -136,9 +136,16 @@ class _CanEnd:
     """The adapter's end of the pty: what the master sends is collected (a thread
     reads it, so that the line never fills), what the drives send is written."""
 
-    def __init__(self, fd: int, delay_s: float = 0.0, lockstep: tuple[int, list[bytes]] | None = None) -> None:
+    def __init__(
+        self,
+        fd: int,
+        delay_s: float = 0.0,
+        lockstep: tuple[int, list[bytes]] | None = None,
+        gyro_delays_s: dict[int, float] | None = None,
+    ) -> None:
         self.fd = fd
         self._delay_s = delay_s
+        self._gyro_delays_s = gyro_delays_s or {}
         # lockstep: (the gyro pty's master, its datagrams): datagram i is written once SYNC i is seen
         self._lockstep = lockstep
         self._syncs = 0
@@ -163,6 +170,7 @@ class _CanEnd:
                     gyro_fd, stream = self._lockstep
                     syncs = self.sent.count(b"t0800\r")
                     for i in range(self._syncs, min(syncs, len(stream))):
+                        time.sleep(self._gyro_delays_s.get(i, 0.0))  # a late delivery
                         os.write(gyro_fd, stream[i])
                     self._syncs = syncs
 
@@ -324,6 +332,8 @@ def run_case(
     trace_capacity: int = 1 << 16,
     block_calls: dict[int, Callable[[CurrentAmplifierPair], None]] | None = None,
     gyro_pty: bool = False,
+    gyro_delays_s: dict[int, float] | None = None,
+    max_sample_age_s: float | None = None,
 ) -> Outcome:
     """The loop on ``stream`` (one message each, filled beforehand), the compiled cycle on or off."""
     name = f"fast-{'c' if compiled else 'p'}-{os.getpid()}-{id(stream)}"
@@ -356,7 +366,7 @@ def run_case(
         master, slave = os.openpty()
         for fd in (master, slave):
             tty.setraw(fd)
-        can_end = _CanEnd(end, can_delay_s, (master, stream))
+        can_end = _CanEnd(end, can_delay_s, (master, stream), gyro_delays_s)
         gyro = Stim300Gyro(_PtyPort(slave), DEFAULT.gyro_mapping())
         feeder = threading.Thread(target=lambda: None)
     else:
@@ -372,6 +382,8 @@ def run_case(
         loop_settings(DEFAULT), spin_before_sample_s=spin_s, compiled_cycle=compiled, status_stop=frozenset(),
         max_saturation_s=max_saturation_s, gyro_timeout_s=gyro_timeout_s,
     )  # fmt: skip
+    if max_sample_age_s is not None:
+        settings = replace(settings, max_sample_age_s=max_sample_age_s)
     run_dir = tmp_path / ("compiled" if compiled else "python")
     calls = {j: (lambda f=f: f(pair)) for j, f in (block_calls or {}).items()}
     rec = _Recorder(run_dir, can_end, can_frames or {}, calls)
@@ -421,8 +433,9 @@ def run_case(
     return outcome
 
 
-def assert_same(python: Outcome, compiled: Outcome) -> None:
-    """Every recorded value but the times, every frame, every counter: equal."""
+def assert_same(python: Outcome, compiled: Outcome, timed_rows: tuple[int, ...] = ()) -> None:
+    """Every recorded value but the times, every frame, every counter: equal
+    (``timed_rows``: rows whose age is a matter of timing in either run)."""
     assert compiled.result.cycle == "compiled", compiled.result.cycle_note
     assert python.result.cycle == "python"
     rp, rc = python.result, compiled.result
@@ -444,6 +457,7 @@ def assert_same(python: Outcome, compiled: Outcome) -> None:
         )
     # a sample's age: one of periods in a backlog, or (stale after a scheduled call) the machine's time
     fresh = python.rows["stale"] == 0.0
+    fresh[list(timed_rows)] = False
     np.testing.assert_allclose(compiled.rows["age_s"][fresh], python.rows["age_s"][fresh], rtol=0, atol=1e-9)
     assert compiled.can_lines == python.can_lines
     assert compiled.heartbeats == python.heartbeats
@@ -456,10 +470,12 @@ def assert_same(python: Outcome, compiled: Outcome) -> None:
 
 @pytest.fixture
 def both(tmp_path: Path) -> Iterator[Callable[..., tuple[Outcome, Outcome]]]:
-    def run(stream: list[bytes], n: int | None = None, **kw: object) -> tuple[Outcome, Outcome]:
+    def run(
+        stream: list[bytes], n: int | None = None, timed_rows: tuple[int, ...] = (), **kw: object
+    ) -> tuple[Outcome, Outcome]:
         python = run_case(tmp_path, False, stream, n, **kw)  # type: ignore[arg-type]
         compiled = run_case(tmp_path, True, stream, n, **kw)  # type: ignore[arg-type]
-        assert_same(python, compiled)
+        assert_same(python, compiled, timed_rows)
         return python, compiled
 
     yield run
@@ -536,7 +552,7 @@ def test_gyro_hand_backs(case: str, both: Callable[..., tuple[Outcome, Outcome]]
         stream[90:91] = [stream[90][:7], stream[90][7:]]
     elif case == "crlf_after":
         stream[90] = stream[90] + b"\r\n"
-    python, _ = both(stream, 150)
+    python, compiled = both(stream, 150)
     rows = python.rows
     if case == "lost":
         assert rows["lost_samples"][60] == 1
@@ -547,6 +563,76 @@ def test_gyro_hand_backs(case: str, both: Callable[..., tuple[Outcome, Outcome]]
         assert 80 not in rows["counter"].tolist()[:149]
     elif case == "two_at_once":
         assert python.result.samples == 150
+        assert compiled.handbacks["gyro"] == 0  # a backlog of whole datagrams stays compiled
+
+
+def test_a_backlog_is_acted_on_datagram_by_datagram_in_the_compiled_cycle(
+    both: Callable[..., tuple[Outcome, Outcome]],
+) -> None:
+    """Two datagrams read at once (a late delivery, neither older than the
+    stale limit of 2 T): each acted on, a period apart before the read."""
+    stream = datagrams(200)
+    stream[120:122] = [stream[120] + stream[121]]
+    stream[90:92] = [stream[90] + stream[91]]
+    python, compiled = both(stream, 190)
+    rows = python.rows
+    assert python.result.samples == 190 and python.result.stale_samples == 0
+    # the first of a pair is a period old at the read, its second arrived then
+    for first in (90, 120):
+        assert rows["age_s"][first] == pytest.approx(T_S, abs=1e-9)
+        assert rows["age_s"][first + 1] == pytest.approx(0.0, abs=1e-9)
+    assert compiled.handbacks["gyro"] == 0  # neither went to the Python cycle
+
+
+def test_a_late_pair_is_timed_a_period_after_the_previous_sample(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """Lockstep, datagrams 120 and 121 delivered together 3 T after the SYNC of
+    119: each sample's arrival is no later than a period after the previous one
+    (the bound applies, the read came later), its age the rest. The stale limit
+    is set far off, so that the machine's timing cannot make them stale."""
+    stream = datagrams(200)
+    stream[120:122] = [stream[120] + stream[121], b""]  # b"": nothing more after SYNC 120
+    python, compiled = both(
+        stream, gyro_pty=True, gyro_timeout_s=0.5, gyro_delays_s={120: 3 * T_S}, max_sample_age_s=0.05,
+        timed_rows=(120, 121),
+    )  # fmt: skip
+    for run in (python, compiled):
+        t, age = run.rows["time_s"], run.rows["age_s"]
+        assert run.result.reason is StopReason.COMPLETED and run.result.stale_samples == 0
+        assert (t[120], t[121]) == (t[119] + T_S, t[120] + T_S)
+        assert t[120] + age[120] == pytest.approx(t[121] + age[121], abs=1e-12)  # one read
+        assert age[120] > T_S and age[121] > 0.0
+    assert compiled.handbacks["gyro"] == 0
+
+
+def test_a_backlog_with_a_stale_sample_goes_to_the_python_cycle(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """Five at once: the oldest are beyond the stale limit, the stall's bookkeeping is the Python cycle's."""
+    stream = datagrams(200)
+    stream[100:105] = [b"".join(stream[100:105])]
+    python, compiled = both(stream, 190)
+    assert python.result.stale_samples >= 2 and python.rows["stale"][100] == 1.0
+    assert compiled.handbacks["gyro"] == 1
+
+
+def test_a_backlog_cut_short_by_a_scheduled_call(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """A call due at the second sample of a pair read at once: the second goes
+    back to the gyro's queue with its read's time, and the Python cycle takes it."""
+
+    def prepare(loop: ControlLoop) -> None:
+        from rig.loop.injection import Constant
+
+        loop.at_sample(91, lambda: loop.az.set_disturbance(Constant(0.01)))
+
+    stream = datagrams(200)
+    stream[90:92] = [stream[90] + stream[91]]
+    python, compiled = both(stream, 190, prepare=prepare)
+    rows = python.rows
+    assert rows["disturbance_az_rad_s"][90] == 0.0 and rows["disturbance_az_rad_s"][91] == 0.01
+    # (the call ran before sample 91 and newer datagrams wait in the socket: 91 is
+    # outdated, as in any cycle; 90 was acted on in the compiled one)
+    assert rows["stale"][90:92].tolist() == [0.0, 1.0]
+    # read by the compiled cycle (no "gyro"), left at 91 (the one "boundary"; the
+    # disturbance then keeps the rest of the run in the Python cycle)
+    assert (compiled.handbacks["gyro"], compiled.handbacks["boundary"]) == (0, 1)
 
 
 def _tpdo(node: int, statusword: int, torque: int = 0, current: int = 0) -> bytes:
@@ -710,7 +796,7 @@ def test_the_python_cycle_where_the_compiled_one_does_not_apply(tmp_path: Path) 
     kw = dict(
         stats=object(), control=array("d", (0.0, 0.0)), injections=(object(), object()),
         buffers=(array("d", (0.0, 0.0)), array("d", (0.0, 0.0)), array("d", (0.0,))),
-        sample_time_s=T_S, gyro_timeout_s=0.05, spin_s=0.0, use_wait=False, max_saturation_samples=10,
+        sample_time_s=T_S, gyro_timeout_s=0.05, stale_after_s=2 * T_S, spin_s=0.0, use_wait=False, max_saturation_samples=10,
     )  # fmt: skip
     fast, why = fastcycle.prepare(object(), object(), ctrl, None, **kw)  # type: ignore[arg-type]
     assert fast is None
