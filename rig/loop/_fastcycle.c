@@ -2,8 +2,9 @@
  *
  * The Python cycle (rig/loop/cycle.py, ControlLoop._cycle_all) is the
  * reference: this runs the same cycle, bit for bit, only while nothing but
- * the usual happens (one valid datagram per read, the next counter, status 0;
- * acknowledgements and bookkeeping TPDO1s on the CAN side) and returns to the
+ * the usual happens (valid datagrams with the next counters and status 0, one
+ * per read or a backlog of them; acknowledgements and bookkeeping TPDO1s on the
+ * CAN side) and returns to the
  * Python cycle for everything else, before consuming it. Every state it
  * changes lives in the double arrays the Python side hands it (their layout
  * is the *_STATE tuples below, which the owners' export/restore methods
@@ -796,9 +797,10 @@ static int keep_rest(Cycle *self) {
     Py_CLEAR(self->rest);
     self->rest = PyBytes_FromStringAndSize((const char *)self->chunk + (size_t)self->pend_at * DATAGRAM,
                                            (Py_ssize_t)self->pend_n * DATAGRAM);
+    if (self->rest == NULL) return -1; /* the MemoryError ends the run; the count says what was left */
     self->rest_t_read = self->pend_t_read;
     self->pend_n = 0;
-    return self->rest == NULL ? -1 : 0;
+    return 0;
 }
 
 static PyObject *Cycle_take_backlog(Cycle *self, PyObject *unused) {
@@ -837,6 +839,8 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         PyErr_SetString(PyExc_ValueError, "fast cycle: at most 256 controller states");
         return NULL;
     }
+    Py_CLEAR(self->rest); /* a backlog's rest not taken after the last run is older than what comes */
+    self->pend_n = 0;
     for (;;) {
         long long k = (long long)L[L_K];
         /* Ctrl-C / SIGTERM: their handlers run only in Python code, which a
@@ -845,7 +849,9 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
         /* the Python loop's condition and the boundary's checks, before anything is read */
         if (!(L[L_K] < n_samples) || ctl[0] != 0.0 || L[L_K] >= ctl[1]) RETURN(R_BOUNDARY);
         if (az->st.d[D_USABLE] == 0.0 || el->st.d[D_USABLE] == 0.0) RETURN(R_BOUNDARY);
-        if (cycles >= self->max_cycles) RETURN(R_AGAIN);
+        /* the owners' periodic refresh waits for the end of a backlog (at most
+         * BACKLOG_MAX cycles more): its rest would go to the Python cycle */
+        if (cycles >= self->max_cycles && self->pend_n == 0) RETURN(R_AGAIN);
         cycles++;
         const unsigned char *p;
         double t_read, t_sample;

@@ -109,14 +109,16 @@ class FastCycle:
             self.handbacks[CODES[code]] += 1
             return code, data
         finally:
-            self._gyro.restore_cyclic_state(self._gyro_state.tolist())
+            try:
+                self._gyro.restore_cyclic_state(self._gyro_state.tolist())
+            finally:
+                rest = self._cycle.take_backlog()
+                if rest is not None:  # a backlog read at once, handed back part way: the gyro queues the rest
+                    self._gyro.take_backlog(*rest)
             self._ctrl.restore_cyclic_state(self._ctrl_state.tolist())
             self._pair.restore_cyclic_state(
                 self._pair_state.tolist(), self._az_state.tolist(), self._el_state.tolist()
             )
-            rest = self._cycle.take_backlog()
-            if rest is not None:  # a backlog read at once, handed back part way: the gyro queues the rest
-                self._gyro.take_backlog(*rest)
 
 
 def _fields_match(owner: object, name: str, expected: tuple[str, ...]) -> str:

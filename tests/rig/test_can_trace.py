@@ -373,6 +373,12 @@ def test_the_compiled_cycle_writes_the_ring_as_python_cans_reader_reads_it_back(
     assert strong.sum() > 100
     scale = float(torque_az @ command / (command @ command))
     assert scale > 0 and np.max(np.abs(torque_az - scale * command)) <= 0.51
-    times = np.array([m.timestamp for m in rpdo_az[1:-1]])
-    assert np.all(np.diff(times) > 0)
-    assert {0x181, 0x182} <= {m.arbitration_id for m in messages if m.is_rx}  # the drives' TPDO1s
+    # each sample's RPDO1 in its cycle: the trace's time (the epoch's) less the
+    # sample's (the monotonic clock's) is one offset, to the cycle's latency
+    offset = np.array([m.timestamp for m in rpdo_az[1:-1]]) - np.asarray(samples["time_s"])
+    assert np.percentile(np.abs(offset - np.median(offset)), 99) < 0.005
+    # and every drive's TPDO1, one each tpdo_every_n_sync SYNCs
+    every = cfg.can.tpdo_every_n_sync
+    for cob_id in (0x181, 0x182):
+        tpdos = sum(1 for m in messages if m.is_rx and m.arbitration_id == cob_id)
+        assert abs(tpdos - samples.size / every) <= 3, (hex(cob_id), tpdos)

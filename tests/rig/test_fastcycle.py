@@ -258,17 +258,26 @@ class _Trace:
     def __init__(self, capacity_frames: int) -> None:
         self.capacity = capacity_frames
         self.ring = bytearray(capacity_frames * RECORD.size)
-        self.positions = array("q", bytes(8 * 3))  # recorded, written (never here), dropped
+        self.positions = array("q", bytes(8 * 3))  # recorded, written (by flush), dropped
         self.shared: list[tuple[int, bytes, int]] = []
-        self._start = 0
+        self.written: list[tuple[int, bytes, int]] = []
 
     def record(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
-        head = self.positions[0]
-        if head >= self.capacity:  # nothing is written out: full for good
-            self.positions[2] += 1
+        positions = self.positions
+        head = positions[0]
+        if head - positions[1] >= self.capacity:
+            positions[2] += 1
             return
-        RECORD.pack_into(self.ring, head * RECORD.size, timestamp_s, can_id, flags, len(data), data)
-        self.positions[0] = head + 1
+        RECORD.pack_into(self.ring, (head % self.capacity) * RECORD.size, timestamp_s, can_id, flags, len(data), data)
+        positions[0] = head + 1
+
+    def flush(self) -> None:
+        """What the run's writer thread does: the records up to the head taken out of the ring."""
+        head = self.positions[0]
+        for i in range(self.positions[1], head):
+            _, can_id, flags, length, data = RECORD.unpack_from(self.ring, (i % self.capacity) * RECORD.size)
+            self.written.append((can_id, data[:length], flags))
+        self.positions[1] = head
 
     def record_shared(self, timestamp_s: float, can_id: int, data: bytes | bytearray, flags: int = 0) -> None:
         self.shared.append((can_id, bytes(data), flags))
@@ -277,17 +286,26 @@ class _Trace:
         return self.ring, self.capacity, self.positions, RECORD.format
 
     def clear(self) -> None:
-        self._start = self.positions[0]
+        self.flush()
+        self.written.clear()
         self.shared.clear()
 
     @property
     def frames(self) -> list[tuple[int, bytes, int]]:
         """The cycle's frames since :meth:`clear`: (identifier, data, flags)."""
-        out = []
-        for i in range(self._start, self.positions[0]):
-            _, can_id, flags, length, data = RECORD.unpack_from(self.ring, i * RECORD.size)
-            out.append((can_id, data[:length], flags))
-        return out
+        self.flush()
+        return self.written
+
+
+def _flushing(
+    trace: _Trace, then: Callable[[CurrentAmplifierPair], None] | None
+) -> Callable[[CurrentAmplifierPair], None]:
+    def flush(pair: CurrentAmplifierPair) -> None:
+        trace.flush()
+        if then is not None:
+            then(pair)
+
+    return flush
 
 
 def _open_pair(
@@ -334,6 +352,7 @@ def run_case(
     gyro_pty: bool = False,
     gyro_delays_s: dict[int, float] | None = None,
     max_sample_age_s: float | None = None,
+    trace_flush_blocks: tuple[int, ...] = (),
 ) -> Outcome:
     """The loop on ``stream`` (one message each, filled beforehand), the compiled cycle on or off."""
     name = f"fast-{'c' if compiled else 'p'}-{os.getpid()}-{id(stream)}"
@@ -349,6 +368,9 @@ def run_case(
         time.sleep(0.005)
     if frame_trace is not None:
         frame_trace.clear()  # the bring-up's, and the background heartbeat's
+        for j in trace_flush_blocks:  # the trace's writer empties the ring there
+            calls_before = block_calls.get(j) if block_calls else None
+            block_calls = {**(block_calls or {}), j: _flushing(frame_trace, calls_before)}
     os.set_blocking(end, False)
     with contextlib.suppress(BlockingIOError):
         while os.read(end, 65536):
@@ -604,6 +626,23 @@ def test_a_late_pair_is_timed_a_period_after_the_previous_sample(both: Callable[
     assert compiled.handbacks["gyro"] == 0
 
 
+def test_a_backlog_cut_short_by_a_reception_keeps_its_read_time(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """Samples 149 and 150 read at once; a drive's heartbeat comes in the cycle
+    of 149 (the Python reception takes it): 150 goes back to the gyro's queue
+    with the read's time, so it is as old (a fresh sample: no age) as it is in
+    the Python cycle, which took it from the same queue."""
+    stream = datagrams(200)
+    stream[149:151] = [stream[149] + stream[150]]
+    frames = {2: b"t%03X105\r" % (0x700 + AZ_NODE)}  # written when block 2 (rows 100-149) is full
+    python, compiled = both(stream, 190, can_frames=frames)
+    for run in (python, compiled):
+        t, age = run.rows["time_s"], run.rows["age_s"]
+        assert run.rows["stale"][149:151].tolist() == [0.0, 0.0]
+        assert age[149] == pytest.approx(T_S, abs=1e-9) and age[150] == pytest.approx(0.0, abs=1e-9)
+        assert t[150] - t[149] == pytest.approx(T_S, abs=1e-9)
+    assert (compiled.handbacks["gyro"], compiled.handbacks["receive"]) == (0, 1)
+
+
 def test_a_backlog_with_a_stale_sample_goes_to_the_python_cycle(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
     """Five at once: the oldest are beyond the stale limit, the stall's bookkeeping is the Python cycle's."""
     stream = datagrams(200)
@@ -675,6 +714,15 @@ def test_a_full_trace_ring_drops_and_counts_the_same_frames(both: Callable[..., 
     assert 0 < len(python.trace) <= 100
     assert python.trace_dropped > 3 * 250  # three frames a cycle
     assert (compiled.trace, compiled.trace_dropped) == (python.trace, python.trace_dropped)
+
+
+def test_the_trace_ring_wraps_with_its_writer_behind(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
+    """A ring of 64 frames emptied once a block (50 cycles, some 150 frames): it
+    wraps many times, fills between the writer's turns and drops the same frames."""
+    python, _ = both(datagrams(420), trace=True, trace_capacity=64, trace_flush_blocks=tuple(range(8)))
+    assert python.result.reason is StopReason.COMPLETED
+    assert len(python.trace) > 8 * 64 and python.trace_dropped > 8 * 50
+    assert sum(1 for f in python.trace if f[0] == 0x080) > 8 * 20  # SYNCs from every turn
 
 
 def test_the_drives_heartbeats_go_to_python(both: Callable[..., tuple[Outcome, Outcome]]) -> None:
