@@ -153,14 +153,13 @@ def realtime_run(rate_hz: float, seconds: float, work: Path, rt_priority: int, c
     rows = _samples(outcome.run_dir)
     read_s = np.asarray(rows["time_s"]) + np.asarray(rows["age_s"])
     acted_on = np.isfinite(np.asarray(rows["latency_s"]))  # a stale sample was dropped: no SYNC for it
-    rows = rows[acted_on]
     # The row's time is the datagram's arrival, which for a datagram read in
     # a backlog is estimated a period apart before the read; the floor's is
     # when it read and decoded it. Both are taken from the read here: the
     # age of a late datagram is in the end-to-end figure, for both.
-    arrival = np.asarray(rows["time_s"])
-    decoded = arrival + np.asarray(rows["age_s"])
-    sent = arrival + np.asarray(rows["latency_s"])
+    decoded = read_s[acted_on]
+    rows = rows[acted_on]
+    sent = np.asarray(rows["time_s"]) + np.asarray(rows["latency_s"])
     e2e = end_to_end_s(np.load(timing), decoded, np.asarray(rows["counter"]), sent)
     return {
         "samples": r.samples,

@@ -376,20 +376,15 @@ class TracedLink:
         self.record_sent(heartbeat)
 
     def record_sent(self, heartbeat: bool) -> None:
-        """The cycle's frames into the trace, as sent just now (:meth:`send`
-        after its link's; a compiled cycle that sent them itself calls it)."""
+        """The cycle's frames into the trace, as sent just now (:meth:`send` after its link's)."""
         t, record = time.monotonic(), self._record
         for m in self._all if heartbeat else self._plain:
             record(t, m.arbitration_id, m.data, TRACE_REMOTE if m.is_remote_frame else 0)
 
-    def record_received(self, can_id: int, data: bytes | bytearray) -> None:
-        """A frame handed on, into the trace (what :func:`traced_notify` records)."""
-        self._record(time.monotonic(), can_id, data, TRACE_RX)
-
     def cyclic_trace(self) -> CyclicTrace | None:
         """What a compiled cycle records as :meth:`record_sent` and
-        :meth:`record_received` do; None when the trace's ring is not to be
-        written from outside (no ``cyclic_ring``)."""
+        :func:`traced_notify` do, into the trace's ring; None when the ring is
+        not to be written from outside (the trace has no ``cyclic_ring``)."""
         ring_of = getattr(self._trace, "cyclic_ring", None)
         if not callable(ring_of):
             return None

@@ -577,10 +577,7 @@ class Stim300Gyro:
         handed back part way by a reader that acted on its first ones): parsed and
         queued as :meth:`read` queued the read's samples, each with that read's
         time and how many were read behind it."""
-        parsed = self._parser.feed(data)
-        last = len(parsed) - 1
-        for i, item in enumerate(parsed):
-            self._queue.append(self._to_sample(item, read_time_s, Arrival.BACKLOG, last - i))
+        self._queue_backlog(self._parser.feed(data), read_time_s)
 
     def _queue_parsed(self, parsed: list[ParsedSample], data: bytes, waited: bool) -> None:
         """Queue the samples one read of ``data`` brought: one datagram with nothing
@@ -592,9 +589,13 @@ class Stim300Gyro:
         if len(parsed) == 1 and not self._parser.pending_bytes and len(data) < _FD_READ_BYTES:
             queue.append(self._to_sample(parsed[0], now, Arrival.WAITED if waited else Arrival.WAITING))
             return
+        self._queue_backlog(parsed, now)
+
+    def _queue_backlog(self, parsed: list[ParsedSample], read_time_s: float) -> None:
+        """Samples read together, each with the read's time and how many were read behind it."""
         last = len(parsed) - 1
         for i, item in enumerate(parsed):
-            queue.append(self._to_sample(item, now, Arrival.BACKLOG, last - i))
+            self._queue.append(self._to_sample(item, read_time_s, Arrival.BACKLOG, last - i))
 
     def timeout_error(self, timeout_s: float) -> GyroTimeoutError:
         """The error :meth:`read` raises when nothing valid came within ``timeout_s``."""

@@ -791,6 +791,22 @@ static int whole_datagrams(const unsigned char *chunk, ssize_t got, double last_
     return m;
 }
 
+/* a backlog of m datagrams read at t_read, timed as the Python cycle times it
+ * (pend_ts): a period before the read per sample read behind it, no later than
+ * a period after the previous one; 0 with one stale (its stall's bookkeeping:
+ * the Python cycle takes the whole read) */
+static int time_backlog(Cycle *self, int m, double t_read, double t_prev) {
+    for (int i = 0; i < m; i++) {
+        double ts = t_read - (double)(m - 1 - i) * self->T;
+        double t_next = t_prev + self->T;
+        if (t_next < ts) ts = t_next;
+        if (t_read - ts > self->stale_after_s) return 0;
+        self->pend_ts[i] = ts;
+        t_prev = ts;
+    }
+    return 1;
+}
+
 /* the datagrams of a backlog not yet acted on, for take_backlog() (the gyro queues them) */
 static int keep_rest(Cycle *self) {
     if (self->pend_n <= 0) return 0;
@@ -917,31 +933,19 @@ static PyObject *Cycle_run(Cycle *self, PyObject *const *args, Py_ssize_t nargs)
          * call scheduled or a signal set meanwhile (while this waited) applies to this sample */
         int inj = injection_active(self);
         if (inj < 0) goto error;
-        if (inj || L[L_K] >= ctl[1] || m == 0) {
+        int ours = !inj && L[L_K] < ctl[1] && m > 0;
+        if (ours) {
+            t_read = monotonic_s();
+            ours = m == 1 || time_backlog(self, m, t_read, L[L_T_PREV]);
+        }
+        if (!ours) {
             bytes_out = PyBytes_FromStringAndSize((const char *)chunk, got);
             if (bytes_out == NULL) goto error;
             RETURN(R_GYRO);
         }
-        t_read = monotonic_s();
         if (m == 1) {
             t_sample = t_read; /* the loop: arrival = the read, no lost sample, status 0, fresh */
         } else {
-            /* a backlog, as the Python cycle times it: a period before the read per
-             * sample read behind it, no later than a period after the previous one;
-             * with one stale (its stall's bookkeeping) the Python cycle takes it all */
-            double t_prev = L[L_T_PREV];
-            for (int i = 0; i < m; i++) {
-                double ts = t_read - (double)(m - 1 - i) * self->T;
-                double t_next = t_prev + self->T;
-                if (t_next < ts) ts = t_next;
-                if (t_read - ts > self->stale_after_s) {
-                    bytes_out = PyBytes_FromStringAndSize((const char *)chunk, got);
-                    if (bytes_out == NULL) goto error;
-                    RETURN(R_GYRO);
-                }
-                self->pend_ts[i] = ts;
-                t_prev = ts;
-            }
             t_sample = self->pend_ts[0];
             self->pend_t_read = t_read;
             self->pend_at = 1;

@@ -5,10 +5,11 @@ reference. The compiled one runs whole cycles of it, bit for bit, while
 nothing but the usual happens: valid datagrams with the next counters and
 status 0 (one per read, or several read at once with none stale: a backlog
 left part way goes back to the gyro's queue, ``take_backlog``), no
-injection, no scheduled call due, no stop asked; on the CAN side acknowledgements, other nodes' frames and the drives'
-bookkeeping TPDO1s. Anything else it hands back before consuming it (bytes
-it read go back to their reader: the gyro's parser, the SLCAN bus's
-buffer) and the Python cycle takes that sample, or the rest of that cycle.
+injection, no scheduled call due, no stop asked; on the CAN side
+acknowledgements, other nodes' frames and the drives' bookkeeping TPDO1s.
+Anything else it hands back before consuming it (bytes it read go back to
+their reader: the gyro's parser, the SLCAN bus's buffer) and the Python
+cycle takes that sample, or the rest of that cycle.
 
 It applies only where it does all of the cycle itself: a
 :class:`~drivers.stim300.Stim300Gyro` read on its file descriptor with the
