@@ -18,6 +18,7 @@ block full).
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import select
 import signal
@@ -61,36 +62,16 @@ PREFILL = 100
 AZ_NODE, EL_NODE = DEFAULT.axes.az.node_id, DEFAULT.axes.el.node_id
 
 
-class _Port:
-    """A socket end as the gyro's port (what Stim300Gyro uses of a pyserial port)."""
+class _FdPort:
+    """A descriptor as the gyro's port (what Stim300Gyro uses of a pyserial
+    port): a socket end ("seqpacket": one message a read) or the slave end of a
+    raw pseudo-terminal ("pty": a tty, where no input reads as 0 bytes)."""
 
-    def __init__(self, sock: socket.socket) -> None:
-        self.sock = sock
-        self.fd = sock.fileno()
-        self.timeout: float | None = None
-        self.port = "seqpacket"
-
-    @property
-    def in_waiting(self) -> int:
-        return 0
-
-    def read(self, size: int = 1) -> bytes:
-        return self.sock.recv(size)
-
-    def reset_input_buffer(self) -> None:
-        pass
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class _PtyPort:
-    """The slave end of a raw pseudo-terminal as the gyro's port (a tty: no input reads as 0 bytes)."""
-
-    def __init__(self, fd: int) -> None:
+    def __init__(self, fd: int, name: str, close: Callable[[], None]) -> None:
         self.fd = fd
         self.timeout: float | None = None
-        self.port = "pty"
+        self.port = name
+        self._close = close
 
     @property
     def in_waiting(self) -> int:
@@ -103,7 +84,7 @@ class _PtyPort:
         pass
 
     def close(self) -> None:
-        os.close(self.fd)
+        self._close()
 
 
 class _Enabled:
@@ -389,7 +370,7 @@ def run_case(
         for fd in (master, slave):
             tty.setraw(fd)
         can_end = _CanEnd(end, can_delay_s, (master, stream), gyro_delays_s)
-        gyro = Stim300Gyro(_PtyPort(slave), DEFAULT.gyro_mapping())
+        gyro = Stim300Gyro(_FdPort(slave, "pty", functools.partial(os.close, slave)), DEFAULT.gyro_mapping())
         feeder = threading.Thread(target=lambda: None)
     else:
         can_end = _CanEnd(end, can_delay_s)
@@ -397,7 +378,7 @@ def run_case(
         for message in stream[:PREFILL]:
             w.send(message)
         feeder = threading.Thread(target=_feed, args=(w, stream[PREFILL:]), daemon=True)
-        gyro = Stim300Gyro(_Port(r), DEFAULT.gyro_mapping())
+        gyro = Stim300Gyro(_FdPort(r.fileno(), "seqpacket", r.close), DEFAULT.gyro_mapping())
     feeder.start()
     controller = controller if controller is not None else _controller()
     settings = replace(
